@@ -1,0 +1,443 @@
+"""The simulator's motion-capture publisher: true pose -> mocap model -> PoseStamped CDR on Zenoh.
+
+What a lab's mocap bridge does, in real time: it polls the true pose and a mocap model on
+absolute deadlines of the monotonic clock (no busy-waiting) and publishes every sample the
+model delivers. With the default :class:`PerfectMocap` (no noise, latency or dropouts) it
+ticks at ``rate_hz`` (default 120 Hz) and publishes one sample per tick. With a model that
+keeps its own sampling grid and latency (:class:`sim.mocap_model.MocapModel`, called as the
+lockstep loop calls it; ``rate_hz`` then defaults to the model's) it ticks at ``tick_hz``
+(default 4 x ``rate_hz``): the model interpolates the true pose onto its exact grid, so the
+stamps are exact and a delivery is late by at most 1/``tick_hz`` beyond the model's latency.
+Each sample goes out as a ROS 2 ``geometry_msgs/msg/PoseStamped`` in CDR
+(:mod:`companion.io.cdr`, the payload ``zenoh-bridge-ros2dds`` carries) on ``key`` (default
+``mocap/<body>/pose``), world ENU / body FLU unless another
+:class:`~companion.io.mocap.MocapFrame` is asked for.
+
+Stamps: ``header.stamp`` is the sample's *measurement* time on ``CLOCK_REALTIME`` (ROS
+time), i.e. the publisher's monotonic time of the sample mapped through the current
+``time.time() - time.monotonic()``; a receiver on the same host (or NTP/PTP-synced) in
+``stamp_mode = "realtime"`` recovers it exactly, so model latency and the ``extra_latency``
+fault show up as measured latency.
+
+Fault hooks (off by default, thread-safe, callable from tests while it runs; windows are
+on the publisher's monotonic clock and start when called):
+
+* :meth:`MocapPublisher.inject_gap` -- publish nothing for a while;
+* :meth:`MocapPublisher.inject_freeze` -- keep publishing the pose of the moment the
+  freeze began, with new stamps (a stuck tracker);
+* :meth:`MocapPublisher.inject_jump` -- add a position offset (and a yaw rotation) to
+  every sample, for a while or until cleared (a re-identified rigid body);
+* :meth:`MocapPublisher.inject_non_finite` -- publish NaN positions for a while;
+* :meth:`MocapPublisher.set_extra_latency` -- hold every sample this long before
+  publishing (stamps unchanged);
+* :meth:`MocapPublisher.set_wrong_frame` -- publish in another frame (a mis-configured
+  mocap system: ``ned`` or ``yup`` while the service expects ``enu``);
+* :meth:`MocapPublisher.clear_faults`.
+
+``start()`` opens the publisher's own Zenoh session and a daemon thread; ``stop()`` ends the
+thread and always undeclares the publisher and closes the session, also after errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import heapq
+import itertools
+import logging
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import zenoh
+
+from companion import frames
+from companion.io.cdr import PoseStampedMsg, encode_pose_stamped, stamp_from_seconds
+from companion.io.mocap import (
+    MocapFrame,
+    default_key,
+    enu_flu_pose_to_mocap,
+    realtime_minus_monotonic_s,
+)
+from companion.types import MocapSample, VehicleState
+from sim.mocap_model import MocapConfig, MocapModel
+
+log = logging.getLogger(__name__)
+
+
+class MocapModelLike(Protocol):
+    """What :class:`MocapPublisher` needs from ``sim.mocap_model.MocapModel``.
+
+    ``update(t_s, true_state)`` is called once per publisher tick with the publisher's time
+    (s since ``start()``) and the true state; it returns the samples that are *delivered*
+    now (zero, one or more), each stamped with its measurement time ``t_s`` (same clock),
+    already noisy and delayed as the model decides.
+    """
+
+    def update(self, t_s: float, true_state: VehicleState) -> list[MocapSample]: ...
+
+
+@runtime_checkable
+class _HasState(Protocol):
+    @property
+    def state(self) -> VehicleState: ...
+
+
+class PerfectMocap:
+    """Mocap without noise, latency or dropouts: one exact sample per call."""
+
+    def update(self, t_s: float, true_state: VehicleState) -> list[MocapSample]:
+        return [
+            MocapSample(
+                t_s=t_s,
+                p_enu_m=np.asarray(true_state.p_enu_m, dtype=float).copy(),
+                q_enu_flu=frames.matrix_to_quat(true_state.R_enu_flu),
+            )
+        ]
+
+
+#: A true-pose source: ``source(t_s) -> VehicleState`` (t_s = s since ``start()``), or any
+#: object with a ``state`` property (a :class:`sim.vehicle.PhysicsModel` stepped elsewhere
+#: in real time; its current state is taken as the pose at the tick, within one physics step).
+PoseSource = Callable[[float], VehicleState] | _HasState
+
+
+def hover_source(
+    p_enu_m: tuple[float, float, float] = (0.0, 0.0, 1.0), yaw_rad: float = 0.0
+) -> Callable[[float], VehicleState]:
+    """A source holding one pose (for demos and tests)."""
+    p = np.asarray(p_enu_m, dtype=float)
+    R = frames.R_from_euler_zyx(0.0, 0.0, yaw_rad)
+
+    def source(t_s: float) -> VehicleState:
+        return VehicleState(t_s, p.copy(), np.zeros(3), R.copy(), np.zeros(3))
+
+    return source
+
+
+def circle_source(
+    radius_m: float = 0.5, omega_rad_s: float = 1.0, height_m: float = 1.0
+) -> Callable[[float], VehicleState]:
+    """A source flying a horizontal circle about the origin, nose along the velocity."""
+
+    def source(t_s: float) -> VehicleState:
+        a = omega_rad_s * t_s
+        p = np.array([radius_m * math.cos(a), radius_m * math.sin(a), height_m])
+        v = radius_m * omega_rad_s * np.array([-math.sin(a), math.cos(a), 0.0])
+        R = frames.R_from_euler_zyx(0.0, 0.0, a + math.pi / 2.0)
+        return VehicleState(t_s, p, v, R, np.array([0.0, 0.0, omega_rad_s]))
+
+    return source
+
+
+@dataclasses.dataclass
+class _Faults:
+    gap_until: float = -math.inf
+    freeze_until: float = -math.inf
+    frozen_pose: tuple[np.ndarray, np.ndarray] | None = None
+    jump_until: float = -math.inf
+    jump_p_enu_m: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    jump_q: np.ndarray = dataclasses.field(default_factory=lambda: np.array([1.0, 0, 0, 0]))
+    non_finite_until: float = -math.inf
+    extra_latency_s: float = 0.0
+    wrong_frame: MocapFrame | None = None
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class MocapPublisherStats:
+    ticks: int
+    published: int
+    dropped_by_gap: int
+    frozen: int
+    jumped: int
+    non_finite: int
+    overruns: int  # ticks that started more than one period late
+    source_errors: int
+
+
+class MocapPublisher:
+    """Publishes a (simulated) mocap stream on Zenoh; see the module docstring."""
+
+    def __init__(
+        self,
+        zenoh_config: zenoh.Config,
+        source: PoseSource,
+        *,
+        key: str = default_key(),
+        rate_hz: float | None = None,
+        model: MocapModelLike | None = None,
+        tick_hz: float | None = None,
+        frame: MocapFrame = MocapFrame.ENU,
+        frame_id: str = "world",
+        congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
+    ) -> None:
+        if rate_hz is None:  # a MocapModel knows its rate; 120 Hz otherwise
+            rate_hz = model.config.rate_hz if isinstance(model, MocapModel) else 120.0
+        if not 1.0 <= rate_hz <= 2000.0:
+            raise ValueError(f"rate_hz {rate_hz} is outside 1..2000 Hz")
+        if tick_hz is None:
+            tick_hz = rate_hz if model is None else 4.0 * rate_hz
+        if not rate_hz <= tick_hz <= 4000.0:
+            raise ValueError(f"tick_hz {tick_hz} is outside rate_hz..4000 Hz")
+        self.tick_hz = tick_hz
+        self._zconf = zenoh_config
+        self._source = source
+        self.key = key
+        self.rate_hz = rate_hz
+        self.model: MocapModelLike = model if model is not None else PerfectMocap()
+        self.frame = MocapFrame(frame)
+        self.frame_id = frame_id
+        self._cc = congestion_control
+        self._lock = threading.Lock()
+        self._faults = _Faults()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._session: Any = None
+        self._publisher: Any = None
+        self._t0 = 0.0
+        self._held: list[tuple[float, int, bytes]] = []  # (publish_at, seq, payload) heap
+        self._seq = itertools.count()
+        self._counts = dict.fromkeys(
+            ("ticks", "published", "dropped_by_gap", "frozen", "jumped", "non_finite",
+             "overruns", "source_errors"),
+            0,
+        )  # fmt: skip
+
+    # -- lifecycle --
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> None:
+        """Open the session, declare the publisher and start publishing."""
+        if self._thread is not None:
+            raise RuntimeError("MocapPublisher already started")
+        self._session = zenoh.open(self._zconf)
+        try:
+            self._publisher = self._session.declare_publisher(
+                self.key, congestion_control=self._cc, express=True
+            )
+            self._stop.clear()
+            self._t0 = time.monotonic()
+            self._thread = threading.Thread(target=self._run, name="sim-mocap", daemon=True)
+            self._thread.start()
+        except BaseException:
+            self._release()
+            raise
+
+    def stop(self) -> None:
+        """Stop the thread, undeclare the publisher, close the session (idempotent)."""
+        self._stop.set()
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join(timeout=5.0)
+            if thread.is_alive():
+                log.error("sim mocap thread did not stop within 5 s")
+        self._release()
+
+    def _release(self) -> None:
+        pub, self._publisher = self._publisher, None
+        session, self._session = self._session, None
+        try:
+            if pub is not None:
+                pub.undeclare()
+        finally:
+            if session is not None:
+                session.close()
+
+    def __enter__(self) -> MocapPublisher:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def t0_monotonic_s(self) -> float:
+        """Monotonic time of ``start()``: publisher time ``t_s`` is ``monotonic - t0``."""
+        return self._t0
+
+    def now_s(self) -> float:
+        """The publisher's time: s since ``start()`` on the monotonic clock."""
+        return time.monotonic() - self._t0
+
+    def stats(self) -> MocapPublisherStats:
+        with self._lock:
+            return MocapPublisherStats(**self._counts)
+
+    # -- fault hooks --
+
+    def inject_gap(self, duration_s: float) -> None:
+        """Publish nothing for ``duration_s`` from now."""
+        with self._lock:
+            self._faults.gap_until = time.monotonic() + duration_s
+
+    def inject_freeze(self, duration_s: float) -> None:
+        """Repeat the current pose (new stamps) for ``duration_s`` from now."""
+        with self._lock:
+            self._faults.freeze_until = time.monotonic() + duration_s
+            self._faults.frozen_pose = None
+
+    def inject_jump(
+        self,
+        offset_enu_m: tuple[float, float, float],
+        *,
+        yaw_rad: float = 0.0,
+        duration_s: float | None = None,
+    ) -> None:
+        """Shift every sample by ``offset_enu_m`` and a yaw turn, for ``duration_s`` or for good."""
+        q = frames.matrix_to_quat(frames.R_from_euler_zyx(0.0, 0.0, yaw_rad))
+        with self._lock:
+            f = self._faults
+            f.jump_until = math.inf if duration_s is None else time.monotonic() + duration_s
+            f.jump_p_enu_m = np.asarray(offset_enu_m, dtype=float)
+            f.jump_q = q
+
+    def inject_non_finite(self, duration_s: float) -> None:
+        """Publish NaN positions for ``duration_s`` from now."""
+        with self._lock:
+            self._faults.non_finite_until = time.monotonic() + duration_s
+
+    def set_extra_latency(self, latency_s: float) -> None:
+        """Hold each sample ``latency_s`` before publishing it (0 turns it off)."""
+        if not 0.0 <= latency_s <= 10.0:
+            raise ValueError(f"extra latency {latency_s} s is outside 0..10 s")
+        with self._lock:
+            self._faults.extra_latency_s = latency_s
+
+    def set_wrong_frame(self, frame: MocapFrame | str | None) -> None:
+        """Publish in ``frame`` instead of the configured one (``None`` restores it)."""
+        with self._lock:
+            self._faults.wrong_frame = None if frame is None else MocapFrame(frame)
+
+    def clear_faults(self) -> None:
+        with self._lock:
+            self._faults = _Faults()
+
+    # -- the thread --
+
+    def _true_state(self, t_s: float) -> VehicleState:
+        if isinstance(self._source, _HasState):
+            return dataclasses.replace(self._source.state, t_s=t_s)
+        return self._source(t_s)
+
+    def _run(self) -> None:
+        period = 1.0 / self.tick_hz
+        deadline = self._t0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now < deadline:
+                self._stop.wait(deadline - now)
+                continue
+            try:
+                self._tick(now)
+            except Exception:
+                log.exception("sim mocap tick failed")
+                with self._lock:
+                    self._counts["source_errors"] += 1
+            deadline += period
+            if now - deadline > period:  # late by more than a period: resynchronise
+                with self._lock:
+                    self._counts["overruns"] += 1
+                deadline = now + period
+
+    def _tick(self, now: float) -> None:
+        t_s = now - self._t0
+        samples = self.model.update(t_s, self._true_state(t_s))
+        rt_minus_mono = realtime_minus_monotonic_s()
+        with self._lock:
+            self._counts["ticks"] += 1
+            for s in samples:
+                payload = self._encode_with_faults(s, now, rt_minus_mono)
+                if payload is not None:
+                    publish_at = now + self._faults.extra_latency_s
+                    heapq.heappush(self._held, (publish_at, next(self._seq), payload))
+            due: list[bytes] = []
+            while self._held and self._held[0][0] <= now:
+                due.append(heapq.heappop(self._held)[2])
+            self._counts["published"] += len(due)
+        pub = self._publisher
+        for payload in due:
+            pub.put(payload)
+
+    def _encode_with_faults(self, s: MocapSample, now: float, rt_minus_mono: float) -> bytes | None:
+        f = self._faults  # the caller holds the lock
+        if now < f.gap_until:
+            self._counts["dropped_by_gap"] += 1
+            return None
+        p = np.asarray(s.p_enu_m, dtype=float)
+        q = np.asarray(s.q_enu_flu, dtype=float)
+        if now < f.freeze_until:
+            if f.frozen_pose is None:
+                f.frozen_pose = (p.copy(), q.copy())
+            p, q = f.frozen_pose
+            self._counts["frozen"] += 1
+        if now < f.jump_until:
+            p = p + f.jump_p_enu_m
+            q = frames.quat_multiply(f.jump_q, q)  # yaw about world z
+            self._counts["jumped"] += 1
+        p_m, q_m = enu_flu_pose_to_mocap(f.wrong_frame or self.frame, p, q)
+        if now < f.non_finite_until:
+            p_m = np.full(3, math.nan)
+            self._counts["non_finite"] += 1
+        sec, nanosec = stamp_from_seconds(self._t0 + s.t_s + rt_minus_mono)
+        msg = PoseStampedMsg(
+            stamp_sec=sec,
+            stamp_nanosec=nanosec,
+            frame_id=self.frame_id,
+            position_m=(float(p_m[0]), float(p_m[1]), float(p_m[2])),
+            orientation_xyzw=(float(q_m[1]), float(q_m[2]), float(q_m[3]), float(q_m[0])),
+        )
+        return encode_pose_stamped(msg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m sim.mocap``: publish a hover or circle pose stream (for demos, benchmarks)."""
+    from companion.io.zenoh_session import peer_config
+
+    ap = argparse.ArgumentParser(prog="python -m sim.mocap", description=main.__doc__)
+    ap.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
+    ap.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect to")
+    ap.add_argument("--key", default=default_key(), help="Zenoh key (default %(default)s)")
+    ap.add_argument("--rate", type=float, default=120.0, help="Hz (default %(default)s)")
+    ap.add_argument("--duration", type=float, default=math.inf, help="s (default: forever)")
+    ap.add_argument("--circle", type=float, default=0.0, help="circle radius, m (0: hover)")
+    ap.add_argument("--frame", choices=[m.value for m in MocapFrame], default="enu")
+    ap.add_argument(
+        "--model",
+        choices=["perfect", "paper"],
+        default="perfect",
+        help="perfect: exact poses; paper: sim.mocap_model defaults (1 mm, 0.3 deg, 8 ms)",
+    )
+    args = ap.parse_args(argv)
+    source = circle_source(args.circle) if args.circle > 0 else hover_source()
+    model = MocapModel(MocapConfig(rate_hz=args.rate)) if args.model == "paper" else None
+    pub = MocapPublisher(
+        peer_config(listen=args.listen, connect=args.connect),
+        source,
+        key=args.key,
+        rate_hz=args.rate,
+        model=model,
+        frame=MocapFrame(args.frame),
+    )
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    pub.start()
+    try:
+        t_end = time.monotonic() + args.duration
+        while not stop.is_set() and time.monotonic() < t_end and pub.running:
+            stop.wait(min(0.2, max(0.0, t_end - time.monotonic())))
+    finally:
+        pub.stop()
+    print(pub.stats())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
