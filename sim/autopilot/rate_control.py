@@ -1,0 +1,520 @@
+"""PX4-like inner loop: attitude P controller, body-rate PID, mixer and ESC map.
+
+This is what an attitude-rate + thrust setpoint meets on a real PX4 multicopter (issue
+"Simulator" item 3), in PX4's own frames (world NED, body FRD; quaternions (w, x, y, z)
+as in :mod:`companion.frames`):
+
+* :class:`AttitudeController` — PX4 ``src/modules/mc_att_control/AttitudeControl``:
+  quaternion setpoint -> body-rate setpoint, roll/pitch prioritised over yaw
+  (``MC_YAW_WEIGHT``), rates limited to ``MC_*RATE_MAX``.
+* :class:`RateController` — PX4 ``src/lib/rate_control/rate_control.cpp``:
+  ``torque = P e + I + FF sp - D alpha`` per FRD axis with ``e = sp - omega`` and the
+  D term on the *measured* angular acceleration (derivative of the gyro, 2-pole low-pass at
+  ``IMU_DGYRO_CUTOFF``); the integrator (gain scaled down for large errors like PX4's
+  ``i_factor``, clamped to ``MC_*_INT_LIM``) is frozen while landed and in the direction of
+  a saturation reported by the mixer on the previous cycle (anti-windup). Then
+  :class:`sim.autopilot.mixer.Mixer` and :class:`sim.autopilot.mixer.EscMap` turn the
+  normalised torques and the collective thrust into rotor speed commands, so a
+  collective thrust ``t`` gives ``ThrustCurve.newtons_from_normalised(t)`` newtons.
+
+Gains are read from ``config/sim/rate_control.toml`` (:func:`load_rate_control_params`);
+that file documents how PX4's default gains were scaled to this vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.config import CONFIG_DIR, ConfigError, Section, VehicleParams
+from companion.frames import Quat, Vec3
+from companion.types import RotorCommand
+from sim.autopilot.mixer import EscMap, Mixer, MixResult
+from sim.vehicle import TrueVehicle
+
+#: PX4 rate_control.cpp: the I gain falls as (1 - (e / 400 deg/s)^2).
+I_FACTOR_RATE_RAD_S = math.radians(400.0)
+#: PX4 mc_rate_control: dt is constrained to [0.125 ms, 20 ms].
+DT_MIN_S = 0.000125
+DT_MAX_S = 0.02
+
+
+# --- parameters --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class AxisRateGains:
+    """One axis of PX4's rate controller: ``MC_ROLLRATE_K``, ``_P``, ``_I``, ``_D``, ``_FF``
+    and ``MC_RR_INT_LIM`` (pitch: ``MC_PITCHRATE_*``, ``MC_PR_INT_LIM``; yaw:
+    ``MC_YAWRATE_*``, ``MC_YR_INT_LIM``). Units: normalised torque per rad/s of error (P),
+    per rad of integrated error (I), per rad/s^2 (D), per rad/s of setpoint (FF). PX4
+    multiplies P, I and D (not FF) by K."""
+
+    k: float
+    p: float
+    i: float
+    d: float
+    ff: float
+    int_lim: float
+
+
+@dataclass(frozen=True, slots=True)
+class RateControlParams:
+    roll: AxisRateGains
+    pitch: AxisRateGains
+    yaw: AxisRateGains
+    dgyro_cutoff_hz: float  # PX4 IMU_DGYRO_CUTOFF; 0 disables the filter
+
+    def axes(self) -> tuple[AxisRateGains, AxisRateGains, AxisRateGains]:
+        return (self.roll, self.pitch, self.yaw)
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeControlParams:
+    """PX4 ``MC_ROLL_P``, ``MC_PITCH_P``, ``MC_YAW_P`` (1/s), ``MC_YAW_WEIGHT`` and
+    ``MC_ROLLRATE_MAX``, ``MC_PITCHRATE_MAX``, ``MC_YAWRATE_MAX`` (here in rad/s, FRD)."""
+
+    roll_p: float
+    pitch_p: float
+    yaw_p: float
+    yaw_weight: float
+    rate_max_frd_rad_s: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class InnerLoopParams:
+    """Everything :class:`AttitudeController` and :class:`RateController` need.
+
+    ``loop_rate_hz`` is the rate the MAVLink shim and the lockstep loop should run them at.
+    """
+
+    loop_rate_hz: float
+    rate: RateControlParams
+    attitude: AttitudeControlParams
+    source: str = ""
+
+
+def _axis(s: Section) -> AxisRateGains:
+    g = AxisRateGains(
+        k=s.number("k", 0.0, 20.0, "1 (PX4 MC_*RATE_K)", lo_open=True),
+        p=s.number("p", 0.0, 5.0, "1/(rad/s)"),
+        i=s.number("i", 0.0, 5.0, "1/rad"),
+        d=s.number("d", 0.0, 1.0, "1/(rad/s^2)"),
+        ff=s.number("ff", 0.0, 5.0, "1/(rad/s)"),
+        int_lim=s.number("int_lim", 0.0, 1.0, "normalised torque"),
+    )
+    s.done()
+    return g
+
+
+def load_rate_control_params(path_or_name: str | Path = "rate_control") -> InnerLoopParams:
+    """Load ``config/sim/<name>.toml`` (or a path to a TOML file)."""
+    p = Path(path_or_name)
+    path = p if (p.suffix == ".toml" or p.exists()) else CONFIG_DIR / "sim" / f"{p}.toml"
+    s = Section.from_file(path)
+    loop_rate = s.number("loop_rate_hz", 250.0, 2000.0, "Hz")
+    r = s.table("rate_control")
+    rate = RateControlParams(
+        roll=_axis(r.table("roll")),
+        pitch=_axis(r.table("pitch")),
+        yaw=_axis(r.table("yaw")),
+        dgyro_cutoff_hz=r.number("dgyro_cutoff_hz", 0.0, 1000.0, "Hz (0: no filter)"),
+    )
+    r.done()
+    a = s.table("attitude_control")
+    rate_max = a.vector("rate_max_deg_s", 0.0, 2000.0, "deg/s", lo_open=True)
+    attitude = AttitudeControlParams(
+        roll_p=a.number("roll_p", 0.0, 20.0, "1/s"),
+        pitch_p=a.number("pitch_p", 0.0, 20.0, "1/s"),
+        yaw_p=a.number("yaw_p", 0.0, 20.0, "1/s"),
+        yaw_weight=a.number("yaw_weight", 0.0, 1.0, "1"),
+        rate_max_frd_rad_s=(
+            math.radians(rate_max[0]),
+            math.radians(rate_max[1]),
+            math.radians(rate_max[2]),
+        ),
+    )
+    a.done()
+    s.done()
+    if rate.dgyro_cutoff_hz >= 0.5 * loop_rate:
+        raise ConfigError(
+            s.source,
+            "rate_control.dgyro_cutoff_hz",
+            f"rate_control.dgyro_cutoff_hz = {rate.dgyro_cutoff_hz} must be below half of "
+            f"loop_rate_hz = {loop_rate} (Nyquist)",
+        )
+    return InnerLoopParams(loop_rate_hz=loop_rate, rate=rate, attitude=attitude, source=s.source)
+
+
+# PX4 parameter names of the inner loop, for the shim's PARAM protocol.
+_AXIS_NAMES = (
+    ("roll", "MC_ROLLRATE", "MC_RR_INT_LIM"),
+    ("pitch", "MC_PITCHRATE", "MC_PR_INT_LIM"),
+    ("yaw", "MC_YAWRATE", "MC_YR_INT_LIM"),
+)
+_AXIS_FIELDS = (
+    ("K", "k", 0.01, 20.0),
+    ("P", "p", 0.0, 5.0),
+    ("I", "i", 0.0, 5.0),
+    ("D", "d", 0.0, 1.0),
+    ("FF", "ff", 0.0, 5.0),
+)
+_ATT_FIELDS = (
+    ("MC_ROLL_P", "roll_p", 0.0, 20.0),
+    ("MC_PITCH_P", "pitch_p", 0.0, 20.0),
+    ("MC_YAW_P", "yaw_p", 0.0, 20.0),
+    ("MC_YAW_WEIGHT", "yaw_weight", 0.0, 1.0),
+)
+_RATE_MAX_NAMES = ("MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX")
+
+
+def px4_param_specs(params: InnerLoopParams) -> list[tuple[str, float, float, float]]:
+    """``(PX4 name, current value, min, max)`` of every inner-loop parameter (rate limits in
+    deg/s, as PX4 has them)."""
+    out: list[tuple[str, float, float, float]] = []
+    for axis, prefix, int_name in _AXIS_NAMES:
+        g = getattr(params.rate, axis)
+        for suffix, field, lo, hi in _AXIS_FIELDS:
+            out.append((f"{prefix}_{suffix}", float(getattr(g, field)), lo, hi))
+        out.append((int_name, float(g.int_lim), 0.0, 1.0))
+    for name, field, lo, hi in _ATT_FIELDS:
+        out.append((name, float(getattr(params.attitude, field)), lo, hi))
+    for name, value in zip(_RATE_MAX_NAMES, params.attitude.rate_max_frd_rad_s, strict=True):
+        out.append((name, math.degrees(value), 1.0, 2000.0))
+    return out
+
+
+def apply_px4_param(params: InnerLoopParams, name: str, value: float) -> InnerLoopParams:
+    """``params`` with PX4 parameter ``name`` set to ``value`` (unknown names: unchanged)."""
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} = {value} is not finite")
+    for axis, prefix, int_name in _AXIS_NAMES:
+        g = getattr(params.rate, axis)
+        for suffix, field, _, _ in _AXIS_FIELDS:
+            if name == f"{prefix}_{suffix}":
+                return replace(
+                    params, rate=replace(params.rate, **{axis: replace(g, **{field: value})})
+                )
+        if name == int_name:
+            return replace(params, rate=replace(params.rate, **{axis: replace(g, int_lim=value)}))
+    for pname, field, _, _ in _ATT_FIELDS:
+        if name == pname:
+            changes: dict[str, Any] = {field: value}
+            return replace(params, attitude=replace(params.attitude, **changes))
+    if name in _RATE_MAX_NAMES:
+        limits = list(params.attitude.rate_max_frd_rad_s)
+        limits[_RATE_MAX_NAMES.index(name)] = math.radians(value)
+        rate_max = (limits[0], limits[1], limits[2])
+        return replace(params, attitude=replace(params.attitude, rate_max_frd_rad_s=rate_max))
+    return params
+
+
+# --- filters -------------------------------------------------------------------------------
+
+
+class LowPassFilter2p:
+    """PX4 ``math::LowPassFilter2p``: 2-pole Butterworth biquad (pass-through when the
+    cutoff is 0 or not below Nyquist)."""
+
+    def __init__(self, sample_freq_hz: float, cutoff_freq_hz: float) -> None:
+        self.set_cutoff(sample_freq_hz, cutoff_freq_hz)
+        self._d1 = 0.0
+        self._d2 = 0.0
+
+    def set_cutoff(self, sample_freq_hz: float, cutoff_freq_hz: float) -> None:
+        self.sample_freq_hz = sample_freq_hz
+        self.cutoff_freq_hz = cutoff_freq_hz
+        if cutoff_freq_hz <= 0.0 or sample_freq_hz <= 0.0 or cutoff_freq_hz >= 0.5 * sample_freq_hz:
+            self.enabled = False
+            self._b = (1.0, 0.0, 0.0)
+            self._a = (0.0, 0.0)
+            return
+        self.enabled = True
+        fr = sample_freq_hz / cutoff_freq_hz
+        ohm = math.tan(math.pi / fr)
+        cos_pi_4 = math.cos(math.pi / 4.0)
+        c = 1.0 + 2.0 * cos_pi_4 * ohm + ohm * ohm
+        b0 = ohm * ohm / c
+        self._b = (b0, 2.0 * b0, b0)
+        self._a = (2.0 * (ohm * ohm - 1.0) / c, (1.0 - 2.0 * cos_pi_4 * ohm + ohm * ohm) / c)
+
+    def reset(self, sample: float) -> float:
+        if not self.enabled:
+            return sample
+        b = self._b
+        dval = sample / (b[0] + b[1] + b[2])
+        self._d1 = dval
+        self._d2 = dval
+        return sample
+
+    def apply(self, sample: float) -> float:
+        if not self.enabled:
+            return sample
+        a1, a2 = self._a
+        b0, b1, b2 = self._b
+        d0 = sample - self._d1 * a1 - self._d2 * a2
+        out = d0 * b0 + self._d1 * b1 + self._d2 * b2
+        self._d2 = self._d1
+        self._d1 = d0
+        return out
+
+
+# --- attitude control ------------------------------------------------------------------------
+
+
+_Q = tuple[float, float, float, float]
+
+
+def _qmul(a: _Q, b: _Q) -> _Q:
+    """Hamilton product on float tuples (w, x, y, z), as :func:`companion.frames.quat_multiply`."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _qconj(q: _Q) -> _Q:
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def _unit(q: Quat, name: str) -> _Q:
+    v = [float(c) for c in np.asarray(q, dtype=float).ravel()]
+    n = math.sqrt(sum(c * c for c in v)) if len(v) == 4 else math.nan
+    if not math.isfinite(n) or n < 1e-6:
+        raise ValueError(f"{name} = {q!r} is not a usable quaternion (w, x, y, z)")
+    return (v[0] / n, v[1] / n, v[2] / n, v[3] / n)
+
+
+def _dcm_z(q: _Q) -> tuple[float, float, float]:
+    """Third column of the rotation matrix of ``q`` (body z in the world frame)."""
+    w, x, y, z = q
+    return (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
+def _quat_from_two_vectors(src: tuple[float, ...], dst: tuple[float, ...]) -> _Q:
+    sx, sy, sz = src
+    dx, dy, dz = dst
+    cx, cy, cz = sy * dz - sz * dy, sz * dx - sx * dz, sx * dy - sy * dx
+    dt = sx * dx + sy * dy + sz * dz
+    if math.sqrt(cx * cx + cy * cy + cz * cz) < 1e-5 and dt < 0.0:
+        # opposite vectors: rotate by pi about any axis perpendicular to src
+        ax, ay, az = abs(sx), abs(sy), abs(sz)
+        if ax < ay:
+            cx, cy, cz = (0.0, sz, -sy) if ax < az else (sy, -sx, 0.0)
+        else:
+            cx, cy, cz = (-sz, 0.0, sx) if ay < az else (sy, -sx, 0.0)
+        w = 0.0
+    else:
+        w = dt + math.sqrt((sx * sx + sy * sy + sz * sz) * (dx * dx + dy * dy + dz * dz))
+    n = math.sqrt(w * w + cx * cx + cy * cy + cz * cz)
+    return (w / n, cx / n, cy / n, cz / n)
+
+
+def quat_from_two_vectors(src: Vec3, dst: Vec3) -> Quat:
+    """PX4 ``matrix::Quaternion(src, dst)``: the shortest rotation taking ``src`` to ``dst``
+    (a rotation by pi about an axis perpendicular to ``src`` when they are opposite)."""
+    s = tuple(float(c) for c in src)
+    d = tuple(float(c) for c in dst)
+    return np.array(_quat_from_two_vectors(s, d))
+
+
+class AttitudeController:
+    """PX4 ``AttitudeControl::update``: ``q_sp_ned_frd``, ``q_ned_frd`` -> FRD rate setpoint."""
+
+    def __init__(self, params: InnerLoopParams | AttitudeControlParams) -> None:
+        p = params.attitude if isinstance(params, InnerLoopParams) else params
+        self.params = p
+        self._yaw_w = min(1.0, max(0.0, p.yaw_weight))
+        # PX4 setProportionalGain: compensate the yaw weight's rescaling of the output
+        yaw_p = p.yaw_p / self._yaw_w if self._yaw_w > 1e-4 else p.yaw_p
+        self._gain = (p.roll_p, p.pitch_p, yaw_p)
+        self._rate_max = tuple(float(v) for v in p.rate_max_frd_rad_s)
+
+    def reset(self) -> None:
+        """Stateless (kept for the shim's uniform reset)."""
+
+    def update(
+        self, q_sp_ned_frd: Quat, q_ned_frd: Quat, *, yawspeed_sp_rad_s: float = math.nan
+    ) -> np.ndarray:
+        """Body-rate setpoint (FRD, rad/s); ``yawspeed_sp_rad_s`` is a feed-forward about
+        world down (PX4 ``yawspeed_setpoint``), ignored when NaN."""
+        q = _unit(q_ned_frd, "q_ned_frd")
+        qd = _unit(q_sp_ned_frd, "q_sp_ned_frd")
+        # reduced attitude: tilt the current thrust axis onto the desired one, yaw ignored
+        qd_red = _quat_from_two_vectors(_dcm_z(q), _dcm_z(qd))
+        if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
+            qd_red = qd  # thrust axes opposite: full attitude control (PX4 corner case)
+        else:
+            qd_red = _qmul(qd_red, q)
+        # mix the full and the reduced setpoint with the yaw weight
+        q_mix = _qmul(_qconj(qd_red), qd)
+        if q_mix[0] < 0.0:
+            q_mix = (-q_mix[0], -q_mix[1], -q_mix[2], -q_mix[3])  # canonicalize
+        w0 = min(1.0, max(-1.0, q_mix[0]))
+        w3 = min(1.0, max(-1.0, q_mix[3]))
+        yw = self._yaw_w
+        qd = _qmul(qd_red, (math.cos(yw * math.acos(w0)), 0.0, 0.0, math.sin(yw * math.asin(w3))))
+        # quaternion error (rotation from q to qd) as 2 sin(angle / 2) * axis
+        qe = _qmul(_qconj(q), qd)
+        sign = 2.0 if qe[0] >= 0.0 else -2.0
+        g = self._gain
+        rate = [sign * qe[1] * g[0], sign * qe[2] * g[1], sign * qe[3] * g[2]]
+        if math.isfinite(yawspeed_sp_rad_s):
+            # world z (down) in body axes: third row of R(q)
+            w, x, y, z = q
+            ez_body = (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+            for i in range(3):
+                rate[i] += ez_body[i] * yawspeed_sp_rad_s
+        lim = self._rate_max
+        return np.array([min(lim[i], max(-lim[i], rate[i])) for i in range(3)])
+
+
+# --- rate control ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class RateControlStatus:
+    """Diagnostics of the last :meth:`RateController.update` (all FRD, normalised torque)."""
+
+    torque_sp_norm_frd: np.ndarray
+    integrator_frd: np.ndarray
+    angular_accel_frd_rad_s2: np.ndarray
+    mix: MixResult
+    rotor_speed_cmd_rad_s: np.ndarray
+
+
+def _floats3(v: Vec3 | list[float]) -> list[float]:
+    out = v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
+    if len(out) != 3:
+        raise ValueError(f"{v!r} must be a 3-vector (FRD, rad/s)")
+    return [float(c) for c in out]
+
+
+class RateController:
+    """PX4 rate PID + mixer + ESC map: ``update(...) -> RotorCommand`` (rad/s)."""
+
+    def __init__(
+        self,
+        params: InnerLoopParams | RateControlParams,
+        vehicle: VehicleParams | TrueVehicle,
+        *,
+        loop_rate_hz: float | None = None,
+    ) -> None:
+        rp = params.rate if isinstance(params, InnerLoopParams) else params
+        nominal = vehicle.nominal if isinstance(vehicle, TrueVehicle) else vehicle
+        self.params = rp
+        self.vehicle = nominal
+        self.mixer = Mixer(nominal)
+        self.esc = EscMap(nominal)
+        axes = rp.axes()
+        self._p = [a.k * a.p for a in axes]
+        self._i = [a.k * a.i for a in axes]
+        self._d = [a.k * a.d for a in axes]
+        self._ff = [a.ff for a in axes]
+        self._lim = [a.int_lim for a in axes]
+        rate = loop_rate_hz
+        if rate is None:
+            rate = params.loop_rate_hz if isinstance(params, InnerLoopParams) else 400.0
+        self._filter_dt_s = 1.0 / rate
+        self._lpf = [LowPassFilter2p(rate, rp.dgyro_cutoff_hz) for _ in range(3)]
+        self._last: tuple[list[float], list[float], list[float], MixResult, np.ndarray] | None
+        self.reset()
+
+    def reset(self) -> None:
+        """Clear the integrator, the D-term filter and the saturation flags (PX4 does this
+        when disarmed)."""
+        self._int = [0.0, 0.0, 0.0]
+        self._prev_omega: list[float] | None = None
+        self._sat_pos = (False, False, False)
+        self._sat_neg = (False, False, False)
+        for f in self._lpf:
+            f.reset(0.0)
+        self._last = None
+
+    @property
+    def status(self) -> RateControlStatus | None:
+        """Diagnostics of the last :meth:`update` (None before the first one)."""
+        if self._last is None:
+            return None
+        torque, integ, alpha, result, omega_cmd = self._last
+        return RateControlStatus(
+            torque_sp_norm_frd=np.array(torque),
+            integrator_frd=np.array(integ),
+            angular_accel_frd_rad_s2=np.array(alpha),
+            mix=result,
+            rotor_speed_cmd_rad_s=omega_cmd.copy(),
+        )
+
+    @property
+    def integrator_frd(self) -> np.ndarray:
+        return np.array(self._int)
+
+    def update(
+        self,
+        omega_sp_frd_rad_s: Vec3,
+        thrust_norm: float,
+        omega_frd_rad_s: Vec3,
+        dt_s: float,
+        *,
+        landed: bool,
+    ) -> RotorCommand:
+        """One PX4 rate-controller cycle; returns rotor speed commands (rad/s, armed)."""
+        sp = _floats3(omega_sp_frd_rad_s)
+        w = _floats3(omega_frd_rad_s)
+        t = float(thrust_norm)
+        if not (
+            math.isfinite(sp[0] + sp[1] + sp[2] + w[0] + w[1] + w[2] + t + dt_s) and dt_s > 0.0
+        ):
+            raise ValueError(
+                f"non-finite or invalid rate-controller input: sp={sp}, omega={w}, "
+                f"thrust={t}, dt={dt_s}"
+            )
+        dt = min(DT_MAX_S, max(DT_MIN_S, dt_s))
+        if abs(dt - self._filter_dt_s) > 0.05 * self._filter_dt_s:
+            self._filter_dt_s = dt
+            for f in self._lpf:
+                f.set_cutoff(1.0 / dt, self.params.dgyro_cutoff_hz)
+        # D term on the measurement: filtered derivative of the gyro
+        prev = self._prev_omega
+        if prev is None:
+            alpha = [0.0, 0.0, 0.0]
+        else:
+            lpf = self._lpf
+            alpha = [lpf[a].apply((w[a] - prev[a]) / dt) for a in range(3)]
+        self._prev_omega = w
+        torque = [0.0, 0.0, 0.0]
+        integ = self._int
+        for a in range(3):
+            e = sp[a] - w[a]
+            torque[a] = self._p[a] * e + integ[a] - self._d[a] * alpha[a] + self._ff[a] * sp[a]
+            if not landed:
+                # PX4 updateIntegral: no further wind-up into a reported saturation
+                if self._sat_pos[a] and e > 0.0:
+                    e = 0.0
+                if self._sat_neg[a] and e < 0.0:
+                    e = 0.0
+                i_factor = e / I_FACTOR_RATE_RAD_S
+                i_factor = max(0.0, 1.0 - i_factor * i_factor)
+                rate_i = integ[a] + i_factor * self._i[a] * e * dt
+                if math.isfinite(rate_i):
+                    lim = self._lim[a]
+                    integ[a] = lim if rate_i > lim else (-lim if rate_i < -lim else rate_i)
+        result = self.mixer.mix(torque, t)
+        self._sat_pos = result.saturation_positive
+        self._sat_neg = result.saturation_negative
+        omega_cmd = self.esc.rotor_speed_rad_s(result.motor_norm)
+        self._last = (torque, list(integ), alpha, result, omega_cmd)
+        return RotorCommand(omega_rad_s=omega_cmd)
+
+    def stopped_command(self) -> RotorCommand:
+        """Rotors off (disarmed)."""
+        return RotorCommand(omega_rad_s=np.zeros(self.mixer.n_motors))
