@@ -35,6 +35,8 @@ class IdealModel:
         physics_dt_s: float = 0.0025,
     ) -> None:
         self.vehicle = vehicle
+        self._base_vehicle = vehicle
+        self._payloads: dict[int, tuple[float, np.ndarray]] = {}
         self.physics_dt_s = physics_dt_s
         self._f_ext = [0.0, 0.0, 0.0]
         self._wind = [0.0, 0.0, 0.0]
@@ -51,6 +53,7 @@ class IdealModel:
         )
 
     def _configure(self, vehicle: TrueVehicle) -> None:
+        self.vehicle = vehicle
         nom = vehicle.nominal
         self._pos = (
             np.array([[m.x_flu_m, m.y_flu_m, 0.0] for m in nom.motors]) - vehicle.cg_offset_flu_m
@@ -73,7 +76,8 @@ class IdealModel:
 
     def set_vehicle(self, vehicle: TrueVehicle) -> None:
         """Change mass, inertia, CG or motor efficiency at run time."""
-        self.vehicle = vehicle
+        self._base_vehicle = vehicle
+        self._payloads.clear()
         self._configure(vehicle)
 
     @property
@@ -92,6 +96,33 @@ class IdealModel:
     @wind_enu_m_s.setter
     def wind_enu_m_s(self, wind: np.ndarray) -> None:
         self._wind = [float(w) for w in wind]
+
+    # --- sim.disturbances.DisturbanceTarget ----------------------------------------------
+
+    def set_wind_enu_m_s(self, wind_enu_m_s: np.ndarray) -> None:
+        self.wind_enu_m_s = np.asarray(wind_enu_m_s, dtype=float)
+
+    def set_external_force_enu_N(self, force_enu_N: np.ndarray) -> None:
+        self.external_force_enu_N = np.asarray(force_enu_N, dtype=float)
+
+    def set_payload(self, mass_kg: float, position_flu_m: np.ndarray, *, slot: int = 0) -> None:
+        """A point mass (kg) at a body position (FLU, m, from the geometric centre).
+
+        Mass and CG change; the inertia is kept (a point payload near the centre adds
+        little), unlike the JSBSim model which adds the point mass's inertia too.
+        """
+        self._payloads[slot] = (float(mass_kg), np.asarray(position_flu_m, dtype=float))
+        base = self._base_vehicle
+        m0 = base.mass_kg
+        total = m0 + sum(m for m, _ in self._payloads.values())
+        cg = (m0 * base.cg_offset_flu_m + sum(m * p for m, p in self._payloads.values())) / total
+        self._configure(base.with_changes(mass_kg=total, cg_offset_flu_m=cg))
+
+    def set_motor_efficiency(self, motor_number: int, efficiency: float) -> None:
+        eff = np.asarray(self.vehicle.motor_efficiency, dtype=float).copy()
+        eff[motor_number - 1] = efficiency
+        self._base_vehicle = self._base_vehicle.with_changes(motor_efficiency=eff)
+        self._configure(self.vehicle.with_changes(motor_efficiency=eff))
 
     def reset(self, state: VehicleState, rotor_speeds_rad_s: np.ndarray | None = None) -> None:
         self._t = state.t_s

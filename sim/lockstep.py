@@ -1,0 +1,271 @@
+"""The lockstep loop: the real ``companion`` estimator, planner and controller objects
+flown against a physics model at their configured rates, faster than real time, with no
+I/O at all.
+
+Rates (all integer divisions of the physics tick): physics 400 Hz, PX4-like inner loop
+400 Hz, IMU 200 Hz, mocap 120 Hz (through :class:`sim.mocap_model.MocapModel`: noise,
+latency, dropouts), control 100 Hz, planner 50 Hz.
+
+Command paths:
+
+* ``rates``: controller -> ``omega_d`` (FLU -> FRD at the PX4 boundary) + thrust (N -> PX4's
+  normalised thrust through the vehicle's thrust curve) -> the PX4-like rate controller
+  and mixer of :mod:`sim.autopilot.rate_control` -> rotor speeds;
+* ``actuators``: controller -> ``tau_d`` + thrust -> :class:`companion.control.allocation.Allocator`
+  -> rotor speeds (what SET_ACTUATOR_CONTROL_TARGET carries);
+* ``position`` (controller ``px4``): the reference position, velocity and acceleration as a
+  position setpoint into the PX4-like cascaded position controller (what a user without
+  this project would send), then PX4's attitude and rate loops.
+
+Before the scenario's t = 0 the vehicle hovers for :data:`PREROLL_S` at its start point,
+so the estimator, the observer and the planner start from a flying state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.config import GRAVITY_M_S2, load_estimator, load_gains, load_planner, load_vehicle
+from companion.frames import (
+    R_from_euler_zyx,
+    R_ned_frd_from_R_enu_flu,
+    enu_to_ned,
+    flu_to_frd,
+    matrix_to_quat,
+    yaw_ned_from_yaw_enu,
+)
+from companion.pipeline import ControlPipeline
+from companion.report import FlightTrace
+from companion.types import ImuSample, Reference, RotorCommand, VehicleState
+from sim.scenario import Scenario
+from sim.vehicle import PhysicsModel, TrueVehicle
+
+PHYSICS_HZ = 400
+INNER_HZ = 400
+CONTROL_HZ = 100
+PLANNER_HZ = 50
+PREROLL_S = 1.0
+
+CONTROLLERS = ("paper", "geometric", "px4")
+PATHS = ("rates", "actuators")
+
+
+@dataclass(frozen=True, slots=True)
+class FlightSetup:
+    controller: str  # "paper", "geometric" or "px4"
+    path: str  # "rates" or "actuators" ("position" for px4)
+    physics: str = "jsbsim"  # or "ideal"
+    vehicle: str = "quadro_xl"
+    gains: str = "default"
+
+
+def make_physics(kind: str, true_vehicle: TrueVehicle, state: VehicleState) -> PhysicsModel:
+    if kind == "ideal":
+        from sim.ideal import IdealModel
+
+        return IdealModel(true_vehicle, state, physics_dt_s=1.0 / PHYSICS_HZ)
+    if kind == "jsbsim":
+        from sim.fdm import JsbsimModel
+
+        return JsbsimModel(true_vehicle, state, physics_dt_s=1.0 / PHYSICS_HZ)
+    raise ValueError(f"unknown physics model {kind!r}; choose 'jsbsim' or 'ideal'")
+
+
+def hover_rotor_speed_rad_s(true_vehicle: TrueVehicle) -> float:
+    nom = true_vehicle.nominal
+    return math.sqrt(true_vehicle.mass_kg * GRAVITY_M_S2 / (len(nom.motors) * nom.c_T_N_s2))
+
+
+class _Px4Position:
+    """The user's alternative: PX4's own position cascade fed position setpoints."""
+
+    def __init__(self, true_vehicle: TrueVehicle) -> None:
+        from sim.autopilot.position_control import MpcParams, PositionController
+        from sim.autopilot.rate_control import AttitudeController, load_rate_control_params
+
+        nominal = true_vehicle.nominal
+        # a careful user sets MPC_THR_HOVER to the vehicle's measured hover thrust
+        hover = nominal.thrust_curve.normalised_from_newtons(true_vehicle.mass_kg * GRAVITY_M_S2)
+        self.position = PositionController(MpcParams(thr_hover=hover))
+        self.attitude = AttitudeController(load_rate_control_params())
+
+    def step(self, est: VehicleState, ref: Reference, dt_s: float) -> tuple[np.ndarray, float]:
+        """(body-rate setpoint FRD, normalised thrust) from a position/velocity/accel setpoint."""
+        from sim.autopilot.position_control import PositionSetpoint
+
+        sp = PositionSetpoint(
+            p_ned_m=tuple(enu_to_ned(ref.p_enu_m)),  # type: ignore[arg-type]
+            v_ned_m_s=tuple(enu_to_ned(ref.v_enu_m_s)),  # type: ignore[arg-type]
+            a_ned_m_s2=tuple(enu_to_ned(ref.a_enu_m_s2)),  # type: ignore[arg-type]
+            yaw_rad=yaw_ned_from_yaw_enu(ref.yaw_enu_rad),
+        )
+        R_ned_frd = R_ned_frd_from_R_enu_flu(est.R_enu_flu)
+        out = self.position.update(
+            sp,
+            enu_to_ned(est.p_enu_m),
+            enu_to_ned(est.v_enu_m_s),
+            enu_to_ned(est.a_enu_m_s2),
+            math.atan2(float(R_ned_frd[1, 0]), float(R_ned_frd[0, 0])),
+            dt_s,
+        )
+        rates = self.attitude.update(out.q_ned_frd, matrix_to_quat(R_ned_frd))
+        return np.asarray(rates, dtype=float), float(out.thrust_norm)
+
+
+def fly(
+    scenario: Scenario,
+    setup: FlightSetup,
+    *,
+    progress: Callable[[float], None] | None = None,
+) -> FlightTrace:
+    """Fly ``scenario`` with ``setup``; return the trace at the control rate.
+
+    The flown position is the true position of the mocap body point (where the markers
+    define the body origin), as the paper measured its errors with mocap.
+    ``progress`` is called with the fraction done (0..1) about 20 times per flight.
+    """
+    from sim.autopilot.rate_control import RateController, load_rate_control_params
+    from sim.disturbances import Disturbances
+    from sim.mocap_model import MocapModel
+
+    cond = scenario.conditions
+    nominal = load_vehicle(setup.vehicle)
+    true_vehicle = cond.true_vehicle(nominal)
+    rng = np.random.default_rng(cond.seed)
+    t0 = -PREROLL_S
+    p0 = scenario.start_p_enu_m
+    yaw0 = scenario.start_yaw_enu_rad
+    start = VehicleState(t0, p0.copy(), np.zeros(3), R_from_euler_zyx(0.0, 0.0, yaw0), np.zeros(3))
+    model = make_physics(setup.physics, true_vehicle, start)
+    w_hover = hover_rotor_speed_rad_s(true_vehicle)
+    model.reset(start, np.full(len(nominal.motors), w_hover))
+    disturbances = Disturbances(cond.disturbances, seed=cond.seed + 1)
+    mocap = MocapModel(cond.mocap, seed=cond.seed + 2)
+    body_point_flu = np.asarray(cond.mocap.body_point_flu_m, dtype=float)
+
+    is_px4 = setup.controller == "px4"
+    pipeline = ControlPipeline(
+        nominal,
+        load_gains(setup.gains),
+        load_planner(),
+        load_estimator(),
+        controller="paper" if is_px4 else setup.controller,
+        path="rates" if is_px4 else setup.path,
+    )
+    pipeline.start_planner(start)
+    px4 = _Px4Position(true_vehicle) if is_px4 else None
+    rate_ctrl = RateController(load_rate_control_params(), nominal)
+    # the geometric baseline (and the PX4 user) get the figure-eight's analytic
+    # reference, as the paper fed its baseline (PAPER.md section IV-A)
+    analytic = setup.controller in ("geometric", "px4") and scenario.reference_kind == "figure8"
+
+    n_ticks = round((scenario.duration_s - t0) * PHYSICS_HZ)
+    dt = 1.0 / PHYSICS_HZ
+    div_inner = PHYSICS_HZ // INNER_HZ
+    div_ctrl = PHYSICS_HZ // CONTROL_HZ
+    div_plan = PHYSICS_HZ // PLANNER_HZ
+    div_imu = max(1, round(PHYSICS_HZ / cond.imu.rate_hz))
+    gyro_sigma = cond.imu.gyro_noise_rad_s
+    accel_sigma = cond.imu.accel_noise_m_s2
+    rates_path = is_px4 or setup.path == "rates"
+
+    rotor_cmd = np.full(len(nominal.motors), w_hover)
+    omega_sp_frd = np.zeros(3)
+    thrust_norm = nominal.thrust_curve.normalised_from_newtons(true_vehicle.mass_kg * GRAVITY_M_S2)
+    started = False
+    n_rec = n_ticks // div_ctrl + 1
+    rec = {
+        "t": np.empty(n_rec),
+        "p": np.empty((n_rec, 3)),
+        "ref": np.empty((n_rec, 3)),
+        "cmd_ref": np.empty((n_rec, 3)),
+        "est": np.empty((n_rec, 3)),
+        "tilt": np.empty(n_rec),
+        "thrust": np.empty(n_rec),
+    }
+    n = 0
+    state = model.state
+    next_progress = 0.0
+    for k in range(n_ticks):
+        t = t0 + k * dt
+        if not started and t >= 0.0:
+            started = True
+            if scenario.reference_kind == "hover":
+                r0 = scenario.reference.sample(0.0)
+                pipeline.set_waypoint(r0.p_enu_m, r0.yaw_enu_rad)
+            else:
+                pipeline.set_path(
+                    scenario.reference, analytic=scenario.reference if analytic else None
+                )
+        if k % div_imu == 0:
+            imu = model.imu()
+            pipeline.add_imu(
+                ImuSample(
+                    t,
+                    imu.omega_flu_rad_s + rng.normal(0.0, gyro_sigma, 3),
+                    imu.f_flu_m_s2 + rng.normal(0.0, accel_sigma, 3),
+                )
+            )
+        for sample in mocap.update(t, state):
+            pipeline.add_mocap(sample)
+        if k % div_plan == 0:
+            pipeline.plan_step(t)
+        if k % div_ctrl == 0:
+            est = pipeline.estimator.estimate(t) if pipeline.estimator.initialised else state
+            if px4 is not None:
+                ref = pipeline.reference(t)
+                omega_sp_frd, thrust_norm = px4.step(est, ref, 1.0 / CONTROL_HZ)
+            else:
+                cmd = pipeline.control_step(t, state=est)
+                ref = cmd.reference
+                thrust_norm = cmd.thrust_norm
+                if rates_path:
+                    omega_sp_frd = cmd.omega_sp_frd_rad_s
+                else:
+                    rotor_cmd = cmd.rotor_speeds_rad_s
+            if t >= 0.0:
+                R = state.R_enu_flu
+                rec["t"][n] = t
+                rec["p"][n] = state.p_enu_m + R @ body_point_flu
+                rec["ref"][n] = scenario.reference.position(t)
+                rec["cmd_ref"][n] = ref.p_enu_m
+                rec["est"][n] = est.p_enu_m
+                rec["tilt"][n] = math.degrees(math.acos(max(-1.0, min(1.0, float(R[2, 2])))))
+                rec["thrust"][n] = thrust_norm
+                n += 1
+        if rates_path and k % div_inner == 0:
+            gyro_frd = flu_to_frd(state.omega_flu_rad_s)
+            rotor_cmd = rate_ctrl.update(
+                omega_sp_frd, thrust_norm, gyro_frd, dt * div_inner, landed=False
+            ).omega_rad_s
+        disturbances.update(t, model)  # type: ignore[arg-type]
+        state = model.step(RotorCommand(rotor_cmd), dt)
+        if not state.is_finite() or state.p_enu_m[2] < -1.0:
+            raise FloatingPointError(
+                f"{scenario.name} {setup}: the flight diverged at t = {t:.3f} s"
+            )
+        if progress is not None and k / n_ticks >= next_progress:
+            progress(k / n_ticks)
+            next_progress += 0.05
+    if progress is not None:
+        progress(1.0)
+    return FlightTrace(
+        scenario=scenario.name,
+        controller=setup.controller,
+        path="position" if is_px4 else setup.path,
+        t_s=rec["t"][:n],
+        p_enu_m=rec["p"][:n],
+        p_ref_enu_m=rec["ref"][:n],
+        score_from_s=scenario.score_from_s,
+        score_until_s=scenario.score_until_s,
+        extra={
+            "p_cmd_ref_enu_m": rec["cmd_ref"][:n],
+            "p_est_enu_m": rec["est"][:n],
+            "tilt_deg": rec["tilt"][:n],
+            "thrust_norm": rec["thrust"][:n],
+        },
+    )
