@@ -489,8 +489,8 @@ class PlannerParams:
     v_max_m_s: Vec3
     a_max_m_s2: Vec3
     j_max_m_s3: Vec3
-    solver_eps_abs: float = 1e-6  # PIQP eps_abs
-    solver_eps_rel: float = 1e-7  # PIQP eps_rel
+    solver_eps_abs: float = 1e-9  # PIQP eps_abs (scaled problem, see planning.mpc)
+    solver_eps_rel: float = 1e-9  # PIQP eps_rel
     solver_max_iter: int = 100  # PIQP max_iter
     unconstrained_check: bool = True  # skip PIQP on an axis whose unconstrained optimum is feasible
 
@@ -509,8 +509,8 @@ def load_planner(path_or_name: str | Path = "planner") -> PlannerParams:
         v_max_m_s=p.vector("v_max_m_s", 0.0, 50.0, "m/s", lo_open=True),
         a_max_m_s2=p.vector("a_max_m_s2", 0.0, 50.0, "m/s^2", lo_open=True),
         j_max_m_s3=p.vector("j_max_m_s3", 0.0, 1000.0, "m/s^3", lo_open=True),
-        solver_eps_abs=p.number("solver_eps_abs", 0.0, 1e-2, "1", 1e-6, lo_open=True),
-        solver_eps_rel=p.number("solver_eps_rel", 0.0, 1e-2, "1", 1e-7),
+        solver_eps_abs=p.number("solver_eps_abs", 0.0, 1e-2, "1", 1e-9, lo_open=True),
+        solver_eps_rel=p.number("solver_eps_rel", 0.0, 1e-2, "1", 1e-9),
         solver_max_iter=p.integer("solver_max_iter", 5, 1000, 100),
         unconstrained_check=p.boolean("unconstrained_check", True),
     )
@@ -519,8 +519,8 @@ def load_planner(path_or_name: str | Path = "planner") -> PlannerParams:
             raise ConfigError(
                 s.source,
                 p.key(key),
-                f"{p.key(key)}[0] = {getattr(params, key)[0]!r} is out of range; the position "
-                "weight must be > 0 (per m^2), or the planner would ignore its target",
+                f"{p.key(key)}[0] = {float(getattr(params, key)[0])!r} is out of range; the "
+                "position weight must be > 0 (per m^2), or the planner would ignore its target",
             )
     p.done()
     s.done()
