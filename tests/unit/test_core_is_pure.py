@@ -28,11 +28,14 @@ def test_core_module_does_no_io(path: Path) -> None:
     imported = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            imported |= {a.name.split(".")[0] for a in node.names}
+            modules = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.module:
-            imported.add(node.module.split(".")[0])
+            modules = [node.module]
+        else:
+            continue
+        imported |= {m.split(".")[0] for m in modules}
+        assert not any(m.startswith("companion.io") for m in modules), (path.name, modules)
     assert not imported & FORBIDDEN, f"{path.name} imports {imported & FORBIDDEN}"
-    assert "companion.io" not in path.read_text()
 
 
 def test_core_list_is_not_empty() -> None:
