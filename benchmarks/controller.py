@@ -71,14 +71,19 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--steps", type=int, default=3000, help="control steps per controller")
     args = ap.parse_args(argv)
-    print(f"recording {args.steps} steps of sensor data from a simulated flight...", file=sys.stderr)
+    print(
+        f"recording {args.steps} steps of sensor data from a simulated flight...", file=sys.stderr
+    )
     inputs = _record_inputs(args.steps)
     nominal = load_vehicle("quadro_xl")
     gains = load_gains()
     ref_path = FigureEight(1.2, (0.0, 0.0, 1.2), start_time_s=1.0)
     refs = [ref_path.sample(t) for t, _, _ in inputs]
     results = {}
-    for ctrl in (PaperController(nominal, gains.paper), GeometricController(nominal, gains.geometric)):
+    for ctrl in (
+        PaperController(nominal, gains.paper),
+        GeometricController(nominal, gains.geometric),
+    ):
         est = StateEstimator(load_estimator())
         alloc = Allocator(nominal)
         times_ns = []
@@ -97,7 +102,9 @@ def main(argv: list[str] | None = None) -> int:
             "p99_us": round(float(np.percentile(us, 99)), 1),
         }
         print(f"{ctrl.name}: median {results[ctrl.name]['median_us']} us", file=sys.stderr)
-    print(json.dumps({"benchmark": "controller", "steps": len(inputs) - 100, "controllers": results}))
+    print(
+        json.dumps({"benchmark": "controller", "steps": len(inputs) - 100, "controllers": results})
+    )
     return 0
 
 

@@ -35,8 +35,10 @@ def _bar(label: str) -> object:
     width = 30
 
     def show(fraction: float) -> None:
-        filled = int(round(width * fraction))
-        sys.stderr.write(f"\r  {label:<34} [{'#' * filled}{'.' * (width - filled)}] {fraction:4.0%}")
+        filled = round(width * fraction)
+        sys.stderr.write(
+            f"\r  {label:<34} [{'#' * filled}{'.' * (width - filled)}] {fraction:4.0%}"
+        )
         if fraction >= 1.0:
             sys.stderr.write("\n")
         sys.stderr.flush()

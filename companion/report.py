@@ -126,7 +126,9 @@ def write_report(traces: Sequence[FlightTrace], out_dir: str | Path, title: str)
                 )
         for i, axis in enumerate(axes):
             axis.set_ylabel(f"e_{'xyz'[i]} (cm)")
-            axis.axvspan(group[0].score_from_s, min(group[0].score_until_s, group[0].t_s[-1]), color="0.93")
+            axis.axvspan(
+                group[0].score_from_s, min(group[0].score_until_s, group[0].t_s[-1]), color="0.93"
+            )
             axis.grid(True, lw=0.3)
         axes[-1].set_xlabel("t (s)   (shaded: scored window)")
         axes[0].legend(fontsize=7, ncol=2)
