@@ -1,0 +1,165 @@
+"""Link fault injection for the shim: drop or delay traffic for a window, packet loss,
+jitter, silenced heartbeats. All off by default; random draws use a seeded generator, so
+the same seed and the same traffic give the same losses.
+
+Thread-safe: tests and the control channel configure faults from other threads while the
+autopilot loop asks :meth:`LinkFaults.route` for every datagram.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import threading
+from dataclasses import dataclass, field
+
+DIRECTIONS = ("rx", "tx", "both")
+
+
+def _dirs(direction: str) -> tuple[str, ...]:
+    if direction not in DIRECTIONS:
+        raise ValueError(f"direction {direction!r} must be one of {DIRECTIONS}")
+    return ("rx", "tx") if direction == "both" else (direction,)
+
+
+@dataclass
+class _Window:
+    start_s: float
+    end_s: float
+    delay_s: float = 0.0
+
+    def active(self, t_s: float) -> bool:
+        return self.start_s <= t_s < self.end_s
+
+
+@dataclass
+class _DirFaults:
+    drops: list[_Window] = field(default_factory=list)
+    delays: list[_Window] = field(default_factory=list)
+    loss_probability: float = 0.0
+    jitter_s: float = 0.0
+    last_release_s: float = -math.inf
+    dropped: int = 0
+    delayed: int = 0
+
+
+class LinkFaults:
+    """Per-direction fault state: ``rx`` is traffic *to* the autopilot, ``tx`` from it."""
+
+    def __init__(self, seed: int = 0) -> None:
+        self._lock = threading.Lock()
+        self._rng = random.Random(seed)
+        self._seed = seed
+        self._dirs = {"rx": _DirFaults(), "tx": _DirFaults()}
+        self._heartbeat_stop: _Window | None = None
+
+    # --- configuration (any thread) ---------------------------------------------------
+
+    def drop(self, now_s: float, duration_s: float, direction: str = "both") -> None:
+        """Drop every datagram in ``direction`` for ``duration_s`` from ``now_s``."""
+        _check_duration(duration_s)
+        with self._lock:
+            for d in _dirs(direction):
+                self._dirs[d].drops.append(_Window(now_s, now_s + duration_s))
+
+    def delay(
+        self, now_s: float, duration_s: float, delay_s: float, direction: str = "both"
+    ) -> None:
+        """Hold back every datagram sent during the window by ``delay_s`` (order kept)."""
+        _check_duration(duration_s)
+        if not (math.isfinite(delay_s) and 0.0 <= delay_s <= 60.0):
+            raise ValueError(f"delay_s = {delay_s!r} must be in 0..60 s")
+        with self._lock:
+            for d in _dirs(direction):
+                self._dirs[d].delays.append(_Window(now_s, now_s + duration_s, delay_s))
+
+    def set_loss(self, probability: float, direction: str = "both") -> None:
+        """Lose each datagram independently with ``probability`` (seeded)."""
+        if not (math.isfinite(probability) and 0.0 <= probability <= 1.0):
+            raise ValueError(f"loss probability {probability!r} must be in 0..1")
+        with self._lock:
+            for d in _dirs(direction):
+                self._dirs[d].loss_probability = probability
+
+    def set_jitter(self, max_s: float, direction: str = "both") -> None:
+        """Delay each datagram by a uniform random 0..``max_s`` (FIFO order kept)."""
+        if not (math.isfinite(max_s) and 0.0 <= max_s <= 10.0):
+            raise ValueError(f"jitter {max_s!r} must be in 0..10 s")
+        with self._lock:
+            for d in _dirs(direction):
+                self._dirs[d].jitter_s = max_s
+
+    def stop_heartbeats(self, now_s: float, duration_s: float | None = None) -> None:
+        """Stop sending HEARTBEAT (everything else flows) for ``duration_s`` (None: until
+        :meth:`resume_heartbeats`)."""
+        end = math.inf if duration_s is None else now_s + _check_duration(duration_s)
+        with self._lock:
+            self._heartbeat_stop = _Window(now_s, end)
+
+    def resume_heartbeats(self) -> None:
+        with self._lock:
+            self._heartbeat_stop = None
+
+    def clear(self) -> None:
+        """Remove every fault (counters are kept)."""
+        with self._lock:
+            for f in self._dirs.values():
+                f.drops.clear()
+                f.delays.clear()
+                f.loss_probability = 0.0
+                f.jitter_s = 0.0
+            self._heartbeat_stop = None
+
+    # --- queries (loop thread) ----------------------------------------------------------
+
+    def heartbeats_stopped(self, now_s: float) -> bool:
+        with self._lock:
+            w = self._heartbeat_stop
+            return w is not None and w.active(now_s)
+
+    def route(self, now_s: float, direction: str) -> float | None:
+        """Release time of one datagram seen at ``now_s``, or ``None`` if it is lost."""
+        with self._lock:
+            f = self._dirs[direction]
+            f.drops = [w for w in f.drops if w.end_s > now_s]
+            f.delays = [w for w in f.delays if w.end_s > now_s]
+            if any(w.active(now_s) for w in f.drops):
+                f.dropped += 1
+                return None
+            if f.loss_probability > 0.0 and self._rng.random() < f.loss_probability:
+                f.dropped += 1
+                return None
+            delay = max((w.delay_s for w in f.delays if w.active(now_s)), default=0.0)
+            if f.jitter_s > 0.0:
+                delay += self._rng.uniform(0.0, f.jitter_s)
+            release = now_s + delay
+            if release < f.last_release_s:
+                release = f.last_release_s  # keep FIFO order
+            f.last_release_s = release
+            if release > now_s:
+                f.delayed += 1
+            return release
+
+    def counters(self) -> dict[str, int]:
+        with self._lock:
+            return {
+                "rx_dropped": self._dirs["rx"].dropped,
+                "tx_dropped": self._dirs["tx"].dropped,
+                "rx_delayed": self._dirs["rx"].delayed,
+                "tx_delayed": self._dirs["tx"].delayed,
+            }
+
+    def active(self, now_s: float) -> bool:
+        with self._lock:
+            any_window = any(
+                w.active(now_s) for f in self._dirs.values() for w in f.drops + f.delays
+            )
+            rand = any(f.loss_probability > 0 or f.jitter_s > 0 for f in self._dirs.values())
+            hb = self._heartbeat_stop is not None and self._heartbeat_stop.active(now_s)
+            return any_window or rand or hb
+
+
+def _check_duration(duration_s: float) -> float:
+    if not (math.isfinite(duration_s) and 0.0 < duration_s <= 3600.0):
+        raise ValueError(f"duration_s = {duration_s!r} must be in (0, 3600] s")
+    return duration_s

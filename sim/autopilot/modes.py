@@ -1,0 +1,301 @@
+"""PX4's flight modes, their MAVLink encoding, and the commander rules the shim emulates.
+
+Pure logic, no I/O: every function takes the time (monotonic seconds) as an argument, so
+unit tests drive it with made-up clocks (``tests/unit/test_autopilot_rules.py``).
+
+Sources (checked against PX4-Autopilot ``src/modules/commander`` and the PX4 user guide):
+
+* ``px4_custom_mode.h``: HEARTBEAT ``custom_mode = (main << 16) | (sub << 24)``; main modes
+  MANUAL 1, ALTCTL 2, POSCTL 3, AUTO 4, ACRO 5, OFFBOARD 6, STABILIZED 7; AUTO sub-modes
+  READY 1, TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6.
+* ``Commander::handle_command`` (v1.14): MAV_CMD_DO_SET_MODE reads main mode from param2 and
+  sub-mode from param3 when param1 has ``MAV_MODE_FLAG_CUSTOM_MODE_ENABLED``; a mode that
+  cannot run is answered ``MAV_RESULT_TEMPORARILY_REJECTED``, and so is a refused arm or disarm.
+* PX4 user guide, "Offboard mode": the vehicle needs a setpoint stream above 2 Hz, received
+  for more than a second, before it switches to offboard; when the stream stops for
+  ``COM_OF_LOSS_T`` (default 1.0 s) the ``COM_OBL_RC_ACT`` failsafe runs.
+* ``failsafe/framework.cpp``: with ``COM_FAIL_ACT_T`` > 0 (PX4 default 5 s) a failsafe first
+  holds for that long, then runs its action (not for Disarm/Terminate).
+* ``MulticopterLandDetector``: landed when vertical speed, horizontal speed and body rates are
+  small and the thrust is low, held for ``LNDMC_TRIG_TIME`` (1 s).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+# --- PX4 custom mode encoding ---------------------------------------------------------------
+
+PX4_MAIN_MANUAL = 1
+PX4_MAIN_ALTCTL = 2
+PX4_MAIN_POSCTL = 3
+PX4_MAIN_AUTO = 4
+PX4_MAIN_ACRO = 5
+PX4_MAIN_OFFBOARD = 6
+PX4_MAIN_STABILIZED = 7
+
+PX4_SUB_AUTO_READY = 1
+PX4_SUB_AUTO_TAKEOFF = 2
+PX4_SUB_AUTO_LOITER = 3
+PX4_SUB_AUTO_MISSION = 4
+PX4_SUB_AUTO_RTL = 5
+PX4_SUB_AUTO_LAND = 6
+
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+
+class FlightMode(enum.Enum):
+    """The modes the shim flies, with PX4's (main, sub) custom mode."""
+
+    POSCTL = (PX4_MAIN_POSCTL, 0)
+    HOLD = (PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER)  # AUTO.LOITER, "Hold" in MAVSDK
+    LAND = (PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND)
+    TAKEOFF = (PX4_MAIN_AUTO, PX4_SUB_AUTO_TAKEOFF)
+    OFFBOARD = (PX4_MAIN_OFFBOARD, 0)
+
+    @property
+    def main(self) -> int:
+        return self.value[0]
+
+    @property
+    def sub(self) -> int:
+        return self.value[1]
+
+    @property
+    def custom_mode(self) -> int:
+        return encode_custom_mode(self.main, self.sub)
+
+    @property
+    def label(self) -> str:
+        return {
+            FlightMode.POSCTL: "Position",
+            FlightMode.HOLD: "Hold",
+            FlightMode.LAND: "Land",
+            FlightMode.TAKEOFF: "Takeoff",
+            FlightMode.OFFBOARD: "Offboard",
+        }[self]
+
+
+def encode_custom_mode(main: int, sub: int) -> int:
+    """HEARTBEAT ``custom_mode`` of PX4: main mode in byte 2, sub-mode in byte 3."""
+    if not (0 <= main <= 255 and 0 <= sub <= 255):
+        raise ValueError(f"PX4 main mode {main} / sub-mode {sub} must be bytes")
+    return (main << 16) | (sub << 24)
+
+
+def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
+    """(main, sub) of a PX4 ``custom_mode``; the inverse of :func:`encode_custom_mode`."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+def mode_from_custom(main: int, sub: int) -> FlightMode | None:
+    """The shim's mode for a requested PX4 (main, sub) pair, ``None`` when not emulated.
+
+    As PX4 does, the POSCTL sub-mode (0 = POSCTL, 1 = ORBIT/slow) is ignored, and AUTO with
+    sub-mode 0 would mean MISSION (not emulated).
+    """
+    if main == PX4_MAIN_POSCTL:
+        return FlightMode.POSCTL
+    if main == PX4_MAIN_OFFBOARD:
+        return FlightMode.OFFBOARD
+    if main == PX4_MAIN_AUTO:
+        return {
+            PX4_SUB_AUTO_LOITER: FlightMode.HOLD,
+            PX4_SUB_AUTO_LAND: FlightMode.LAND,
+            PX4_SUB_AUTO_TAKEOFF: FlightMode.TAKEOFF,
+        }.get(sub)
+    return None
+
+
+def mode_from_set_mode_command(param1: float, param2: float, param3: float) -> FlightMode | None:
+    """The mode a MAV_CMD_DO_SET_MODE asks for (PX4 reads p2 main, p3 sub when p1 has the
+    custom-mode flag; the armed bit 128 in p1 only mirrors ``base_mode`` and is ignored)."""
+    if not all(math.isfinite(p) for p in (param1, param2, param3)):
+        return None
+    base_mode = int(param1)
+    if not base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return None
+    return mode_from_custom(int(param2), int(param3))
+
+
+def base_mode(armed: bool) -> int:
+    """HEARTBEAT ``base_mode``: custom mode enabled, plus the armed flag."""
+    return MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+
+
+# --- offboard proof of life ------------------------------------------------------------------
+
+
+class OffboardSignal:
+    """PX4's offboard "proof of life": a setpoint stream above ``min_rate_hz``.
+
+    * *available* (offboard may be entered): setpoints keep arriving with gaps of at most
+      ``1 / min_rate_hz`` and the stream has lasted ``establish_s`` (PX4 guide: "more than a
+      second");
+    * *lost* (the failsafe runs): no setpoint for ``loss_timeout_s`` (``COM_OF_LOSS_T``).
+    """
+
+    def __init__(
+        self, loss_timeout_s: float = 1.0, min_rate_hz: float = 2.0, establish_s: float = 1.0
+    ) -> None:
+        if not (loss_timeout_s > 0.0 and min_rate_hz > 0.0 and establish_s >= 0.0):
+            raise ValueError("offboard signal timings must be positive")
+        self.loss_timeout_s = loss_timeout_s
+        self.max_gap_s = 1.0 / min_rate_hz
+        self.establish_s = establish_s
+        self._stream_start_s: float | None = None
+        self._last_s: float | None = None
+
+    def reset(self) -> None:
+        self._stream_start_s = None
+        self._last_s = None
+
+    def on_setpoint(self, t_s: float) -> None:
+        if self._last_s is None or t_s - self._last_s > self.max_gap_s:
+            self._stream_start_s = t_s  # a gap ends the stream: a new one starts here
+        self._last_s = t_s
+
+    def last_setpoint_s(self) -> float | None:
+        return self._last_s
+
+    def available(self, t_s: float) -> bool:
+        """May offboard be entered now?"""
+        if self._last_s is None or self._stream_start_s is None:
+            return False
+        fresh = t_s - self._last_s <= self.max_gap_s
+        return fresh and t_s - self._stream_start_s >= self.establish_s
+
+    def lost(self, t_s: float) -> bool:
+        """Has the stream been silent for ``COM_OF_LOSS_T``?"""
+        return self._last_s is None or t_s - self._last_s > self.loss_timeout_s
+
+
+# --- failsafe actions ------------------------------------------------------------------------
+
+
+class FailsafeAction(enum.Enum):
+    NONE = "none"
+    HOLD = "hold"
+    LAND = "land"
+    DISARM = "disarm"
+    TERMINATE = "terminate"
+
+
+def offboard_loss_action(com_obl_rc_act: int, *, rc_available: bool = False) -> FailsafeAction:
+    """What PX4 does on offboard loss for a ``COM_OBL_RC_ACT`` value.
+
+    PX4: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm.
+    The RC modes (0-2) cannot run without RC and fall back to Land; Return needs a home and a
+    global position, which a mocap-only vehicle lacks, so the shim lands there as well.
+    """
+    if com_obl_rc_act in (0, 1, 2):
+        return FailsafeAction.HOLD if rc_available else FailsafeAction.LAND
+    return {
+        3: FailsafeAction.LAND,
+        4: FailsafeAction.LAND,
+        5: FailsafeAction.HOLD,
+        6: FailsafeAction.TERMINATE,
+        7: FailsafeAction.DISARM,
+    }.get(com_obl_rc_act, FailsafeAction.LAND)
+
+
+@dataclass
+class PendingFailsafe:
+    """A failsafe in PX4's delayed-Hold phase (``COM_FAIL_ACT_T``)."""
+
+    action: FailsafeAction
+    cause: str
+    due_s: float
+
+
+def failsafe_is_delayed(action: FailsafeAction, delay_s: float) -> bool:
+    """PX4 holds first for ``COM_FAIL_ACT_T`` except for Disarm and Terminate (and when the
+    delay is 0.1 s or less, ``framework.cpp``)."""
+    return delay_s > 0.1 and action not in (
+        FailsafeAction.DISARM,
+        FailsafeAction.TERMINATE,
+        FailsafeAction.HOLD,
+        FailsafeAction.NONE,
+    )
+
+
+# --- land detector ---------------------------------------------------------------------------
+
+
+class LandedState(enum.IntEnum):
+    """MAV_LANDED_STATE."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+@dataclass(frozen=True, slots=True)
+class LandDetectorParams:
+    """PX4 ``LNDMC_*`` defaults (v1.14)."""
+
+    z_vel_max_m_s: float = 0.5  # LNDMC_Z_VEL_MAX
+    xy_vel_max_m_s: float = 1.5  # LNDMC_XY_VEL_MAX
+    rot_max_rad_s: float = math.radians(20.0)  # LNDMC_ROT_MAX
+    trigger_time_s: float = 1.0  # LNDMC_TRIG_TIME
+    low_thrust_ratio: float = 0.3  # LNDMC_LOW_T_THR: "low" = below this fraction of hover
+
+
+class LandDetector:
+    """Landed / in air, from velocity, body rate and the commanded collective thrust.
+
+    ``ground_contact`` is the physics model's contact flag when it has one (the shim's
+    simplification: PX4 infers contact from thrust and vertical motion alone). Landed needs
+    the conditions for ``trigger_time_s``; the in-air flag rises at once when they fail.
+    """
+
+    def __init__(self, params: LandDetectorParams | None = None) -> None:
+        self.params = params or LandDetectorParams()
+        self._landed = True
+        self._candidate_since_s: float | None = None
+
+    @property
+    def landed(self) -> bool:
+        return self._landed
+
+    def reset(self, landed: bool = True) -> None:
+        self._landed = landed
+        self._candidate_since_s = None
+
+    def update(
+        self,
+        t_s: float,
+        v_ned_m_s: tuple[float, float, float],
+        omega_frd_rad_s: tuple[float, float, float],
+        thrust_norm: float,
+        hover_thrust_norm: float,
+        *,
+        ground_contact: bool | None = None,
+        armed: bool = True,
+    ) -> bool:
+        p = self.params
+        vx, vy, vz = v_ned_m_s
+        rate = math.sqrt(sum(w * w for w in omega_frd_rad_s))
+        still = abs(vz) < p.z_vel_max_m_s and math.hypot(vx, vy) < p.xy_vel_max_m_s
+        still = still and rate < p.rot_max_rad_s
+        low_thrust = thrust_norm <= p.low_thrust_ratio * hover_thrust_norm
+        if ground_contact is not None and not ground_contact and not low_thrust:
+            candidate = False
+        else:
+            candidate = still and (low_thrust or bool(ground_contact))
+        if not armed:
+            candidate = candidate or bool(ground_contact)
+        if candidate:
+            if self._candidate_since_s is None:
+                self._candidate_since_s = t_s
+            if t_s - self._candidate_since_s >= p.trigger_time_s:
+                self._landed = True
+        else:
+            self._candidate_since_s = None
+            self._landed = False
+        return self._landed

@@ -1,0 +1,165 @@
+"""The PX4 parameters the shim emulates, and their MAVLink PARAM protocol encoding.
+
+(Owned by the MAVLink-shim helper; restored after an accidental overwrite on the day.)
+
+Names, types, defaults and ranges follow PX4 v1.14's parameter metadata. ``REAL32``
+parameters travel as floats; ``INT32`` ones are *bytewise* encoded in PARAM_VALUE's float
+field (the bits of the int32 reinterpreted as a float), as PX4 does and as MAVSDK expects
+from an autopilot that announces ``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``.
+
+The inner-loop gains (``MC_*``) are registered by :mod:`sim.autopilot.vehicle` from the rate
+controller's defaults; the position-controller gains (``MPC_*``) are PX4's defaults, except
+``MPC_THR_HOVER``, which the vehicle sets from the model it is *told* (PX4's hover thrust
+estimator would converge to the true value; the velocity integrator absorbs the rest).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+MAV_PARAM_TYPE_INT32 = 6
+MAV_PARAM_TYPE_REAL32 = 9
+
+
+@dataclass(frozen=True, slots=True)
+class ParamSpec:
+    name: str
+    default: float
+    lo: float
+    hi: float
+    is_int: bool = False
+    unit: str = ""
+    doc: str = ""
+
+    @property
+    def mav_type(self) -> int:
+        return MAV_PARAM_TYPE_INT32 if self.is_int else MAV_PARAM_TYPE_REAL32
+
+
+#: PX4 parameters owned by the shim itself (commander, estimator, position control).
+PX4_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("COM_OF_LOSS_T", 1.0, 0.0, 60.0, unit="s", doc="offboard loss timeout"),
+    ParamSpec("COM_OBL_RC_ACT", 0, 0, 7, is_int=True, doc="offboard loss action"),
+    ParamSpec("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, unit="s", doc="failsafe hold before action"),
+    ParamSpec("COM_DISARM_LAND", 2.0, -1.0, 20.0, unit="s", doc="auto disarm after landing"),
+    ParamSpec("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, unit="s", doc="auto disarm before takeoff"),
+    ParamSpec("EKF2_EV_CTRL", 15, 0, 15, is_int=True, doc="vision aiding: hpos vpos vel yaw"),
+    ParamSpec("EKF2_NOAID_TOUT", 5_000_000, 500_000, 50_000_000, is_int=True, unit="us"),
+    ParamSpec("MPC_THR_HOVER", 0.5, 0.1, 0.8, unit="norm", doc="hover thrust"),
+    ParamSpec("MPC_THR_MIN", 0.12, 0.05, 1.0, unit="norm"),
+    ParamSpec("MPC_THR_MAX", 1.0, 0.0, 1.0, unit="norm"),
+    ParamSpec("MPC_THR_XY_MARG", 0.3, 0.0, 0.5, unit="norm"),
+    ParamSpec("MPC_XY_P", 0.95, 0.0, 2.0, unit="1/s"),
+    ParamSpec("MPC_Z_P", 1.0, 0.0, 1.5, unit="1/s"),
+    ParamSpec("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0, unit="1/s"),
+    ParamSpec("MPC_XY_VEL_I_ACC", 0.4, 0.0, 60.0, unit="1/s^2"),
+    ParamSpec("MPC_XY_VEL_D_ACC", 0.2, 0.0, 2.0, unit="1"),
+    ParamSpec("MPC_Z_VEL_P_ACC", 4.0, 2.0, 15.0, unit="1/s"),
+    ParamSpec("MPC_Z_VEL_I_ACC", 2.0, 0.2, 3.0, unit="1/s^2"),
+    ParamSpec("MPC_Z_VEL_D_ACC", 0.0, 0.0, 2.0, unit="1"),
+    ParamSpec("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0, unit="m/s"),
+    ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0, unit="m/s"),
+    ParamSpec("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0, unit="m/s"),
+    ParamSpec("MPC_TILTMAX_AIR", 45.0, 20.0, 89.0, unit="deg"),
+    ParamSpec("MPC_LAND_SPEED", 0.7, 0.6, 4.0, unit="m/s"),
+    ParamSpec("MPC_TKO_SPEED", 1.5, 1.0, 5.0, unit="m/s"),
+    ParamSpec("MIS_TAKEOFF_ALT", 2.5, 0.0, 100.0, unit="m"),
+    ParamSpec("LNDMC_TRIG_TIME", 1.0, 0.1, 10.0, unit="s"),
+    ParamSpec("MAV_SYS_ID", 1, 1, 250, is_int=True, doc="read only in the shim"),
+)
+
+READ_ONLY = frozenset({"MAV_SYS_ID"})
+
+
+def encode_value(spec: ParamSpec, value: float) -> float:
+    """The float that goes into PARAM_VALUE.param_value (bytewise for INT32)."""
+    if spec.is_int:
+        return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
+    return float(value)
+
+
+def decode_value(param_type: int, raw: float) -> float:
+    """Inverse of :func:`encode_value` for an incoming PARAM_SET.
+
+    MAV_PARAM_TYPE 1 UINT8, 2 INT8, 3 UINT16, 4 INT16, 5 UINT32, 6 INT32 are bytewise: the
+    integer sits in the low bytes (little endian) of the 4-byte float field.
+    """
+    sizes = {1: 1, 2: 1, 3: 2, 4: 2, 5: 4, 6: 4}
+    if param_type in sizes:
+        b = struct.pack("<f", raw)[: sizes[param_type]]
+        return float(int.from_bytes(b, "little", signed=param_type % 2 == 0))
+    return float(raw)
+
+
+class ParamStore:
+    """Ordered parameter table with range checks; not thread-safe (the loop thread owns it).
+
+    ``on_change`` is called with ``(name, value)`` after every accepted change.
+    """
+
+    def __init__(self, specs: tuple[ParamSpec, ...] = PX4_PARAMS) -> None:
+        self._specs: dict[str, ParamSpec] = {}
+        self._values: dict[str, float] = {}
+        self.on_change: Callable[[str, float], None] | None = None
+        for s in specs:
+            self.register(s)
+
+    def register(self, spec: ParamSpec, value: float | None = None) -> None:
+        if len(spec.name) > 16:
+            raise ValueError(f"parameter name {spec.name!r} is longer than 16 characters")
+        self._specs[spec.name] = spec
+        self._values[spec.name] = float(spec.default if value is None else value)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._specs
+
+    def __len__(self) -> int:
+        return len(self._specs)
+
+    def names(self) -> list[str]:
+        return list(self._specs)
+
+    def spec(self, name: str) -> ParamSpec:
+        return self._specs[name]
+
+    def index(self, name: str) -> int:
+        return self.names().index(name)
+
+    def by_index(self, i: int) -> str | None:
+        names = self.names()
+        return names[i] if 0 <= i < len(names) else None
+
+    def get(self, name: str) -> float:
+        return self._values[name]
+
+    def items(self) -> Iterator[tuple[str, float]]:
+        yield from self._values.items()
+
+    def set_default(self, name: str, value: float) -> None:
+        """Change a default and the value (used when the vehicle model fixes a default)."""
+        spec = self._specs[name]
+        self._specs[name] = ParamSpec(
+            spec.name, value, spec.lo, spec.hi, spec.is_int, spec.unit, spec.doc
+        )
+        self._values[name] = float(value)
+
+    def set(self, name: str, value: float, *, force: bool = False) -> None:
+        """Range-checked set; raises ``KeyError`` (unknown) or ``ValueError`` (bad value).
+
+        ``force`` (configuration at start-up) skips the read-only guard, not the range.
+        """
+        spec = self._specs[name]
+        if name in READ_ONLY and not force:
+            raise ValueError(f"{name} is read-only in the shim")
+        if not math.isfinite(value):
+            raise ValueError(f"{name} = {value!r} is not finite")
+        if spec.is_int and value != int(value):
+            raise ValueError(f"{name} = {value!r} is not an integer")
+        if not (spec.lo <= value <= spec.hi):
+            raise ValueError(f"{name} = {value!r} is outside {spec.lo}..{spec.hi} {spec.unit}")
+        self._values[name] = float(value)
+        if self.on_change is not None:
+            self.on_change(name, float(value))

@@ -1,0 +1,608 @@
+"""Real-time runner of the shim: :class:`Autopilot` owns the physics model, the UDP link,
+the :class:`sim.autopilot.vehicle.PX4Vehicle` logic and the fault hooks.
+
+Why a background *thread* (not an asyncio task): the autopilot must keep its 400 Hz
+deadlines whatever the caller's event loop does (a test's MAVSDK coroutines, a blocked
+loop in fault row 15), and MAVSDK-Python runs its own C++ threads anyway. The loop holds
+the GIL only while it computes (about 0.3-0.6 ms per 2.5 ms period); it waits in
+``select()`` on the socket until the next absolute deadline, so messages are handled as
+they arrive, with no busy waiting and no drift (deadline ``k`` is ``t0 + k * period``).
+
+Every public method is thread-safe: faults are set on a locked :class:`LinkFaults`,
+everything else is posted to the loop and runs between two ticks.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import queue
+import socket
+import sys
+import threading
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any, TypeVar
+
+import numpy as np
+
+from companion.config import VehicleParams, load_vehicle
+from companion.frames import R_from_euler_zyx
+from companion.types import VehicleState
+from sim.autopilot.control import CONTROL_OPS
+from sim.autopilot.faults import LinkFaults
+from sim.autopilot.link import MavlinkLink
+from sim.autopilot.settings import AutopilotConfig
+from sim.autopilot.vehicle import AutopilotStatus, PX4Vehicle
+from sim.vehicle import PhysicsModel, TrueVehicle
+
+T = TypeVar("T")
+
+#: ticks later than this are not caught up: the schedule is re-anchored (counted)
+RESYNC_LATENESS_S = 0.2
+
+
+class Autopilot:
+    """A PX4-like vehicle on UDP, flown in real time by a background thread.
+
+    >>> ap = Autopilot(AutopilotConfig(remote_port=14600, local_port=0))  # doctest: +SKIP
+    >>> with ap:  # start() ... stop()                                     # doctest: +SKIP
+    ...     ap.status().armed
+    """
+
+    def __init__(
+        self,
+        config: AutopilotConfig | None = None,
+        *,
+        physics: PhysicsModel | None = None,
+        true_vehicle: TrueVehicle | None = None,
+        told: VehicleParams | None = None,
+        inner_loop: tuple[Any, Any, Any] | None = None,
+    ) -> None:
+        self.config = config or AutopilotConfig()
+        self.told = told or load_vehicle(self.config.vehicle)
+        self.true_vehicle = true_vehicle or TrueVehicle.paper(self.told)
+        self._physics = physics
+        self._inner_loop = inner_loop
+        self.faults = LinkFaults(self.config.seed)
+        self._cmds: queue.SimpleQueue[tuple[Callable[[], Any], _Reply]] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._link: MavlinkLink | None = None
+        self._vehicle: PX4Vehicle | None = None
+        self._control: _ControlChannel | None = None
+        self._status: AutopilotStatus | None = None
+        self._truth: VehicleState | None = None
+        self._timers: list[tuple[float, Callable[[], None]]] = []
+        self.error: BaseException | None = None
+        self.model_name = ""
+
+    # --- lifecycle --------------------------------------------------------------------------
+
+    def start(self, timeout_s: float = 10.0) -> Autopilot:
+        """Create the physics model, open the socket, start the loop; returns when the first
+        tick has run (raises if it could not start)."""
+        if self._thread is not None:
+            raise RuntimeError("autopilot already started")
+        try:
+            physics = self._physics or self._make_physics()
+            self._physics = physics
+            self._link = MavlinkLink(
+                system_id=self.config.system_id,
+                component_id=self.config.component_id,
+                remote=(self.config.remote_host, self.config.remote_port),
+                local=(self.config.local_host, self.config.local_port),
+                faults=self.faults,
+            )
+            self._link.open()
+            self._vehicle = PX4Vehicle(
+                self.config, physics, self.told, self._link, inner_loop=self._inner_loop
+            )
+            self._truth = physics.state
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="sim.autopilot", daemon=True)
+            self._thread.start()
+            if not self._ready.wait(timeout_s) or self.error is not None:
+                raise RuntimeError(f"autopilot loop did not start: {self.error!r}")
+            if self.config.control_port:
+                self._control = _ControlChannel(self, self.config.control_port)
+                self._control.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop the loop and close every socket (idempotent, safe after a failed start)."""
+        self._stop.set()
+        if self._control is not None:
+            self._control.stop()
+            self._control = None
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                print("sim.autopilot: loop thread did not stop in time", file=sys.stderr)
+            self._thread = None
+        if self._link is not None:
+            self._link.close()
+            self._link = None
+        self._ready.clear()
+
+    def __enter__(self) -> Autopilot:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        if self._link is None:
+            raise RuntimeError("autopilot not started")
+        return self._link.local_address
+
+    @property
+    def physics(self) -> PhysicsModel:
+        if self._physics is None:
+            raise RuntimeError("autopilot not started")
+        return self._physics
+
+    def _make_physics(self) -> PhysicsModel:
+        dt = 1.0 / self.config.physics_rate_hz
+        x, y, z = self.config.initial_position_enu_m
+        yaw = self.config.initial_yaw_enu_rad
+        model = self.config.model
+        if model in ("auto", "jsbsim"):
+            try:
+                from sim.fdm import JsbsimModel
+            except ImportError:
+                if model == "jsbsim":
+                    raise
+            else:
+                m = JsbsimModel(self.true_vehicle, physics_dt_s=dt)
+                m.reset(m.resting_state(x, y, yaw))  # on its skids (z of the config ignored)
+                self.model_name = "jsbsim"
+                return m
+        from sim.ideal import IdealModel
+
+        state = VehicleState(
+            t_s=0.0,
+            p_enu_m=np.array([x, y, max(0.0, z)]),
+            v_enu_m_s=np.zeros(3),
+            R_enu_flu=R_from_euler_zyx(0.0, 0.0, yaw),
+            omega_flu_rad_s=np.zeros(3),
+        )
+        self.model_name = "ideal"
+        return IdealModel(self.true_vehicle, state, physics_dt_s=dt)
+
+    # --- the loop -------------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        assert self._vehicle is not None and self._link is not None
+        v, link = self._vehicle, self._link
+        period = 1.0 / self.config.physics_rate_hz
+        lateness: deque[float] = deque(maxlen=4000)
+        cpu: deque[float] = deque(maxlen=4000)
+        overruns = 0
+        resyncs = 0
+        resync_lost_s = 0.0
+        t0 = time.monotonic()
+        t_start = t0
+        phys0 = v.physics.state.t_s
+        k = 0
+        try:
+            while not self._stop.is_set():
+                deadline = t0 + k * period
+                budget = self._wait_until(deadline)
+                now = time.monotonic()
+                late = now - deadline
+                if late > RESYNC_LATENESS_S:
+                    t0 = now - k * period
+                    overruns += 1
+                    resyncs += 1
+                    resync_lost_s += late
+                elif late > period:
+                    overruns += 1
+                lateness.append(late)
+                c0 = time.perf_counter()
+                self._run_commands(now)
+                for msg in link.receive(budget):
+                    v.handle(msg, now)
+                v.tick(now, period)
+                link.flush()
+                self._truth = v.physics.state
+                cpu.append(time.perf_counter() - c0)
+                if k % 4 == 0:
+                    self._status = _snapshot(v, k, overruns, lateness, cpu)
+                    self._status = replace(
+                        self._status,
+                        physics_time_s=self._truth.t_s - phys0,
+                        loop_time_s=time.monotonic() - t_start,
+                        resyncs=resyncs,
+                        resync_lost_s=resync_lost_s,
+                    )
+                    v.cpu_load = float(np.mean(cpu)) / period if cpu else 0.0
+                if k == 0:
+                    self._ready.set()
+                k += 1
+        except BaseException as exc:  # surface loop errors to the caller
+            self.error = exc
+            traceback.print_exc(file=sys.stderr)
+        finally:
+            self._ready.set()
+            self._fail_pending_commands()
+
+    def _wait_until(self, deadline: float) -> int:
+        """Sleep until ``deadline`` in select(), handling messages as they arrive; at most
+        ``max_datagrams_per_tick`` datagrams per period (returns what is left of it)."""
+        assert self._link is not None and self._vehicle is not None
+        link, v = self._link, self._vehicle
+        budget = self.config.max_datagrams_per_tick
+        while not self._stop.is_set():
+            now = time.monotonic()
+            remaining = deadline - now
+            if remaining <= 0.0:
+                return max(0, budget)
+            nxt = link.next_release_s()
+            timeout = remaining if nxt is None else min(remaining, max(0.0, nxt - now))
+            if budget > 0:
+                readable = link.wait_readable(timeout)
+            else:
+                time.sleep(timeout)
+                readable = False
+            if readable or (nxt is not None and nxt <= time.monotonic()):
+                before = link.counters.rx_datagrams
+                msgs = link.receive(budget if budget > 0 else 0)
+                budget -= link.counters.rx_datagrams - before
+                now = time.monotonic()
+                for msg in msgs:
+                    v.handle(msg, now)
+                link.flush()
+        return max(0, budget)
+
+    def _run_commands(self, now: float) -> None:
+        due = [t for t in self._timers if t[0] <= now]
+        if due:
+            self._timers = [t for t in self._timers if t[0] > now]
+            for _, fn in due:
+                fn()
+        while True:
+            try:
+                fn, reply = self._cmds.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                reply.set(fn())
+            except Exception as exc:
+                reply.fail(exc)
+
+    def _fail_pending_commands(self) -> None:
+        while True:
+            try:
+                _, reply = self._cmds.get_nowait()
+            except queue.Empty:
+                return
+            reply.fail(RuntimeError("autopilot stopped"))
+
+    def call(self, fn: Callable[[], T], timeout_s: float = 5.0) -> T:
+        """Run ``fn`` in the loop thread between two ticks and return its result."""
+        if not self.running:
+            raise RuntimeError("autopilot not running")
+        reply = _Reply()
+        self._cmds.put((fn, reply))
+        return reply.wait(timeout_s)  # type: ignore[no-any-return]
+
+    def _later(self, delay_s: float, fn: Callable[[], None]) -> None:
+        """(loop thread) run ``fn`` after ``delay_s``."""
+        self._timers.append((time.monotonic() + delay_s, fn))
+
+    # --- observation ------------------------------------------------------------------------------
+
+    def status(self) -> AutopilotStatus:
+        if self._status is None:
+            raise RuntimeError("autopilot not started")
+        return self._status
+
+    def true_state(self) -> VehicleState:
+        """The physics model's true state (world ENU / body FLU) after the last tick."""
+        if self._truth is None:
+            raise RuntimeError("autopilot not started")
+        return self._truth
+
+    # --- parameters -------------------------------------------------------------------------------
+
+    def set_param(self, name: str, value: float) -> None:
+        self.call(lambda: self._v().params.set(name, float(value)))
+
+    def get_param(self, name: str) -> float:
+        return self.call(lambda: self._v().params.get(name))
+
+    def _v(self) -> PX4Vehicle:
+        assert self._vehicle is not None
+        return self._vehicle
+
+    # --- fault hooks (all off by default) -----------------------------------------------------
+
+    def drop_link(self, duration_s: float, direction: str = "both") -> None:
+        """Drop all MAVLink traffic (``rx`` to the vehicle, ``tx`` from it) for a window."""
+        self.faults.drop(time.monotonic(), duration_s, direction)
+
+    def delay_link(self, duration_s: float, delay_s: float, direction: str = "both") -> None:
+        """Delay all traffic sent during the window by ``delay_s`` (order kept)."""
+        self.faults.delay(time.monotonic(), duration_s, delay_s, direction)
+
+    def set_packet_loss(self, probability: float, direction: str = "both") -> None:
+        """Lose each datagram with ``probability`` (seeded by ``config.seed``)."""
+        self.faults.set_loss(probability, direction)
+
+    def set_jitter(self, max_s: float, direction: str = "both") -> None:
+        """Delay each datagram by uniform 0..``max_s`` (seeded, FIFO)."""
+        self.faults.set_jitter(max_s, direction)
+
+    def stop_heartbeats(self, duration_s: float | None = None) -> None:
+        """Stop HEARTBEAT (other messages keep flowing); MAVSDK reports a disconnect 3 s on."""
+        self.faults.stop_heartbeats(time.monotonic(), duration_s)
+
+    def resume_heartbeats(self) -> None:
+        self.faults.resume_heartbeats()
+
+    def clear_faults(self) -> None:
+        """End every link fault; also restores motors, wind and external force."""
+        self.faults.clear()
+        if self.running:
+            self.call(self._clear_physical_faults)
+
+    def restart(self, downtime_s: float = 1.0) -> None:
+        """Autopilot reboot: silent with motors off for ``downtime_s``, then a fresh boot
+        (new boot time, disarmed; the vehicle falls if it was flying)."""
+        if not (math.isfinite(downtime_s) and 0.0 <= downtime_s <= 60.0):
+            raise ValueError(f"downtime_s = {downtime_s!r} must be in 0..60 s")
+        self.call(lambda: self._v().reboot(time.monotonic(), downtime_s))
+
+    def fail_motor(self, motor_number: int, efficiency: float = 0.0) -> None:
+        """Motor ``motor_number`` (1-based, config numbering) delivers ``efficiency`` of its
+        thrust from now on (0: failed)."""
+        if not 1 <= motor_number <= 4:
+            raise ValueError(f"motor_number {motor_number} not in 1..4")
+        if not (math.isfinite(efficiency) and 0.0 <= efficiency <= 1.0):
+            raise ValueError(f"efficiency {efficiency!r} must be in 0..1")
+        self.call(lambda: _set_motor_efficiency(self._v(), motor_number, efficiency))
+
+    def restore_motors(self) -> None:
+        def restore() -> None:
+            for i in range(1, 5):
+                _set_motor_efficiency(self._v(), i, 1.0)
+
+        self.call(restore)
+
+    def set_wind(self, wind_enu_m_s: tuple[float, float, float]) -> None:
+        """Steady wind (world ENU, m/s) through the physics model's drag."""
+        w = _finite3(wind_enu_m_s, "wind_enu_m_s")
+        self.call(lambda: _set_wind(self._v().physics, w))
+
+    def gust(self, wind_enu_m_s: tuple[float, float, float], duration_s: float) -> None:
+        """A wind gust: ``wind_enu_m_s`` on top of the current wind for ``duration_s``."""
+        w = _finite3(wind_enu_m_s, "wind_enu_m_s")
+        if not (math.isfinite(duration_s) and 0.0 < duration_s <= 600.0):
+            raise ValueError(f"duration_s = {duration_s!r} must be in (0, 600] s")
+
+        def start() -> None:
+            phys = self._v().physics
+            base = _get_wind(phys)
+            _set_wind(phys, base + w)
+            self._later(duration_s, lambda: _set_wind(phys, base))
+
+        self.call(start)
+
+    def push(self, force_enu_N: tuple[float, float, float], duration_s: float) -> None:
+        """An external force (world ENU, N) at the centre of gravity for ``duration_s``."""
+        f = _finite3(force_enu_N, "force_enu_N")
+        if not (math.isfinite(duration_s) and 0.0 < duration_s <= 600.0):
+            raise ValueError(f"duration_s = {duration_s!r} must be in (0, 600] s")
+
+        def start() -> None:
+            phys = self._v().physics
+            _set_force(phys, f)
+            self._later(duration_s, lambda: _set_force(phys, np.zeros(3)))
+
+        self.call(start)
+
+    def _clear_physical_faults(self) -> None:
+        v = self._v()
+        for i in range(1, 5):
+            _set_motor_efficiency(v, i, 1.0)
+        _set_wind(v.physics, np.zeros(3))
+        _set_force(v.physics, np.zeros(3))
+
+
+# --- physics-model adapters (the ideal and the JSBSim model differ slightly) -------------------
+
+
+def _finite3(v: tuple[float, float, float], name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} = {v!r} must be three finite numbers")
+    return a
+
+
+def _get_wind(phys: Any) -> np.ndarray:
+    w = getattr(phys, "wind_enu_m_s", None)
+    if w is None:
+        raise NotImplementedError(f"{type(phys).__name__} has no wind")
+    return np.asarray(w, dtype=float).copy()
+
+
+def _set_wind(phys: Any, w: np.ndarray) -> None:
+    if hasattr(phys, "set_wind_enu_m_s"):
+        phys.set_wind_enu_m_s(w)
+    elif hasattr(phys, "wind_enu_m_s"):
+        phys.wind_enu_m_s = np.asarray(w, dtype=float).copy()
+    else:
+        raise NotImplementedError(f"{type(phys).__name__} has no wind")
+
+
+def _set_force(phys: Any, f: np.ndarray) -> None:
+    if hasattr(phys, "set_external_force_enu_N"):
+        phys.set_external_force_enu_N(f)
+    elif hasattr(phys, "external_force_enu_N"):
+        phys.external_force_enu_N = np.asarray(f, dtype=float).copy()
+    else:
+        raise NotImplementedError(f"{type(phys).__name__} has no external force")
+
+
+def _set_motor_efficiency(v: PX4Vehicle, number: int, efficiency: float) -> None:
+    phys: Any = v.physics
+    if hasattr(phys, "set_motor_efficiency"):
+        phys.set_motor_efficiency(number, efficiency)
+    elif hasattr(phys, "set_vehicle") and hasattr(phys, "vehicle"):
+        eff = np.asarray(phys.vehicle.motor_efficiency, dtype=float).copy()
+        eff[number - 1] = efficiency
+        phys.set_vehicle(phys.vehicle.with_changes(motor_efficiency=eff))
+    else:  # command side: the rotor spins slower (thrust ~ w^2)
+        v.motor_scale[number - 1] = math.sqrt(efficiency)
+
+
+# --- status snapshot ------------------------------------------------------------------------------
+
+
+def _snapshot(
+    v: PX4Vehicle, ticks: int, overruns: int, lateness: deque[float], cpu: deque[float]
+) -> AutopilotStatus:
+    lat = np.asarray(lateness) if lateness else np.zeros(1)
+    c = np.asarray(cpu) if cpu else np.zeros(1)
+    now = time.monotonic()
+    est = v.estimate
+    return AutopilotStatus(
+        time_boot_s=now - v.boot_s,
+        armed=v.armed,
+        mode=v.mode,
+        landed=v.land_detector.landed,
+        landed_state=v.landed_state(),
+        failsafe=v.failsafe_cause,
+        position_valid=est.valid,
+        fusing_vision=est.fusing_vision,
+        estimate_source=est.source,
+        offboard_setpoint="" if v.sp is None else v.sp.kind,
+        offboard_available=v.offboard.available(now),
+        booting=v.booting,
+        boot_count=v.boot_count,
+        ticks=ticks,
+        overruns=overruns,
+        tick_lateness_p50_ms=float(np.percentile(lat, 50)) * 1e3,
+        tick_lateness_p99_ms=float(np.percentile(lat, 99)) * 1e3,
+        tick_cpu_p50_ms=float(np.percentile(c, 50)) * 1e3,
+        rx_messages=v.link.counters.rx_messages,
+        tx_messages=v.link.counters.tx_messages,
+        vision_accepted=v.estimator.accepted,
+        vision_rejected=v.estimator.rejected,
+        rejected_setpoints=v.rejected_setpoints,
+        max_touchdown_speed_m_s=v.max_touchdown_speed_m_s,
+        statustexts=tuple(v.statustexts),
+    )
+
+
+class _Reply:
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self._value: Any = None
+        self._error: BaseException | None = None
+
+    def set(self, value: Any) -> None:
+        self._value = value
+        self._event.set()
+
+    def fail(self, error: BaseException) -> None:
+        self._error = error
+        self._event.set()
+
+    def wait(self, timeout_s: float) -> Any:
+        if not self._event.wait(timeout_s):
+            raise TimeoutError("autopilot loop did not answer")
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+
+# --- control channel: JSON over UDP on 127.0.0.1 ----------------------------------------------
+
+
+class _ControlChannel:
+    """``{"op": "drop_link", "duration_s": 1.0}`` in, ``{"ok": true, ...}`` out."""
+
+    def __init__(self, ap: Autopilot, port: int) -> None:
+        self._ap = ap
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind(("127.0.0.1", port))
+            self._sock.settimeout(0.2)
+        except OSError:
+            self._sock.close()
+            raise
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="sim.autopilot.ctl", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(2.0)
+        self._sock.close()
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self._sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            reply = handle_control_request(self._ap, data)
+            with contextlib.suppress(OSError):
+                self._sock.sendto(json.dumps(reply).encode(), addr)
+
+
+def handle_control_request(ap: Autopilot, data: bytes) -> dict[str, Any]:
+    try:
+        req = json.loads(data.decode())
+        if not isinstance(req, dict):
+            raise ValueError("request must be a JSON object")
+        op = req.pop("op", None)
+        if op not in CONTROL_OPS:
+            raise ValueError(f"unknown op {op!r}; ops: {sorted(CONTROL_OPS)}")
+        unknown = set(req) - set(CONTROL_OPS[op])
+        if unknown:
+            raise ValueError(f"{op}: unknown arguments {sorted(unknown)}")
+        if op == "status":
+            s = ap.status()
+            return {"ok": True, "result": _status_dict(s)}
+        for key in ("wind_enu_m_s", "force_enu_N"):
+            if key in req:
+                req[key] = tuple(float(x) for x in req[key])
+        result = getattr(ap, op)(**req)
+        return {"ok": True, "result": result}
+    except Exception as exc:
+        return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+
+
+def _status_dict(s: AutopilotStatus) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name in s.__dataclass_fields__:
+        value = getattr(s, name)
+        if hasattr(value, "label"):
+            value = value.label
+        elif hasattr(value, "name") and not isinstance(value, str):
+            value = value.name
+        elif isinstance(value, tuple):
+            value = list(value)
+        out[name] = value
+    return out

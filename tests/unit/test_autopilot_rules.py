@@ -1,0 +1,472 @@
+"""The pure rules of ``sim.autopilot``: PX4 mode encoding, offboard proof of life, failsafe
+mapping, land detector, EKF2 vision timing, PARAM encoding, PX4's position controller,
+link faults and the shim's settings. The last group (marked ``sim``) drives the whole
+:class:`PX4Vehicle` with a made-up clock against the ideal model, without any socket."""
+
+from __future__ import annotations
+
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.config import ConfigError, load_vehicle
+from companion.frames import quat_to_matrix, rotation_angle_between
+from sim.autopilot import ekf, modes
+from sim.autopilot.faults import LinkFaults
+from sim.autopilot.modes import FailsafeAction, FlightMode, LandDetector, OffboardSignal
+from sim.autopilot.params import ParamStore, decode_value, encode_value
+from sim.autopilot.position_control import (
+    MpcParams,
+    PositionController,
+    PositionSetpoint,
+    bodyz_to_attitude,
+    limit_tilt,
+)
+from sim.autopilot.settings import AutopilotConfig, load_autopilot_config
+from sim.autopilot.vehicle import PX4Vehicle
+
+G = 9.80665
+
+# --- mode encoding -------------------------------------------------------------------------
+
+
+@pytest.mark.unit
+def test_px4_custom_mode_known_values() -> None:
+    # px4_custom_mode.h: main mode in byte 2, sub mode in byte 3
+    assert FlightMode.OFFBOARD.custom_mode == 6 << 16 == 393216
+    assert FlightMode.POSCTL.custom_mode == 3 << 16
+    assert FlightMode.HOLD.custom_mode == (4 << 16) | (3 << 24) == 50593792
+    assert FlightMode.LAND.custom_mode == (4 << 16) | (6 << 24) == 100925440
+    assert FlightMode.TAKEOFF.custom_mode == (4 << 16) | (2 << 24)
+
+
+@pytest.mark.unit
+def test_custom_mode_round_trip_for_every_mode() -> None:
+    for mode in FlightMode:
+        main, sub = modes.decode_custom_mode(mode.custom_mode)
+        assert (main, sub) == (mode.main, mode.sub)
+        assert modes.mode_from_custom(main, sub) is mode
+    with pytest.raises(ValueError):
+        modes.encode_custom_mode(256, 0)
+
+
+@pytest.mark.unit
+def test_set_mode_command_parameters() -> None:
+    f = modes.mode_from_set_mode_command
+    assert f(1, 6, 0) is FlightMode.OFFBOARD
+    assert f(129, 4, 3) is FlightMode.HOLD  # the armed bit in param1 only mirrors base_mode
+    assert f(1, 4, 6) is FlightMode.LAND
+    assert f(1, 3, 1) is FlightMode.POSCTL  # POSCTL sub-modes are ignored, as in PX4
+    assert f(0, 6, 0) is None  # no custom-mode flag
+    assert f(1, 4, 4) is None  # AUTO.MISSION is not emulated
+    assert f(1, 2, 0) is None  # ALTCTL is not emulated
+    assert f(1, math.nan, 0) is None
+    assert modes.base_mode(False) == 1 and modes.base_mode(True) == 129
+
+
+# --- offboard rules -------------------------------------------------------------------------
+
+
+def _stream(sig: OffboardSignal, t0: float, t1: float, rate_hz: float) -> float:
+    t = t0
+    while t <= t1 + 1e-9:
+        sig.on_setpoint(t)
+        t += 1.0 / rate_hz
+    return t - 1.0 / rate_hz
+
+
+@pytest.mark.unit
+def test_offboard_needs_a_stream_above_2hz_for_one_second() -> None:
+    sig = OffboardSignal(loss_timeout_s=1.0)
+    assert not sig.available(0.0) and sig.lost(0.0)
+    last = _stream(sig, 0.0, 0.9, 20.0)
+    assert not sig.available(last)  # 0.9 s of stream is not enough
+    last = _stream(sig, last + 0.05, 1.05, 20.0)
+    assert sig.available(last)
+    assert not sig.available(last + 0.51)  # a gap of more than 0.5 s: no longer fresh
+
+
+@pytest.mark.unit
+def test_offboard_slow_stream_never_qualifies() -> None:
+    sig = OffboardSignal()
+    for k in range(10):  # 1 Hz for 10 s
+        sig.on_setpoint(float(k))
+        assert not sig.available(float(k) + 0.01)
+
+
+@pytest.mark.unit
+def test_offboard_loss_after_com_of_loss_t() -> None:
+    sig = OffboardSignal(loss_timeout_s=1.0)
+    last = _stream(sig, 0.0, 2.0, 50.0)
+    assert not sig.lost(last + 0.99)
+    assert sig.lost(last + 1.01)
+    sig.loss_timeout_s = 0.3
+    assert sig.lost(last + 0.31)
+
+
+@pytest.mark.unit
+def test_offboard_loss_action_mapping() -> None:
+    act = modes.offboard_loss_action
+    assert act(0) is FailsafeAction.LAND  # PX4 default "Position" needs RC: fall back to Land
+    assert act(0, rc_available=True) is FailsafeAction.HOLD
+    assert act(4) is FailsafeAction.LAND
+    assert act(5) is FailsafeAction.HOLD
+    assert act(6) is FailsafeAction.TERMINATE
+    assert act(7) is FailsafeAction.DISARM
+    assert modes.failsafe_is_delayed(FailsafeAction.LAND, 5.0)
+    assert not modes.failsafe_is_delayed(FailsafeAction.LAND, 0.0)
+    assert not modes.failsafe_is_delayed(FailsafeAction.DISARM, 5.0)
+
+
+# --- land detector ------------------------------------------------------------------------------
+
+
+@pytest.mark.unit
+def test_land_detector_needs_trigger_time_and_clears_at_once() -> None:
+    ld = LandDetector()
+    ld.reset(landed=False)
+    still, zero = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    assert not ld.update(0.0, still, zero, 0.05, 0.36, ground_contact=True)
+    assert not ld.update(0.99, still, zero, 0.05, 0.36, ground_contact=True)
+    assert ld.update(1.0, still, zero, 0.05, 0.36, ground_contact=True)
+    # lift-off: no contact, thrust above hover -> in the air immediately
+    assert not ld.update(1.01, (0.0, 0.0, -0.3), zero, 0.5, 0.36, ground_contact=False)
+
+
+@pytest.mark.unit
+def test_land_detector_ignores_low_thrust_while_falling_or_rotating() -> None:
+    ld = LandDetector()
+    ld.reset(landed=False)
+    for k in range(300):
+        t = k * 0.01
+        assert not ld.update(t, (0.0, 0.0, 2.0), (0.0, 0.0, 0.0), 0.0, 0.36)  # falling
+        assert not ld.update(t, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.0, 0.36)  # rotating
+
+
+# --- EKF2 vision timing -------------------------------------------------------------------------
+
+
+def _upd(
+    est: ekf.VisionEstimator, t: float, v: tuple[float, float, float] = (0.0, 0.0, 0.0)
+) -> ekf.PositionEstimate:
+    return est.update(t, 0.01, np.zeros(3), np.asarray(v, float), np.zeros(3))
+
+
+@pytest.mark.unit
+def test_ev_fusion_stops_after_0p4_s_and_position_invalid_after_5_s() -> None:
+    est = ekf.VisionEstimator(ekf.EstimatorParams(), truth_fallback=False)
+    assert not _upd(est, 0.0).valid  # no vision yet
+    assert est.on_vision(0.0, np.array([1.0, 2.0, -3.0]))
+    e = _upd(est, 0.39)
+    assert e.valid and e.fusing_vision and e.source == "vision"
+    e = _upd(est, 0.41)
+    assert e.valid and not e.fusing_vision and e.dead_reckoning
+    t = 0.41
+    while t < 4.99:
+        t += 0.01
+        assert _upd(est, t).valid
+    assert not _upd(est, 5.01).valid
+
+
+@pytest.mark.unit
+def test_fused_estimate_follows_vision_and_inertial_velocity() -> None:
+    est = ekf.VisionEstimator(ekf.EstimatorParams(), truth_fallback=False)
+    est.on_vision(10.0, np.array([1.0, 2.0, -3.0]))
+    e = _upd(est, 10.1, v=(0.5, 0.0, -1.0))
+    np.testing.assert_allclose(e.p_ned_m, [1.05, 2.0, -3.1], atol=1e-12)
+
+
+@pytest.mark.unit
+def test_dead_reckoning_drifts_with_the_accelerometer_bias() -> None:
+    bias = (0.1, 0.0, 0.0)
+    est = ekf.VisionEstimator(ekf.EstimatorParams(dead_reckoning_bias_ned_m_s2=bias))
+    est.on_vision(0.0, np.zeros(3))
+    _upd(est, 0.0)
+    for k in range(1, 201):  # 2 s at 100 Hz, at rest
+        e = _upd(est, 0.4 + 0.01 * k)
+    # after 2 s of dead reckoning: x = b t^2 / 2 = 0.2 m
+    assert e.p_ned_m[0] == pytest.approx(0.5 * 0.1 * 2.0**2, rel=0.02)
+
+
+@pytest.mark.unit
+def test_vision_rejected_when_not_finite_or_disabled_and_truth_fallback() -> None:
+    est = ekf.VisionEstimator(ekf.EstimatorParams(ev_ctrl=0), truth_fallback=False)
+    assert not est.on_vision(0.0, np.zeros(3))
+    est.set_params(ekf.EstimatorParams())
+    assert not est.on_vision(0.0, np.array([math.nan, 0.0, 0.0]))
+    assert est.rejected == 2 and est.accepted == 0
+    gps_like = ekf.VisionEstimator(ekf.EstimatorParams(), truth_fallback=True)
+    e = gps_like.update(0.0, 0.01, np.array([4.0, 5.0, -6.0]), np.zeros(3), np.zeros(3))
+    assert e.valid and e.source == "truth"
+    np.testing.assert_allclose(e.p_ned_m, [4.0, 5.0, -6.0])
+    gps_like.on_vision(1.0, np.zeros(3))
+    assert gps_like.reset_counter == 1
+    gps_like.on_vision(2.0, np.zeros(3))  # fusion restarts after a 1 s gap: a reset
+    assert gps_like.reset_counter == 2
+
+
+# --- PARAM protocol -----------------------------------------------------------------------------
+
+
+@pytest.mark.unit
+def test_int32_params_are_bytewise_encoded() -> None:
+    store = ParamStore()
+    spec = store.spec("COM_OBL_RC_ACT")
+    for value in (0, 4, 7):
+        raw = encode_value(spec, value)
+        assert struct.pack("<f", raw) == struct.pack("<i", value)
+        assert decode_value(6, raw) == value
+    assert decode_value(6, encode_value(store.spec("EKF2_NOAID_TOUT"), 5_000_000)) == 5_000_000
+    assert decode_value(9, 0.25) == 0.25
+    assert decode_value(2, struct.unpack("<f", struct.pack("<i", -3))[0]) == -3  # INT8
+
+
+@pytest.mark.unit
+def test_param_store_checks_ranges_and_reports_changes() -> None:
+    store = ParamStore()
+    seen: list[tuple[str, float]] = []
+    store.on_change = lambda n, v: seen.append((n, v))
+    assert store.get("COM_OF_LOSS_T") == 1.0 and store.get("COM_FAIL_ACT_T") == 5.0
+    store.set("COM_OF_LOSS_T", 0.5)
+    assert seen == [("COM_OF_LOSS_T", 0.5)]
+    with pytest.raises(ValueError, match="outside"):
+        store.set("COM_OBL_RC_ACT", 9)
+    with pytest.raises(ValueError, match="integer"):
+        store.set("COM_OBL_RC_ACT", 1.5)
+    with pytest.raises(ValueError, match="read-only"):
+        store.set("MAV_SYS_ID", 2)
+    with pytest.raises(KeyError):
+        store.set("NOT_A_PARAM", 1.0)
+    assert store.by_index(store.index("MPC_XY_P")) == "MPC_XY_P"
+
+
+# --- position controller ------------------------------------------------------------------------
+
+
+def _tilt(q: np.ndarray) -> float:
+    return math.acos(float(quat_to_matrix(q)[2, 2]))
+
+
+@pytest.mark.unit
+def test_position_control_at_the_setpoint_gives_hover_thrust_level() -> None:
+    pc = PositionController(MpcParams(thr_hover=0.36))
+    sp = PositionSetpoint(p_ned_m=(1.0, 2.0, -1.5), v_ned_m_s=(0.0, 0.0, 0.0), yaw_rad=0.7)
+    out = pc.update(sp, np.array([1.0, 2.0, -1.5]), np.zeros(3), np.zeros(3), 0.0, 0.01)
+    assert out.thrust_norm == pytest.approx(0.36)
+    assert _tilt(out.q_ned_frd) == pytest.approx(0.0, abs=1e-9)
+    want = np.array([math.cos(0.35), 0.0, 0.0, math.sin(0.35)])  # yaw 0.7 about NED down
+    assert rotation_angle_between(quat_to_matrix(out.q_ned_frd), quat_to_matrix(want)) < 1e-9
+
+
+@pytest.mark.unit
+def test_position_error_north_tilts_nose_down_and_tilt_is_limited() -> None:
+    pc = PositionController(MpcParams(thr_hover=0.5))
+    sp = PositionSetpoint(p_ned_m=(1.0, 0.0, 0.0), yaw_rad=0.0)
+    out = pc.update(sp, np.zeros(3), np.zeros(3), np.zeros(3), 0.0, 0.01)
+    # P on position (0.95/s) then P on velocity (1.8/s): a_north = 1.71 m/s^2
+    assert out.thrust_ned[0] / -out.thrust_ned[2] == pytest.approx(0.95 * 1.8 / G, rel=1e-6)
+    R = quat_to_matrix(out.q_ned_frd)
+    assert R[0, 2] < 0.0  # body z (down) leans back: the thrust points north
+    far = PositionSetpoint(p_ned_m=(1000.0, 0.0, 0.0), yaw_rad=0.0)
+    out = pc.update(far, np.zeros(3), np.zeros(3), np.zeros(3), 0.0, 0.01)
+    assert math.degrees(_tilt(out.q_ned_frd)) == pytest.approx(45.0, abs=1e-6)
+
+
+@pytest.mark.unit
+def test_nan_axes_are_not_controlled() -> None:
+    pc = PositionController(MpcParams(thr_hover=0.5))
+    # velocity-only setpoint: 1 m/s down from rest, position far away ignored
+    sp = PositionSetpoint(v_ned_m_s=(0.0, 0.0, 1.0))
+    out = pc.update(sp, np.array([50.0, 50.0, -10.0]), np.zeros(3), np.zeros(3), 0.0, 0.01)
+    assert out.thrust_norm == pytest.approx(0.5 * (1.0 - 4.0 / G), rel=1e-6)
+    assert _tilt(out.q_ned_frd) == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.unit
+def test_tilt_and_body_z_helpers() -> None:
+    z = limit_tilt(np.array([1.0, 0.0, 0.0]), math.radians(30.0))
+    np.testing.assert_allclose(z, [0.5, 0.0, math.cos(math.radians(30.0))], atol=1e-12)
+    q = bodyz_to_attitude(np.array([0.0, 0.0, 1.0]), -1.2)
+    np.testing.assert_allclose(q, [math.cos(-0.6), 0.0, 0.0, math.sin(-0.6)], atol=1e-12)
+
+
+# --- link faults ----------------------------------------------------------------------------------
+
+
+@pytest.mark.unit
+def test_packet_loss_is_seeded_and_has_the_set_rate() -> None:
+    def run(seed: int) -> list[bool]:
+        f = LinkFaults(seed)
+        f.set_loss(0.2, "tx")
+        return [f.route(float(k), "tx") is None for k in range(5000)]
+
+    a, b = run(7), run(7)
+    assert a == b
+    assert sum(a) / len(a) == pytest.approx(0.2, abs=0.02)
+    f = LinkFaults(7)
+    f.set_loss(0.2, "tx")
+    assert all(f.route(0.0, "rx") is not None for _ in range(100))  # rx untouched
+
+
+@pytest.mark.unit
+def test_drop_and_delay_windows_and_fifo_jitter() -> None:
+    f = LinkFaults(1)
+    f.drop(10.0, 1.0, "rx")
+    assert f.route(10.5, "rx") is None
+    assert f.route(11.0, "rx") == 11.0  # window over
+    f.delay(20.0, 2.0, 0.3, "tx")
+    assert f.route(20.1, "tx") == pytest.approx(20.4)
+    assert f.route(23.0, "tx") == 23.0
+    f.set_jitter(0.05, "tx")
+    releases = [f.route(30.0 + 0.001 * k, "tx") for k in range(200)]
+    assert all(r is not None for r in releases)
+    assert releases == sorted(releases)  # FIFO kept
+    assert max(r - (30.0 + 0.001 * k) for k, r in enumerate(releases)) <= 0.05 + 0.2
+    f.stop_heartbeats(40.0, 2.0)
+    assert f.heartbeats_stopped(41.0) and not f.heartbeats_stopped(42.5)
+    with pytest.raises(ValueError):
+        f.set_loss(1.5)
+    with pytest.raises(ValueError):
+        f.drop(0.0, 1.0, "sideways")
+
+
+# --- settings ----------------------------------------------------------------------------
+
+
+@pytest.mark.unit
+def test_settings_file_and_errors(tmp_path: Path) -> None:
+    cfg = load_autopilot_config()
+    assert cfg == AutopilotConfig()  # the shipped file spells out the defaults
+    bad = tmp_path / "ap.toml"
+    bad.write_text("[autopilot]\nremote_port = 70000\n")
+    with pytest.raises(ConfigError, match="remote_port"):
+        load_autopilot_config(bad)
+    bad.write_text("[autopilot]\nremote_prot = 14540\n")
+    with pytest.raises(ConfigError, match=r"did you mean autopilot\.remote_port"):
+        load_autopilot_config(bad)
+    ok = tmp_path / "ok.toml"
+    ok.write_text("[autopilot]\nsystem_id = 3\n[params]\nCOM_OF_LOSS_T = 0.5\n")
+    cfg = load_autopilot_config(ok)
+    assert cfg.system_id == 3 and cfg.params == {"COM_OF_LOSS_T": 0.5}
+
+
+# --- the commander, driven by a made-up clock (no sockets) ------------------------------------
+
+
+class _Recorder:
+    """A link that is never opened: the vehicle's sends go nowhere."""
+
+    def __init__(self) -> None:
+        from sim.autopilot.link import MavlinkLink
+
+        # never opened: send() is a no-op without a socket
+        self.link = MavlinkLink(system_id=1, component_id=1, remote=("127.0.0.1", 9))
+
+
+def _vehicle(**params: float) -> PX4Vehicle:
+    from sim.ideal import IdealModel
+    from sim.vehicle import TrueVehicle
+
+    told = load_vehicle("quadro_xl")
+    cfg = AutopilotConfig(local_port=0, ev_required=False, params=dict(params))
+    physics = IdealModel(TrueVehicle.paper(told), physics_dt_s=0.0025)
+    return PX4Vehicle(cfg, physics, told, _Recorder().link)
+
+
+class _Msg:
+    """Just enough of a pymavlink message for PX4Vehicle handlers."""
+
+    def __init__(self, mtype: str, src: tuple[int, int] = (1, 195), **fields: object) -> None:
+        self._type = mtype
+        self._src = src
+        self.target_system = 1
+        self.target_component = 1
+        self.__dict__.update(fields)
+
+    def get_type(self) -> str:
+        return self._type
+
+    def get_srcSystem(self) -> int:
+        return self._src[0]
+
+    def get_srcComponent(self) -> int:
+        return self._src[1]
+
+
+def _rates_sp(thrust: float) -> _Msg:
+    return _Msg(
+        "SET_ATTITUDE_TARGET",
+        type_mask=128,
+        q=[0.0, 0.0, 0.0, 0.0],
+        body_roll_rate=0.0,
+        body_pitch_rate=0.0,
+        body_yaw_rate=0.0,
+        thrust=thrust,
+    )
+
+
+def _cmd(command: int, *p: float) -> _Msg:
+    ps = list(p) + [0.0] * (7 - len(p))
+    return _Msg("COMMAND_LONG", command=command, **{f"param{i + 1}": v for i, v in enumerate(ps)})
+
+
+@pytest.mark.sim
+def test_commander_offboard_loss_holds_then_lands_with_com_fail_act_t() -> None:
+    v = _vehicle(COM_FAIL_ACT_T=1.0)
+    t0 = v.boot_s
+    dt = 0.0025
+    t = 0.0
+    # stream setpoints (20 Hz) while ticking; arm; enter offboard after 1.1 s of stream
+    last_sp = -1.0
+    entered = armed = False
+    while t < 4.0:
+        if t - last_sp >= 0.05:
+            v.handle(_rates_sp(0.42), t0 + t)
+            last_sp = t
+        if not armed and t > 0.2:
+            assert v._command(_cmd(400, 1.0), t0 + t) == 0  # MAV_RESULT_ACCEPTED
+            armed = True
+        if not entered and t >= 0.5:
+            # a 0.5 s old stream is refused (TEMPORARILY_REJECTED = 1) ...
+            assert v._command(_cmd(176, 1.0, 6.0, 0.0), t0 + t) == 1
+            entered = True
+        if entered and v.mode is not FlightMode.OFFBOARD and t >= 1.2:
+            # ... a 1.2 s old one accepted
+            assert v._command(_cmd(176, 1.0, 6.0, 0.0), t0 + t) == 0
+        v.tick(t0 + t, dt)
+        t += dt
+    assert v.mode is FlightMode.OFFBOARD and not v.land_detector.landed
+    t_stop = last_sp
+    modes_seen: list[tuple[float, FlightMode]] = []
+    while t < t_stop + 3.0:
+        v.tick(t0 + t, dt)
+        if not modes_seen or modes_seen[-1][1] is not v.mode:
+            modes_seen.append((t - t_stop, v.mode))
+        t += dt
+    (t_hold, m_hold), (t_land, m_land) = modes_seen[1], modes_seen[2]
+    assert m_hold is FlightMode.HOLD and m_land is FlightMode.LAND
+    assert t_hold == pytest.approx(1.0, abs=2 * dt)  # COM_OF_LOSS_T
+    assert t_land == pytest.approx(2.0, abs=3 * dt)  # + COM_FAIL_ACT_T
+    assert v.failsafe_cause == "offboard control lost"
+
+
+@pytest.mark.sim
+def test_commander_refuses_to_arm_without_position_and_says_why() -> None:
+    from sim.ideal import IdealModel
+    from sim.vehicle import TrueVehicle
+
+    told = load_vehicle("quadro_xl")
+    cfg = AutopilotConfig(local_port=0, ev_required=True)
+    v = PX4Vehicle(cfg, IdealModel(TrueVehicle.paper(told)), told, _Recorder().link)
+    t0 = v.boot_s
+    v.tick(t0 + 0.01, 0.0025)
+    assert v._command(_cmd(400, 1.0), t0 + 0.02) == 1  # TEMPORARILY_REJECTED
+    assert any("no vision fused" in s for s in v.statustexts)
+    v.handle(_Msg("VISION_POSITION_ESTIMATE", x=0.0, y=0.0, z=0.0), t0 + 0.03)
+    v.tick(t0 + 0.04, 0.0025)
+    assert v._command(_cmd(400, 1.0), t0 + 0.05) == 0
+    # disarm refused in the air is tested over MAVSDK; a kill is always accepted
+    assert v._command(_cmd(400, 0.0, 21196.0), t0 + 0.06) == 0 and not v.armed
