@@ -1,0 +1,251 @@
+"""``python -m sim``: the hardware-free vehicle, in the foreground.
+
+    python -m sim run [--vehicle quadro_xl] [--config config/sim/run.toml]
+    python -m sim fault --port PORT OP [KEY=VALUE ...]
+
+``run`` starts the JSBSim model, the PX4-like autopilot (``sim.autopilot``: MAVLink on UDP,
+as PX4 SITL's offboard link) and the mocap publisher (``sim.mocap``: ROS 2 PoseStamped CDR
+over Zenoh, through the mocap model's noise and latency), prints a one-line status each
+second, and stops cleanly on Ctrl-C or SIGTERM (exit code 0).
+
+Fault hooks from the command line: the autopilot's faults go to its control port
+(``[autopilot] control_port``; ops ``drop_link``, ``delay_link``, ``set_packet_loss``,
+``set_jitter``, ``stop_heartbeats``, ``restart``, ``fail_motor``, ``gust``, ``push``, ...);
+the mocap publisher's to ``[mocap] control_port`` (ops ``mocap_gap duration_s=``,
+``mocap_freeze duration_s=``, ``mocap_jump offset_enu_m=x,y,z``,
+``mocap_non_finite duration_s=``, ``mocap_latency latency_s=``, ``mocap_wrong_frame frame=``,
+``mocap_clear``). ``python -m sim fault --port P status`` prints the vehicle's status.
+
+Exit codes: 0 clean stop; 1 failure at run time; 78 configuration error (the key named);
+for ``fault``: 0 done, 1 refused, 2 no reply.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from companion.config import CONFIG_DIR, ConfigError, Section
+
+EXIT_CONFIG = 78
+
+MOCAP_OPS = {
+    "mocap_gap": ("inject_gap", ("duration_s",)),
+    "mocap_freeze": ("inject_freeze", ("duration_s",)),
+    "mocap_non_finite": ("inject_non_finite", ("duration_s",)),
+    "mocap_latency": ("set_extra_latency", ("latency_s",)),
+    "mocap_wrong_frame": ("set_wrong_frame", ("frame",)),
+    "mocap_clear": ("clear_faults", ()),
+}
+
+
+def _load_run_config(path: Path, vehicle: str | None) -> tuple[Any, dict[str, Any]]:
+    """``config/sim/run.toml``: the autopilot config file, Zenoh and the mocap publisher."""
+    from sim.autopilot.settings import load_autopilot_config
+    from sim.mocap_model import MocapConfig
+
+    s = Section.from_file(path)
+    ap_name = s.string("autopilot", default="autopilot")
+    ap_path = Path(ap_name) if ap_name.endswith(".toml") else CONFIG_DIR / "sim" / f"{ap_name}.toml"
+    ap_cfg = load_autopilot_config(ap_path)
+    if vehicle is not None:
+        ap_cfg = ap_cfg.with_changes(vehicle=vehicle)
+    z = s.table("zenoh")
+    listen = [z.string("listen", default="tcp/127.0.0.1:7448")]
+    z.done()
+    m = s.table("mocap")
+    mocap = {
+        "key": m.string("key", default="mocap/quad1/pose"),
+        "frame": m.string("frame", ("enu", "ned", "yup"), "enu"),
+        "control_port": m.integer("control_port", 0, 65535, 0),
+        "model": MocapConfig.from_section(m.table("model")),
+        "seed": m.integer("seed", 0, 2**31 - 1, 1),
+        "listen": listen,
+    }
+    m.done()
+    s.done()
+    return ap_cfg, mocap
+
+
+class _MocapControl:
+    """JSON over UDP on 127.0.0.1 for the mocap publisher's fault hooks."""
+
+    def __init__(self, publisher: Any, port: int) -> None:
+        self._pub = publisher
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind(("127.0.0.1", port))
+        self._sock.settimeout(0.2)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="mocap-control", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._sock.close()
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self._sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            self._sock.sendto(json.dumps(self.handle(data), default=str).encode(), addr)
+
+    def handle(self, data: bytes) -> dict[str, Any]:
+        try:
+            req = json.loads(data.decode())
+            op = req.pop("op")
+            if op == "mocap_jump":
+                off = req.get("offset_enu_m", [0.0, 0.0, 0.0])
+                self._pub.inject_jump(
+                    tuple(float(v) for v in off), duration_s=req.get("duration_s")
+                )
+                return {"ok": True, "result": None}
+            if op not in MOCAP_OPS:
+                return {"ok": False, "error": f"unknown op {op!r}; known: {sorted(MOCAP_OPS)}"}
+            method, names = MOCAP_OPS[op]
+            args = [req[n] for n in names]
+            return {"ok": True, "result": getattr(self._pub, method)(*args)}
+        except Exception as exc:
+            return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+
+
+def _status_line(ap: Any, pub: Any) -> str:
+    st = ap.status()
+    t = ap.true_state()
+    p = t.p_enu_m
+    ms = pub.stats()
+    return (
+        f"t={st.time_boot_s:7.1f}s {'ARMED' if st.armed else 'disarmed':8s} "
+        f"mode={st.mode.name:9s} landed={'yes' if st.landed else 'no ':3s} "
+        f"p_enu=({p[0]:+6.2f},{p[1]:+6.2f},{p[2]:+6.2f}) m "
+        f"vision={'on' if st.fusing_vision else 'off'} mocap_pub={ms.published} "
+        f"late_p99={st.tick_lateness_p99_ms:.1f}ms"
+        + (f" FAILSAFE:{st.failsafe}" if st.failsafe else "")
+    )
+
+
+def _run(args: argparse.Namespace) -> int:
+    from companion.io.mocap import MocapFrame
+    from companion.io.zenoh_session import peer_config
+    from sim.autopilot import Autopilot
+    from sim.mocap import MocapPublisher
+    from sim.mocap_model import MocapModel
+
+    try:
+        ap_cfg, mc = _load_run_config(Path(args.config), args.vehicle)
+    except (ConfigError, ValueError) as exc:
+        print(f"python -m sim run: configuration error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    autopilot = Autopilot(ap_cfg)
+    publisher = None
+    control = None
+    try:
+        autopilot.start()
+        publisher = MocapPublisher(
+            peer_config(listen=mc["listen"]),
+            autopilot.physics,
+            key=mc["key"],
+            rate_hz=mc["model"].rate_hz,
+            model=MocapModel(mc["model"], seed=mc["seed"]),
+            frame=MocapFrame(mc["frame"]),
+        )
+        publisher.start()
+        if mc["control_port"]:
+            control = _MocapControl(publisher, mc["control_port"])
+            control.start()
+        print(
+            f"sim: vehicle {ap_cfg.vehicle} ({autopilot.model_name}) sending MAVLink to "
+            f"{ap_cfg.remote_host}:{ap_cfg.remote_port} "
+            f"(MAVSDK: udpin://0.0.0.0:{ap_cfg.remote_port}); "
+            f"mocap on Zenoh key {mc['key']} at {mc['listen'][0]}; Ctrl-C stops",
+            flush=True,
+        )
+        next_status = time.monotonic()
+        while not stop.is_set():
+            if not autopilot.running:
+                print(f"sim: the autopilot stopped: {autopilot.error}", file=sys.stderr)
+                return 1
+            if not args.quiet and time.monotonic() >= next_status:
+                print(_status_line(autopilot, publisher), flush=True)
+                next_status += 1.0
+            stop.wait(0.1)
+        return 0
+    finally:
+        if control is not None:
+            control.stop()
+        if publisher is not None:
+            publisher.stop()
+        autopilot.stop()
+        print("sim: stopped", flush=True)
+
+
+def _parse_value(text: str) -> Any:
+    if "," in text:
+        return [float(v) for v in text.split(",")]
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _fault(args: argparse.Namespace) -> int:
+    req: dict[str, Any] = {"op": args.op}
+    for kv in args.kv:
+        key, sep, value = kv.partition("=")
+        if not sep:
+            print(f"python -m sim fault: expected KEY=VALUE, got {kv!r}", file=sys.stderr)
+            return 64
+        req[key] = _parse_value(value)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.settimeout(args.timeout)
+            sock.sendto(json.dumps(req).encode(), ("127.0.0.1", args.port))
+            data, _ = sock.recvfrom(65535)
+    except TimeoutError:
+        print(f"no reply on 127.0.0.1:{args.port}", file=sys.stderr)
+        return 2
+    reply = json.loads(data.decode())
+    print(json.dumps(reply, indent=1))
+    return 0 if reply.get("ok") else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m sim", description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run the simulated vehicle in the foreground")
+    r.add_argument(
+        "--vehicle", help="config/vehicles/<name>.toml (default: the autopilot config's)"
+    )
+    r.add_argument("--config", default=str(CONFIG_DIR / "sim" / "run.toml"), help="run config")
+    r.add_argument("--quiet", action="store_true", help="no status line")
+    f = sub.add_parser("fault", help="send a fault/control request to a running sim")
+    f.add_argument("--port", type=int, required=True, help="autopilot or mocap control port")
+    f.add_argument("--timeout", type=float, default=3.0)
+    f.add_argument("op", help="operation, e.g. drop_link, mocap_gap, status")
+    f.add_argument("kv", nargs="*", metavar="KEY=VALUE")
+    args = ap.parse_args(argv)
+    return _run(args) if args.cmd == "run" else _fault(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,106 @@
+"""`python -m sim run`: starts, reports each second, takes faults, stops on SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from companion.io.cdr import decode_pose_stamped
+from companion.io.zenoh_session import free_tcp_port, open_session, peer_config
+
+pytestmark = pytest.mark.integration
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_sim_run_streams_mocap_takes_faults_and_stops_cleanly(tmp_path: Path) -> None:
+    zport, mav, local, ctl, mctl = free_tcp_port(), *(_free_udp_port() for _ in range(4))
+    ap = tmp_path / "ap.toml"
+    ap.write_text(
+        (ROOT / "config/sim/autopilot.toml")
+        .read_text()
+        .replace("remote_port = 14540", f"remote_port = {mav}")
+        .replace("local_port = 14580", f"local_port = {local}")
+        .replace("control_port = 14590", f"control_port = {ctl}")
+    )
+    run = tmp_path / "run.toml"
+    run.write_text(
+        (ROOT / "config/sim/run.toml")
+        .read_text()
+        .replace('autopilot = "autopilot"', f'autopilot = "{ap}"')
+        .replace("tcp/127.0.0.1:7448", f"tcp/127.0.0.1:{zport}")
+        .replace("control_port = 14591", f"control_port = {mctl}")
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim", "run", "--config", str(run)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        banner = proc.stdout.readline()  # type: ignore[union-attr]
+        assert "mocap on Zenoh key mocap/quad/pose" in banner, banner
+        received: list[float] = []
+        with open_session(peer_config(connect=[f"tcp/127.0.0.1:{zport}"])) as session:
+            sub = session.declare_subscriber(
+                "mocap/quad/pose",
+                lambda s: received.append(decode_pose_stamped(bytes(s.payload.to_bytes())).stamp_s),
+            )
+            time.sleep(2.0)
+            n_before = len(received)
+            assert n_before > 150, n_before  # ~120 Hz
+            fault = subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "sim",
+                    "fault",
+                    "--port",
+                    str(mctl),
+                    "mocap_gap",
+                    "duration_s=1.0",
+                ],
+                cwd=ROOT,
+                capture_output=True,
+                text=True,
+                timeout=30,
+            )
+            assert fault.returncode == 0, fault.stdout + fault.stderr
+            t0 = len(received)
+            time.sleep(0.8)
+            assert len(received) - t0 < 10  # the gap
+            status = subprocess.run(
+                [sys.executable, "-m", "sim", "fault", "--port", str(ctl), "status"],
+                cwd=ROOT,
+                capture_output=True,
+                text=True,
+                timeout=30,
+            )
+            assert status.returncode == 0
+            assert json.loads(status.stdout)["result"]["armed"] is False
+            sub.undeclare()
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=20)
+        assert proc.returncode == 0, out
+        assert "disarmed" in out and "sim: stopped" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
