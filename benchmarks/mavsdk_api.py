@@ -149,11 +149,18 @@ def run_variant(variant: str, seconds: float, rate_hz: float) -> dict[str, Any]:
     s.close()
     out = f"/tmp/mavsdk_api_{os.getpid()}_{variant}.json"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "benchmarks.mavsdk_api", "--receiver", str(port), out,
-         str(seconds + 4.0)],
+        [
+            sys.executable,
+            "-m",
+            "benchmarks.mavsdk_api",
+            "--receiver",
+            str(port),
+            out,
+            str(seconds + 4.0),
+        ],
         stdout=subprocess.PIPE,
         text=True,
-    )  # fmt: skip
+    )
     try:
         assert proc.stdout is not None
         proc.stdout.readline()

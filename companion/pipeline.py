@@ -6,8 +6,10 @@ estimator -> planner (50 Hz) -> controller (100 Hz) -> command for one of the tw
   converted to PX4's normalised thrust by the vehicle's thrust curve (what MAVSDK's
   ``set_attitude_rate`` carries);
 * ``actuators``: ``tau_d`` + thrust -> rotor allocation -> rotor speeds and the
-  normalised motor commands ``w / w_max`` (what SET_ACTUATOR_CONTROL_TARGET carries;
-  PX4 1.13 and older, or the simulator).
+  normalised motor outputs (what SET_ACTUATOR_CONTROL_TARGET carries; PX4 1.13 and older,
+  or the simulator). PX4's outputs are *thrust*-linear through ``THR_MDL_FAC`` = k:
+  a motor at output ``u`` makes ``f_max ((1 - k) u + k u^2)`` with ``f_max = c_T w_max^2``,
+  so ``u`` is the inverse of that at ``f = c_T w^2`` (for k = 0, ``u = (w / w_max)^2``).
 
 The service (``companion.service``) and the lockstep simulator (``sim.lockstep``) both
 drive this one object, so what is benchmarked is what flies. No I/O, no clock: every
@@ -53,7 +55,7 @@ class Command:
     omega_sp_frd_rad_s: np.ndarray  # rates path: body-rate setpoint, FRD
     thrust_norm: float  # PX4 normalised collective thrust, 0..1
     rotor_speeds_rad_s: np.ndarray  # actuators path: rotor speed commands, motor numbering
-    motor_norm: np.ndarray  # actuators path: w / w_max per motor, 0..1
+    motor_norm: np.ndarray  # actuators path: thrust-linear output per motor, 0..1
     output: ControlOutput  # the controller's own output (diagnostics)
     reference: Reference
     state: VehicleState
@@ -137,6 +139,13 @@ class ControlPipeline:
             raise RuntimeError("the planner has not run yet: call start_planner() first")
         return self._plan.sample(t_s)
 
+    def motor_outputs(self, rotor_speeds_rad_s: np.ndarray) -> np.ndarray:
+        """PX4 motor outputs (0..1, thrust-linear by ``THR_MDL_FAC``) for rotor speeds."""
+        curve = self.vehicle.thrust_curve
+        # each motor's thrust as a fraction of its maximum, inverted through the same curve
+        y = (np.asarray(rotor_speeds_rad_s, dtype=float) / self._w_max) ** 2
+        return np.array([curve.normalised_from_newtons(float(f) * curve.max_thrust_N) for f in y])
+
     def control_step(
         self, t_s: float, *, on_ground: bool = False, state: VehicleState | None = None
     ) -> Command:
@@ -152,7 +161,7 @@ class ControlPipeline:
         else:
             alloc = self.allocator.allocate(out.thrust_N, out.tau_d_flu_N_m)
             rotors = alloc.omega_rad_s
-            motor_norm = rotors / self._w_max
+            motor_norm = self.motor_outputs(rotors)
             omega_frd = np.zeros(3)
         return Command(
             t_s=t_s,

@@ -55,6 +55,9 @@ def _load_run_config(path: Path, vehicle: str | None) -> tuple[Any, dict[str, An
     ap_name = s.string("autopilot", default="autopilot")
     ap_path = Path(ap_name) if ap_name.endswith(".toml") else CONFIG_DIR / "sim" / f"{ap_name}.toml"
     ap_cfg = load_autopilot_config(ap_path)
+    ctl_port = s.integer("autopilot_control_port", 0, 65535, 0)
+    if ctl_port:
+        ap_cfg = ap_cfg.with_changes(control_port=ctl_port)
     if vehicle is not None:
         ap_cfg = ap_cfg.with_changes(vehicle=vehicle)
     z = s.table("zenoh")

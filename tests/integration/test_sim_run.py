@@ -36,7 +36,6 @@ def test_sim_run_streams_mocap_takes_faults_and_stops_cleanly(tmp_path: Path) ->
         .read_text()
         .replace("remote_port = 14540", f"remote_port = {mav}")
         .replace("local_port = 14580", f"local_port = {local}")
-        .replace("control_port = 14590", f"control_port = {ctl}")
     )
     run = tmp_path / "run.toml"
     run.write_text(
@@ -45,6 +44,7 @@ def test_sim_run_streams_mocap_takes_faults_and_stops_cleanly(tmp_path: Path) ->
         .replace('autopilot = "autopilot"', f'autopilot = "{ap}"')
         .replace("tcp/127.0.0.1:7448", f"tcp/127.0.0.1:{zport}")
         .replace("control_port = 14591", f"control_port = {mctl}")
+        .replace("autopilot_control_port = 14590", f"autopilot_control_port = {ctl}")
     )
     proc = subprocess.Popen(
         [sys.executable, "-m", "sim", "run", "--config", str(run)],

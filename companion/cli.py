@@ -1,0 +1,405 @@
+"""``companion``: run the service, command it, watch it, report a flight.
+
+    companion run --config config/companion.toml
+    companion cmd [--ns quad1] takeoff 1.0
+    companion status [--ns quad1]
+    companion monitor [--ns quad1 --ns quad2]
+    companion report logs/quad1-20261212-101500.mcap --out reports/flight
+
+Exit codes (also in each ``--help``):
+
+    run      0 stopped by SIGINT/SIGTERM; 1 failure; 3 no autopilot within
+             mavlink.connect_timeout_s; 78 configuration error (the key is named)
+    cmd      0 accepted; 1 rejected (the reason is printed); 2 no reply; 64 usage
+    status   0 reply printed; 2 no reply; 64 usage
+    monitor  0 on Ctrl-C (or after --duration); 2 nothing seen with --once; 64 usage
+    report   0 report written; 1 log unreadable or without a flight to score; 64 usage
+
+Zenoh: the client commands open a peer session that connects to ``--connect`` (default
+``tcp/127.0.0.1:7447``, the service's default ``[zenoh] listen``); ``--zenoh-config FILE``
+uses a JSON5 Zenoh config instead (authentication, TLS).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import math
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, NoReturn
+
+EXIT_OK = 0
+EXIT_REJECTED = 1
+EXIT_NO_REPLY = 2
+EXIT_USAGE = 64
+EXIT_CONFIG = 78
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:  # argparse's default exit code 2 is taken
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _zenoh_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"Zenoh endpoint to connect to (repeatable; default {DEFAULT_CONNECT})",
+    )
+    p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file instead")
+    p.add_argument("--timeout", type=float, default=5.0, help="reply timeout, s (default 5)")
+
+
+def _open_session(args: argparse.Namespace) -> Any:
+    import zenoh
+
+    from companion.io.zenoh_session import peer_config
+
+    if args.zenoh_config:
+        conf = zenoh.Config.from_file(args.zenoh_config)
+        if args.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(args.connect))
+    else:
+        conf = peer_config(connect=args.connect or [DEFAULT_CONNECT])
+    return zenoh.open(conf)
+
+
+def _wait_for_peer(session: Any, timeout_s: float) -> None:
+    """Give the fresh session a moment to reach its peer before the first query."""
+    t_end = time.monotonic() + min(1.0, timeout_s)
+    while time.monotonic() < t_end:
+        info = session.info
+        try:
+            if list(info.peers_zid()) or list(info.routers_zid()):
+                return
+        except Exception:
+            return
+        time.sleep(0.02)
+
+
+# --- run ---------------------------------------------------------------------------------------
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from companion.config import ConfigError
+    from companion.service.config import load_service_config
+
+    logging.basicConfig(
+        level=getattr(logging, args.log_level.upper()),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    if args.log_level.upper() != "DEBUG":
+        logging.getLogger("mavsdk").setLevel(logging.WARNING)
+    try:
+        cfg = load_service_config(args.config)
+    except ConfigError as exc:
+        print(f"companion run: configuration error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    from companion.service.runtime import Service
+
+    try:
+        return asyncio.run(Service(cfg).run())
+    except KeyboardInterrupt:
+        return EXIT_OK
+    except Exception as exc:
+        logging.getLogger("companion").exception("service failed")
+        print(f"companion run: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+# --- cmd / status --------------------------------------------------------------------------------
+
+
+def cmd_cmd(args: argparse.Namespace) -> int:
+    from companion.io.commands import CommandError, parse_command, send_command
+
+    line = " ".join(args.words)
+    try:
+        parse_command(line)  # usage errors locally, before any network
+    except CommandError as exc:
+        print(f"companion cmd: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    session = _open_session(args)
+    try:
+        _wait_for_peer(session, args.timeout)
+        reply = send_command(session, args.ns, line, args.timeout)
+    finally:
+        session.close()
+    if reply is None:
+        print(
+            f"companion cmd: no reply from {args.ns}/cmd within {args.timeout:g} s", file=sys.stderr
+        )
+        return EXIT_NO_REPLY
+    print(json.dumps(reply))
+    return EXIT_OK if reply.get("accepted") is True else EXIT_REJECTED
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from companion.io.commands import get_status
+
+    session = _open_session(args)
+    try:
+        _wait_for_peer(session, args.timeout)
+        reply = get_status(session, args.ns, args.timeout)
+    finally:
+        session.close()
+    if reply is None:
+        print(f"companion status: no reply from {args.ns}/status", file=sys.stderr)
+        return EXIT_NO_REPLY
+    print(json.dumps(reply, indent=None if args.compact else 2))
+    return EXIT_OK
+
+
+# --- monitor --------------------------------------------------------------------------------------
+
+
+def _fmt_vec(v: Any, nd: int = 2) -> str:
+    if not isinstance(v, list):
+        return "-"
+    return "(" + ", ".join("-" if x is None else f"{x:+.{nd}f}" for x in v) + ")"
+
+
+def _num(x: Any, fmt: str = ".2f") -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
+
+
+def render_monitor(vehicles: dict[str, dict[str, Any]], alive: set[str], now: float) -> str:
+    """The monitor's screen (plain text; the caller adds the ANSI cursor codes)."""
+    lines = [
+        f"companion monitor  {time.strftime('%H:%M:%S')}  {len(vehicles)} vehicle(s)  "
+        "(Ctrl-C to quit)",
+        "",
+    ]
+    if not vehicles:
+        lines.append("  waiting for telemetry ...")
+    for ns in sorted(vehicles):
+        t_rx, m = vehicles[ns]["rx"], vehicles[ns]["msg"]
+        age = now - t_rx
+        px4 = m.get("px4") or {}
+        pose = m.get("pose") or {}
+        err = m.get("error") or {}
+        timing = (m.get("timing") or {}).get("control") or {}
+        safety = m.get("safety") or {}
+        mocap = m.get("mocap") or {}
+        task = m.get("task") or {}
+        live = "alive" if ns in alive else "no token"
+        stale = f"  [STALE {age:.1f} s]" if age > 1.0 else ""
+        lines.append(
+            f"[{ns}] {m.get('state', '?'):<16} task {task.get('kind', '-'):<14}"
+            f" PX4 {px4.get('mode') or '-':<9} {'ARMED' if px4.get('armed') else 'disarmed':<8}"
+            f" {px4.get('landed') or '-':<9} {live}{stale}"
+        )
+        lines.append(
+            f"   pos {_fmt_vec(pose.get('p_enu_m'))} m   vel {_fmt_vec(pose.get('v_enu_m_s'))} m/s"
+            f"   rpy {_fmt_vec(pose.get('rpy_deg'), 1)} deg"
+        )
+        lines.append(
+            f"   error {_num(err.get('norm_m', None) and err['norm_m'] * 100, '.1f')} cm"
+            f"   thrust {_num((m.get('command') or {}).get('thrust_norm'), '.3f')}"
+            f"   loop jitter p99 {_num(timing.get('lateness_ms_p99'))} ms"
+            f"   compute p99 {_num(timing.get('compute_ms_p99'))} ms"
+            f"   missed {timing.get('missed', '-')}"
+        )
+        lines.append(
+            f"   safety {safety.get('level', '-')} {','.join(safety.get('flags') or []) or ''}"
+            f"   mocap age {_num(mocap.get('age_s'), '.3f')} s"
+            f"   watchdog trips {safety.get('watchdog_trips', '-')}"
+        )
+        if safety.get("last_event"):
+            lines.append(f"   last event: {safety['last_event']}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def cmd_monitor(args: argparse.Namespace) -> int:
+    from companion.io.telemetry import TelemetryListener, alive_namespaces
+
+    vehicles: dict[str, dict[str, Any]] = {}
+    lock = threading.Lock()
+
+    def on_msg(ns: str, msg: dict[str, Any]) -> None:
+        with lock:
+            vehicles[ns] = {"rx": time.monotonic(), "msg": msg}
+
+    session = _open_session(args)
+    listener = TelemetryListener(session, args.ns or ["*"], on_msg)
+    out = sys.stdout
+    tty = out.isatty() and not args.plain
+    t_end = time.monotonic() + args.duration if args.duration else math.inf
+    alive: set[str] = set()
+    last_alive = -math.inf
+    try:
+        if args.once:
+            t_stop = time.monotonic() + args.timeout
+            while time.monotonic() < t_stop and not vehicles:
+                time.sleep(0.05)
+            with lock:
+                screen = render_monitor(
+                    dict(vehicles), set(alive_namespaces(session, 1.0)), time.monotonic()
+                )
+            out.write(screen + "\n")
+            return EXIT_OK if vehicles else EXIT_NO_REPLY
+        if tty:
+            out.write("\x1b[?25l\x1b[2J")  # hide the cursor, clear the screen
+        while time.monotonic() < t_end:
+            now = time.monotonic()
+            if now - last_alive > 2.0:
+                alive = set(alive_namespaces(session, 0.5))
+                last_alive = now
+            with lock:
+                screen = render_monitor(dict(vehicles), alive, now)
+            if tty:
+                out.write("\x1b[H" + screen.replace("\n", "\x1b[K\n") + "\x1b[J")
+            else:
+                out.write(screen + "\n")
+            out.flush()
+            time.sleep(1.0 / args.rate)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if tty:
+            out.write("\x1b[?25h\n")
+        listener.close()
+        session.close()
+    return EXIT_OK
+
+
+# --- report -------------------------------------------------------------------------------------
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from companion.flightlog import read_flight_log, traces_from_log
+    from companion.report import write_report
+
+    path = Path(args.log)
+    if not path.is_file():
+        print(f"companion report: {path}: no such file", file=sys.stderr)
+        return 1
+    try:
+        data = read_flight_log(path)
+    except Exception as exc:
+        print(f"companion report: {path}: unreadable: {exc}", file=sys.stderr)
+        return 1
+    traces = traces_from_log(data)
+    if data.truncated:
+        print(
+            f"companion report: {path}: log ends abruptly (killed run?): read up to "
+            f"t = {data.last_t_s:.2f} s",
+            file=sys.stderr,
+        )
+    if not traces:
+        print(
+            f"companion report: {path}: no path or hover of at least 4 s to score", file=sys.stderr
+        )
+        return 1
+    out = Path(args.out) if args.out else Path("reports") / path.stem
+    files = write_report(traces, out, f"companion report {path.name}")
+    results = [
+        {"scenario": t.scenario, "controller": t.controller, "path": t.path, **t.metrics()}
+        for t in traces
+    ]
+    print(json.dumps({"report": str(out), "files": [str(f) for f in files], "results": results}))
+    return EXIT_OK
+
+
+# --- main -----------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(
+        prog="companion", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser(
+        "run",
+        help="run the service",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run the companion service in the foreground.\n\nexit codes: 0 "
+        "stopped by SIGINT/SIGTERM; 1 failure; 3 no autopilot within "
+        "mavlink.connect_timeout_s; 78 configuration error (the key is named)",
+    )
+    p.add_argument("--config", required=True, help="service config (e.g. config/companion.toml)")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.set_defaults(fn=cmd_run)
+
+    p = sub.add_parser(
+        "cmd",
+        help="send a command, print the reply",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Send one command to <ns>/cmd and print the JSON reply.\n\n"
+        "commands: takeoff [ALT_M] | goto X Y Z [YAW_DEG] | hover |\n"
+        "  path name=figure8 [speed=M_S] [duration=S] [center=X,Y,Z] [yaw=DEG] |\n"
+        "  land | abort | kill | debug-stall S | debug-raise\n"
+        "(world ENU metres; yaw in degrees counter-clockwise from east)\n\n"
+        "exit codes: 0 accepted; 1 rejected; 2 no reply; 64 usage",
+    )
+    p.add_argument("--ns", default="quad1", help="vehicle namespace (default quad1)")
+    _zenoh_args(p)
+    p.add_argument("words", nargs=argparse.REMAINDER, help="the command line")
+    p.set_defaults(fn=cmd_cmd)
+
+    p = sub.add_parser(
+        "status",
+        help="print a vehicle's status (JSON)",
+        description="Query <ns>/status.\n\nexit codes: 0 printed; 2 no reply; 64 usage",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--ns", default="quad1")
+    p.add_argument("--compact", action="store_true", help="one line")
+    _zenoh_args(p)
+    p.set_defaults(fn=cmd_status)
+
+    p = sub.add_parser(
+        "monitor",
+        help="live view of one or more vehicles",
+        description="Live terminal view of <ns>/telemetry, refreshing in place.\n\n"
+        "exit codes: 0 on Ctrl-C or after --duration; 2 nothing seen with --once; "
+        "64 usage",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--ns", action="append", help="namespace to show (repeatable; default all)")
+    p.add_argument("--rate", type=float, default=5.0, help="screen refreshes per second")
+    p.add_argument("--duration", type=float, default=0.0, help="quit after this many s (0: never)")
+    p.add_argument("--once", action="store_true", help="print one screen and exit")
+    p.add_argument("--plain", action="store_true", help="no ANSI codes (one screen per refresh)")
+    _zenoh_args(p)
+    p.set_defaults(fn=cmd_monitor)
+
+    p = sub.add_parser(
+        "report",
+        help="pictures and RMSE table of a flight log",
+        description="Render a flight log (MCAP) like benchmarks.paper: 3-D path, "
+        "errors against time, RMSE table; the flown position is the estimate.\n\n"
+        "exit codes: 0 written; 1 log unreadable or nothing to score; 64 usage",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("log", help="flight log (.mcap)")
+    p.add_argument("--out", help="output folder (default reports/<log name>)")
+    p.set_defaults(fn=cmd_report)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "cmd" and not args.words:
+        print("companion cmd: missing command (try companion cmd --help)", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        return int(args.fn(args))
+    except KeyboardInterrupt:
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,560 @@
+"""The vehicle link: PX4 through MAVSDK-Python 4.1, used from one asyncio loop.
+
+Which MAVSDK API, by measurement (``.venv/bin/python -m benchmarks.mavsdk_api``, 100 Hz
+rate setpoints for 10 s to a pymavlink vehicle in another process, 2-core VM):
+
+=================  ========  ===================  ===================  =================
+variant            client    latency deadline ->  setpoint call on     loop lateness
+                   CPU       arrival p50 / p99    the loop p50 / max   p99
+=================  ========  ===================  ===================  =================
+sync, on the loop  1.8 %     0.14 / 0.94 ms       26 us / 3.8 ms       2.2 ms
+sync, own thread   2.4 %     0.22 / 1.11 ms       12 us / 0.06 ms      2.3 ms
+asyncio API        3.6 %     0.23 / 1.25 ms       254 us / 5.4 ms      2.3 ms
+=================  ========  ===================  ===================  =================
+
+(The p99 and max figures are this VM's scheduling floor, FACTS.md.) The asyncio API
+(``mavsdk.asyncio``) sends each setpoint through ``loop.run_in_executor``: twice the CPU
+and more latency for nothing, since ``set_attitude_rate`` never waits for the vehicle (it
+encodes and sends one datagram; MAVSDK's own thread re-sends it every 50 ms). So the
+service uses the **sync API**:
+
+* setpoints (:meth:`VehicleLink.send_rates`, :meth:`send_actuators`) and mocap forwarding
+  (:meth:`send_mocap`) are called directly on the loop: fire-and-forget sends, 26 us
+  (actuator setpoints also through MavlinkDirect: see :meth:`VehicleLink.send_actuators`);
+* everything that waits for an answer (arm, disarm, kill, mode changes, message rates) uses
+  MAVSDK's ``*_async(callback)`` variants: nothing blocks, the callback resolves an
+  asyncio future through ``loop.call_soon_threadsafe``, bounded by ``command_timeout_s``;
+* subscriptions use sync callbacks (MAVSDK's thread) that only convert and hand over: the
+  IMU in batches (one loop wake-up per batch), the attitude into a slot read by the loop,
+  state changes (mode, armed, landed, connection) with ``call_soon_threadsafe``. No
+  callback ever calls MAVSDK (a blocking call there deadlocks MAVSDK's callback thread,
+  FACTS.md);
+* the *blocking* calls exist only for the setpoint watchdog's own thread
+  (:meth:`hold_blocking`), which must work while the loop is stalled.
+
+Frames: PX4 sends attitude (NED world / FRD body) and HIGHRES_IMU (FRD); both are
+converted at this boundary with :mod:`companion.frames` into the core's ENU / FLU. Mocap
+poses go out NED / FRD.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from companion import frames
+from companion.io.mocap import StampMapper, StampMode
+from companion.types import ImuSample, MocapSample
+
+log = logging.getLogger(__name__)
+_mavsdk_log = logging.getLogger("mavsdk")
+
+
+def route_mavsdk_logs() -> None:
+    """Send MAVSDK's own log lines to Python logging (``mavsdk`` logger) instead of stderr."""
+    from mavsdk import LogLevel, log_subscribe
+
+    levels = {
+        LogLevel.DEBUG: logging.DEBUG,
+        LogLevel.INFO: logging.INFO,
+        LogLevel.WARN: logging.WARNING,
+        LogLevel.ERROR: logging.ERROR,
+    }
+
+    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+        lvl = levels.get(level, logging.INFO)
+        if _mavsdk_log.isEnabledFor(lvl):
+            _mavsdk_log.log(lvl, "%s", message)
+        return True
+
+    log_subscribe(handler)
+
+
+@dataclass(frozen=True, slots=True)
+class Px4Attitude:
+    """PX4's attitude estimate, converted: ``q_enu_flu`` (w, x, y, z); ``t_s`` arrival
+    (receiver monotonic)."""
+
+    t_s: float
+    q_enu_flu: np.ndarray
+
+
+class CommandFailed(RuntimeError):
+    """A MAVSDK command was denied, failed or timed out (message: which and why)."""
+
+
+class VehicleLink:
+    """MAVSDK link to one autopilot (see the module docstring for the threading rules).
+
+    Telemetry attributes are updated on the loop (or atomically, for the slots) and read by
+    the loop: ``connected``, ``armed``, ``flight_mode`` (MAVSDK FlightMode name, e.g.
+    ``"OFFBOARD"``), ``landed_state`` (``"ON_GROUND"``, ``"IN_AIR"``, ...),
+    ``local_position_ok``, ``attitude`` (:class:`Px4Attitude` or ``None``), ``last_imu``.
+
+    Hooks (set by the service, called on the loop): ``on_imu(ImuSample)``,
+    ``on_change(name, value)`` for ``connected``, ``armed``, ``flight_mode``,
+    ``landed_state``, ``statustext``, ``restart``.
+    """
+
+    IMU_QUEUE = 256
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        imu_rate_hz: float = 200.0,
+        attitude_rate_hz: float = 50.0,
+        command_timeout_s: float = 3.0,
+        mocap_forward: str = "vision_position_estimate",
+    ) -> None:
+        self.url = url
+        self.imu_rate_hz = imu_rate_hz
+        self.attitude_rate_hz = attitude_rate_hz
+        self.command_timeout_s = command_timeout_s
+        self.mocap_forward = mocap_forward
+        self.on_imu: Callable[[ImuSample], None] | None = None
+        self.on_change: Callable[[str, Any], None] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._sdk: Any = None
+        self._system: Any = None
+        self._telemetry: Any = None
+        self._act: Any = None
+        self._offboard: Any = None
+        self._mocap: Any = None
+        self._direct: Any = None
+        self._target_system = 1
+        self._classes: dict[str, Any] = {}
+        # state (loop side)
+        self.connected = False
+        self.armed: bool | None = None
+        self.armed_known = asyncio.Event()  # set once PX4 reported armed/disarmed
+        self.flight_mode: str | None = None
+        self.landed_state: str | None = None
+        self.local_position_ok: bool | None = None
+        self.statustexts: deque[str] = deque(maxlen=50)
+        # slots written by MAVSDK's thread (atomic reference assignment)
+        self.attitude: Px4Attitude | None = None
+        self.last_imu: ImuSample | None = None
+        # IMU handoff
+        self._imu_lock = threading.Lock()
+        self._imu_pending: deque[ImuSample] = deque(maxlen=self.IMU_QUEUE)
+        self._imu_wake = False
+        self._imu_mapper = StampMapper(StampMode.ESTIMATE, 0.0, 2.0)
+        self._imu_last_stamp_us = -1
+        self._imu_last_t = -math.inf
+        self.imu_received = 0
+        self.imu_dropped = 0
+        self.restarts = 0
+        # counters
+        self.setpoints_sent = 0
+        self.setpoint_errors = 0
+        self.mocap_sent = 0
+        self.mocap_errors = 0
+        self._reset_counter = 0
+
+    # --- connection -----------------------------------------------------------------------
+
+    async def connect(self, timeout_s: float) -> bool:
+        """Open the MAVSDK connection and wait for an autopilot; subscribe; request rates.
+
+        Returns ``False`` when no autopilot appeared within ``timeout_s``.
+        """
+        from mavsdk import ComponentType, Configuration, Mavsdk
+        from mavsdk.plugins.action import Action, ActionResult
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
+        from mavsdk.plugins.mocap import (
+            AngleBody,
+            AngularVelocityBody,
+            Covariance,
+            Mocap,
+            Odometry,
+            PositionBody,
+            Quaternion,
+            SpeedBody,
+            VisionPositionEstimate,
+        )
+        from mavsdk.plugins.offboard import (
+            ActuatorControl,
+            ActuatorControlGroup,
+            AttitudeRate,
+            Offboard,
+            OffboardResult,
+        )
+        from mavsdk.plugins.telemetry import Telemetry, TelemetryResult
+
+        self._classes = {
+            "AttitudeRate": AttitudeRate,
+            "ActuatorControl": ActuatorControl,
+            "ActuatorControlGroup": ActuatorControlGroup,
+            "ActionResult": ActionResult,
+            "OffboardResult": OffboardResult,
+            "TelemetryResult": TelemetryResult,
+            "VisionPositionEstimate": VisionPositionEstimate,
+            "PositionBody": PositionBody,
+            "AngleBody": AngleBody,
+            "Covariance": Covariance,
+            "Odometry": Odometry,
+            "Quaternion": Quaternion,
+            "SpeedBody": SpeedBody,
+            "AngularVelocityBody": AngularVelocityBody,
+            "MavlinkMessage": MavlinkMessage,
+        }
+        loop = asyncio.get_running_loop()
+        self._loop = loop
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        self._sdk = Mavsdk(cfg)
+        self._sdk.add_any_connection(self.url)
+        fut: asyncio.Future[Any] = loop.create_future()
+
+        def found(system: Any) -> None:  # MAVSDK thread
+            loop.call_soon_threadsafe(_set_if_pending, fut, system)
+
+        handle = self._sdk.first_autopilot_async(timeout_s, found)
+        try:
+            system = await asyncio.wait_for(fut, timeout_s + 1.0)
+        except TimeoutError:
+            system = None
+        finally:
+            with contextlib.suppress(Exception):
+                self._sdk.cancel_first_autopilot(handle)
+        if system is None:
+            return False
+        self._system = system
+        self._telemetry = Telemetry(system)
+        self._act = Action(system)
+        self._offboard = Offboard(system)
+        self._mocap = Mocap(system)
+        self._direct = MavlinkDirect(system)
+        self._target_system = int(system.get_system_id())
+        self._subscribe()
+        self.connected = True
+        await self.request_rates()
+        return True
+
+    async def request_rates(self) -> None:
+        """Ask PX4 for the IMU and attitude rates (again after a reboot)."""
+        tr = self._classes["TelemetryResult"]
+        for name, rate in (
+            ("set_rate_imu_async", self.imu_rate_hz),
+            ("set_rate_attitude_quaternion_async", self.attitude_rate_hz),
+        ):
+            try:
+                result = await self._call_async(getattr(self._telemetry, name), rate)
+                if result != tr.SUCCESS:
+                    log.warning("%s(%s) -> %s", name, rate, result)
+            except CommandFailed as exc:
+                log.warning("%s(%s): %s", name, rate, exc)
+
+    def _subscribe(self) -> None:
+        tel, loop = self._telemetry, self._loop
+        assert loop is not None
+
+        def post(name: str, value: Any) -> None:  # MAVSDK thread -> loop
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(self._changed, name, value)
+
+        self._system.subscribe_is_connected(lambda c, _ud: post("connected", bool(c)))
+        tel.subscribe_armed(lambda a, _ud: post("armed", bool(a)))
+        tel.subscribe_flight_mode(lambda m, _ud: post("flight_mode", _enum_name(m)))
+        tel.subscribe_landed_state(lambda s, _ud: post("landed_state", _enum_name(s)))
+        tel.subscribe_health(lambda h, _ud: post("local_position_ok", bool(h.is_local_position_ok)))
+        tel.subscribe_status_text(lambda st, _ud: post("statustext", str(st.text)))
+        tel.subscribe_attitude_quaternion(self._on_attitude)
+        tel.subscribe_imu(self._on_imu)
+
+    def _changed(self, name: str, value: Any) -> None:  # the loop
+        if name == "armed":
+            self.armed_known.set()
+        if name == "statustext":
+            self.statustexts.append(value)
+        elif getattr(self, name, None) == value:
+            return
+        else:
+            setattr(self, name, value)
+        if self.on_change is not None:
+            self.on_change(name, value)
+
+    def _on_attitude(self, q: Any, _ud: Any) -> None:  # MAVSDK thread
+        try:
+            q_ned_frd = np.array([q.w, q.x, q.y, q.z], dtype=float)
+            if not np.all(np.isfinite(q_ned_frd)) or np.linalg.norm(q_ned_frd) < 0.5:
+                return
+            self.attitude = Px4Attitude(
+                time.monotonic(), frames.quat_enu_flu_from_quat_ned_frd(q_ned_frd)
+            )
+        except Exception:  # never raise into MAVSDK
+            log.exception("attitude callback")
+
+    def _on_imu(self, imu: Any, _ud: Any) -> None:  # MAVSDK thread
+        try:
+            t_arrival = time.monotonic()
+            stamp_us = int(imu.timestamp_us)
+            restarted = False
+            if self._imu_last_stamp_us >= 0 and stamp_us < self._imu_last_stamp_us - 1_000_000:
+                self._imu_mapper.reset()  # boot time went back: the autopilot restarted
+                self._imu_last_t = -math.inf
+                restarted = True
+            self._imu_last_stamp_us = stamp_us
+            t = self._imu_mapper.map(stamp_us * 1e-6, t_arrival, 0.0)
+            t = min(max(t, self._imu_last_t + 1e-6), t_arrival)  # monotonic, never future
+            self._imu_last_t = t
+            a, w = imu.acceleration_frd, imu.angular_velocity_frd
+            sample = ImuSample(
+                t,
+                frames.frd_to_flu(np.array([w.forward_rad_s, w.right_rad_s, w.down_rad_s])),
+                frames.frd_to_flu(np.array([a.forward_m_s2, a.right_m_s2, a.down_m_s2])),
+            )
+            self.last_imu = sample
+            with self._imu_lock:
+                self.imu_received += 1
+                if len(self._imu_pending) == self._imu_pending.maxlen:
+                    self.imu_dropped += 1
+                self._imu_pending.append(sample)
+                wake = not self._imu_wake
+                self._imu_wake = True
+            loop = self._loop
+            if loop is not None:
+                if restarted:
+                    with contextlib.suppress(RuntimeError):
+                        loop.call_soon_threadsafe(self._changed, "restart", stamp_us)
+                if wake:
+                    with contextlib.suppress(RuntimeError):
+                        loop.call_soon_threadsafe(self._drain_imu)
+        except Exception:
+            log.exception("imu callback")
+
+    def _drain_imu(self) -> None:  # the loop
+        with self._imu_lock:
+            batch = list(self._imu_pending)
+            self._imu_pending.clear()
+            self._imu_wake = False
+        if self.on_imu is not None:
+            for s in batch:
+                self.on_imu(s)
+
+    def close(self) -> None:
+        """Release MAVSDK (stops its threads and the setpoint re-sending)."""
+        sdk, self._sdk = self._sdk, None
+        self.connected = False
+        if sdk is not None:
+            with contextlib.suppress(Exception):
+                sdk.destroy()
+
+    # --- commands (non-blocking: *_async + future) -----------------------------------------
+
+    async def _call_async(self, fn: Callable[..., None], *args: Any) -> Any:
+        loop = self._loop
+        if loop is None or self._sdk is None:
+            raise CommandFailed("no autopilot link")
+        fut: asyncio.Future[Any] = loop.create_future()
+
+        def done(result: Any, _ud: Any) -> None:  # MAVSDK thread
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(_set_if_pending, fut, result)
+
+        fn(*args, done)
+        try:
+            return await asyncio.wait_for(fut, self.command_timeout_s)
+        except TimeoutError:
+            raise CommandFailed(f"{getattr(fn, '__name__', fn)}: no answer") from None
+
+    async def _action(self, name: str) -> None:
+        if self._act is None:
+            raise CommandFailed(f"{name}: no autopilot link")
+        result = await self._call_async(getattr(self._act, f"{name}_async"))
+        if result != self._classes["ActionResult"].SUCCESS:
+            raise CommandFailed(f"{name}: {_enum_name(result)}")
+
+    async def arm(self) -> None:
+        await self._action("arm")
+
+    async def disarm(self) -> None:
+        await self._action("disarm")
+
+    async def kill(self) -> None:
+        await self._action("kill")
+
+    async def hold(self) -> None:
+        await self._action("hold")
+
+    async def land(self) -> None:
+        await self._action("land")
+
+    async def offboard_start(self) -> None:
+        if self._offboard is None:
+            raise CommandFailed("offboard start: no autopilot link")
+        result = await self._call_async(self._offboard.start_async)
+        if result != self._classes["OffboardResult"].SUCCESS:
+            raise CommandFailed(f"offboard start: {_enum_name(result)}")
+
+    async def offboard_stop(self) -> None:
+        """Stop MAVSDK's setpoint re-sending and ask PX4 for Hold."""
+        if self._offboard is None:
+            raise CommandFailed("offboard stop: no autopilot link")
+        result = await self._call_async(self._offboard.stop_async)
+        if result != self._classes["OffboardResult"].SUCCESS:
+            raise CommandFailed(f"offboard stop: {_enum_name(result)}")
+
+    # --- setpoints and mocap (direct, non-waiting sends) -------------------------------------
+
+    def send_rates(self, omega_frd_rad_s: np.ndarray, thrust_norm: float) -> bool:
+        """Body-rate setpoint (FRD, rad/s) + normalised thrust: SET_ATTITUDE_TARGET (mask 128)."""
+        if self._offboard is None:
+            return False
+        w = omega_frd_rad_s
+        sp = self._classes["AttitudeRate"](
+            math.degrees(float(w[0])),
+            math.degrees(float(w[1])),
+            math.degrees(float(w[2])),
+            float(thrust_norm),
+        )
+        return self._send(self._offboard.set_attitude_rate, sp)
+
+    def send_actuators(self, motor_norm: np.ndarray) -> bool:
+        """Per-motor outputs 0..1 (motor numbering of the vehicle config), group 0:
+        SET_ACTUATOR_CONTROL_TARGET. PX4 <= 1.13 or the simulator only.
+
+        MAVSDK 4.1's ``offboard.set_actuator_control`` does not send at once: it only
+        (re)starts its 20 Hz re-send timer, so at 100 Hz nothing would ever leave
+        (measured in tests/integration/test_autopilot_mavsdk.py). Each setpoint therefore
+        goes out at once through the MavlinkDirect plugin, *and* is handed to the offboard
+        plugin, so that ``offboard.start`` finds a setpoint and MAVSDK's re-sending (the
+        behaviour the setpoint watchdog guards against) carries the latest value.
+        """
+        if self._offboard is None or self._direct is None:
+            return False
+        n = len(motor_norm)
+        values = [float(u) for u in motor_norm]
+        grp = self._classes["ActuatorControlGroup"]
+        sp = self._classes["ActuatorControl"](
+            [grp(values + [math.nan] * (8 - n)), grp([math.nan] * 8)]
+        )
+        fields = json.dumps(
+            {
+                "time_usec": 0,
+                "group_mlx": 0,
+                "target_system": self._target_system,
+                "target_component": 1,
+                "controls": values + [0.0] * (8 - n),
+            }
+        )
+        msg = self._classes["MavlinkMessage"](
+            "SET_ACTUATOR_CONTROL_TARGET", 0, 0, self._target_system, 1, fields
+        )
+        ok = self._send(self._offboard.set_actuator_control, sp)
+        try:
+            self._direct.send_message(msg)
+        except Exception as exc:
+            self.setpoint_errors += 1
+            if self.setpoint_errors <= 5:
+                log.warning("actuator setpoint not sent: %s", exc)
+            return False
+        return ok
+
+    def _send(self, fn: Callable[[Any], Any], sp: Any) -> bool:
+        try:
+            fn(sp)
+        except Exception as exc:
+            self.setpoint_errors += 1
+            if self.setpoint_errors <= 5:
+                log.warning("setpoint not sent: %s", exc)
+            return False
+        self.setpoints_sent += 1
+        return True
+
+    def send_mocap(self, sample: MocapSample) -> bool:
+        """Forward one pose to PX4 (world NED / body FRD) as configured."""
+        if self._mocap is None or self.mocap_forward == "off":
+            return False
+        c = self._classes
+        p_ned = frames.enu_to_ned(sample.p_enu_m)
+        R_ned_frd = frames.R_ned_frd_from_R_enu_flu(frames.quat_to_matrix(sample.q_enu_flu))
+        t_us = int(sample.t_s * 1e6)
+        try:
+            if self.mocap_forward == "odometry":
+                q_ned_frd = frames.matrix_to_quat(R_ned_frd)
+                nan = math.nan
+                odo = c["Odometry"](
+                    t_us,
+                    c["Odometry"].MavFrame.MOCAP_NED,
+                    c["PositionBody"](float(p_ned[0]), float(p_ned[1]), float(p_ned[2])),
+                    c["Quaternion"](*map(float, q_ned_frd)),
+                    c["SpeedBody"](nan, nan, nan),
+                    c["AngularVelocityBody"](nan, nan, nan),
+                    c["Covariance"]([nan]),
+                    c["Covariance"]([nan]),
+                    self._reset_counter,
+                    c["Odometry"].MavEstimatorType.MOCAP,
+                    100,
+                )
+                self._mocap.set_odometry(odo)
+            else:
+                roll, pitch, yaw = frames.euler_zyx_from_R(R_ned_frd)
+                vpe = c["VisionPositionEstimate"](
+                    t_us,
+                    c["PositionBody"](float(p_ned[0]), float(p_ned[1]), float(p_ned[2])),
+                    c["AngleBody"](roll, pitch, yaw),
+                    c["Covariance"]([math.nan]),
+                    self._reset_counter,
+                )
+                self._mocap.set_vision_position_estimate(vpe)
+        except Exception as exc:
+            self.mocap_errors += 1
+            if self.mocap_errors <= 5:
+                log.warning("mocap not forwarded: %s", exc)
+            return False
+        self.mocap_sent += 1
+        return True
+
+    def bump_reset_counter(self) -> None:
+        """Tell PX4 the vision frame jumped (the estimator reset to the mocap pose)."""
+        self._reset_counter = (self._reset_counter + 1) & 0xFF
+
+    # --- blocking calls: only for the setpoint watchdog's thread ---------------------------
+
+    def hold_blocking(self) -> str:
+        """Stop offboard (MAVSDK stops re-sending, PX4 gets Hold); else Hold; else Land.
+
+        Blocking: call from a thread of its own, never from the loop or a MAVSDK callback.
+        The caller must make sure no new setpoint is sent afterwards (a new setpoint would
+        restart MAVSDK's re-sending): :class:`companion.service.watchdog.SetpointWatchdog`
+        gates every send.
+        Returns what succeeded (``"offboard_stop"``, ``"hold"``, ``"land"``) or raises
+        :class:`CommandFailed`.
+        """
+        errors = []
+        if self._offboard is not None:
+            try:
+                self._offboard.stop()
+                return "offboard_stop"
+            except Exception as exc:
+                errors.append(f"offboard stop: {exc}")
+        for name in ("hold", "land"):
+            if self._act is None:
+                break
+            try:
+                getattr(self._act, name)()
+                return name
+            except Exception as exc:
+                errors.append(f"{name}: {exc}")
+        raise CommandFailed("; ".join(errors) or "no autopilot link")
+
+
+def _set_if_pending(fut: asyncio.Future[Any], value: Any) -> None:
+    if not fut.done():
+        fut.set_result(value)
+
+
+def _enum_name(value: Any) -> str:
+    return str(getattr(value, "name", value))

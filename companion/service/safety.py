@@ -1,0 +1,384 @@
+"""The safety supervisor's checks, pure (no I/O, no clock: every time is an argument).
+
+* :func:`attitude_disagreement` -- mocap attitude against PX4's, split into tilt (always
+  meaningful: PX4 levels from gravity) and heading (meaningful while PX4's heading does not
+  come from the mocap itself). :func:`prearm_failures` refuses to arm on a frame mix-up
+  instead of the controller flipping the vehicle over: a body FLU/FRD mix-up shows as a tilt
+  of 180 deg; a world ENU/NED mix-up of a level vehicle as a heading error of
+  ``|90 deg - 2 yaw|`` (zero only at a heading of 45 deg, i.e. along the NE diagonal, where
+  the height check catches it: NED flips the sign of the height); a y-up mix-up as a tilt
+  equal to the heading (zero only at heading 0, where nothing static can tell: the in-flight
+  checks, attitude divergence and repeated estimator resets, catch it once it moves).
+* :class:`Fence` -- the local geofence box (world ENU). PX4's fence needs a global position,
+  which mocap-only flight has not.
+* :class:`FrozenMocapDetector` -- the same pose with new stamps while PX4's IMU says the
+  vehicle moves (or it is airborne: a flying vehicle is never still to the last bit).
+* :class:`OutputGuard` -- every command leaving the service: finite (else not sent and
+  counted), rates clamped to ``max_body_rate_rad_s``, thrust to ``[thrust_min, thrust_max]``
+  in flight, motor outputs to [0, 1].
+* :class:`SafetySupervisor` -- the in-flight rules with their persistence timers, turned
+  into one :class:`Decision` per evaluation: ``suspend`` (hold on the estimate), ``resume``,
+  ``land`` (PX4 Land), ``abort`` (PX4 Hold, then Land).
+
+Thresholds: :class:`companion.service.config.SafetySettings` (``[safety]``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion import frames
+from companion.config import GRAVITY_M_S2
+from companion.frames import Quat, Vec3
+from companion.service.config import SafetySettings
+from companion.service.lifecycle import CONTROLLING, State
+from companion.types import ImuSample, MocapSample, VehicleState
+
+# --- attitude agreement ------------------------------------------------------------------
+
+
+def attitude_disagreement(q_a_enu_flu: Quat, q_b_enu_flu: Quat) -> tuple[float, float]:
+    """(tilt error, heading error), rad, between two attitudes (world ENU / body FLU).
+
+    Tilt error: angle between the two body z axes. Heading error: difference of the body x
+    axes' headings, wrapped to [0, pi] (taken as pi when either body x axis is vertical).
+    """
+    Ra = frames.quat_to_matrix(q_a_enu_flu)
+    Rb = frames.quat_to_matrix(q_b_enu_flu)
+    cz = float(np.clip(Ra[:, 2] @ Rb[:, 2], -1.0, 1.0))
+    tilt = math.acos(cz)
+    ha, hb = math.hypot(Ra[0, 0], Ra[1, 0]), math.hypot(Rb[0, 0], Rb[1, 0])
+    if ha < 1e-3 or hb < 1e-3:
+        return tilt, math.pi
+    yaw = abs(
+        frames.wrap_angle(frames.yaw_enu_from_R_enu_flu(Ra) - frames.yaw_enu_from_R_enu_flu(Rb))
+    )
+    return tilt, yaw
+
+
+# --- the fence ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Fence:
+    """Axis-aligned box in world ENU (m)."""
+
+    min_enu_m: Vec3
+    max_enu_m: Vec3
+
+    def contains(self, p_enu_m: Vec3, margin_m: float = 0.0) -> bool:
+        p = np.asarray(p_enu_m, dtype=float)
+        return bool(
+            np.all(np.isfinite(p))
+            and np.all(p >= self.min_enu_m - margin_m)
+            and np.all(p <= self.max_enu_m + margin_m)
+        )
+
+    def clamp(self, p_enu_m: Vec3) -> Vec3:
+        return np.asarray(np.clip(np.asarray(p_enu_m, dtype=float), self.min_enu_m, self.max_enu_m))
+
+    def outside_by_m(self, p_enu_m: Vec3) -> float:
+        """Distance (m) from the box, 0 inside."""
+        p = np.asarray(p_enu_m, dtype=float)
+        d = np.maximum(self.min_enu_m - p, 0.0) + np.maximum(p - self.max_enu_m, 0.0)
+        return float(np.linalg.norm(d))
+
+    def all_inside(self, positions_enu_m: np.ndarray) -> bool:
+        p = np.asarray(positions_enu_m, dtype=float)
+        return bool(
+            np.all(np.isfinite(p)) and np.all(p >= self.min_enu_m) and np.all(p <= self.max_enu_m)
+        )
+
+
+# --- pre-arm ------------------------------------------------------------------------------
+
+
+def prearm_failures(
+    s: SafetySettings,
+    fence: Fence,
+    *,
+    mocap: MocapSample | None,
+    mocap_age_s: float,
+    mocap_frozen: bool,
+    estimator_ok: bool,
+    estimate: VehicleState | None,
+    px4_q_enu_flu: Quat | None,
+    px4_attitude_age_s: float,
+    imu_age_s: float,
+) -> list[str]:
+    """The service's own pre-arm checks; ``[]`` means it may arm."""
+    out: list[str] = []
+    if mocap is None or mocap_age_s > s.mocap_stale_s:
+        out.append(f"mocap not fresh (last accepted sample {mocap_age_s:.2f} s old)")
+    if mocap_frozen:
+        out.append("mocap frozen (identical poses while the IMU shows motion)")
+    if px4_q_enu_flu is None or px4_attitude_age_s > s.px4_telemetry_timeout_s:
+        out.append(f"PX4 attitude not flowing ({px4_attitude_age_s:.2f} s old)")
+    if imu_age_s > s.px4_telemetry_timeout_s:
+        out.append(f"PX4 IMU not flowing ({imu_age_s:.2f} s old)")
+    if not estimator_ok:
+        out.append("estimator not healthy")
+    if mocap is not None and px4_q_enu_flu is not None:
+        tilt, yaw = attitude_disagreement(mocap.q_enu_flu, px4_q_enu_flu)
+        if tilt > s.prearm_tilt_tolerance_rad or yaw > s.prearm_yaw_tolerance_rad:
+            out.append(
+                f"mocap attitude disagrees with PX4's: tilt {math.degrees(tilt):.1f} deg, "
+                f"heading {math.degrees(yaw):.1f} deg (tolerances "
+                f"{math.degrees(s.prearm_tilt_tolerance_rad):.0f} / "
+                f"{math.degrees(s.prearm_yaw_tolerance_rad):.0f} deg): mocap frame mix-up "
+                "(ENU/NED, FLU/FRD)?"
+            )
+    if estimate is not None and not fence.contains(estimate.p_enu_m):
+        out.append(f"position {np.round(estimate.p_enu_m, 2).tolist()} outside the fence")
+    lo, hi = s.prearm_height_range_m
+    if mocap is not None and not lo <= float(mocap.p_enu_m[2]) <= hi:
+        out.append(
+            f"mocap height {float(mocap.p_enu_m[2]):.3f} m on the ground is outside "
+            f"[{lo:g}, {hi:g}] m: mocap frame mix-up (ENU/NED, y-up) or origin not on the floor?"
+        )
+    return out
+
+
+# --- frozen mocap ---------------------------------------------------------------------------
+
+
+class FrozenMocapDetector:
+    """Identical consecutive poses for ``frozen_after_s`` while the vehicle moves.
+
+    "Moves": PX4's IMU saw ``|gyro| > frozen_gyro_rad_s`` or ``||f| - g| > frozen_accel``
+    within the window, or the vehicle is airborne. Real mocap has noise, so bit-identical
+    poses mean a stuck tracker; a simulated noise-free mocap of a vehicle resting on the
+    ground is identical too, which is why the motion condition is needed.
+    """
+
+    def __init__(self, s: SafetySettings) -> None:
+        self.s = s
+        self._last: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+        self._identical_since: float | None = None
+        self._last_motion_t = -math.inf
+        self.frozen = False
+        self.detections = 0
+        self.frozen_since_s: float | None = None
+
+    def on_imu(self, imu: ImuSample) -> None:
+        g = float(np.linalg.norm(imu.f_flu_m_s2))
+        if (
+            float(np.linalg.norm(imu.omega_flu_rad_s)) > self.s.frozen_gyro_rad_s
+            or abs(g - GRAVITY_M_S2) > self.s.frozen_accel_m_s2
+        ):
+            self._last_motion_t = imu.t_s
+
+    def on_sample(self, sample: MocapSample, airborne: bool) -> bool:
+        """Update with a new sample; returns False when the sample is a frozen repeat (do
+        not feed it to the estimator)."""
+        key = (tuple(map(float, sample.p_enu_m)), tuple(map(float, sample.q_enu_flu)))
+        t = sample.t_s
+        if key != self._last:
+            self._last = key
+            self._identical_since = t
+            self.frozen = False
+            self.frozen_since_s = None
+            return True
+        since = self._identical_since if self._identical_since is not None else t
+        moving = airborne or (t - self._last_motion_t) <= self.s.mocap_frozen_after_s
+        if t - since >= self.s.mocap_frozen_after_s and moving:
+            if not self.frozen:
+                self.frozen = True
+                self.detections += 1
+                self.frozen_since_s = t
+            return False
+        return not self.frozen
+
+
+# --- outputs ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """What leaves the service: FRD body rates (rad/s), normalised thrust, motor outputs."""
+
+    omega_frd_rad_s: np.ndarray
+    thrust_norm: float
+    motor_norm: np.ndarray
+
+
+class OutputGuard:
+    """Checks and clamps every command before it is sent (see the module docstring)."""
+
+    def __init__(self, s: SafetySettings) -> None:
+        self.s = s
+        self.nonfinite_streak = 0
+        self.nonfinite_total = 0
+        self.clamped_total = 0
+
+    def guard(
+        self,
+        omega_frd_rad_s: np.ndarray,
+        thrust_norm: float,
+        motor_norm: np.ndarray,
+        *,
+        in_flight: bool,
+    ) -> Setpoint | None:
+        """The clamped setpoint, or ``None`` (not to be sent) when anything is non-finite."""
+        w = np.asarray(omega_frd_rad_s, dtype=float)
+        u = np.asarray(motor_norm, dtype=float)
+        if not (np.all(np.isfinite(w)) and math.isfinite(thrust_norm) and np.all(np.isfinite(u))):
+            self.nonfinite_streak += 1
+            self.nonfinite_total += 1
+            return None
+        self.nonfinite_streak = 0
+        lim = self.s.max_body_rate_rad_s
+        lo = self.s.thrust_min if in_flight else 0.0
+        w_c = np.clip(w, -lim, lim)
+        t_c = min(self.s.thrust_max, max(lo, float(thrust_norm)))
+        u_c = np.clip(u, 0.0, 1.0)
+        if t_c != thrust_norm or not np.array_equal(w_c, w) or not np.array_equal(u_c, u):
+            self.clamped_total += 1
+        return Setpoint(w_c, t_c, u_c)
+
+
+# --- the in-flight supervisor ----------------------------------------------------------------
+
+
+class _Persist:
+    """How long a condition has been true (s), reset when it is false."""
+
+    def __init__(self) -> None:
+        self.since: float | None = None
+
+    def update(self, cond: bool, now_s: float) -> float:
+        if not cond:
+            self.since = None
+            return 0.0
+        if self.since is None:
+            self.since = now_s
+        return now_s - self.since
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorInputs:
+    now_s: float
+    state: State
+    mocap_age_s: float  # age of the newest accepted sample (estimator)
+    mocap_frozen: bool
+    estimate: VehicleState | None
+    mocap_q_enu_flu: Quat | None  # newest mocap attitude
+    px4_q_enu_flu: Quat | None
+    px4_attitude_age_s: float
+    imu_age_s: float
+    nonfinite_streak: int
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """``level``: ok | degraded | holding | failsafe; ``action``: "" | suspend | resume |
+    land | abort; ``flags``: the active conditions."""
+
+    level: str
+    action: str = ""
+    reason: str = ""
+    flags: tuple[str, ...] = field(default_factory=tuple)
+
+
+class SafetySupervisor:
+    """The in-flight rules (evaluated by the service at the supervisor rate).
+
+    * mocap age > ``mocap_stale_s``: flag ``mocap_stale`` (task goes on, on the estimate);
+      > ``mocap_hold_after_s``: ``suspend``; > ``mocap_land_after_s``: ``land``;
+      in SUSPENDED, fresh (< stale) for ``mocap_resume_after_s``: ``resume``;
+    * frozen mocap: as stale (its samples are not fed to the estimator, so its age grows)
+      plus flag ``mocap_frozen``;
+    * tilt > ``max_tilt``, measured body rate > ``abort_body_rate``, estimate outside the
+      fence by more than ``fence_margin_m``, each for ``limit_persist_s``: ``abort``;
+    * mocap vs PX4 attitude beyond ``divergence_tilt/yaw`` for ``divergence_s``: ``abort``;
+    * ``max_nonfinite_outputs`` non-finite commands in a row: ``abort``;
+    * PX4 telemetry older than ``px4_telemetry_timeout_s``: flag only (a short link loss is
+      flown through; PX4's own offboard-loss failsafe covers a long one).
+    """
+
+    def __init__(self, s: SafetySettings, fence: Fence) -> None:
+        self.s = s
+        self.fence = fence
+        self._fresh = _Persist()
+        self._tilt = _Persist()
+        self._rate = _Persist()
+        self._fence = _Persist()
+        self._diverge = _Persist()
+
+    def evaluate(self, x: SupervisorInputs) -> Decision:
+        s = self.s
+        flags: list[str] = []
+        now = x.now_s
+        controlling = x.state in CONTROLLING
+        if x.mocap_age_s > s.mocap_stale_s:
+            flags.append("mocap_stale")
+        if x.mocap_frozen:
+            flags.append("mocap_frozen")
+        if (
+            x.px4_attitude_age_s > s.px4_telemetry_timeout_s
+            or x.imu_age_s > s.px4_telemetry_timeout_s
+        ):
+            flags.append("px4_telemetry_stale")
+        fresh_for = self._fresh.update(x.mocap_age_s <= s.mocap_stale_s and not x.mocap_frozen, now)
+
+        est = x.estimate
+        tilt_t = rate_t = fence_t = 0.0
+        if est is not None and est.is_finite():
+            tilt_t = self._tilt.update(frames.tilt_angle(est.R_enu_flu) > s.max_tilt_rad, now)
+            rate_t = self._rate.update(
+                float(np.max(np.abs(est.omega_flu_rad_s))) > s.abort_body_rate_rad_s, now
+            )
+            fence_t = self._fence.update(
+                self.fence.outside_by_m(est.p_enu_m) > s.fence_margin_m, now
+            )
+        div_t = 0.0
+        if (
+            x.mocap_q_enu_flu is not None
+            and x.px4_q_enu_flu is not None
+            and x.px4_attitude_age_s <= s.px4_telemetry_timeout_s
+            and x.mocap_age_s <= s.mocap_stale_s
+        ):
+            tilt_e, yaw_e = attitude_disagreement(x.mocap_q_enu_flu, x.px4_q_enu_flu)
+            div_t = self._diverge.update(
+                tilt_e > s.divergence_tilt_rad or yaw_e > s.divergence_yaw_rad, now
+            )
+            if div_t > 0.0:
+                flags.append("attitude_divergence")
+        else:
+            self._diverge.update(False, now)
+        if tilt_t > 0.0:
+            flags.append("tilt_limit")
+        if rate_t > 0.0:
+            flags.append("body_rate_limit")
+        if fence_t > 0.0:
+            flags.append("outside_fence")
+        if x.nonfinite_streak > 0:
+            flags.append("nonfinite_output")
+        fl = tuple(flags)
+        if not controlling:
+            return Decision("degraded" if fl else "ok", flags=fl)
+
+        # failsafes, most severe first
+        if x.nonfinite_streak >= s.max_nonfinite_outputs:
+            return Decision("failsafe", "abort", f"{x.nonfinite_streak} non-finite commands", fl)
+        if div_t >= s.divergence_s and "attitude_divergence" in flags:
+            return Decision("failsafe", "abort", "mocap attitude diverges from PX4's", fl)
+        if tilt_t > s.limit_persist_s:
+            return Decision("failsafe", "abort", "tilt limit exceeded", fl)
+        if rate_t > s.limit_persist_s:
+            return Decision("failsafe", "abort", "body rate limit exceeded", fl)
+        if fence_t > s.limit_persist_s:
+            return Decision("failsafe", "abort", "outside the fence", fl)
+        if x.mocap_age_s > s.mocap_land_after_s:
+            return Decision("failsafe", "land", f"mocap lost for {x.mocap_age_s:.2f} s", fl)
+        if x.state is State.SUSPENDED:
+            if fresh_for >= s.mocap_resume_after_s:
+                return Decision("degraded", "resume", "mocap fresh again", fl)
+            return Decision("holding", flags=fl)
+        if x.mocap_age_s > s.mocap_hold_after_s:
+            why = "mocap frozen" if x.mocap_frozen else f"mocap stale for {x.mocap_age_s:.2f} s"
+            return Decision("holding", "suspend", why, fl)
+        return Decision("degraded" if fl else "ok", flags=fl)

@@ -1,0 +1,205 @@
+"""The setpoint watchdog (a thread, not a task) and the systemd notifier.
+
+Why a thread: MAVSDK re-sends the last setpoint every 50 ms until replaced (FACTS.md), so
+a control loop that hangs -- blocked event loop, endless computation, deadlock -- leaves
+PX4 flying the last command forever; PX4's offboard-loss failsafe never fires. Anything
+running *on* the event loop hangs with it, so the watchdog is a plain thread: the control
+loop calls :meth:`SetpointWatchdog.kick` every tick; when the kicks stop for longer than
+``bound_s`` while armed, the thread
+
+1. closes the send gate (:meth:`SetpointWatchdog.send`), so no late setpoint restarts
+   MAVSDK's re-sending, and
+2. calls ``on_trip()`` -- the service passes
+   :meth:`companion.io.vehicle.VehicleLink.hold_blocking`: MAVSDK's *sync* (blocking)
+   ``offboard.stop()`` (stops the re-sending and commands PX4 Hold), falling back to
+   ``action.hold()`` and ``action.land()``. Blocking calls are fine here: this is neither
+   the loop nor a MAVSDK callback.
+
+If Hold cannot be commanded at all, the gate stays closed and PX4's own offboard-loss
+failsafe (``COM_OF_LOSS_T``) takes over, since nothing is re-sent any more.
+
+The systemd watchdog is the outer layer (``Type=notify``, ``WatchdogSec=``): the control
+loop itself sends ``WATCHDOG=1`` (:meth:`SystemdNotifier.watchdog`), so a stalled loop
+stops the pings and systemd kills and restarts the service. A datagram to
+``$NOTIFY_SOCKET`` is the whole protocol (sd_notify(3)); no dependency.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+
+class SetpointWatchdog:
+    """Trips when :meth:`kick` is not called for ``bound_s`` while :meth:`arm`-ed."""
+
+    def __init__(
+        self,
+        bound_s: float,
+        on_trip: Callable[[], Any],
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        check_period_s: float | None = None,
+    ) -> None:
+        if not bound_s > 0.0:
+            raise ValueError(f"bound_s = {bound_s} must be > 0")
+        self.bound_s = bound_s
+        self._on_trip = on_trip
+        self._clock = clock
+        self._period = check_period_s if check_period_s is not None else min(0.02, bound_s / 4)
+        self._gate = threading.Lock()
+        self._armed = False
+        self._tripped = False
+        self._last_kick = clock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.trips = 0
+        self.last_trip_s: float | None = None  # clock time the trip was detected
+        self.last_trip_silence_s = 0.0  # how long the loop had been silent then
+        self.last_trip_result = ""
+        self.last_trip_done_s: float | None = None  # when on_trip() returned
+
+    # -- lifecycle --
+
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("watchdog already started")
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="setpoint-watchdog", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        th, self._thread = self._thread, None
+        if th is not None:
+            th.join(2.0)
+
+    # -- the control loop's side --
+
+    def kick(self) -> None:
+        """Called by the control loop every tick (also while not armed)."""
+        self._last_kick = self._clock()
+
+    def arm(self) -> None:
+        """Setpoints are being streamed: watch (and re-open the gate)."""
+        with self._gate:
+            self._last_kick = self._clock()
+            self._armed = True
+            self._tripped = False
+
+    def disarm(self) -> None:
+        """Streaming ended normally: stop watching; the gate stays as it is."""
+        with self._gate:
+            self._armed = False
+
+    @property
+    def armed(self) -> bool:
+        return self._armed
+
+    @property
+    def tripped(self) -> bool:
+        return self._tripped
+
+    def send(self, fn: Callable[[], Any]) -> bool:
+        """Run ``fn`` (a setpoint send) unless the watchdog has tripped; True if it ran."""
+        with self._gate:
+            if self._tripped:
+                return False
+            fn()
+            return True
+
+    # -- the thread --
+
+    def check(self) -> bool:
+        """One check (the thread calls it every ``check_period_s``); True when it tripped."""
+        with self._gate:
+            if not self._armed or self._tripped:
+                return False
+            now = self._clock()
+            silence = now - self._last_kick
+            if silence <= self.bound_s:
+                return False
+            self._tripped = True
+            self._armed = False
+            self.trips += 1
+            self.last_trip_s = now
+            self.last_trip_silence_s = silence
+        log.critical("setpoint watchdog: control loop silent for %.3f s: commanding Hold", silence)
+        try:
+            self.last_trip_result = str(self._on_trip())
+        except Exception as exc:
+            self.last_trip_result = f"failed: {exc}"
+            log.critical("setpoint watchdog could not command Hold: %s", exc)
+        self.last_trip_done_s = self._clock()
+        return True
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period):
+            try:
+                self.check()
+            except Exception:
+                log.exception("setpoint watchdog check failed")
+
+
+class SystemdNotifier:
+    """sd_notify(3) over ``$NOTIFY_SOCKET`` (no-op when it is unset or disabled)."""
+
+    def __init__(self, enabled: bool = True, env: dict[str, str] | None = None) -> None:
+        env = dict(os.environ) if env is None else env
+        addr = env.get("NOTIFY_SOCKET", "") if enabled else ""
+        self._sock: socket.socket | None = None
+        self._addr: str | bytes = ""
+        if addr:
+            self._addr = "\0" + addr[1:] if addr.startswith("@") else addr
+            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+            self._sock.setblocking(False)
+        usec = env.get("WATCHDOG_USEC", "")
+        pid = env.get("WATCHDOG_PID", "")
+        ok_pid = not pid or pid == str(os.getpid())
+        #: ping period: half of systemd's WatchdogSec (sd_watchdog_enabled(3) suggests <= 1/2)
+        self.watchdog_period_s = (int(usec) * 1e-6 / 2.0) if usec.isdigit() and ok_pid else 0.5
+        self._last_ping = -1e9
+        self.sent = 0
+        self.errors = 0
+
+    @property
+    def enabled(self) -> bool:
+        return self._sock is not None
+
+    def notify(self, state: str) -> bool:
+        if self._sock is None:
+            return False
+        try:
+            self._sock.sendto(state.encode(), self._addr)  # type: ignore[arg-type]
+            self.sent += 1
+            return True
+        except OSError:
+            self.errors += 1
+            return False
+
+    def ready(self, status: str = "") -> None:
+        self.notify("READY=1" + (f"\nSTATUS={status}" if status else ""))
+
+    def status(self, status: str) -> None:
+        self.notify(f"STATUS={status}")
+
+    def stopping(self) -> None:
+        self.notify("STOPPING=1")
+
+    def watchdog(self, now_s: float) -> None:
+        """Called by the control loop each tick; pings at most every ``watchdog_period_s``."""
+        if self._sock is not None and now_s - self._last_ping >= self.watchdog_period_s:
+            self._last_ping = now_s
+            self.notify("WATCHDOG=1")
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None

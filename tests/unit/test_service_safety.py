@@ -1,0 +1,295 @@
+"""Safety checks of the service (companion.service.safety): known answers and invariants."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from companion import frames
+from companion.io.mocap import MocapFrame, enu_flu_pose_to_mocap, mocap_pose_to_enu_flu
+from companion.service.config import load_service_config
+from companion.service.lifecycle import State
+from companion.service.safety import (
+    Fence,
+    FrozenMocapDetector,
+    OutputGuard,
+    SafetySupervisor,
+    SupervisorInputs,
+    attitude_disagreement,
+    prearm_failures,
+)
+from companion.types import ImuSample, MocapSample, VehicleState
+
+pytestmark = pytest.mark.unit
+
+CFG = load_service_config()
+S = CFG.safety
+FENCE = Fence(S.fence_min_enu_m, S.fence_max_enu_m)
+
+
+def q_of(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    return frames.matrix_to_quat(frames.R_from_euler_zyx(roll, pitch, yaw))
+
+
+def state_at(p: tuple[float, float, float], q: np.ndarray | None = None) -> VehicleState:
+    R = frames.quat_to_matrix(q if q is not None else q_of(0, 0, 0))
+    return VehicleState(0.0, np.array(p, float), np.zeros(3), R, np.zeros(3))
+
+
+# --- attitude agreement and frame mix-ups --------------------------------------------------------
+
+
+def test_disagreement_is_zero_for_the_same_attitude_and_sign_free() -> None:
+    q = q_of(0.2, -0.1, 2.0)
+    tilt, yaw = attitude_disagreement(q, -q)
+    assert tilt == pytest.approx(0.0, abs=1e-7) and yaw == pytest.approx(0.0, abs=1e-7)
+
+
+def test_disagreement_known_answers() -> None:
+    tilt, yaw = attitude_disagreement(q_of(0, 0, 0), q_of(0, 0, math.radians(30)))
+    assert tilt == pytest.approx(0.0, abs=1e-9) and yaw == pytest.approx(math.radians(30))
+    tilt, yaw = attitude_disagreement(q_of(0, 0, 0), q_of(math.radians(12), 0, 0))
+    assert tilt == pytest.approx(math.radians(12)) and yaw == pytest.approx(0.0, abs=1e-9)
+
+
+def _seen_as_enu(wrong: MocapFrame, p_true: np.ndarray, q_true: np.ndarray) -> MocapSample:
+    """What the service decodes (frame "enu") when the mocap publishes in ``wrong``."""
+    p_w, q_w = enu_flu_pose_to_mocap(wrong, p_true, q_true)
+    p_seen, q_seen = mocap_pose_to_enu_flu(MocapFrame.ENU, p_w, q_w)
+    return MocapSample(0.0, p_seen, q_seen)
+
+
+def _prearm(mocap: MocapSample, q_px4: np.ndarray) -> list[str]:
+    return prearm_failures(
+        S,
+        FENCE,
+        mocap=mocap,
+        mocap_age_s=0.01,
+        mocap_frozen=False,
+        estimator_ok=True,
+        estimate=state_at((0.0, 0.0, 0.0)),
+        px4_q_enu_flu=q_px4,
+        px4_attitude_age_s=0.01,
+        imu_age_s=0.01,
+    )
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 20.0, 90.0, -120.0, 170.0])
+def test_a_ned_mix_up_of_a_level_vehicle_shows_as_a_heading_error_of_90_minus_2_yaw(
+    yaw_deg: float,
+) -> None:
+    q_true = q_of(0.0, 0.0, math.radians(yaw_deg))
+    seen = _seen_as_enu(MocapFrame.NED, np.array([0.1, 0.2, 0.15]), q_true)
+    tilt, yaw = attitude_disagreement(seen.q_enu_flu, q_true)
+    assert tilt == pytest.approx(0.0, abs=1e-7)
+    assert yaw == pytest.approx(abs(frames.wrap_angle(math.pi / 2 - 2 * math.radians(yaw_deg))))
+    fails = " | ".join(_prearm(seen, q_true))
+    assert "frame mix-up" in fails
+    assert "mocap height -0.150 m" in fails  # and the height check sees the flipped sign
+
+
+def test_a_ned_mix_up_at_heading_45_deg_is_caught_by_the_height_alone() -> None:
+    q_true = q_of(0.0, 0.0, math.radians(45.0))
+    seen = _seen_as_enu(MocapFrame.NED, np.array([0.0, 0.0, 0.15]), q_true)
+    fails = _prearm(seen, q_true)
+    assert len(fails) == 1 and "mocap height" in fails[0]
+
+
+@pytest.mark.parametrize("yaw_deg", [15.0, 37.0, -90.0])
+def test_a_yup_mix_up_tilts_by_the_heading(yaw_deg: float) -> None:
+    q_true = q_of(0.0, 0.0, math.radians(yaw_deg))
+    seen = _seen_as_enu(MocapFrame.YUP, np.array([0.0, 0.0, 0.15]), q_true)
+    tilt, _ = attitude_disagreement(seen.q_enu_flu, q_true)
+    assert tilt == pytest.approx(math.radians(abs(yaw_deg)), abs=1e-6)
+    assert any("frame mix-up" in f for f in _prearm(seen, q_true))
+
+
+def test_a_body_flu_frd_mix_up_is_upside_down() -> None:
+    q_true = q_of(0.0, 0.0, 0.3)
+    q_frd = frames.matrix_to_quat(frames.quat_to_matrix(q_true) @ frames.T_FRD_FLU)
+    tilt, _ = attitude_disagreement(q_frd, q_true)
+    assert tilt == pytest.approx(math.pi)
+    assert any("frame mix-up" in f for f in _prearm(MocapSample(0.0, np.zeros(3), q_frd), q_true))
+
+
+def test_prearm_passes_when_everything_agrees_and_lists_each_failure() -> None:
+    q = q_of(0.01, 0.0, 1.0)
+    good = dict(
+        mocap=MocapSample(0.0, np.zeros(3), q),
+        mocap_age_s=0.01,
+        mocap_frozen=False,
+        estimator_ok=True,
+        estimate=state_at((0.0, 0.0, 0.1), q),
+        px4_q_enu_flu=q,
+        px4_attitude_age_s=0.02,
+        imu_age_s=0.01,
+    )
+    assert prearm_failures(S, FENCE, **good) == []  # type: ignore[arg-type]
+    bad = dict(
+        good,
+        mocap_age_s=1.0,
+        imu_age_s=5.0,
+        estimator_ok=False,
+        estimate=state_at((10.0, 0.0, 0.0), q),
+    )
+    fails = prearm_failures(S, FENCE, **bad)  # type: ignore[arg-type]
+    text = " | ".join(fails)
+    assert "mocap not fresh" in text and "IMU not flowing" in text
+    assert "estimator not healthy" in text and "outside the fence" in text
+
+
+# --- fence ---------------------------------------------------------------------------------------
+
+
+def test_fence_contains_clamps_and_measures() -> None:
+    f = Fence(np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, 2.0]))
+    assert f.contains(np.array([0.5, -0.5, 1.0]))
+    assert not f.contains(np.array([1.5, 0.0, 1.0]))
+    assert f.contains(np.array([1.2, 0.0, 1.0]), margin_m=0.3)
+    assert not f.contains(np.array([math.nan, 0.0, 1.0]))
+    np.testing.assert_allclose(f.clamp(np.array([3.0, -4.0, 1.0])), [1.0, -1.0, 1.0])
+    assert f.outside_by_m(np.array([4.0, 0.0, 6.0])) == pytest.approx(5.0)  # 3-4-5
+    assert f.outside_by_m(np.array([0.0, 0.0, 1.0])) == 0.0
+
+
+# --- frozen mocap --------------------------------------------------------------------------------
+
+
+def _imu(t: float, moving: bool) -> ImuSample:
+    return ImuSample(t, np.array([0.2, 0, 0]) if moving else np.zeros(3), np.array([0, 0, 9.80665]))
+
+
+def test_frozen_is_detected_after_the_window_when_airborne() -> None:
+    det = FrozenMocapDetector(S)
+    q = q_of(0, 0, 0)
+    t = 0.0
+    assert det.on_sample(MocapSample(t, np.array([0.0, 0.0, 1.0]), q), airborne=True)
+    t_detect = None
+    while t < 1.0:
+        t += 1 / 120
+        used = det.on_sample(MocapSample(t, np.array([0.0, 0.0, 1.0]), q), airborne=True)
+        if not used and t_detect is None:
+            t_detect = t
+    assert (
+        t_detect is not None and S.mocap_frozen_after_s <= t_detect <= S.mocap_frozen_after_s + 0.01
+    )
+    assert det.frozen and det.detections == 1
+    # a new pose ends it
+    assert det.on_sample(MocapSample(t + 0.01, np.array([0.0, 0.001, 1.0]), q), airborne=True)
+    assert not det.frozen
+
+
+def test_identical_poses_of_a_vehicle_at_rest_are_not_frozen() -> None:
+    det = FrozenMocapDetector(S)
+    q = q_of(0, 0, 0)
+    for k in range(240):  # 2 s of noise-free mocap on the ground, IMU still
+        t = k / 120
+        det.on_imu(_imu(t, moving=False))
+        assert det.on_sample(MocapSample(t, np.zeros(3), q), airborne=False)
+    assert not det.frozen
+    # ... but if the IMU says the vehicle moves, they are
+    for k in range(240, 300):
+        t = k / 120
+        det.on_imu(_imu(t, moving=True))
+        det.on_sample(MocapSample(t, np.zeros(3), q), airborne=False)
+    assert det.frozen
+
+
+# --- outputs -------------------------------------------------------------------------------------
+
+
+def test_output_guard_clamps_and_blocks_non_finite() -> None:
+    g = OutputGuard(S)
+    sp = g.guard(np.array([20.0, -20.0, 0.5]), 1.5, np.array([0.2, 1.3, -0.1, 0.5]), in_flight=True)
+    assert sp is not None
+    np.testing.assert_allclose(
+        sp.omega_frd_rad_s, [S.max_body_rate_rad_s, -S.max_body_rate_rad_s, 0.5]
+    )
+    assert sp.thrust_norm == S.thrust_max
+    np.testing.assert_allclose(sp.motor_norm, [0.2, 1.0, 0.0, 0.5])
+    assert g.clamped_total == 1
+    low = g.guard(np.zeros(3), 0.0, np.zeros(4), in_flight=True)
+    assert low is not None and low.thrust_norm == S.thrust_min
+    idle = g.guard(np.zeros(3), 0.0, np.zeros(4), in_flight=False)
+    assert idle is not None and idle.thrust_norm == 0.0
+    for _ in range(3):
+        assert g.guard(np.array([math.nan, 0, 0]), 0.5, np.zeros(4), in_flight=True) is None
+    assert g.guard(np.zeros(3), math.inf, np.zeros(4), in_flight=True) is None
+    assert g.nonfinite_streak == 4 and g.nonfinite_total == 4
+    assert g.guard(np.zeros(3), 0.5, np.zeros(4), in_flight=True) is not None
+    assert g.nonfinite_streak == 0
+
+
+# --- the in-flight supervisor --------------------------------------------------------------------
+
+
+def _inputs(t: float, **kw: object) -> SupervisorInputs:
+    q = q_of(0, 0, 0)
+    base = SupervisorInputs(
+        now_s=t,
+        state=State.FLYING,
+        mocap_age_s=0.01,
+        mocap_frozen=False,
+        estimate=state_at((0.0, 0.0, 1.0), q),
+        mocap_q_enu_flu=q,
+        px4_q_enu_flu=q,
+        px4_attitude_age_s=0.01,
+        imu_age_s=0.005,
+        nonfinite_streak=0,
+    )
+    return dataclasses.replace(base, **kw)  # type: ignore[arg-type]
+
+
+def test_mocap_loss_timeline_flag_then_suspend_then_land() -> None:
+    sup = SafetySupervisor(S, FENCE)
+    assert sup.evaluate(_inputs(0.0)).level == "ok"
+    d = sup.evaluate(_inputs(0.2, mocap_age_s=0.2))
+    assert d.action == "" and "mocap_stale" in d.flags  # a 0.3 s gap is flown through
+    d = sup.evaluate(_inputs(0.3, mocap_age_s=0.3))
+    assert d.action == ""
+    d = sup.evaluate(_inputs(0.6, mocap_age_s=S.mocap_hold_after_s + 0.01))
+    assert d.action == "suspend"
+    d = sup.evaluate(_inputs(1.0, state=State.SUSPENDED, mocap_age_s=1.0))
+    assert d.action == "" and d.level == "holding"
+    d = sup.evaluate(_inputs(2.5, state=State.SUSPENDED, mocap_age_s=S.mocap_land_after_s + 0.01))
+    assert d.action == "land" and d.level == "failsafe"
+
+
+def test_mocap_back_resumes_only_after_it_stayed_fresh() -> None:
+    sup = SafetySupervisor(S, FENCE)
+    assert sup.evaluate(_inputs(1.0, state=State.SUSPENDED, mocap_age_s=0.01)).action == ""
+    d = sup.evaluate(_inputs(1.01 + S.mocap_resume_after_s, state=State.SUSPENDED))
+    assert d.action == "resume"
+
+
+def test_limits_abort_only_when_they_persist() -> None:
+    sup = SafetySupervisor(S, FENCE)
+    tilted = state_at((0.0, 0.0, 1.0), q_of(math.radians(70), 0, 0))
+    assert sup.evaluate(_inputs(0.0, estimate=tilted)).action == ""
+    assert "tilt_limit" in sup.evaluate(_inputs(0.1, estimate=tilted)).flags
+    d = sup.evaluate(_inputs(S.limit_persist_s + 0.05, estimate=tilted))
+    assert d.action == "abort" and "tilt" in d.reason
+    sup = SafetySupervisor(S, FENCE)
+    far = state_at((S.fence_max_enu_m[0] + S.fence_margin_m + 0.1, 0.0, 1.0))
+    sup.evaluate(_inputs(0.0, estimate=far))
+    assert sup.evaluate(_inputs(S.limit_persist_s + 0.05, estimate=far)).action == "abort"
+
+
+def test_attitude_divergence_in_flight_aborts() -> None:
+    sup = SafetySupervisor(S, FENCE)
+    wrong = q_of(0, 0, math.radians(90))
+    assert sup.evaluate(_inputs(0.0, mocap_q_enu_flu=wrong)).action == ""
+    d = sup.evaluate(_inputs(S.divergence_s + 0.01, mocap_q_enu_flu=wrong))
+    assert d.action == "abort" and "diverges" in d.reason
+
+
+def test_non_finite_outputs_abort_and_nothing_acts_on_the_ground() -> None:
+    sup = SafetySupervisor(S, FENCE)
+    d = sup.evaluate(_inputs(0.0, nonfinite_streak=S.max_nonfinite_outputs))
+    assert d.action == "abort"
+    ground = SafetySupervisor(S, FENCE)
+    d = ground.evaluate(_inputs(0.0, state=State.READY, mocap_age_s=10.0))
+    assert d.action == "" and "mocap_stale" in d.flags

@@ -1,0 +1,163 @@
+"""Setpoint watchdog (fake clock, no thread), systemd notifier (a real unix socket),
+deadline scheduling, and the service config's key-naming errors."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.config import ConfigError, load_estimator, load_gains, load_planner, load_vehicle
+from companion.pipeline import ControlPipeline
+from companion.service.config import load_service_config
+from companion.service.mission import LandingRamp
+from companion.service.timing import LoopTimer, run_periodic
+from companion.service.watchdog import SetpointWatchdog, SystemdNotifier
+
+pytestmark = pytest.mark.unit
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_watchdog_trips_once_after_the_bound_and_gates_sends() -> None:
+    clock = Clock()
+    trips: list[float] = []
+    wd = SetpointWatchdog(0.2, lambda: trips.append(clock.t) or "hold", clock=clock)
+    sent: list[int] = []
+    assert not wd.check()  # not armed: never trips
+    clock.t += 10.0
+    assert not wd.check()
+    wd.arm()
+    for _ in range(50):  # a healthy 100 Hz loop
+        clock.t += 0.01
+        wd.kick()
+        assert not wd.check()
+        assert wd.send(lambda: sent.append(1))
+    clock.t += 0.19
+    assert not wd.check()
+    clock.t += 0.02
+    assert wd.check() and wd.tripped and wd.trips == 1
+    assert trips == [clock.t] and wd.last_trip_result == "hold"
+    assert wd.last_trip_silence_s == pytest.approx(0.21)
+    assert not wd.send(lambda: sent.append(2))  # gated: no late setpoint after the trip
+    assert sent == [1] * 50
+    clock.t += 1.0
+    assert not wd.check() and wd.trips == 1  # trips once
+    wd.arm()  # a new flight re-opens the gate
+    assert wd.send(lambda: sent.append(3)) and sent[-1] == 3
+
+
+def test_watchdog_survives_a_failing_hold() -> None:
+    clock = Clock()
+
+    def fail() -> str:
+        raise RuntimeError("no link")
+
+    wd = SetpointWatchdog(0.1, fail, clock=clock)
+    wd.arm()
+    clock.t += 0.5
+    assert wd.check()
+    assert wd.last_trip_result.startswith("failed") and wd.tripped
+
+
+def test_systemd_notifier_sends_the_protocol(tmp_path: Path) -> None:
+    addr = str(tmp_path / "notify.sock")
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(addr)
+    srv.settimeout(1.0)
+    try:
+        n = SystemdNotifier(env={"NOTIFY_SOCKET": addr, "WATCHDOG_USEC": "400000"})
+        assert n.enabled and n.watchdog_period_s == pytest.approx(0.2)
+        n.ready("connected")
+        assert srv.recv(1024) == b"READY=1\nSTATUS=connected"
+        n.watchdog(10.0)
+        n.watchdog(10.1)  # too soon: no second ping
+        n.watchdog(10.25)
+        assert srv.recv(1024) == b"WATCHDOG=1" and srv.recv(1024) == b"WATCHDOG=1"
+        srv.settimeout(0.05)
+        with pytest.raises(TimeoutError):
+            srv.recv(1024)
+        n.close()
+    finally:
+        srv.close()
+    off = SystemdNotifier(env={})
+    assert not off.enabled and not off.notify("READY=1")
+
+
+def test_run_periodic_keeps_absolute_deadlines_and_skips_missed_ones() -> None:
+    seen: list[tuple[float, int]] = []
+    timer = LoopTimer(0.01)
+
+    def tick(deadline: float, now: float, missed: int) -> None:
+        seen.append((deadline, missed))
+        if len(seen) == 5:
+            import time
+
+            time.sleep(0.035)  # a stall of 3.5 periods
+
+    async def go() -> None:
+        task = asyncio.ensure_future(run_periodic(0.01, tick, timer))
+        await asyncio.sleep(0.2)
+        task.cancel()
+
+    asyncio.run(go())
+    deadlines = np.array([d for d, _ in seen])
+    steps = np.round(np.diff(deadlines) / 0.01).astype(int)
+    assert set(steps.tolist()) <= {1, 3, 4}  # on the grid: no drift
+    assert sum(m for _, m in seen) == timer.missed >= 2
+    assert np.allclose(
+        (deadlines - deadlines[0]) / 0.01, np.round((deadlines - deadlines[0]) / 0.01)
+    )
+    s = timer.summary()
+    assert s["ticks"] == len(seen) and s["compute_ms_max"] >= 30.0
+
+
+def test_config_errors_name_the_key(tmp_path: Path) -> None:
+    base = Path(load_service_config().source).read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(base.replace("mocap_hold_after_s = 0.5", "mocap_hold_after_s = 0.1"))
+    with pytest.raises(ConfigError, match=r"safety\.mocap_hold_after_s"):
+        load_service_config(bad)
+    bad.write_text(base.replace('controller = "paper"', 'controller = "pid"'))
+    with pytest.raises(ConfigError, match=r"control\.controller"):
+        load_service_config(bad)
+    bad.write_text(base.replace("setpoint_watchdog_s = 0.2", "setpoint_watchdog_ms = 200"))
+    with pytest.raises(ConfigError, match=r"unknown key safety\.setpoint_watchdog_ms"):
+        load_service_config(bad)
+    bad.write_text(base.replace('url = "udpin://0.0.0.0:14540"', 'url = "udpin://:14540"'))
+    with pytest.raises(ConfigError, match=r"mavlink\.url"):
+        load_service_config(bad)
+
+
+def test_landing_ramp_starts_smoothly_then_descends_at_the_speed_to_the_floor() -> None:
+    r = LandingRamp([1.0, 2.0, 1.5], t0_s=10.0, speed_m_s=0.5, floor_z_m=-0.3, accel_s=1.0)
+    t = np.array([9.0, 10.0, 10.5, 11.0, 12.0, 20.0])
+    p = r.positions(t)
+    # ramp: V T (s^3 - s^4/2): 0.5 (1/8 - 1/32) at s = 1/2, V T / 2 at s = 1, then V tau
+    np.testing.assert_allclose(
+        p[:, 2], [1.5, 1.5, 1.5 - 0.5 * (0.125 - 0.03125), 1.25, 0.75, -0.3], atol=1e-12
+    )
+    np.testing.assert_allclose(p[:, :2], np.tile([1.0, 2.0], (6, 1)))
+    # velocity (finite differences) is continuous: 0 at the start, V after the ramp
+    dt = 1e-4
+    v = np.diff(r.positions([10.0, 10.0 + dt, 11.0 - dt, 11.0, 11.0 + dt])[:, 2]) / dt
+    assert abs(v[0]) < 1e-3 and v[2] == pytest.approx(-0.5, abs=1e-3)
+    assert v[3] == pytest.approx(-0.5, abs=1e-3)
+
+
+def test_actuator_outputs_are_thrust_linear() -> None:
+    pipe = ControlPipeline(
+        load_vehicle("quadro_xl"), load_gains(), load_planner(), load_estimator(), path="actuators"
+    )
+    w_max = pipe.vehicle.rotor_speed_max_rad_s
+    u = pipe.motor_outputs(np.array([w_max, 0.5 * w_max, 0.0, 2 * w_max]))
+    np.testing.assert_allclose(u, [1.0, 0.25, 0.0, 1.0])  # thrust ~ w^2, THR_MDL_FAC = 0
