@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint unit sim integration bench demo clean
+.PHONY: setup test lint unit sim integration bench demo clean paper
 
 setup: $(STAMP)
 
@@ -34,6 +34,12 @@ integration: setup
 bench: setup
 	$(PY) -m benchmarks.planner
 	$(PY) -m benchmarks.controller
+
+demo: setup
+	$(PY) -m sim.demo --out reports/demo
+
+paper: setup
+	$(PY) -m benchmarks.paper --out reports/paper
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
