@@ -375,6 +375,12 @@ class PaperGains:
     max_tilt_rad: float
     min_thrust_N: float
     observer_on_ground: bool  # False: freeze the observer while landed
+    # True: freeze the observer while the commanded force is tilt- or thrust-limited
+    observer_freeze_when_limited: bool = False
+    # actuator path: w_ref' in w_d' = w_ref' - k_rot e_R' as a first-order low-passed
+    # numerical derivative of w_ref at this cutoff; 0 = off (the paper's R_ref'' = 0)
+    omega_ref_rate_lpf_hz: float = 0.0
+    omega_ref_rate_max_rad_s2: float = 0.0  # clamp of that derivative per component; 0 = none
 
 
 @dataclass(frozen=True, slots=True)
@@ -388,6 +394,11 @@ class GeometricGains:
     k_rot: float  # rates path: omega_cmd = omega_d - k_rot e_R, 1/s
     max_tilt_rad: float
     min_thrust_N: float
+    # actuator path: Omega_d' in Lee's moment as a first-order low-passed numerical
+    # derivative of Omega_d at this cutoff; 0 = off (Omega_d' = 0). Matched to the paper's
+    # omega_ref_rate_lpf_hz.
+    omega_d_rate_lpf_hz: float = 0.0
+    omega_d_rate_max_rad_s2: float = 0.0  # clamp of that derivative per component; 0 = none
 
 
 @dataclass(frozen=True, slots=True)
@@ -408,6 +419,11 @@ def _paper_gains(s: Section) -> PaperGains:
         max_tilt_rad=math.radians(s.number("max_tilt_deg", 1.0, 89.0, "deg")),
         min_thrust_N=s.number("min_thrust_N", 0.0, 1000.0, "N"),
         observer_on_ground=s.boolean("observer_on_ground", False),
+        observer_freeze_when_limited=s.boolean("observer_freeze_when_limited", False),
+        omega_ref_rate_lpf_hz=s.number("omega_ref_rate_lpf_hz", 0.0, 200.0, "Hz, 0 = off", 0.0),
+        omega_ref_rate_max_rad_s2=s.number(
+            "omega_ref_rate_max_rad_s2", 0.0, 1.0e4, "rad/s^2, 0 = no clamp", 0.0
+        ),
     )
     s.done()
     return g
@@ -422,6 +438,10 @@ def _geometric_gains(s: Section) -> GeometricGains:
         k_rot=s.number("k_rot", 0.0, 200.0, "1/s", lo_open=True),
         max_tilt_rad=math.radians(s.number("max_tilt_deg", 1.0, 89.0, "deg")),
         min_thrust_N=s.number("min_thrust_N", 0.0, 1000.0, "N"),
+        omega_d_rate_lpf_hz=s.number("omega_d_rate_lpf_hz", 0.0, 200.0, "Hz, 0 = off", 0.0),
+        omega_d_rate_max_rad_s2=s.number(
+            "omega_d_rate_max_rad_s2", 0.0, 1.0e4, "rad/s^2, 0 = no clamp", 0.0
+        ),
     )
     s.done()
     return g
@@ -431,13 +451,17 @@ def matched_geometric_gains(paper: PaperGains) -> dict[str, np.ndarray]:
     """Lee gains with the same linearised loops as the paper's (``config/gains/default.toml``).
 
     Position: ``kx = 2 k0 (k + 1)``, ``kv = 2 k0 + k``; attitude:
-    ``kR = k_rot k_omega + 2``, ``kOmega = k_rot + k_omega``.
+    ``kR = k_rot k_omega + 2``, ``kOmega = k_rot + k_omega``; the rates-path ``k_rot`` and
+    the cutoff of the numerical ``Omega_d'`` (the paper's ``w_ref'``) are the same.
     """
     return {
         "kx": 2.0 * paper.k0 * (paper.k + 1.0),
         "kv": 2.0 * paper.k0 + paper.k,
         "kR": np.full(3, paper.k_rot * paper.k_omega + 2.0),
         "kOmega": np.full(3, paper.k_rot + paper.k_omega),
+        "k_rot": np.asarray(paper.k_rot),
+        "omega_d_rate_lpf_hz": np.asarray(paper.omega_ref_rate_lpf_hz),
+        "omega_d_rate_max_rad_s2": np.asarray(paper.omega_ref_rate_max_rad_s2),
     }
 
 

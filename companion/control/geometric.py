@@ -11,7 +11,16 @@ it keeps a steady offset, which is the paper's observation.
 * ``b3_d = F_des/|F_des|``, ``b2_d = normalize(b3_d x b1_d)``, ``b1 = b2_d x b3_d`` with
   ``b1_d = (cos psi_d, sin psi_d, 0)``
 * ``Omega_d = vee(R_d^T R_d')`` from the analytic derivative of ``F_des`` (jerk of the
-  reference, measured acceleration), ``Omega_d' = 0``
+  reference, measured acceleration), taken through the tilt limit like the paper
+  controller's ``F''`` (``companion.control.paper._limit_tilt_rate``); ``Omega_d'`` is 0,
+  or, when ``omega_d_rate_lpf_hz > 0``, the backward difference of ``Omega_d`` between
+  control steps, clamped to
+  ``omega_d_rate_max_rad_s2`` and low-passed at that cutoff
+  (:class:`companion.control._derivative.FilteredDerivative`). Lee et al. use the exact
+  ``Omega_d'``, which needs the snap of the trajectory and the measured jerk; the filtered
+  difference stands in for it exactly as for the paper controller's ``w_ref'``
+  (``companion.control.paper``, PAPER-NOTES.md §3), with the same cutoff and clamp
+  (``config/gains/default.toml``; the loader keeps them matched)
 * ``e_R = vee(R_d^T R - R^T R_d)/2``, ``e_Omega = Omega - R^T R_d Omega_d``
 * torque ``M = J(-kR e_R - kOmega e_Omega) + Omega x J Omega``
   ``- J (hat(Omega) R^T R_d Omega_d - R^T R_d Omega_d')``
@@ -27,8 +36,9 @@ import numpy as np
 
 from companion.config import GRAVITY_M_S2, GeometricGains, VehicleParams
 from companion.control import _v3 as v3
+from companion.control._derivative import FilteredDerivative
 from companion.control._v3 import M, V
-from companion.control.paper import _limit_tilt
+from companion.control.paper import _limit_tilt, _limit_tilt_rate
 from companion.types import ControlOutput, Reference, VehicleState
 
 
@@ -53,9 +63,13 @@ class GeometricController:
         self._J_diag = [float(j) for j in vehicle.inertia_kg_m2]
         self._kx, self._kv = gains.kx.tolist(), gains.kv.tolist()
         self._kR, self._kOmega = gains.kR.tolist(), gains.kOmega.tolist()
+        self._Od_rate = FilteredDerivative(
+            gains.omega_d_rate_lpf_hz, gains.omega_d_rate_max_rad_s2 or math.inf
+        )
 
     def reset(self) -> None:
-        """Stateless: nothing to forget."""
+        """Forget the ``Omega_d'`` filter (the control law itself is stateless)."""
+        self._Od_rate.reset()
 
     def step(
         self, state: VehicleState, ref: Reference, t_s: float, *, on_ground: bool = False
@@ -64,7 +78,7 @@ class GeometricController:
         m = self.m
         kx, kv = self._kx, self._kv
         R: M = tuple(map(tuple, state.R_enu_flu.tolist()))  # type: ignore[assignment]
-        w: V = tuple(state.omega_flu_rad_s.tolist())  # type: ignore[assignment]
+        w: V = tuple(state.omega_flu_rad_s.tolist())
         p, v, a = state.p_enu_m.tolist(), state.v_enu_m_s.tolist(), state.a_enu_m_s2.tolist()
         p_r, v_r = ref.p_enu_m.tolist(), ref.v_enu_m_s.tolist()
         a_r, j_r = ref.a_enu_m_s2.tolist(), ref.j_enu_m_s3.tolist()
@@ -77,9 +91,11 @@ class GeometricController:
             m * (-kx[2] * e_x[2] - kv[2] * e_v[2] + GRAVITY_M_S2 + a_r[2]),
         )
         F = _limit_tilt(F0, g.max_tilt_rad, g.min_thrust_N)
-        F_dot: V = tuple(  # type: ignore[assignment]
+        F_dot0: V = tuple(
             m * (-kx[i] * e_v[i] - kv[i] * (a[i] - a_r[i]) + j_r[i]) for i in range(3)
         )
+        # derivative of the tilt-limited F_des actually used (as for the paper controller)
+        F_dot = _limit_tilt_rate(F0, F_dot0, g.max_tilt_rad, g.min_thrust_N)
         T = max(v3.dot(F, v3.col(R, 2)), g.min_thrust_N)  # Lee: f = F_des . R e3
 
         b3, b3_dot = _unit_and_derivative(F, F_dot)
@@ -102,9 +118,12 @@ class GeometricController:
         Jw: V = (J[0] * w[0], J[1] * w[1], J[2] * w[2])
         gyro = v3.cross(w, Jw)
         wxOd = v3.cross(w, Od)  # hat(Omega) R^T R_d Omega_d
+        Od_dot = v3.mtv(R, v3.mv(R_d, self._Od_rate.update(Omega_d, t_s)))  # R^T R_d Omega_d'
         kR, kO = self._kR, self._kOmega
         tau = [
-            J[i] * (-kR[i] * e_R[i] - kO[i] * (w[i] - Od[i])) + gyro[i] - J[i] * wxOd[i]
+            J[i] * (-kR[i] * e_R[i] - kO[i] * (w[i] - Od[i]))
+            + gyro[i]
+            - J[i] * (wxOd[i] - Od_dot[i])
             for i in range(3)
         ]
         omega_cmd = [Od[i] - g.k_rot * e_R[i] for i in range(3)]

@@ -8,17 +8,36 @@ One :meth:`PaperController.step`:
 
 1. position errors ``e_x = x - x_ref``, ``e_v = v - v_ref + 2 K0 e_x``   (PAPER.md eq. (7a))
 2. disturbance observer ``b_est' = m Kb e_v`` (PAPER.md eq. (11), PAPER-NOTES.md §1),
-   bounded per axis (anti-windup) and frozen on the ground
+   bounded per axis (anti-windup) and frozen on the ground; with
+   ``observer_freeze_when_limited`` also frozen while the commanded force of step 3 is
+   tilt- or thrust-limited (conditional integration, a second anti-windup: the loop is open
+   there, and what ``e_v`` would integrate is the saturation, not a disturbance)
 3. commanded force (PAPER.md eq. (9) with the sign of ``b_est`` corrected, PAPER-NOTES §1)::
 
        F' = m g e3 - b_est + m a_ref - m 2K0 (v - v_ref) - m K e_v - m 2K0 e_x
 
    tilt-limited, ``T = |F'|``, ``r3_ref = F'/|F'|`` (eq. (12)), Gram-Schmidt (eq. (13))
 4. reference body rate from ``F''`` (PAPER-NOTES.md §2, the corrected eq. (29)-(31), with
-   the planner's jerk and the observer rate)
+   the planner's jerk and the observer rate). ``R_ref`` is built from the *limited* force,
+   so ``F''`` is taken through the limit (chain rule, :func:`_limit_tilt_rate`): then
+   ``w_ref`` is the rotation rate of ``R_ref`` as §2 requires, also on the tilt limit or at
+   the minimum thrust; the unlimited ``F''`` divided by the small limited ``T`` gave
+   reference rates of 100+ rad/s and tumbling in recoveries from large upsets
 5. SO(3) attitude control: ``e_R = vee((R_ref^T R - R^T R_ref)/2)``,
    ``w_d = w_ref - k_rot e_R`` (eq. (23)-(24)), and the torque of eq. (28)
-   ``tau_d = w x J w + J (w_d' - k_w e_w - 2 e_R)`` (PAPER-NOTES.md §3).
+   ``tau_d = w x J w + J (w_d' - k_w e_w - 2 e_R)`` (PAPER-NOTES.md §3), with
+   ``w_d' = w_ref' - k_rot e_R'``.
+
+``w_ref'`` (actuator path only; the rates path sends ``w_d`` and never uses it): the paper
+assumes ``R_ref'' = 0``, i.e. ``w_ref' = 0``. PAPER-NOTES.md §3 allows a filtered numerical
+derivative instead, and this controller uses one when ``omega_ref_rate_lpf_hz > 0``
+(``config/gains/*.toml``): the backward difference of ``w_ref`` between control steps,
+clamped to ``omega_ref_rate_max_rad_s2`` per component and low-passed at that cutoff
+(:class:`companion.control._derivative.FilteredDerivative`). Why it matters: ``w_ref``
+carries the feedback ``-m (2K0 + K)(a - a_ref)`` of ``F''`` (PAPER-NOTES.md §2); the
+horizontal acceleration follows the tilt, so its derivative adds rate damping
+``~ (2k0 + k) w`` to the torque loop, which with 50 ms motors is otherwise too lightly
+damped for the position gains the rates path carries (``config/gains/default.toml``).
 """
 
 from __future__ import annotations
@@ -29,6 +48,7 @@ import numpy as np
 
 from companion.config import GRAVITY_M_S2, PaperGains, VehicleParams
 from companion.control import _v3 as v3
+from companion.control._derivative import FilteredDerivative
 from companion.control._v3 import M, V
 from companion.frames import Mat3, Vec3, vee, wrap_angle
 from companion.types import ControlOutput, Reference, VehicleState
@@ -45,6 +65,30 @@ def _limit_tilt(F: V, max_tilt_rad: float, min_thrust_N: float) -> V:
         return (F[0], F[1], fz)
     k = h_max / h
     return (F[0] * k, F[1] * k, fz)
+
+
+def _limit_tilt_rate(F: V, F_dot: V, max_tilt_rad: float, min_thrust_N: float) -> V:
+    """Time derivative of ``_limit_tilt(F)`` given ``F' = F_dot`` (chain rule, N/s).
+
+    ``R_ref`` is built from the *limited* force, so its rotation rate (PAPER-NOTES.md §2,
+    eq. (31)) must come from the derivative of the limited force: where the vertical part
+    is held at ``min_thrust_N`` it does not move, and where the tilt is clamped only the
+    direction of the horizontal part moves (its length follows the vertical part). Using
+    the unlimited ``F''`` there instead divides a large rate by a small thrust.
+    """
+    held = F[2] <= min_thrust_N
+    fz = min_thrust_N if held else F[2]
+    dfz = 0.0 if held else F_dot[2]
+    h = math.hypot(F[0], F[1])
+    tan_max = math.tan(max_tilt_rad)
+    h_max = fz * tan_max
+    if h <= h_max:
+        return (F_dot[0], F_dot[1], dfz)
+    ux, uy = F[0] / h, F[1] / h
+    dh = ux * F_dot[0] + uy * F_dot[1]
+    dux, duy = (F_dot[0] - ux * dh) / h, (F_dot[1] - uy * dh) / h
+    dh_max = dfz * tan_max
+    return (dux * h_max + ux * dh_max, duy * h_max + uy * dh_max, dfz)
 
 
 def limit_tilt(F_enu_N: Vec3, max_tilt_rad: float, min_thrust_N: float) -> Vec3:
@@ -107,16 +151,26 @@ def attitude_error(R_enu_flu: Mat3, R_ref_enu_flu: Mat3) -> Vec3:
 
 
 def so3_attitude_control(
-    R_ref: M, omega_ref: V, R: M, omega: V, k_rot: float, k_omega: float, J_diag: list[float]
+    R_ref: M,
+    omega_ref: V,
+    R: M,
+    omega: V,
+    k_rot: float,
+    k_omega: float,
+    J_diag: list[float],
+    omega_ref_dot: V = (0.0, 0.0, 0.0),
 ) -> tuple[V, V]:
     """The attitude controller on SO(3): ``(w_d, tau_d)`` (PAPER-NOTES.md §3).
 
     * ``e_R = vee((R_ref^T R - R^T R_ref)/2)``, ``w_d = w_ref - k_rot e_R`` (eqs. (23)-(24));
     * ``tau_d = w x J w + J (w_d' - k_w e_w - 2 e_R)`` (eq. (28)) with ``e_w = w - w_d`` and
-      ``w_d' = w_ref' - k_rot e_R'``, ``w_ref' = 0`` (the paper's ``R_ref'' = 0``) and ``e_R'``
-      exact (:func:`attitude_error_rate`). Then ``V_att' = -k_w |e_w|^2 - 2 k_rot |e_R|^2``.
+      ``w_d' = w_ref' - k_rot e_R'``, ``e_R'`` exact (:func:`attitude_error_rate`) and
+      ``w_ref' = omega_ref_dot`` (default 0: the paper's ``R_ref'' = 0``). Then
+      ``V_att' = -k_w |e_w|^2 - 2 k_rot |e_R|^2`` (exactly when ``omega_ref_dot`` is the
+      true derivative of ``w_ref``).
 
-    Rates in body FLU (rad/s), ``J_diag`` the diagonal inertia (kg m^2), torque in N m.
+    Rates in body FLU (rad/s), ``omega_ref_dot`` in rad/s^2, ``J_diag`` the diagonal
+    inertia (kg m^2), torque in N m.
     """
     A = v3.mtm(R_ref, R)
     e_R = v3.skew_vee(A)
@@ -130,7 +184,8 @@ def so3_attitude_control(
     gyro = v3.cross(omega, Jw)
     tau = tuple(
         gyro[i]
-        + J_diag[i] * (-k_rot * e_R_dot[i] - k_omega * (omega[i] - omega_d[i]) - 2.0 * e_R[i])
+        + J_diag[i]
+        * (omega_ref_dot[i] - k_rot * e_R_dot[i] - k_omega * (omega[i] - omega_d[i]) - 2.0 * e_R[i])
         for i in range(3)
     )
     return omega_d, tau  # type: ignore[return-value]
@@ -185,6 +240,11 @@ class PaperController:
         self._J_diag = [float(x) for x in vehicle.inertia_kg_m2]
         self._b = [0.0, 0.0, 0.0]
         self._t_prev: float | None = None
+        self._tan_max_tilt = math.tan(gains.max_tilt_rad)
+        # w_ref' (module docstring, PAPER-NOTES.md §3)
+        self._w_ref_rate = FilteredDerivative(
+            gains.omega_ref_rate_lpf_hz, gains.omega_ref_rate_max_rad_s2 or math.inf
+        )
 
     @property
     def b_est_enu_N(self) -> Vec3:
@@ -200,6 +260,7 @@ class PaperController:
     def reset(self) -> None:
         self._b = [0.0, 0.0, 0.0]
         self._t_prev = None
+        self._w_ref_rate.reset()
 
     def step(
         self, state: VehicleState, ref: Reference, t_s: float, *, on_ground: bool = False
@@ -213,7 +274,7 @@ class PaperController:
         p = state.p_enu_m.tolist()
         v = state.v_enu_m_s.tolist()
         a = state.a_enu_m_s2.tolist()
-        w: V = tuple(state.omega_flu_rad_s.tolist())  # type: ignore[assignment]
+        w: V = tuple(state.omega_flu_rad_s.tolist())
         R: M = tuple(map(tuple, state.R_enu_flu.tolist()))  # type: ignore[assignment]
         p_r = ref.p_enu_m.tolist()
         v_r = ref.v_enu_m_s.tolist()
@@ -225,9 +286,17 @@ class PaperController:
         e_v = [dv[i] + two_k0[i] * e_x[i] for i in range(3)]  # PAPER.md eq. (7a)
 
         # PAPER.md eq. (11): b_est' = m Kb e_v, bounded per axis, frozen on the ground;
-        # no integration into a bound (anti-windup).
+        # no integration into a bound (anti-windup). With observer_freeze_when_limited it is
+        # also frozen while the commanded force is tilt- or thrust-limited (conditional
+        # integration: the loop is open there, what it would integrate is not a disturbance).
         observing = not on_ground or g.observer_on_ground
         b = self._b
+        if observing and g.observer_freeze_when_limited:
+            fx = m * a_r[0] - b[0] - c_ev[0] * dv[0] - c_ex[0] * e_x[0]
+            fy = m * a_r[1] - b[1] - c_ev[1] * dv[1] - c_ex[1] * e_x[1]
+            fz = m * (GRAVITY_M_S2 + a_r[2]) - b[2] - c_ev[2] * dv[2] - c_ex[2] * e_x[2]
+            if fz <= g.min_thrust_N or math.hypot(fx, fy) > fz * self._tan_max_tilt:
+                observing = False
         b_dot = [0.0, 0.0, 0.0]
         if observing:
             b_max = g.b_est_max_N
@@ -252,15 +321,18 @@ class PaperController:
 
         # PAPER-NOTES.md §2: F'' = m j_ref - m (2K0 + K)(a - a_ref) - 2m (K K0 + K0)(v - v_ref)
         #                          - b_est'
-        F_dot: V = tuple(  # type: ignore[assignment]
+        F_dot0: V = tuple(
             m * j_r[i] - c_ev[i] * (a[i] - a_r[i]) - c_ex[i] * dv[i] - b_dot[i] for i in range(3)
         )
+        # ... of the tilt-limited force actually used (equal to F'' when no limit is active)
+        F_dot = _limit_tilt_rate(F0, F_dot0, g.max_tilt_rad, g.min_thrust_N)
         h = v3.mtv(R_ref, F_dot)
         psi = math.atan2(R[1][0], R[0][0])
         omega_ref: V = (-h[1] / T, h[0] / T, g.k_yaw * wrap_angle(ref.yaw_enu_rad - psi))  # (31)
 
+        omega_ref_dot = self._w_ref_rate.update(omega_ref, t_s)  # PAPER-NOTES.md §3
         omega_d, tau = so3_attitude_control(
-            R_ref, omega_ref, R, w, g.k_rot, g.k_omega, self._J_diag
+            R_ref, omega_ref, R, w, g.k_rot, g.k_omega, self._J_diag, omega_ref_dot
         )
 
         return ControlOutput(

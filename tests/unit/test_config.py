@@ -103,10 +103,12 @@ def test_gain_out_of_range(tmp_path: Path) -> None:
 
 
 def test_geometric_gains_must_match_paper_gains(tmp_path: Path) -> None:
-    path = _write(tmp_path, GAINS.replace("kx = [8.0, 8.0, 8.0]", "kx = [9.0, 8.0, 8.0]"), "g.toml")
+    kx_line = re.compile(r"(?m)^kx = \[[^\]]*\]")
+    assert kx_line.search(GAINS)
+    path = _write(tmp_path, kx_line.sub("kx = [9.0, 8.0, 8.0]", GAINS, count=1), "g.toml")
     with pytest.raises(ConfigError, match=r"geometric\.kx = \[9\.0, 8\.0, 8\.0\] does not match"):
         load_gains(path)
-    unmatched = GAINS.replace("kx = [8.0, 8.0, 8.0]", "matched = false\nkx = [9.0, 8.0, 8.0]")
+    unmatched = kx_line.sub("matched = false\nkx = [9.0, 8.0, 8.0]", GAINS, count=1)
     assert load_gains(_write(tmp_path, unmatched, "g2.toml")).geometric.kx[0] == 9.0
 
 

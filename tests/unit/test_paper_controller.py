@@ -271,7 +271,11 @@ def test_observer_removes_mass_error_and_unknown_force_lee_keeps_offset(
     # the estimate converges to the disturbance the nominal model sees: b - (m - m_nom) g e3
     expected_b = force - (1.588 - 1.5) * GRAVITY_M_S2 * np.array([0, 0, 1.0])
     assert np.allclose(paper.b_est_enu_N, expected_b, atol=0.02)
-    assert err_lee > 0.05  # Lee et al. keep a steady offset (the paper's observation)
+    # Lee et al. keep a steady offset (the paper's observation): the disturbance the nominal
+    # model sees over the position stiffness, |b - (m - m_nom) g e3| / (m_nom kx)
+    lee_offset = np.linalg.norm(expected_b) / (vehicle.mass_kg * gains.geometric.kx[0])
+    assert err_lee == pytest.approx(lee_offset, rel=0.05)
+    assert err_lee > 0.005
 
 
 def test_observer_is_frozen_on_the_ground_and_bounded(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -352,7 +353,7 @@ def test_params_load_and_px4_names_round_trip(params: InnerLoopParams, tmp_path:
         assert lo <= value <= hi, name
     text = Path(params.source).read_text()
     bad = tmp_path / "bad.toml"
-    bad.write_text(text.replace("p = 0.25", "p = -1.0", 1))
+    bad.write_text(re.sub(r"(?m)^p = \S+", "p = -1.0", text, count=1))
     with pytest.raises(ConfigError, match="out of range"):
         load_rate_control_params(bad)
     bad.write_text(text.replace("int_lim = 0.3", "int_lim = 0.3\nint_limit = 0.3", 1))
