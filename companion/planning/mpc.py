@@ -97,7 +97,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.config import PlannerParams
 from companion.frames import Vec3
-from companion.planning.references import PositionPath
+from companion.planning.references import PositionPath, _check_scalar, _check_vec3
 from companion.types import Reference
 
 FloatArray = NDArray[np.float64]
@@ -416,20 +416,6 @@ def _with_stop_tail(plan: Plan, horizon_end_s: float, params: PlannerParams) -> 
     )
 
 
-def _finite_vec3(name: str, x: ArrayLike) -> Vec3:
-    a = np.asarray(x, dtype=float)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} = {x!r} must be 3 finite numbers")
-    return a.copy()
-
-
-def _finite_scalar(name: str, x: float) -> float:
-    v = float(x)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} = {x!r} is not finite")
-    return v
-
-
 def _check_params(params: PlannerParams) -> None:
     """Reject settings the planner cannot use (the TOML loader range-checks them too)."""
     if not (math.isfinite(params.dt_s) and params.dt_s > 0.0):
@@ -682,10 +668,10 @@ class MpcPlanner:
         Forgets the previous plan. With no target set yet, holds ``p_enu_m`` (waypoint
         mode, yaw 0).
         """
-        t = _finite_scalar("t_s", t_s)
-        p = _finite_vec3("p_enu_m", p_enu_m)
-        v = _finite_vec3("v_enu_m_s", v_enu_m_s)
-        a = _finite_vec3("a_enu_m_s2", a_enu_m_s2)
+        t = _check_scalar("t_s", t_s)
+        p = _check_vec3("p_enu_m", p_enu_m)
+        v = _check_vec3("v_enu_m_s", v_enu_m_s)
+        a = _check_vec3("a_enu_m_s2", a_enu_m_s2)
         self._z0_reset = np.stack([p, v, a], axis=1)
         self._plan = None
         self._t_last_s = t
@@ -694,8 +680,8 @@ class MpcPlanner:
 
     def set_waypoint(self, p_enu_m: ArrayLike, yaw_enu_rad: float = 0.0) -> None:
         """Go to ``p_enu_m`` (m, ENU) and hold it, yaw ``yaw_enu_rad`` (waypoint mode)."""
-        self._waypoint_enu_m = _finite_vec3("p_enu_m", p_enu_m)
-        self._yaw_enu_rad = _finite_scalar("yaw_enu_rad", yaw_enu_rad)
+        self._waypoint_enu_m = _check_vec3("p_enu_m", p_enu_m)
+        self._yaw_enu_rad = _check_scalar("yaw_enu_rad", yaw_enu_rad)
         self._mode = MODE_WAYPOINT
         self._path = None
         self._positions = None
@@ -708,7 +694,7 @@ class MpcPlanner:
             raise TypeError(f"{path!r} has no position(t_s) method")
         if yaw_enu_rad is None:
             yaw_enu_rad = float(getattr(path, "yaw_enu_rad", 0.0))
-        self._yaw_enu_rad = _finite_scalar("yaw_enu_rad", yaw_enu_rad)
+        self._yaw_enu_rad = _check_scalar("yaw_enu_rad", yaw_enu_rad)
         self._path = path
         vec = getattr(path, "positions", None)
         if callable(vec):
@@ -777,7 +763,7 @@ class MpcPlanner:
         Starts from the previous plan evaluated at ``t_s`` (or the :meth:`reset` state).
         ``t_s`` must not go backwards.
         """
-        t = _finite_scalar("t_s", t_s)
+        t = _check_scalar("t_s", t_s)
         if self._z0_reset is None or self._t_last_s is None:
             raise RuntimeError("call reset() with the vehicle state before step()")
         if t < self._t_last_s:
