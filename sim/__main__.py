@@ -29,6 +29,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -77,52 +78,27 @@ def _load_run_config(path: Path, vehicle: str | None) -> tuple[Any, dict[str, An
     return ap_cfg, mocap
 
 
-class _MocapControl:
-    """JSON over UDP on 127.0.0.1 for the mocap publisher's fault hooks."""
+def _mocap_control_handler(publisher: Any) -> Callable[[bytes], dict[str, Any]]:
+    """Answer ``{"op": "mocap_gap", "duration_s": 1.0}`` with the publisher's fault hooks."""
 
-    def __init__(self, publisher: Any, port: int) -> None:
-        self._pub = publisher
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind(("127.0.0.1", port))
-        self._sock.settimeout(0.2)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="mocap-control", daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        self._sock.close()
-
-    def _serve(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, addr = self._sock.recvfrom(65535)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            self._sock.sendto(json.dumps(self.handle(data), default=str).encode(), addr)
-
-    def handle(self, data: bytes) -> dict[str, Any]:
+    def handle(data: bytes) -> dict[str, Any]:
         try:
             req = json.loads(data.decode())
             op = req.pop("op")
             if op == "mocap_jump":
                 off = req.get("offset_enu_m", [0.0, 0.0, 0.0])
-                self._pub.inject_jump(
+                publisher.inject_jump(
                     tuple(float(v) for v in off), duration_s=req.get("duration_s")
                 )
                 return {"ok": True, "result": None}
             if op not in MOCAP_OPS:
                 return {"ok": False, "error": f"unknown op {op!r}; known: {sorted(MOCAP_OPS)}"}
             method, names = MOCAP_OPS[op]
-            args = [req[n] for n in names]
-            return {"ok": True, "result": getattr(self._pub, method)(*args)}
+            return {"ok": True, "result": getattr(publisher, method)(*[req[n] for n in names])}
         except Exception as exc:
             return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+
+    return handle
 
 
 def _status_line(ap: Any, pub: Any) -> str:
@@ -144,6 +120,7 @@ def _run(args: argparse.Namespace) -> int:
     from companion.io.mocap import MocapFrame
     from companion.io.zenoh_session import peer_config
     from sim.autopilot import Autopilot
+    from sim.autopilot.runner import ControlChannel
     from sim.mocap import MocapPublisher
     from sim.mocap_model import MocapModel
 
@@ -170,7 +147,9 @@ def _run(args: argparse.Namespace) -> int:
         )
         publisher.start()
         if mc["control_port"]:
-            control = _MocapControl(publisher, mc["control_port"])
+            control = ControlChannel(
+                _mocap_control_handler(publisher), mc["control_port"], "sim.mocap.ctl"
+            )
             control.start()
         print(
             f"sim: vehicle {ap_cfg.vehicle} ({autopilot.model_name}) sending MAVLink to "

@@ -75,7 +75,7 @@ class Autopilot:
         self._thread: threading.Thread | None = None
         self._link: MavlinkLink | None = None
         self._vehicle: PX4Vehicle | None = None
-        self._control: _ControlChannel | None = None
+        self._control: ControlChannel | None = None
         self._status: AutopilotStatus | None = None
         self._truth: VehicleState | None = None
         self._timers: list[tuple[float, Callable[[], None]]] = []
@@ -110,7 +110,11 @@ class Autopilot:
             if not self._ready.wait(timeout_s) or self.error is not None:
                 raise RuntimeError(f"autopilot loop did not start: {self.error!r}")
             if self.config.control_port:
-                self._control = _ControlChannel(self, self.config.control_port)
+                self._control = ControlChannel(
+                    lambda data: handle_control_request(self, data),
+                    self.config.control_port,
+                    "sim.autopilot.ctl",
+                )
                 self._control.start()
         except BaseException:
             self.stop()
@@ -534,11 +538,18 @@ class _Reply:
 # --- control channel: JSON over UDP on 127.0.0.1 ----------------------------------------------
 
 
-class _ControlChannel:
-    """``{"op": "drop_link", "duration_s": 1.0}`` in, ``{"ok": true, ...}`` out."""
+class ControlChannel:
+    """JSON requests over UDP on 127.0.0.1, answered by ``handler`` (request bytes -> reply).
 
-    def __init__(self, ap: Autopilot, port: int) -> None:
-        self._ap = ap
+    The autopilot's channel answers with :func:`handle_control_request`
+    (``{"op": "drop_link", "duration_s": 1.0}`` in, ``{"ok": true, ...}`` out); ``python -m
+    sim run`` serves the mocap publisher's fault hooks with the same class.
+    """
+
+    def __init__(
+        self, handler: Callable[[bytes], dict[str, Any]], port: int, name: str = "sim.ctl"
+    ) -> None:
+        self._handler = handler
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind(("127.0.0.1", port))
@@ -547,7 +558,7 @@ class _ControlChannel:
             self._sock.close()
             raise
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="sim.autopilot.ctl", daemon=True)
+        self._thread = threading.Thread(target=self._serve, name=name, daemon=True)
 
     def start(self) -> None:
         self._thread.start()
@@ -566,9 +577,9 @@ class _ControlChannel:
                 continue
             except OSError:
                 return
-            reply = handle_control_request(self._ap, data)
+            reply = self._handler(data)
             with contextlib.suppress(OSError):
-                self._sock.sendto(json.dumps(reply).encode(), addr)
+                self._sock.sendto(json.dumps(reply, default=str).encode(), addr)
 
 
 def handle_control_request(ap: Autopilot, data: bytes) -> dict[str, Any]:
