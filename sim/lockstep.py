@@ -215,6 +215,8 @@ def fly(
         if k % div_plan == 0:
             pipeline.plan_step(t)
         if k % div_ctrl == 0:
+            # the estimate once the first mocap pose arrived (8 ms into the pre-roll, before
+            # any scored sample); the truth only for those first few milliseconds
             est = pipeline.estimator.estimate(t) if pipeline.estimator.initialised else state
             if px4 is not None:
                 ref = pipeline.reference(t)

@@ -6,7 +6,7 @@ controller that flies them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -99,8 +99,6 @@ class Scenario:
 
     def with_duration(self, duration_s: float) -> Scenario:
         """A shortened copy (tests): the scoring window is clipped to the new end."""
-        from dataclasses import replace
-
         return replace(
             self,
             duration_s=duration_s,
