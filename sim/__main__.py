@@ -139,7 +139,7 @@ def _run(args: argparse.Namespace) -> int:
         autopilot.start()
         publisher = MocapPublisher(
             peer_config(listen=mc["listen"]),
-            autopilot.physics,
+            autopilot,  # its physics' true state, stamped with the tick it belongs to
             key=mc["key"],
             rate_hz=mc["model"].rate_hz,
             model=MocapModel(mc["model"], seed=mc["seed"]),

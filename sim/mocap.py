@@ -28,6 +28,9 @@ on the publisher's monotonic clock and start when called):
 * :meth:`MocapPublisher.inject_jump` -- add a position offset (and a yaw rotation) to
   every sample, for a while or until cleared (a re-identified rigid body);
 * :meth:`MocapPublisher.inject_non_finite` -- publish NaN positions for a while;
+* :meth:`MocapPublisher.inject_infinite` -- publish +Inf / -Inf positions for a while;
+* :meth:`MocapPublisher.inject_bad_quaternion` -- publish the orientation scaled by a
+  factor (2: norm 2; 0: the zero quaternion) for a while;
 * :meth:`MocapPublisher.set_extra_latency` -- hold every sample this long before
   publishing (stamps unchanged);
 * :meth:`MocapPublisher.set_wrong_frame` -- publish in another frame (a mis-configured
@@ -87,6 +90,11 @@ class _HasState(Protocol):
     def state(self) -> VehicleState: ...
 
 
+@runtime_checkable
+class _HasStampedState(Protocol):
+    def stamped_true_state(self) -> tuple[VehicleState, float]: ...
+
+
 class PerfectMocap:
     """Mocap without noise, latency or dropouts: one exact sample per call."""
 
@@ -103,7 +111,7 @@ class PerfectMocap:
 #: A true-pose source: ``source(t_s) -> VehicleState`` (t_s = s since ``start()``), or any
 #: object with a ``state`` property (a :class:`sim.vehicle.PhysicsModel` stepped elsewhere
 #: in real time; its current state is taken as the pose at the tick, within one physics step).
-PoseSource = Callable[[float], VehicleState] | _HasState
+PoseSource = Callable[[float], VehicleState] | _HasState | _HasStampedState
 
 
 def hover_source(
@@ -143,6 +151,9 @@ class _Faults:
     jump_p_enu_m: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
     jump_q: np.ndarray = dataclasses.field(default_factory=lambda: np.array([1.0, 0, 0, 0]))
     non_finite_until: float = -math.inf
+    infinite_until: float = -math.inf
+    bad_quat_until: float = -math.inf
+    bad_quat_scale: float = 2.0
     extra_latency_s: float = 0.0
     wrong_frame: MocapFrame | None = None
 
@@ -157,6 +168,8 @@ class MocapPublisherStats:
     non_finite: int
     overruns: int  # ticks that started more than one period late
     source_errors: int
+    infinite: int = 0  # samples published with +-Inf positions
+    bad_quaternion: int = 0  # samples published with a scaled (non-unit) quaternion
 
 
 class MocapPublisher:
@@ -201,9 +214,10 @@ class MocapPublisher:
         self._t0 = 0.0
         self._held: list[tuple[float, int, bytes]] = []  # (publish_at, seq, payload) heap
         self._seq = itertools.count()
+        self._last_state_t = -math.inf
         self._counts = dict.fromkeys(
             ("ticks", "published", "dropped_by_gap", "frozen", "jumped", "non_finite",
-             "overruns", "source_errors"),
+             "overruns", "source_errors", "infinite", "bad_quaternion"),
             0,
         )  # fmt: skip
 
@@ -303,6 +317,20 @@ class MocapPublisher:
         with self._lock:
             self._faults.non_finite_until = time.monotonic() + duration_s
 
+    def inject_infinite(self, duration_s: float) -> None:
+        """Publish positions (+Inf, -Inf, +Inf) for ``duration_s`` from now."""
+        with self._lock:
+            self._faults.infinite_until = time.monotonic() + duration_s
+
+    def inject_bad_quaternion(self, duration_s: float, scale: float = 2.0) -> None:
+        """Publish the orientation quaternion multiplied by ``scale`` (finite; 0 gives the
+        zero quaternion, 2 a norm of 2) for ``duration_s`` from now."""
+        if not math.isfinite(scale):
+            raise ValueError(f"quaternion scale {scale} is not finite")
+        with self._lock:
+            self._faults.bad_quat_until = time.monotonic() + duration_s
+            self._faults.bad_quat_scale = float(scale)
+
     def set_extra_latency(self, latency_s: float) -> None:
         """Hold each sample ``latency_s`` before publishing it (0 turns it off)."""
         if not 0.0 <= latency_s <= 10.0:
@@ -322,6 +350,14 @@ class MocapPublisher:
     # -- the thread --
 
     def _true_state(self, t_s: float) -> VehicleState:
+        if isinstance(self._source, _HasStampedState):
+            # the source's own time for its state (an autopilot tick), on this clock;
+            # never ahead of now, never behind the last one (the model needs order)
+            state, t_mono = self._source.stamped_true_state()
+            t_state = min(t_mono - self._t0, t_s)
+            t_state = max(t_state, self._last_state_t)
+            self._last_state_t = t_state
+            return dataclasses.replace(state, t_s=t_state)
         if isinstance(self._source, _HasState):
             return dataclasses.replace(self._source.state, t_s=t_s)
         return self._source(t_s)
@@ -385,6 +421,12 @@ class MocapPublisher:
         if now < f.non_finite_until:
             p_m = np.full(3, math.nan)
             self._counts["non_finite"] += 1
+        if now < f.infinite_until:
+            p_m = np.array([math.inf, -math.inf, math.inf])
+            self._counts["infinite"] += 1
+        if now < f.bad_quat_until:
+            q_m = np.asarray(q_m, dtype=float) * f.bad_quat_scale  # after the normalising frame map
+            self._counts["bad_quaternion"] += 1
         sec, nanosec = stamp_from_seconds(self._t0 + s.t_s + rt_minus_mono)
         msg = PoseStampedMsg(
             stamp_sec=sec,

@@ -78,6 +78,8 @@ class Autopilot:
         self._control: ControlChannel | None = None
         self._status: AutopilotStatus | None = None
         self._truth: VehicleState | None = None
+        #: (true state after the last tick, the monotonic time that state belongs to)
+        self._truth_stamped: tuple[VehicleState, float] | None = None
         self._timers: list[tuple[float, Callable[[], None]]] = []
         self.error: BaseException | None = None
         self.model_name = ""
@@ -220,9 +222,13 @@ class Autopilot:
                 self._run_commands(now)
                 for msg in link.receive(budget):
                     v.handle(msg, now)
-                v.tick(now, period)
+                # the tick reads the sensors at the physics time of this deadline (not
+                # at the wake-up time, which is later by the lateness): HIGHRES_IMU and
+                # the truth the mocap reads carry the time the physics state belongs to
+                v.tick(deadline, period)
                 link.flush()
                 self._truth = v.physics.state
+                self._truth_stamped = (self._truth, deadline + period)
                 cpu.append(time.perf_counter() - c0)
                 if k % 4 == 0:
                     self._status = _snapshot(v, k, overruns, lateness, cpu)
@@ -320,6 +326,33 @@ class Autopilot:
         if self._truth is None:
             raise RuntimeError("autopilot not started")
         return self._truth
+
+    def stamped_true_state(self) -> tuple[VehicleState, float]:
+        """The true state after the last tick and the monotonic time it belongs to (the
+        tick's deadline plus one period): a mocap model samples it at that time rather than
+        at its own wake-up, so the stamps stay right when either thread runs late."""
+        stamped = self._truth_stamped
+        if stamped is None:
+            t = self.true_state()
+            return t, time.monotonic()
+        return stamped
+
+    def setpoint_log(self, since_s: float = 0.0) -> list[list[Any]]:
+        """Offboard setpoints received since monotonic ``since_s``: ``[t_s, type, values]``
+        (``values``: the fields PX4 uses, e.g. roll/pitch/yaw rate and thrust)."""
+
+        def read() -> list[list[Any]]:
+            return [[t, k, list(v)] for t, k, v in self._v().setpoint_log if t >= since_s]
+
+        return self.call(read)
+
+    def mode_log(self, since_s: float = 0.0) -> list[list[Any]]:
+        """``[monotonic s, mode, armed]`` at every change of mode or arming since ``since_s``."""
+        return self.call(lambda: [list(e) for e in self._v().mode_log if e[0] >= since_s])
+
+    def nonfinite_rx(self) -> dict[str, int]:
+        """Messages received with a non-finite value in a field PX4 uses, by type."""
+        return self.call(lambda: dict(self._v().nonfinite_rx))
 
     # --- parameters -------------------------------------------------------------------------------
 

@@ -122,6 +122,33 @@ DEFAULT_STREAM_RATES_HZ: dict[int, float] = {
 STREAMABLE = frozenset(DEFAULT_STREAM_RATES_HZ) | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
 
 
+#: fields PX4 uses from each message the service sends (MAVLink puts NaN in *unused*
+#: fields, e.g. covariances and ignored attitude quaternions, so only these are checked)
+_CHECKED_FIELDS: dict[str, tuple[str, ...]] = {
+    "SET_ATTITUDE_TARGET": ("body_roll_rate", "body_pitch_rate", "body_yaw_rate", "thrust"),
+    "SET_ACTUATOR_CONTROL_TARGET": ("controls",),
+    "SET_POSITION_TARGET_LOCAL_NED": (),
+    "VISION_POSITION_ESTIMATE": ("x", "y", "z", "roll", "pitch", "yaw"),
+    "ODOMETRY": ("x", "y", "z", "q"),
+}
+_SETPOINT_TYPES = frozenset(
+    {"SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET", "SET_POSITION_TARGET_LOCAL_NED"}
+)
+
+
+def _field_values(msg: Any, fields: tuple[str, ...]) -> tuple[float, ...]:
+    out: list[float] = []
+    for name in fields:
+        v = getattr(msg, name, None)
+        if v is None:  # a message without the field (a test's stand-in)
+            continue
+        if isinstance(v, list | tuple):
+            out.extend(float(x) for x in v[:4])
+        else:
+            out.append(float(v))
+    return tuple(out)
+
+
 # --- inner loop (PX4 rate / attitude control, by the "Simulator" issue) ----------------------
 
 
@@ -231,6 +258,13 @@ class PX4Vehicle:
         self.boot_count = 0
         self.rejected_setpoints = 0
         self.rx_counts: dict[str, int] = {}  # messages handled, by type
+        #: received messages with a non-finite value in a field PX4 would use, by type
+        #: (fault row 5: nothing non-finite may leave the service)
+        self.nonfinite_rx: dict[str, int] = {}
+        #: (arrival monotonic s, type, values) of every offboard setpoint, last ~60 s
+        self.setpoint_log: deque[tuple[float, str, tuple[float, ...]]] = deque(maxlen=8000)
+        #: (monotonic s, mode label, armed) at every change of mode or arming
+        self.mode_log: deque[tuple[float, str, bool]] = deque(maxlen=500)
         self._vision_warned: set[str] = set()
         self.max_touchdown_speed_m_s = 0.0
         self.motor_scale = np.ones(4)  # command-side motor failure (models without one)
@@ -436,6 +470,7 @@ class PX4Vehicle:
         self._reset_inner_loop()
         self._set_home()
         self.statustext(M.MAV_SEVERITY_INFO, "Armed by external command")
+        self._log_mode(now_s)
         self.send_heartbeat(now_s)
         return ACCEPTED
 
@@ -449,6 +484,7 @@ class PX4Vehicle:
         self.failsafe_cause = ""
         self.pending_failsafe = None
         self.statustext(M.MAV_SEVERITY_INFO, f"Disarmed by {reason}")
+        self._log_mode(now_s)
         self.send_heartbeat(now_s)
         return ACCEPTED
 
@@ -474,7 +510,11 @@ class PX4Vehicle:
             self.pending_failsafe = None
         self._enter_mode(mode)
         if changed:
+            self._log_mode(now_s)
             self.send_heartbeat(now_s)
+
+    def _log_mode(self, now_s: float) -> None:
+        self.mode_log.append((time.monotonic(), self.mode.label, self.armed))
 
     def request_mode(self, mode: FlightMode, now_s: float) -> int:
         why = self.can_run(mode, now_s)
@@ -595,6 +635,13 @@ class PX4Vehicle:
             return  # our own messages echoed back
         t = msg.get_type()
         self.rx_counts[t] = self.rx_counts.get(t, 0) + 1
+        fields = _CHECKED_FIELDS.get(t)
+        if fields is not None:
+            values = _field_values(msg, fields)
+            if not all(math.isfinite(x) for x in values):
+                self.nonfinite_rx[t] = self.nonfinite_rx.get(t, 0) + 1
+            if t in _SETPOINT_TYPES:
+                self.setpoint_log.append((now_s, t, values))
         handler = self._handlers.get(t)
         if handler is not None:
             handler(self, msg, now_s)

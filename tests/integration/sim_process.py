@@ -67,7 +67,7 @@ def main() -> int:
     model = MocapModel(MocapConfig(rate_hz=120.0, latency_s=args.mocap_latency), seed=1)
     pub = MocapPublisher(
         peer_config(listen=[args.zenoh_listen]),
-        autopilot.physics,  # the same physics the autopilot steps (a `state` property)
+        autopilot,  # its physics' true state, stamped with the tick it belongs to
         key=args.key,
         rate_hz=120.0,
         model=model,
@@ -99,7 +99,8 @@ def main() -> int:
                 return None
             if op == "status":
                 s = _status_dict(autopilot.status())
-                t = autopilot.true_state()
+                t, t_mono = autopilot.stamped_true_state()
+                s["t_mono_s"] = t_mono  # the monotonic time the true state belongs to
                 s["p_enu_m"] = t.p_enu_m.tolist()
                 s["v_enu_m_s"] = t.v_enu_m_s.tolist()
                 s["R_enu_flu"] = t.R_enu_flu.tolist()

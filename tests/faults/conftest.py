@@ -1,0 +1,203 @@
+"""The fault matrix of issue 6: every test here flies the real stack (service + MAVSDK +
+Zenoh + ``sim.autopilot`` + JSBSim), injects one fault and asserts the safe behaviour.
+
+A test names its row with ``@pytest.mark.fault_row(id, "fault", unit="...")`` and records
+the row's figure with the ``row`` fixture (``row.figure(0.12)`` or a dict of named
+figures). When ``$FAULTS_RESULTS`` names a file, each test's outcome and figure is appended
+to it as one JSON line (``python -m benchmarks.faults`` reads it); at the end of a run the
+figures are printed as a table.
+
+Rows that fly through their fault (the vehicle stays in the air) share one flight per test
+module (``airborne``); rows that end the flight (land, kill, failsafe) build their own stack.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integration"))
+
+from service_harness import Flight, FlightStack, fly_up
+
+RESULTS_ENV = "FAULTS_RESULTS"
+
+
+@dataclass
+class Row:
+    """The figure a fault-matrix test records for its row."""
+
+    id: int
+    fault: str
+    unit: str
+    figure_value: Any = None
+    details: dict[str, Any] = field(default_factory=dict)
+
+    def figure(self, value: Any, **details: Any) -> None:
+        """The row's figure (a number, or a dict of named numbers); ``details`` are kept
+        beside it (counts, timelines) for the benchmark's JSON."""
+        self.figure_value = _jsonable(value)
+        self.details.update({k: _jsonable(v) for k, v in details.items()})
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, float):
+        return round(v, 4) if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if hasattr(v, "item"):  # numpy scalar
+        return _jsonable(v.item())
+    return v
+
+
+_ROWS_KEY = pytest.StashKey[Row]()
+_REPORTED: list[dict[str, Any]] = []
+
+
+@pytest.fixture
+def row(request: pytest.FixtureRequest) -> Row:
+    m = request.node.get_closest_marker("fault_row")
+    if m is None:
+        raise pytest.UsageError(f"{request.node.nodeid} uses `row` without a fault_row marker")
+    r = Row(int(m.args[0]), str(m.args[1]), str(m.kwargs.get("unit", "")))
+    request.node.stash[_ROWS_KEY] = r
+    return r
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.get_closest_marker("fault_row") is not None:
+            item.add_marker(pytest.mark.faults)
+            item.add_marker(pytest.mark.integration)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Any:
+    report = yield
+    m = item.get_closest_marker("fault_row")
+    if m is None:
+        return report
+    done = report.when == "call" or (report.when == "setup" and not report.passed)
+    if not done:
+        return report
+    r = item.stash.get(_ROWS_KEY, None)
+    rec = {
+        "id": int(m.args[0]),
+        "fault": str(m.args[1]),
+        "test": item.nodeid,
+        "passed": bool(report.passed),
+        "figure": None if r is None else r.figure_value,
+        "unit": str(m.kwargs.get("unit", "")),
+        "details": {} if r is None else r.details,
+    }
+    if not report.passed:
+        rec["error"] = str(report.longrepr).splitlines()[-1][:300] if report.longrepr else ""
+    _REPORTED.append(rec)
+    path = os.environ.get(RESULTS_ENV)
+    if path:
+        with open(path, "a") as fh:
+            fh.write(json.dumps(rec) + "\n")
+    return report
+
+
+def pytest_terminal_summary(terminalreporter: Any) -> None:
+    if not _REPORTED:
+        return
+    tr = terminalreporter
+    tr.section("fault matrix")
+    for rec in sorted(_REPORTED, key=lambda r: (r["id"], r["test"])):
+        name = rec["test"].rsplit("::", 1)[-1]
+        ok = "pass" if rec["passed"] else "FAIL"
+        tr.write_line(f"{rec['id']:>3} {ok}  {json.dumps(rec['figure'])} {rec['unit']}  ({name})")
+
+
+# --- stacks ------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def stack(tmp_path: Path) -> Iterator[FlightStack]:
+    """A fresh stack builder for one test; everything it started ends with the test."""
+    st = FlightStack(tmp_path)
+    try:
+        yield st
+    finally:
+        st.close()
+
+
+class SharedFlight:
+    """One flying stack shared by a module's fly-through rows; rebuilt when a row left
+    the vehicle anywhere but hovering in offboard."""
+
+    def __init__(self, base: Path) -> None:
+        self.base = base
+        self.n = 0
+        self.stack: FlightStack | None = None
+        self.flight: Flight | None = None
+
+    def healthy(self) -> bool:
+        f = self.flight
+        if f is None or f.svc.poll() is not None:
+            return False
+        try:
+            st = f.sim.status()
+        except Exception:
+            return False
+        return (
+            f.client.state() == "flying"
+            and st["mode"] == "Offboard"
+            and st["armed"]
+            and (f.client.last() or {}).get("task", {}).get("kind") in ("hover", "takeoff")
+        )
+
+    def get(self) -> Flight:
+        if not self.healthy():
+            self.close()
+            self.n += 1
+            d = self.base / f"flight{self.n}"
+            d.mkdir(parents=True)
+            self.stack = FlightStack(d)
+            self.flight = self.stack.make()
+            fly_up(self.flight)
+            time.sleep(1.0)
+        assert self.flight is not None
+        return self.flight
+
+    def close(self) -> None:
+        if self.stack is not None:
+            self.stack.close()
+        self.stack = self.flight = None
+
+
+@pytest.fixture(scope="module")
+def shared_flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SharedFlight]:
+    sf = SharedFlight(tmp_path_factory.mktemp("shared"))
+    try:
+        yield sf
+    finally:
+        sf.close()
+
+
+@pytest.fixture
+def airborne(shared_flight: SharedFlight) -> Iterator[Flight]:
+    """The module's shared flight, hovering 1 m up in offboard (paper controller, rates);
+    faults are cleared and the vehicle re-centred after the test."""
+    f = shared_flight.get()
+    try:
+        yield f
+    finally:
+        try:
+            f.sim.call("mocap.clear_faults")
+            f.sim.call("ap.clear_faults")
+        except Exception:
+            shared_flight.close()
