@@ -35,7 +35,7 @@ def _say(msg: str) -> None:
 
 
 @contextlib.contextmanager
-def _process(args: list[str], log: Path, cwd: Path) -> Iterator[subprocess.Popen[bytes]]:
+def managed_process(args: list[str], log: Path, cwd: Path) -> Iterator[subprocess.Popen[bytes]]:
     with log.open("wb") as fh:
         proc = subprocess.Popen(
             args,
@@ -59,7 +59,7 @@ def _process(args: list[str], log: Path, cwd: Path) -> Iterator[subprocess.Popen
                     proc.wait(5.0)
 
 
-def _wait(pred: Callable[[], Any], timeout_s: float, what: str) -> Any:
+def wait_until(pred: Callable[[], Any], timeout_s: float, what: str) -> Any:
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
         v = pred()
@@ -67,6 +67,19 @@ def _wait(pred: Callable[[], Any], timeout_s: float, what: str) -> Any:
             return v
         time.sleep(0.2)
     raise TimeoutError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+
+
+def service_config_for_sim(work: Path, controller: str = "paper", path: str = "rates") -> Path:
+    """The shipped service config, pointed at ``python -m sim run``'s Zenoh endpoint
+    (config/sim/run.toml) with its flight log in ``work/logs``; written to ``work``."""
+    text = (ROOT / "config" / "companion.toml").read_text()
+    text = text.replace('controller = "paper"', f'controller = "{controller}"')
+    text = text.replace('command_path = "rates"', f'command_path = "{path}"')
+    text = text.replace('dir = "logs"', f'dir = "{work / "logs"}"')
+    text = text.replace("connect = []", 'connect = ["tcp/127.0.0.1:7448"]', 1)
+    cfg = work / "companion.toml"
+    cfg.write_text(text)
+    return cfg
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,23 +96,16 @@ def main(argv: list[str] | None = None) -> int:
 
     out = Path(args.out).resolve()
     work = Path(tempfile.mkdtemp(prefix="companion-demo-"))
-    cfg_text = (ROOT / "config" / "companion.toml").read_text()
-    cfg_text = cfg_text.replace('controller = "paper"', f'controller = "{args.controller}"')
-    cfg_text = cfg_text.replace('command_path = "rates"', f'command_path = "{args.path}"')
-    cfg_text = cfg_text.replace('dir = "logs"', f'dir = "{work / "logs"}"')
-    # mocap comes from the simulator's Zenoh endpoint (config/sim/run.toml)
-    cfg_text = cfg_text.replace("connect = []", 'connect = ["tcp/127.0.0.1:7448"]', 1)
-    cfg = work / "companion.toml"
-    cfg.write_text(cfg_text)
+    cfg = service_config_for_sim(work, args.controller, args.path)
     ok = False
     with contextlib.ExitStack() as stack:
         _say("starting the simulator (python -m sim run) ...")
         sim = stack.enter_context(
-            _process([sys.executable, "-m", "sim", "run", "--quiet"], work / "sim.log", ROOT)
+            managed_process([sys.executable, "-m", "sim", "run", "--quiet"], work / "sim.log", ROOT)
         )
         _say("starting the service (companion run) ...")
         svc = stack.enter_context(
-            _process(
+            managed_process(
                 [sys.executable, "-m", "companion", "run", "--config", str(cfg)],
                 work / "service.log",
                 ROOT,
@@ -121,18 +127,21 @@ def main(argv: list[str] | None = None) -> int:
             _say(f"{line!r} accepted")
 
         try:
-            _wait(lambda: state() == "ready", 90.0, "the service to be ready")
+            wait_until(lambda: state() == "ready", 90.0, "the service to be ready")
             _say("service ready (mocap fresh, PX4 telemetry flowing)")
             command("takeoff 1.0")
-            _wait(lambda: state() == "flying", 30.0, "take-off")
+            wait_until(lambda: state() == "flying", 30.0, "take-off")
             _say("hovering")
             time.sleep(3.0)
             command(f"path name=figure8 speed={args.speed:g} duration={args.duration:g}")
             t_path = time.monotonic()
-            _wait(lambda: time.monotonic() - t_path > args.duration + 4.0 and state() == "flying",
-                  args.duration + 30.0, "the figure-eight")  # fmt: skip
+            wait_until(
+                lambda: time.monotonic() - t_path > args.duration + 4.0 and state() == "flying",
+                args.duration + 30.0,
+                "the figure-eight",
+            )
             command("land")
-            _wait(lambda: state() in ("ready", "waiting"), 40.0, "landing and disarm")
+            wait_until(lambda: state() in ("ready", "waiting"), 40.0, "landing and disarm")
             _say("landed and disarmed")
             ok = True
         except (TimeoutError, RuntimeError) as exc:

@@ -19,6 +19,8 @@ Command lines (world ENU, metres; angles in degrees, ENU: counter-clockwise from
     kill                                stop the motors at once (also in the air)
     debug-stall S                       test hook: block the control loop S seconds ([debug])
     debug-raise                         test hook: raise inside the control task ([debug])
+    debug-planner KIND N                test hook: the next N planner solves fail, KIND =
+                                        fail | nan | infeasible ([debug])
 
 Reply (JSON object)::
 
@@ -62,6 +64,7 @@ VERBS = (
     "kill",
     "debug-stall",
     "debug-raise",
+    "debug-planner",
 )
 PATH_NAMES = ("figure8",)
 _PATH_KEYS = {"name", "speed", "duration", "center", "yaw"}
@@ -132,6 +135,15 @@ def parse_command(text: str) -> Command:
         if not 0.0 < s <= 30.0:
             raise CommandError(f"stall {s} s must be in (0, 30]")
         return Command(verb, line, duration_s=s)
+    if verb == "debug-planner":
+        _nargs(verb, args, 2, 2, "KIND N")
+        kind = args[0].lower()
+        if kind not in ("fail", "nan", "infeasible"):
+            raise CommandError(f"planner fault {kind!r} is not fail, nan or infeasible")
+        n = _number(args[1], "count")
+        if n != int(n) or not 1 <= n <= 1000:
+            raise CommandError(f"count {args[1]!r} must be a whole number in 1..1000")
+        return Command(verb, line, extra={"kind": kind, "count": str(int(n))})
     _nargs(verb, args, 0, 0, "no arguments")
     return Command(verb, line)
 

@@ -110,6 +110,8 @@ _MODES: Final = (MODE_WAYPOINT, MODE_PATH)
 STATUS_UNCONSTRAINED: Final = "unconstrained"  # every axis: unconstrained optimum feasible
 STATUS_SOLVED: Final = "solved"  # PIQP solved at least one axis
 STATUS_FALLBACK: Final = "fallback"  # prefix; the reason follows after ": "
+#: the failures :meth:`MpcPlanner.fail_next_solves` can inject (fault row 17)
+FAULT_KINDS: Final = ("fail", "nan", "infeasible")
 
 
 def discrete_model(dt_s: float) -> tuple[FloatArray, FloatArray]:
@@ -641,6 +643,7 @@ class MpcPlanner:
         self._fail_pending = 0
 
         self.fallback_count = 0
+        self._fail_kind = "fail"
         self.consecutive_fallbacks = 0
         self.step_count = 0
         self.qp_solve_count = 0
@@ -709,11 +712,17 @@ class MpcPlanner:
         self._mode = MODE_PATH
         self._waypoint_enu_m = None
 
-    def fail_next_solves(self, count: int = 1) -> None:
-        """Test hook: treat the next ``count`` steps' solves as failed (fallback path)."""
+    def fail_next_solves(self, count: int = 1, kind: str = "fail") -> None:
+        """Test hook (fault row 17): make the next ``count`` steps fail, each through the
+        real failure path of ``kind``: ``fail`` (the solve is reported failed), ``nan``
+        (the solution is poisoned with NaN: caught by the finite check), ``infeasible``
+        (every axis goes to PIQP with contradictory bounds: PIQP reports it)."""
         if count < 0:
             raise ValueError("count must be >= 0")
+        if kind not in FAULT_KINDS:
+            raise ValueError(f"planner fault {kind!r} is not one of {FAULT_KINDS}")
         self._fail_pending = int(count)
+        self._fail_kind = kind
 
     # --- the step --------------------------------------------------------------------------
 
@@ -776,9 +785,12 @@ class MpcPlanner:
 
         source = ""
         X = np.empty((4 * self._n, 3))
-        if self._fail_pending > 0:
+        if self._fail_pending > 0 and self._fail_kind == "fail":
             self._fail_pending -= 1
             failure = "injected failure"
+        elif self._fail_pending > 0:
+            self._fail_pending -= 1
+            failure, source = self._solve(z0, rp, X, inject=self._fail_kind)
         else:
             failure, source = self._solve(z0, rp, X)
         if failure:
@@ -793,21 +805,28 @@ class MpcPlanner:
         self.last_solve_time_s = (time.perf_counter_ns() - c0) * 1e-9
         return plan
 
-    def _solve(self, z0: FloatArray, rp: FloatArray, X: FloatArray) -> tuple[str, str]:
+    def _solve(
+        self, z0: FloatArray, rp: FloatArray, X: FloatArray, inject: str = ""
+    ) -> tuple[str, str]:
         """Fill ``X = [U; p; v; a]`` (4N x axis): optimal jerks and the knots they give.
 
-        Returns ``(failure reason or "", plan source)``.
+        Returns ``(failure reason or "", plan source)``. ``inject`` (test hook): ``nan``
+        poisons the solution, ``infeasible`` sends every axis to PIQP with bounds that
+        contradict each other.
         """
         mode = self._mode
         n = self._n
         # Unconstrained optimum of every axis at once (condensed problem, exact).
         np.matmul(self._M_ref[mode], rp, out=X)
         X += self._M_z0[mode] @ z0.T
-        check = self.params.unconstrained_check
+        check = self.params.unconstrained_check and inject != "infeasible"
         ok_axes: NDArray[np.bool_] = np.all(np.abs(X) <= self._limits, axis=0)
         used_qp = False
         for i in range(3):
             bounds = self._bounds(z0[i], i)
+            if inject == "infeasible":  # v >= 1 and v <= -1 at every stage
+                ones = np.ones(n)
+                bounds = (ones, -ones, -ones * 1e3, ones * 1e3)
             if check:
                 if bounds is None:
                     inside = bool(ok_axes[i])
@@ -834,6 +853,8 @@ class MpcPlanner:
                 return f"axis {'xyz'[i]}: {why}", ""
             X[:n, i] = u
             X[n:, i] = self._Phi @ z0[i] + self._Gam @ u  # exact propagation of PIQP's jerks
+        if inject == "nan":  # a solver that returned NaN
+            X[n, :] = np.nan
         if not np.all(np.isfinite(X)):
             return "non-finite plan", ""
         self.last_status = STATUS_SOLVED if used_qp else STATUS_UNCONSTRAINED

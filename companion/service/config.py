@@ -123,6 +123,9 @@ class SafetySettings:
     thrust_min: float  # commanded normalised thrust clamped into [min, max] in flight
     thrust_max: float
     max_nonfinite_outputs: int  # consecutive non-finite commands before abort
+    #: thrust demand at thrust_max (or a motor at full output) this long in flight: land
+    #: (more mass than the motors carry, a weak rotor; 0 disables)
+    saturation_land_after_s: float
     # local geofence (world ENU box)
     fence_min_enu_m: Vec3
     fence_max_enu_m: Vec3
@@ -150,6 +153,7 @@ class LogSettings:
 class DebugSettings:
     enable_stall_command: bool  # `debug-stall S`: block the control loop S seconds
     enable_raise_command: bool  # `debug-raise`: raise inside the control task
+    enable_planner_fault_command: bool = False  # `debug-planner KIND N`: planner failures
 
 
 @dataclass(frozen=True, slots=True)
@@ -329,6 +333,7 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
         thrust_min=sa.number("thrust_min", 0.0, 1.0, "1", 0.05),
         thrust_max=sa.number("thrust_max", 0.0, 1.0, "1", 0.95),
         max_nonfinite_outputs=sa.integer("max_nonfinite_outputs", 1, 1000, 5),
+        saturation_land_after_s=sa.number("saturation_land_after_s", 0.0, 60.0, "s", 1.5),
         fence_min_enu_m=sa.vector("fence_min_enu_m", -1e4, 1e4, "m", 3, [-3.0, -3.0, -0.2]),
         fence_max_enu_m=sa.vector("fence_max_enu_m", -1e4, 1e4, "m", 3, [3.0, 3.0, 3.0]),
         fence_margin_m=sa.number("fence_margin_m", 0.0, 10.0, "m", 0.3),
@@ -377,6 +382,7 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
         debug = DebugSettings(
             enable_stall_command=d.boolean("enable_stall_command", False),
             enable_raise_command=d.boolean("enable_raise_command", False),
+            enable_planner_fault_command=d.boolean("enable_planner_fault_command", False),
         )
         d.done()
 

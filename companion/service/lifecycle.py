@@ -118,6 +118,7 @@ ACCEPTS: dict[str, frozenset[State]] = {
     "kill": frozenset(set(State) - {S.DISCONNECTED}),
     "debug-stall": frozenset(State),
     "debug-raise": frozenset(State),
+    "debug-planner": frozenset(State),
 }
 
 _REJECT_HINTS: dict[State, str] = {

@@ -746,6 +746,7 @@ class Service:
             px4_attitude_age_s=att_age,
             imu_age_s=imu_age,
             nonfinite_streak=self.guard.nonfinite_streak,
+            thrust_saturated=self.guard.saturated,
         )
         d = self.supervisor.evaluate(x)
         prev = self.decision
@@ -1131,6 +1132,9 @@ class Service:
             ok, why = False, "debug commands are disabled (debug.enable_stall_command = false)"
         if cmd.verb == "debug-raise" and not self.cfg.debug.enable_raise_command:
             ok, why = False, "debug commands are disabled (debug.enable_raise_command = false)"
+        if cmd.verb == "debug-planner" and not self.cfg.debug.enable_planner_fault_command:
+            ok = False
+            why = "debug commands are disabled (debug.enable_planner_fault_command = false)"
         if not ok and cmd.verb == "takeoff" and st in (State.WAITING, State.READY):
             fails = self._prearm(time.monotonic())
             if fails:  # say what the service is waiting for
@@ -1183,6 +1187,11 @@ class Service:
         if v == "debug-raise":
             self._raise_next = True
             return True, "control task will raise"
+        if v == "debug-planner":
+            n, kind = int(cmd.extra["count"]), cmd.extra["kind"]
+            self.pipeline.planner.fail_next_solves(n, kind)
+            self._event("debug", f"next {n} planner solves fail ({kind})")
+            return True, f"next {n} planner solves fail ({kind})"
         if v == "takeoff":
             return self._cmd_takeoff(cmd, now)
         if est is None:

@@ -213,6 +213,8 @@ class OutputGuard:
         self.nonfinite_streak = 0
         self.nonfinite_total = 0
         self.clamped_total = 0
+        #: the last in-flight demand reached the thrust limit or put a motor at full output
+        self.saturated = False
 
     def guard(
         self,
@@ -230,6 +232,9 @@ class OutputGuard:
             self.nonfinite_total += 1
             return None
         self.nonfinite_streak = 0
+        self.saturated = in_flight and (
+            float(thrust_norm) >= self.s.thrust_max or bool(np.any(u >= 1.0))
+        )
         lim = self.s.max_body_rate_rad_s
         lo = self.s.thrust_min if in_flight else 0.0
         w_c = np.clip(w, -lim, lim)
@@ -270,6 +275,7 @@ class SupervisorInputs:
     px4_attitude_age_s: float
     imu_age_s: float
     nonfinite_streak: int
+    thrust_saturated: bool = False  # the last demand saturated (OutputGuard.saturated)
 
 
 @dataclass(frozen=True, slots=True)
@@ -295,6 +301,9 @@ class SafetySupervisor:
       fence by more than ``fence_margin_m``, each for ``limit_persist_s``: ``abort``;
     * mocap vs PX4 attitude beyond ``divergence_tilt/yaw`` for ``divergence_s``: ``abort``;
     * ``max_nonfinite_outputs`` non-finite commands in a row: ``abort``;
+    * the thrust demand saturated (at ``thrust_max`` or a motor at full output) for
+      ``saturation_land_after_s``: ``land`` (the vehicle cannot carry itself; attitude keeps
+      priority in the mixer, so it descends level);
     * PX4 telemetry older than ``px4_telemetry_timeout_s``: flag only (a short link loss is
       flown through; PX4's own offboard-loss failsafe covers a long one).
     """
@@ -307,6 +316,7 @@ class SafetySupervisor:
         self._rate = _Persist()
         self._fence = _Persist()
         self._diverge = _Persist()
+        self._saturated = _Persist()
 
     def evaluate(self, x: SupervisorInputs) -> Decision:
         s = self.s
@@ -357,6 +367,9 @@ class SafetySupervisor:
             flags.append("outside_fence")
         if x.nonfinite_streak > 0:
             flags.append("nonfinite_output")
+        sat_t = self._saturated.update(x.thrust_saturated and controlling, now)
+        if x.thrust_saturated and controlling:
+            flags.append("thrust_saturated")
         fl = tuple(flags)
         if not controlling:
             return Decision("degraded" if fl else "ok", flags=fl)
@@ -374,6 +387,8 @@ class SafetySupervisor:
             return Decision("failsafe", "abort", "outside the fence", fl)
         if x.mocap_age_s > s.mocap_land_after_s:
             return Decision("failsafe", "land", f"mocap lost for {x.mocap_age_s:.2f} s", fl)
+        if s.saturation_land_after_s > 0.0 and sat_t >= s.saturation_land_after_s:
+            return Decision("failsafe", "land", f"thrust saturated for {sat_t:.1f} s", fl)
         if x.state is State.SUSPENDED:
             if fresh_for >= s.mocap_resume_after_s:
                 return Decision("degraded", "resume", "mocap fresh again", fl)

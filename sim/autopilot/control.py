@@ -28,6 +28,10 @@ CONTROL_OPS: dict[str, tuple[str, ...]] = {
     "set_wind": ("wind_enu_m_s",),
     "gust": ("wind_enu_m_s", "duration_s"),
     "push": ("force_enu_N", "duration_s"),
+    "set_payload": ("mass_kg", "position_flu_m"),
+    "setpoint_log": ("since_s", "until_s"),
+    "mode_log": ("since_s",),
+    "nonfinite_rx": (),
     "set_param": ("name", "value"),
     "get_param": ("name",),
 }

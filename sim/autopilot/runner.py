@@ -337,12 +337,13 @@ class Autopilot:
             return t, time.monotonic()
         return stamped
 
-    def setpoint_log(self, since_s: float = 0.0) -> list[list[Any]]:
-        """Offboard setpoints received since monotonic ``since_s``: ``[t_s, type, values]``
-        (``values``: the fields PX4 uses, e.g. roll/pitch/yaw rate and thrust)."""
+    def setpoint_log(self, since_s: float = 0.0, until_s: float = math.inf) -> list[list[Any]]:
+        """Offboard setpoints received in monotonic [``since_s``, ``until_s``): ``[t_s,
+        type, values]`` (``values``: the fields PX4 uses, e.g. body rates and thrust)."""
 
         def read() -> list[list[Any]]:
-            return [[t, k, list(v)] for t, k, v in self._v().setpoint_log if t >= since_s]
+            log = self._v().setpoint_log
+            return [[t, k, list(v)] for t, k, v in log if since_s <= t < until_s]
 
         return self.call(read)
 
@@ -420,6 +421,22 @@ class Autopilot:
 
         self.call(restore)
 
+    def set_payload(
+        self, mass_kg: float, position_flu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ) -> float:
+        """Attach a point mass (kg, body FLU position) to the JSBSim model (mass, CG and
+        inertia change at once; 0 removes it); returns the new total mass (kg)."""
+        p = _finite3(position_flu_m, "position_flu_m")
+
+        def attach() -> float:
+            phys: Any = self._v().physics
+            if not hasattr(phys, "set_payload"):
+                raise RuntimeError(f"the {self.model_name} model has no payload")
+            phys.set_payload(float(mass_kg), p)
+            return float(phys.mass_kg)
+
+        return self.call(attach)
+
     def set_wind(self, wind_enu_m_s: tuple[float, float, float]) -> None:
         """Steady wind (world ENU, m/s) through the physics model's drag."""
         w = _finite3(wind_enu_m_s, "wind_enu_m_s")
@@ -458,6 +475,8 @@ class Autopilot:
             _set_motor_efficiency(v, i, 1.0)
         _set_wind(v.physics, np.zeros(3))
         _set_force(v.physics, np.zeros(3))
+        if hasattr(v.physics, "set_payload"):
+            v.physics.set_payload(0.0, np.zeros(3))
 
 
 # --- physics-model adapters (the ideal and the JSBSim model differ slightly) -------------------
@@ -629,7 +648,7 @@ def handle_control_request(ap: Autopilot, data: bytes) -> dict[str, Any]:
         if op == "status":
             s = ap.status()
             return {"ok": True, "result": _status_dict(s)}
-        for key in ("wind_enu_m_s", "force_enu_N"):
+        for key in ("wind_enu_m_s", "force_enu_N", "position_flu_m"):
             if key in req:
                 req[key] = tuple(float(x) for x in req[key])
         result = getattr(ap, op)(**req)

@@ -1,19 +1,14 @@
-"""The service's safety behaviour under faults, flown through the real stack: stale mocap,
-a stalled controller (setpoint watchdog and the systemd watchdog), an exception in the
-control task, mocap in the wrong frame, and a SIGKILL in flight (PX4's offboard-loss
-failsafe lands the vehicle; the flight log of the killed run is readable)."""
+"""A SIGKILL in flight: PX4's offboard-loss failsafe lands the vehicle and the flight log
+of the killed run is readable. (The other fault tests are the fault matrix, tests/faults.)"""
 
 from __future__ import annotations
 
-import itertools
-import socket
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from service_harness import Flight, FlightStack, fly_up, wait_for
+from service_harness import Flight, FlightStack, fly_up
 
 from companion.flightlog import read_flight_log
 from companion.service.config import load_service_config
@@ -54,112 +49,6 @@ def first(rows: list[tuple[float, str, str, bool]], *, state: str = "", mode: st
         if (state and s == state) or (mode and m == mode):
             return t
     raise AssertionError(f"never reached {state or mode}: {rows}")
-
-
-def test_stale_mocap_holds_on_the_estimate_then_lands(stack: FlightStack) -> None:
-    f = stack.make()
-    fly_up(f)
-    time.sleep(1.0)
-    f.sim.call("mocap.inject_gap", 60.0)  # mocap stops for good
-    t0 = time.monotonic()
-    rows = timeline(f, t0, 30.0)
-    t_hold = first(rows, state="suspended")
-    t_land = first(rows, state="px4_land")
-    # hold on the estimate (offboard, no PX4 mode change), then PX4 Land well before 5 s
-    assert SAFETY.mocap_hold_after_s - 0.05 <= t_hold <= SAFETY.mocap_hold_after_s + 0.4, rows
-    assert first(rows, mode="Land") >= t_land - 0.1
-    assert all(m == "Offboard" for t, s, m, _ in rows if t < t_land - 0.05), rows
-    assert SAFETY.mocap_land_after_s - 0.05 <= t_land <= SAFETY.mocap_land_after_s + 0.5, rows
-    assert rows[-1][3] is False, f"not disarmed: {rows}"
-    assert f.sim.status()["landed"]
-
-
-def test_controller_stall_watchdog_commands_hold_while_mavsdk_resends(
-    stack: FlightStack, tmp_path: Path
-) -> None:
-    # a fake systemd: the service pings WATCHDOG=1 from its control loop every 0.1 s
-    addr = str(tmp_path / "notify.sock")
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    sock.bind(addr)
-    sock.settimeout(0.2)
-    pings: list[float] = []
-    stop = threading.Event()
-
-    def listen() -> None:
-        while not stop.is_set():
-            try:
-                if sock.recv(256) == b"WATCHDOG=1":
-                    pings.append(time.monotonic())
-            except (TimeoutError, OSError):
-                continue
-
-    th = threading.Thread(target=listen, daemon=True)
-    th.start()
-    try:
-        f = stack.make(env={"NOTIFY_SOCKET": addr, "WATCHDOG_USEC": "200000"})
-        fly_up(f)
-        time.sleep(1.0)
-        assert len(pings) > 5
-        rx0 = f.sim.status()["rx_messages"]
-        r = f.client.cmd("debug-stall 2.0")
-        assert r["accepted"], r
-        t0 = time.monotonic()
-        rows = timeline(f, t0, 4.0)
-        t_hold = first(rows, mode="Hold")
-        # within the watchdog bound (plus the command's round trip), and long before the
-        # stall ends: MAVSDK's re-sending alone would have kept PX4 in Offboard
-        assert t_hold < SAFETY.setpoint_watchdog_s + 0.35, rows
-        assert f.sim.status()["failsafe"] == ""  # Hold commanded by the service, not PX4
-        st = f.client.status()
-        assert st is not None
-        wd = st["watchdog"]
-        assert wd["trips"] == 1 and wd["last_trip_result"] == "offboard_stop", wd
-        assert (
-            SAFETY.setpoint_watchdog_s
-            <= wd["last_trip_silence_s"]
-            < SAFETY.setpoint_watchdog_s + 0.1
-        )
-        assert f.sim.status()["rx_messages"] > rx0
-        # the systemd watchdog would fire: no WATCHDOG=1 during the stall
-        gaps = [b - a for a, b in itertools.pairwise(pings) if a > t0 - 0.5]
-        assert max(gaps) >= 1.8, gaps
-        # then PX4 Land after hold_before_land_s, and disarmed
-        assert wait_for(lambda: f.sim.status()["mode"] == "Land", 5.0)
-        assert f.client.wait_state(("waiting", "ready"), 20.0), f.log_tail()
-    finally:
-        stop.set()
-        th.join(1.0)
-        sock.close()
-
-
-def test_exception_in_the_control_task_holds_then_lands(stack: FlightStack) -> None:
-    f = stack.make()
-    fly_up(f)
-    assert f.client.cmd("debug-raise")["accepted"]
-    t0 = time.monotonic()
-    rows = timeline(f, t0, 20.0)
-    assert first(rows, mode="Hold") < 0.5, rows
-    assert first(rows, mode="Land") == pytest.approx(SAFETY.hold_before_land_s, abs=0.5), rows
-    assert rows[-1][3] is False, rows
-    st = f.client.status()
-    assert st is not None and st["counters"]["task_restarts"] == {"control": 1}
-    assert any("task control died" in e["text"] for e in st["events"])
-
-
-@pytest.mark.parametrize(("frame", "yaw_deg"), [("ned", 0.0), ("yup", 30.0)])
-def test_mocap_in_the_wrong_frame_refuses_to_arm(
-    stack: FlightStack, frame: str, yaw_deg: float
-) -> None:
-    # the mocap publishes in `frame`, the service expects ENU (y-up at heading 0 looks
-    # right while static: the in-flight checks catch it; 30 deg tilts it by 30 deg)
-    f = stack.make(frame=frame, yaw_deg=yaw_deg)
-    c = f.client
-    assert wait_for(lambda: (c.last() or {}).get("state") == "waiting", 20.0), f.log_tail()
-    time.sleep(1.0)
-    r = c.cmd("takeoff 1.0")
-    assert not r["accepted"] and "frame mix-up" in r["reason"], r
-    assert c.state() == "waiting"
-    assert not f.sim.status()["armed"]
 
 
 def test_sigkill_in_flight_offboard_loss_lands_and_the_log_survives(stack: FlightStack) -> None:

@@ -220,6 +220,32 @@ def test_injected_failure_flies_the_shifted_previous_plan(shipped: PlannerParams
     np.testing.assert_allclose(a.a_enu_m_s2, b.a_enu_m_s2, atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    ("kind", "status"),
+    [("nan", "non-finite plan"), ("infeasible", "INFEASIBLE"), ("fail", "injected failure")],
+)
+def test_each_failure_kind_goes_through_its_real_path_to_the_fallback(
+    shipped: PlannerParams, kind: str, status: str
+) -> None:
+    ref = FigureEight(1.2)
+    planner = MpcPlanner(shipped)
+    planner.reset(0.0, ref.position(0.0), np.zeros(3), np.zeros(3))
+    planner.set_path(ref)
+    before = _fly(planner, 0.0, 1.0)[-1][1]
+    planner.fail_next_solves(2, kind)
+    for k in range(2):
+        t = 1.0 + k * DT
+        plan = planner.step(t)
+        assert status in planner.last_status, planner.last_status
+        assert plan.source == "shifted"
+        np.testing.assert_allclose(plan.sample(t).p_enu_m, before.sample(t).p_enu_m, atol=1e-12)
+    assert planner.fallback_count == 2
+    planner.step(1.0 + 2 * DT)
+    assert planner.consecutive_fallbacks == 0
+    with pytest.raises(ValueError, match="planner fault"):
+        planner.fail_next_solves(1, "explode")
+
+
 def test_failures_longer_than_the_horizon_end_in_a_stop(shipped: PlannerParams) -> None:
     ref = FigureEight(1.2)
     planner = MpcPlanner(shipped)

@@ -59,6 +59,9 @@ def test_parse_known_answers() -> None:
         ("path name=figure8 speed=1 speed=2", "twice"),
         ("path name=figure8 center=1,2", "X,Y,Z"),
         ("debug-stall 100", "(0, 30]"),
+        ("debug-planner boom 3", "not fail, nan or infeasible"),
+        ("debug-planner nan 2.5", "whole number"),
+        ("debug-planner nan", "KIND N"),
     ],
 )
 def test_parse_errors_say_why(line: str, fragment: str) -> None:
@@ -159,10 +162,17 @@ def test_debug_commands_need_the_config_flag() -> None:
     r = _ask(off, "debug-stall 1")
     assert not r["accepted"] and "enable_stall_command" in r["reason"]
     assert not _ask(off, "debug-raise")["accepted"]
-    on = _service(enable_stall_command=True, enable_raise_command=True)
+    r = _ask(off, "debug-planner nan 5")
+    assert not r["accepted"] and "enable_planner_fault_command" in r["reason"]
+    on = _service(
+        enable_stall_command=True, enable_raise_command=True, enable_planner_fault_command=True
+    )
     _hovering(on, State.FLYING)
     assert _ask(on, "debug-stall 1")["accepted"] and on._stall_s == 1.0
     assert _ask(on, "debug-raise")["accepted"] and on._raise_next
+    assert _ask(on, "debug-planner infeasible 3")["accepted"]
+    assert on.pipeline.planner._fail_pending == 3
+    assert on.pipeline.planner._fail_kind == "infeasible"
 
 
 def test_garbage_payloads_are_refused_not_raised() -> None:

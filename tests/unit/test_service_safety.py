@@ -293,3 +293,33 @@ def test_non_finite_outputs_abort_and_nothing_acts_on_the_ground() -> None:
     ground = SafetySupervisor(S, FENCE)
     d = ground.evaluate(_inputs(0.0, state=State.READY, mocap_age_s=10.0))
     assert d.action == "" and "mocap_stale" in d.flags
+
+
+def test_sustained_thrust_saturation_lands_and_a_short_one_is_flown_through() -> None:
+    sup = SafetySupervisor(S, FENCE)
+    hold = S.saturation_land_after_s
+    d = sup.evaluate(_inputs(0.0, thrust_saturated=True))
+    assert d.action == "" and "thrust_saturated" in d.flags
+    d = sup.evaluate(_inputs(hold * 0.9, thrust_saturated=True))
+    assert d.action == ""
+    assert sup.evaluate(_inputs(hold * 0.95)).flags == ()  # the burst ended: timer resets
+    sup.evaluate(_inputs(1.0, thrust_saturated=True))
+    d = sup.evaluate(_inputs(1.0 + hold, thrust_saturated=True))
+    assert d.action == "land" and "saturated" in d.reason
+    # on the ground (not controlling) saturation is only a flag
+    idle = SafetySupervisor(S, FENCE)
+    idle.evaluate(_inputs(0.0, state=State.READY, thrust_saturated=True))
+    d = idle.evaluate(_inputs(10.0, state=State.READY, thrust_saturated=True))
+    assert d.action == ""
+
+
+def test_output_guard_reports_saturation_only_in_flight() -> None:
+    g = OutputGuard(S)
+    g.guard(np.zeros(3), S.thrust_max + 0.01, np.full(4, 0.6), in_flight=True)
+    assert g.saturated
+    g.guard(np.zeros(3), 0.5, np.array([0.5, 0.5, 1.0, 0.4]), in_flight=True)
+    assert g.saturated  # one motor at full output
+    g.guard(np.zeros(3), 0.5, np.full(4, 0.5), in_flight=True)
+    assert not g.saturated
+    g.guard(np.zeros(3), 1.0, np.ones(4), in_flight=False)
+    assert not g.saturated

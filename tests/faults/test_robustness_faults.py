@@ -1,0 +1,260 @@
+"""Fault rows 17-21 and 23: planner failures, too much mass, CPU stress, wall-clock jumps,
+a goto outside the fence, and bad configuration. Rows 17, 18 (+40 % mass), 19, 20 and 21
+fly through their fault on the module's shared flight; 18 (saturation) ends its own."""
+
+from __future__ import annotations
+
+import contextlib
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fault_tools import Recorder, first, timeline
+from service_harness import PY, ROOT, Flight, FlightStack, fly_up, wait_for
+
+from companion.service.config import load_service_config
+
+pytestmark = [pytest.mark.timeout(180)]
+
+CFG = load_service_config()
+SAFETY = CFG.safety
+MASS_KG = 1.5  # config/vehicles/quadro_xl.toml
+
+
+def _status(f: Flight) -> dict:
+    st = f.client.status()
+    assert st is not None, "no status reply"
+    return st
+
+
+def _quiet_events(f: Flight, since_s: float) -> list[str]:
+    """Safety, failsafe and watchdog events since monotonic ``since_s``."""
+    kinds = ("safety", "failsafe", "watchdog", "vehicle_failsafe", "estimator")
+    return [
+        f"{e['kind']}: {e['text']}"
+        for e in _status(f)["events"]
+        if e["kind"] in kinds and float(e.get("t_s", 0.0)) >= since_s
+    ]
+
+
+@pytest.mark.fault_row(17, "planner infeasible / solver failure / NaN", unit="fallbacks")
+def test_row17_planner_failures_fly_the_last_feasible_plan(airborne: Flight, row) -> None:
+    f = airborne
+    before = _status(f)
+    fb0 = before["planner"]["fallback_count"]
+    missed0 = before["timing"]["control"]["missed"]
+    t0 = time.monotonic()
+    with Recorder(f) as rec:
+        # a goto while the solver fails: the shifted plan, then recovery
+        assert f.client.cmd("goto 0.5 0 1")["accepted"]
+        for kind in ("infeasible", "nan", "fail"):
+            r = f.client.cmd(f"debug-planner {kind} 20")  # 20 solves = 0.4 s at 50 Hz
+            assert r["accepted"], r
+            time.sleep(0.8)
+        time.sleep(2.5)
+    after = _status(f)
+    fallbacks = after["planner"]["fallback_count"] - fb0
+    missed = after["timing"]["control"]["missed"] - missed0
+    err = rec.tracking_errors(t0, time.monotonic())
+    row.figure(
+        fallbacks,
+        control_deadlines_missed=missed,
+        max_tracking_error_m=float(err.max()),
+        last_status=after["planner"]["last_status"],
+    )
+    assert fallbacks == 60, after["planner"]
+    assert missed <= 2, after["timing"]["control"]
+    assert after["state"] == "flying" and f.sim.status()["mode"] == "Offboard"
+    assert err.max() < 0.15, err.max()
+    assert after["planner"]["consecutive_fallbacks"] == 0  # recovered
+    assert f.client.cmd("goto 0 0 1")["accepted"]
+    time.sleep(2.0)
+
+
+@pytest.mark.fault_row(18, "rotor failure or +40 % mass", unit="m")
+def test_row18_forty_percent_more_mass_is_carried(airborne: Flight, row) -> None:
+    f = airborne
+    t0 = time.monotonic()
+    with Recorder(f) as rec:
+        total = f.sim.call("ap.set_payload", 0.4 * MASS_KG)
+        time.sleep(4.0)
+        msgs = rec.telemetry()
+    assert total == pytest.approx(1.4 * MASS_KG)
+    z_ref = 1.0
+    lost = z_ref - min(s.p_enu_m[2] for s in rec.truth if s.t_s >= t0)
+    z_end = rec.truth[-1].p_enu_m[2]
+    saturated = sum("thrust_saturated" in m["safety"]["flags"] for m in msgs)
+    thrust = [m["command"]["thrust_norm"] for m in msgs[-20:] if m["command"]]
+    row.figure(
+        {"altitude_lost_m": lost},
+        final_altitude_error_m=abs(z_end - z_ref),
+        saturated_messages=saturated,
+        hover_thrust_norm=float(np.mean(thrust)),
+    )
+    f.sim.call("ap.set_payload", 0.0)
+    assert lost < 0.15, lost
+    assert abs(z_end - z_ref) < 0.05  # the disturbance observer took the new weight
+    assert saturated == 0
+    assert f.client.state() == "flying" and f.sim.status()["mode"] == "Offboard"
+    time.sleep(1.5)
+
+
+@pytest.mark.fault_row(18, "rotor failure or +40 % mass", unit="m")
+def test_row18_sustained_saturation_lands_level(stack: FlightStack, row) -> None:
+    # +190 % mass: the motors' full thrust (43 N) no longer carries the weight (43 N)
+    f = stack.make()
+    fly_up(f, 1.5)
+    time.sleep(1.0)
+    with Recorder(f) as rec:
+        t0 = time.monotonic()
+        f.sim.call("ap.set_payload", 1.9 * MASS_KG)
+        rows = timeline(f, t0, 25.0)
+    t_land = first(rows, state="px4_land")
+    before_land = [s for s in rec.truth if t0 <= s.t_s <= t0 + t_land]
+    lost = 1.5 - min(s.p_enu_m[2] for s in before_land)
+    tm = [m for m in rec.telemetry() if float(m["t_s"]) >= t0 and m["pose"]]
+    tilt = max(float(np.hypot(m["pose"]["rpy_deg"][0], m["pose"]["rpy_deg"][1])) for m in tm)
+    row.figure(
+        {"altitude_lost_before_land_m": lost},
+        land_after_s=t_land,
+        max_tilt_deg=tilt,
+        timeline=rows,
+    )
+    assert SAFETY.saturation_land_after_s <= t_land <= SAFETY.saturation_land_after_s + 1.0
+    assert any("saturated" in e for e in _status_texts(f)), _status_texts(f)
+    assert tilt < 20.0  # attitude first: it sinks level
+    assert rows[-1][3] is False and f.sim.status()["landed"], rows
+
+
+def _status_texts(f: Flight) -> list[str]:
+    st = f.client.status()
+    return [] if st is None else [e["text"] for e in st["events"]]
+
+
+@pytest.mark.fault_row(19, "CPU stress on both cores", unit="ms")
+def test_row19_cpu_stress_on_both_cores_keeps_the_deadlines(airborne: Flight, row) -> None:
+    f = airborne
+    before = _status(f)
+    missed0 = before["timing"]["control"]["missed"]
+    trips0 = before["watchdog"]["trips"]
+    hogs = [
+        subprocess.Popen([PY, "-c", "while True: pass"], stdout=subprocess.DEVNULL)
+        for _ in range(2)
+    ]
+    t0 = time.monotonic()
+    try:
+        with Recorder(f) as rec:
+            time.sleep(6.0)
+            during = _status(f)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait(5.0)
+    timing = during["timing"]["control"]
+    ticks = 6.0 * CFG.control.control_rate_hz
+    missed = timing["missed"] - missed0
+    err = rec.tracking_errors(t0 + 0.5, time.monotonic())
+    row.figure(
+        timing["lateness_ms_p99"],
+        lateness_ms_max=timing["lateness_ms_max"],
+        compute_ms_p99=timing["compute_ms_p99"],
+        missed=missed,
+        max_error_m=float(err.max()),
+    )
+    assert during["watchdog"]["trips"] == trips0
+    assert missed <= 0.01 * ticks, timing
+    assert timing["lateness_ms_p99"] < 0.5 * timing["period_ms"], timing
+    assert f.client.state() == "flying" and f.sim.status()["mode"] == "Offboard"
+    assert err.max() < 0.1, err.max()
+
+
+@pytest.mark.fault_row(20, "wall-clock jump of +-10 s", unit="events")
+def test_row20_wall_clock_jumps_cause_no_timeouts(airborne: Flight, row) -> None:
+    f = airborne
+    now = time.clock_gettime(time.CLOCK_REALTIME)
+    try:
+        time.clock_settime(time.CLOCK_REALTIME, now)
+    except PermissionError:
+        pytest.skip("stepping CLOCK_REALTIME needs CAP_SYS_TIME (root)")
+    before = _status(f)
+    rej0 = before["mocap_ingest"]["rejected"]
+    t0 = time.monotonic()
+    stepped = 0.0
+    try:
+        with Recorder(f) as rec:
+            for step in (10.0, -20.0, 10.0):  # +10 s, then -10 s from the true time, back
+                time.clock_settime(time.CLOCK_REALTIME, time.clock_gettime(0) + step)
+                stepped += step
+                time.sleep(2.0)
+    finally:  # whatever happened, give the machine its time back
+        if stepped:
+            time.clock_settime(time.CLOCK_REALTIME, time.clock_gettime(0) - stepped)
+    after = _status(f)
+    events = _quiet_events(f, t0)
+    states = [s for _, s in rec.states()]
+    modes = [m for _, m, _ in rec.modes()]
+    spurious = len(events) + (len(set(states)) - 1) + (len(set(modes)) - 1)
+    rejected = {k: v - rej0.get(k, 0) for k, v in after["mocap_ingest"]["rejected"].items()}
+    row.figure(spurious, events=events, mocap_rejected=rejected, states=states[:5])
+    assert spurious == 0, (events, states, modes)
+    assert sum(rejected.values()) <= 6, rejected  # only samples in flight at a step
+
+
+@pytest.mark.fault_row(21, "goto outside the fence", unit="m")
+def test_row21_goto_outside_the_fence_is_refused_and_the_edge_holds(airborne: Flight, row) -> None:
+    f = airborne
+    fence_max_x = SAFETY.fence_max_enu_m[0]
+    r = f.client.cmd(f"goto {fence_max_x + 7.0:g} 0 1")
+    assert not r["accepted"] and "fence" in r["reason"], r
+    t0 = time.monotonic()
+    with Recorder(f) as rec:
+        edge = fence_max_x - 0.1
+        assert f.client.cmd(f"goto {edge:g} 0 1")["accepted"]
+        wait_for(lambda: abs(f.sim.status()["p_enu_m"][0] - edge) < 0.05, 8.0)
+        time.sleep(1.0)
+        assert f.client.cmd("goto 0 0 1")["accepted"]
+        time.sleep(0.5)
+    x_max = max(s.p_enu_m[0] for s in rec.truth if s.t_s >= t0)
+    overshoot = max(0.0, x_max - fence_max_x)
+    row.figure(overshoot, refused_reason=r["reason"], max_x_m=x_max, edge_target_m=edge)
+    assert overshoot == 0.0, x_max
+    assert x_max > edge - 0.15  # it did fly to the edge
+    wait_for(lambda: abs(f.sim.status()["p_enu_m"][0]) < 0.3, 8.0)
+
+
+BAD_CONFIGS = {
+    "missing key": ('namespace = "quad1"', "", "missing key vehicle.namespace"),
+    "wrong unit": (
+        "control_rate_hz = 100.0",
+        "control_rate_khz = 0.1",
+        "did you mean control.control_rate_hz",
+    ),
+    "wrong type": ("max_tilt_deg = 60.0", 'max_tilt_deg = "1.05 rad"', "safety.max_tilt_deg"),
+    "out of range": ("control_rate_hz = 100.0", "control_rate_hz = 5000.0", "out of range"),
+}
+
+
+@pytest.mark.fault_row(23, "bad config (missing key, wrong unit, out of range)", unit="-")
+@pytest.mark.parametrize("case", list(BAD_CONFIGS))
+def test_row23_bad_config_refuses_to_start_and_names_the_key(
+    tmp_path: Path, row, case: str
+) -> None:
+    old, new, expect = BAD_CONFIGS[case]
+    text = (ROOT / "config" / "companion.toml").read_text()
+    assert old in text
+    bad = tmp_path / "companion.toml"
+    bad.write_text(text.replace(old, new, 1))
+    proc = subprocess.run(
+        [PY, "-m", "companion.cli", "run", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
+    row.figure(None, exit_code=proc.returncode, message=proc.stderr.strip().splitlines()[-1:])
+    assert proc.returncode == 78, proc.stderr
+    assert expect in proc.stderr and str(bad) in proc.stderr, proc.stderr
+    with contextlib.suppress(FileNotFoundError):
+        assert not any((tmp_path / "logs").iterdir())  # nothing started
