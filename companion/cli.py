@@ -340,7 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Send one command to <ns>/cmd and print the JSON reply.\n\n"
         "commands: takeoff [ALT_M] | goto X Y Z [YAW_DEG] | hover |\n"
         "  path name=figure8 [speed=M_S] [duration=S] [center=X,Y,Z] [yaw=DEG] |\n"
-        "  land | abort | kill | debug-stall S | debug-raise\n"
+        "  land | abort | kill | debug-stall S | debug-raise | debug-planner KIND N\n"
         "(world ENU metres; yaw in degrees counter-clockwise from east)\n\n"
         "exit codes: 0 accepted; 1 rejected; 2 no reply; 64 usage",
     )
