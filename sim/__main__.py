@@ -44,6 +44,7 @@ MOCAP_OPS = {
     "mocap_latency": ("set_extra_latency", ("latency_s",)),
     "mocap_wrong_frame": ("set_wrong_frame", ("frame",)),
     "mocap_clear": ("clear_faults", ()),
+    "mocap_publish_log": ("publish_log", ("since_s", "until_s")),
 }
 
 
@@ -63,7 +64,12 @@ def _load_run_config(path: Path, vehicle: str | None) -> tuple[Any, dict[str, An
         ap_cfg = ap_cfg.with_changes(vehicle=vehicle)
     z = s.table("zenoh")
     listen = [z.string("listen", default="tcp/127.0.0.1:7448")]
+    # optional Zenoh JSON5 file for the mocap publisher's session (authentication, TLS,
+    # connect endpoints: config/zenoh/mocap-bridge.json5); `listen` is applied on top of it
+    zenoh_file = z.string("config_file", default="")
     z.done()
+    if zenoh_file and not Path(zenoh_file).is_file():
+        raise ValueError(f"{path}: [zenoh] config_file {zenoh_file!r} is not a file")
     m = s.table("mocap")
     mocap = {
         "key": m.string("key", default="mocap/quad1/pose"),
@@ -72,6 +78,7 @@ def _load_run_config(path: Path, vehicle: str | None) -> tuple[Any, dict[str, An
         "model": MocapConfig.from_section(m.table("model")),
         "seed": m.integer("seed", 0, 2**31 - 1, 1),
         "listen": listen,
+        "zenoh_config": (Path(zenoh_file) if zenoh_file else None),
     }
     m.done()
     s.done()
@@ -117,6 +124,8 @@ def _status_line(ap: Any, pub: Any) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
+    import zenoh
+
     from companion.io.mocap import MocapFrame
     from companion.io.zenoh_session import peer_config
     from sim.autopilot import Autopilot
@@ -137,8 +146,13 @@ def _run(args: argparse.Namespace) -> int:
     control = None
     try:
         autopilot.start()
+        if mc["zenoh_config"] is None:
+            zconf = peer_config(listen=mc["listen"])
+        else:
+            zconf = zenoh.Config.from_file(str(mc["zenoh_config"]))
+            zconf.insert_json5("listen/endpoints", json.dumps(mc["listen"]))
         publisher = MocapPublisher(
-            peer_config(listen=mc["listen"]),
+            zconf,
             autopilot,  # its physics' true state, stamped with the tick it belongs to
             key=mc["key"],
             rate_hz=mc["model"].rate_hz,

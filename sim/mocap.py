@@ -44,6 +44,7 @@ thread and always undeclares the publisher and closes the session, also after er
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import heapq
 import itertools
@@ -212,7 +213,10 @@ class MocapPublisher:
         self._session: Any = None
         self._publisher: Any = None
         self._t0 = 0.0
-        self._held: list[tuple[float, int, bytes]] = []  # (publish_at, seq, payload) heap
+        #: (publish_at, seq, payload, measurement time) heap
+        self._held: list[tuple[float, int, bytes, float]] = []
+        #: (measurement monotonic s, publish monotonic s) of the last published samples
+        self._publish_log: collections.deque[tuple[float, float]] = collections.deque(maxlen=20000)
         self._seq = itertools.count()
         self._last_state_t = -math.inf
         self._counts = dict.fromkeys(
@@ -392,14 +396,23 @@ class MocapPublisher:
                 payload = self._encode_with_faults(s, now, rt_minus_mono)
                 if payload is not None:
                     publish_at = now + self._faults.extra_latency_s
-                    heapq.heappush(self._held, (publish_at, next(self._seq), payload))
-            due: list[bytes] = []
+                    t_meas = self._t0 + s.t_s
+                    heapq.heappush(self._held, (publish_at, next(self._seq), payload, t_meas))
+            due: list[tuple[bytes, float]] = []
             while self._held and self._held[0][0] <= now:
-                due.append(heapq.heappop(self._held)[2])
+                item = heapq.heappop(self._held)
+                due.append((item[2], item[3]))
             self._counts["published"] += len(due)
         pub = self._publisher
-        for payload in due:
+        for payload, t_meas in due:
             pub.put(payload)
+            self._publish_log.append((t_meas, time.monotonic()))
+
+    def publish_log(self, since_s: float = 0.0, until_s: float = math.inf) -> list[list[float]]:
+        """``[measurement, publish]`` monotonic times (s) of the samples published in
+        [``since_s``, ``until_s``) (of the last 20000): the latency benchmark's start."""
+        with self._lock:
+            return [[a, b] for a, b in self._publish_log if since_s <= b < until_s]
 
     def _encode_with_faults(self, s: MocapSample, now: float, rt_minus_mono: float) -> bytes | None:
         f = self._faults  # the caller holds the lock

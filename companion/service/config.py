@@ -40,6 +40,7 @@ from companion.pipeline import COMMAND_PATHS, CONTROLLER_NAMES
 DEFAULT_CONFIG = CONFIG_DIR / "companion.toml"
 MOCAP_FORWARD_MODES = ("vision_position_estimate", "odometry", "off")
 FENCE_GOTO_ACTIONS = ("clamp", "refuse")
+CONTROL_TRIGGERS = ("clock", "mocap")
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +51,9 @@ class ControlSettings:
     planner_rate_hz: float
     #: feed the geometric controller the path's analytic reference (PAPER.md IV-A)
     analytic_reference_for_geometric: bool
+    #: "clock": control on absolute deadlines at control_rate_hz; "mocap": right after
+    #: each fused mocap sample, on the clock while mocap is late (benchmarks.latency)
+    trigger: str = "clock"
 
 
 @dataclass(frozen=True, slots=True)
@@ -247,6 +251,7 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
         control_rate_hz=c.number("control_rate_hz", 10.0, 1000.0, "Hz", 100.0),
         planner_rate_hz=c.number("planner_rate_hz", 1.0, 500.0, "Hz", 50.0),
         analytic_reference_for_geometric=c.boolean("analytic_reference_for_geometric", True),
+        trigger=c.string("trigger", CONTROL_TRIGGERS, "clock"),
     )
     if control.planner_rate_hz > control.control_rate_hz:
         raise _err(c, "planner_rate_hz", "must not exceed control.control_rate_hz")

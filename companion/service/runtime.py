@@ -91,7 +91,7 @@ from companion.service.safety import (
     SupervisorInputs,
     prearm_failures,
 )
-from companion.service.timing import LoopTimer, run_periodic
+from companion.service.timing import LoopTimer, Trigger, run_periodic, run_triggered
 from companion.service.watchdog import SetpointWatchdog, SystemdNotifier
 from companion.types import ImuSample, MocapSample, VehicleState
 
@@ -160,6 +160,7 @@ class Service:
         self.watchdog = SetpointWatchdog(s.setpoint_watchdog_s, self.link.hold_blocking)
         self.notifier = SystemdNotifier(cfg.systemd_notify)
         self.control_timer = LoopTimer(1.0 / c.control_rate_hz)
+        self.control_trigger = Trigger()  # [control] trigger = "mocap": fired per sample
         self.planner_timer = LoopTimer(1.0 / c.planner_rate_hz)
         self.flightlog: FlightLogWriter | None = None
         self.log_file: Path | None = None
@@ -295,10 +296,24 @@ class Service:
         else:
             self.lifecycle.go(State.WAITING, now, "autopilot connected")
         c = cfg.control
-        self._spawn(
-            "control",
-            lambda: run_periodic(1.0 / c.control_rate_hz, self._control_tick, self.control_timer),
-        )
+        if c.trigger == "mocap":
+            self._spawn(
+                "control",
+                lambda: run_triggered(
+                    1.0 / c.control_rate_hz,
+                    self._control_tick,
+                    self.control_timer,
+                    self.control_trigger,
+                    min_spacing_s=0.5 / c.control_rate_hz,
+                ),
+            )
+        else:
+            self._spawn(
+                "control",
+                lambda: run_periodic(
+                    1.0 / c.control_rate_hz, self._control_tick, self.control_timer
+                ),
+            )
         self._spawn(
             "planner",
             lambda: run_periodic(
@@ -486,6 +501,8 @@ class Service:
                     self._on_estimator_reset(jump)
             if accepted and self.link.send_mocap(sample):
                 self.counters["mocap_forwarded"] += 1
+            if accepted:
+                self.control_trigger.fire(time.monotonic())
         else:
             self.counters["mocap_frozen_dropped"] += 1
         self._log(

@@ -11,6 +11,7 @@ period over a sliding window, for telemetry and the flight log.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -109,3 +110,67 @@ async def run_periodic(
         tick(deadline, now, missed)
         timer.record(now, lateness, time.perf_counter() - c0, missed)
         deadline += period_s
+
+
+class Trigger:
+    """A wake-up for :func:`run_triggered`: :meth:`fire` (on the loop) records when the
+    event happened (a mocap sample fused) and wakes the task."""
+
+    def __init__(self) -> None:
+        self.event = asyncio.Event()
+        self.t_fired_s = math.nan
+        self.fired = 0
+
+    def fire(self, t_s: float) -> None:
+        self.t_fired_s = t_s
+        self.fired += 1
+        self.event.set()
+
+
+async def run_triggered(
+    period_s: float,
+    tick: Callable[[float, float, int], None],
+    timer: LoopTimer,
+    trigger: Trigger,
+    *,
+    min_spacing_s: float,
+    clock: Callable[[], float] = time.monotonic,
+) -> None:
+    """Call ``tick(reference_s, now_s, missed)`` as soon as ``trigger`` fires (at most once
+    per ``min_spacing_s``), or on the clock when it has not fired for ``period_s``.
+
+    ``[control] trigger = "mocap"``: the controller runs right after each mocap sample is
+    fused instead of waiting for its next 100 Hz deadline (up to one mocap period later),
+    and falls back to the absolute-deadline schedule while mocap is late or lost. The
+    lateness recorded is the wake-up minus the trigger (or the fallback deadline).
+    """
+    if not (period_s > 0.0 and 0.0 <= min_spacing_s < period_s):
+        raise ValueError(f"need period_s > 0 and 0 <= min_spacing_s < period_s, got "
+                         f"{period_s}, {min_spacing_s}")  # fmt: skip
+    deadline = clock() + period_s
+    last = -math.inf
+    while True:
+        timeout = deadline - clock()
+        if timeout > 0.0 and not trigger.event.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(trigger.event.wait(), timeout)
+        else:
+            await asyncio.sleep(0)
+        now = clock()
+        if trigger.event.is_set():
+            if now - last < min_spacing_s:  # a burst of samples: keep the spacing
+                await asyncio.sleep(min_spacing_s - (now - last))
+                now = clock()
+            trigger.event.clear()
+            reference = trigger.t_fired_s if math.isfinite(trigger.t_fired_s) else now
+        else:
+            reference = deadline  # mocap late: the clock's deadline
+        missed = 0
+        lateness = now - reference
+        if now - deadline >= period_s:
+            missed = int((now - deadline) // period_s)
+        c0 = time.perf_counter()
+        tick(reference, now, missed)
+        timer.record(now, lateness, time.perf_counter() - c0, missed)
+        last = now
+        deadline = now + period_s

@@ -64,6 +64,12 @@ class Ports:
     mav: int = field(default_factory=free_udp_port)
     zenoh_sim: int = field(default_factory=free_tcp_port)
     zenoh_service: int = field(default_factory=free_tcp_port)
+    #: scheme of the service's Zenoh listener ("tls" with config/zenoh/vehicle-tls.json5)
+    zenoh_scheme: str = "tcp"
+
+    def service_endpoint(self) -> str:
+        """The service's Zenoh listen locator, e.g. ``tcp/127.0.0.1:<zenoh_service>``."""
+        return tcp_endpoint(self.zenoh_service).replace("tcp/", f"{self.zenoh_scheme}/", 1)
 
 
 class SimProcess:
@@ -100,7 +106,10 @@ def sim_process(
     frame: str = "enu",
     log_dir: Path | None = None,
     yaw_deg: float = 0.0,
+    zenoh_config: Path | None = None,
 ) -> Iterator[SimProcess]:
+    """The simulator; with ``zenoh_config`` (a Zenoh JSON5 file, e.g. credentials of the
+    ``mocap`` user) its mocap publisher opens that session and connects to the service."""
     cmd = [
         PY,
         str(SIM_SCRIPT),
@@ -115,6 +124,9 @@ def sim_process(
     ]
     for k, v in (params or {}).items():
         cmd += ["--param", f"{k}={v}"]
+    if zenoh_config is not None:
+        cmd += ["--zenoh-config", str(zenoh_config)]
+        cmd += ["--zenoh-connect", ports.service_endpoint()]
     err = open(log_dir / "sim.err", "w") if log_dir else subprocess.DEVNULL  # noqa: SIM115
     proc = subprocess.Popen(
         cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, text=True, cwd=ROOT
@@ -150,8 +162,11 @@ def write_config(
     mocap_frame: str = "enu",
     control: dict[str, Any] | None = None,
     gains: Path | None = None,
+    zenoh_config: Path | None = None,
 ) -> Path:
-    """A service config for the test's ports (everything else: the shipped defaults)."""
+    """A service config for the test's ports (everything else: the shipped defaults).
+    With ``zenoh_config`` (``[zenoh] config_file``, e.g. config/zenoh/vehicle.json5) the
+    service only listens: the simulator's mocap publisher connects to it."""
 
     def table(d: dict[str, Any] | None) -> str:
         return "".join(f"{k} = {json.dumps(v)}\n" for k, v in (d or {}).items())
@@ -171,8 +186,9 @@ connect_timeout_s = 20.0
 body = "quad"
 frame = "{mocap_frame}"
 [zenoh]
-listen = ["{tcp_endpoint(ports.zenoh_service)}"]
-connect = ["{tcp_endpoint(ports.zenoh_sim)}"]
+listen = ["{ports.service_endpoint()}"]
+connect = [{"" if zenoh_config else f'"{tcp_endpoint(ports.zenoh_sim)}"'}]
+{f'config_file = "{zenoh_config}"' if zenoh_config else ""}
 [mission]
 prestream_s = 1.1
 {table(mission)}
@@ -186,6 +202,7 @@ flush_interval_s = 1.0
 [debug]
 enable_stall_command = {str(debug).lower()}
 enable_raise_command = {str(debug).lower()}
+enable_planner_fault_command = {str(debug).lower()}
 {extra}
 """
     path = directory / "companion.toml"
@@ -216,9 +233,15 @@ def service_process(
 class Client:
     """A Zenoh peer connected to the service: commands, status, telemetry."""
 
-    def __init__(self, ports: Ports, namespace: str = "itest") -> None:
+    def __init__(self, ports: Ports, namespace: str = "itest", config: Path | None = None) -> None:
         self.ns = namespace
-        self.session = zenoh.open(peer_config(connect=[tcp_endpoint(ports.zenoh_service)]))
+        endpoint = ports.service_endpoint()
+        if config is None:
+            conf = peer_config(connect=[endpoint])
+        else:  # a Zenoh JSON5 file (credentials, TLS); connects to the service's listener
+            conf = zenoh.Config.from_file(str(config))
+            conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        self.session = zenoh.open(conf)
         self.telemetry: list[dict[str, Any]] = []
         self._lock = threading.Lock()
         self._last_rx = -1e9
@@ -266,8 +289,8 @@ class Client:
 
 
 @contextlib.contextmanager
-def client(ports: Ports, namespace: str = "itest") -> Iterator[Client]:
-    c = Client(ports, namespace)
+def client(ports: Ports, namespace: str = "itest", config: Path | None = None) -> Iterator[Client]:
+    c = Client(ports, namespace, config)
     try:
         yield c
     finally:
@@ -310,18 +333,28 @@ class FlightStack:
         frame: str = "enu",
         yaw_deg: float = 0.0,
         env: dict[str, str] | None = None,
+        sim_zenoh_config: Path | None = None,
+        client_zenoh_config: Path | None = None,
+        zenoh_scheme: str = "tcp",
         **cfg: Any,
     ) -> Flight:
-        ports = Ports()
+        ports = Ports(zenoh_scheme=zenoh_scheme)
         config = write_config(
             self.dir, ports, controller=controller, command_path=command_path, **cfg
         )
         params = {"COM_FAIL_ACT_T": 1.0, **(sim_params or {})}
         sim = self._stack.enter_context(
-            sim_process(ports, params=params, frame=frame, log_dir=self.dir, yaw_deg=yaw_deg)
+            sim_process(
+                ports,
+                params=params,
+                frame=frame,
+                log_dir=self.dir,
+                yaw_deg=yaw_deg,
+                zenoh_config=sim_zenoh_config,
+            )
         )
         svc = self._stack.enter_context(service_process(config, self.dir / "service.log", env))
-        cl = self._stack.enter_context(client(ports))
+        cl = self._stack.enter_context(client(ports, config=client_zenoh_config))
         return Flight(ports, sim, svc, cl, self.dir, config)
 
     def service(self, f: Flight) -> subprocess.Popen[bytes]:

@@ -5,6 +5,12 @@ exists): ``sim.autopilot.Autopilot`` (JSBSim physics, PX4-like MAVLink on UDP) p
 
     python tests/integration/sim_process.py --mav-port 14601 --zenoh-listen tcp/127.0.0.1:7501
         [--key mocap/quad/pose] [--param COM_OF_LOSS_T=1.0 ...] [--model jsbsim]
+        [--zenoh-config FILE] [--zenoh-connect tcp/127.0.0.1:7447 ...]
+
+``--zenoh-config`` opens the mocap publisher's session from a Zenoh JSON5 file
+(authentication, TLS: config/zenoh/mocap-bridge.json5); the listen endpoint still comes
+from ``--zenoh-listen``, and ``--zenoh-connect`` (repeatable) replaces the file's connect
+endpoints (a secured vehicle only listens: the bridge connects to it).
 
 Control over stdin/stdout, one JSON object per line::
 
@@ -29,6 +35,8 @@ import sys
 import threading
 from typing import Any
 
+import zenoh
+
 from companion.io.mocap import MocapFrame
 from companion.io.zenoh_session import peer_config
 from sim.autopilot import Autopilot
@@ -43,6 +51,17 @@ def _param(text: str) -> tuple[str, float]:
     return name, float(value)
 
 
+def _zenoh_config(args: argparse.Namespace) -> zenoh.Config:
+    """The mocap publisher's session: peer defaults, or ``--zenoh-config`` with the endpoints."""
+    if args.zenoh_config is None:
+        return peer_config(listen=[args.zenoh_listen], connect=args.zenoh_connect)
+    conf = zenoh.Config.from_file(args.zenoh_config)
+    conf.insert_json5("listen/endpoints", json.dumps([args.zenoh_listen]))
+    if args.zenoh_connect:
+        conf.insert_json5("connect/endpoints", json.dumps(args.zenoh_connect))
+    return conf
+
+
 def main() -> int:
     ap_ = argparse.ArgumentParser()
     ap_.add_argument("--mav-port", type=int, required=True, help="MAVSDK's udpin port")
@@ -53,6 +72,8 @@ def main() -> int:
     ap_.add_argument("--mocap-latency", type=float, default=0.005)
     ap_.add_argument("--frame", default="enu")
     ap_.add_argument("--yaw-deg", type=float, default=0.0, help="initial heading, ENU")
+    ap_.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 file for the mocap session")
+    ap_.add_argument("--zenoh-connect", action="append", default=[], help="endpoint to connect to")
     args = ap_.parse_args()
 
     cfg = AutopilotConfig(
@@ -66,7 +87,7 @@ def main() -> int:
     autopilot.start()
     model = MocapModel(MocapConfig(rate_hz=120.0, latency_s=args.mocap_latency), seed=1)
     pub = MocapPublisher(
-        peer_config(listen=[args.zenoh_listen]),
+        _zenoh_config(args),
         autopilot,  # its physics' true state, stamped with the tick it belongs to
         key=args.key,
         rate_hz=120.0,

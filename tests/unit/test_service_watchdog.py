@@ -14,7 +14,7 @@ from companion.config import ConfigError, load_estimator, load_gains, load_plann
 from companion.pipeline import ControlPipeline
 from companion.service.config import load_service_config
 from companion.service.mission import LandingRamp
-from companion.service.timing import LoopTimer, run_periodic
+from companion.service.timing import LoopTimer, Trigger, run_periodic, run_triggered
 from companion.service.watchdog import SetpointWatchdog, SystemdNotifier
 
 pytestmark = pytest.mark.unit
@@ -119,6 +119,42 @@ def test_run_periodic_keeps_absolute_deadlines_and_skips_missed_ones() -> None:
     )
     s = timer.summary()
     assert s["ticks"] == len(seen) and s["compute_ms_max"] >= 30.0
+
+
+def test_run_triggered_follows_the_trigger_and_falls_back_to_the_clock() -> None:
+    import time
+
+    ticks: list[tuple[float, float]] = []  # (reference, now)
+    timer = LoopTimer(0.01)
+    trig = Trigger()
+
+    def tick(reference: float, now: float, missed: int) -> None:
+        ticks.append((reference, now))
+
+    async def go() -> list[float]:
+        task = asyncio.ensure_future(run_triggered(0.01, tick, timer, trig, min_spacing_s=0.004))
+        fired: list[float] = []
+        for _ in range(20):  # a 120 Hz "mocap" for ~0.17 s
+            await asyncio.sleep(1 / 120)
+            t = time.monotonic()
+            trig.fire(t)
+            fired.append(t)
+        await asyncio.sleep(0.1)  # mocap lost: ticks on the 100 Hz clock
+        task.cancel()
+        return fired
+
+    fired = asyncio.run(go())
+    refs = [r for r, _ in ticks]
+    on_trigger = [r for r in refs if any(abs(r - f) < 1e-9 for f in fired)]
+    assert len(on_trigger) >= 18  # (nearly) every sample ran the controller
+    lat = [now - ref for ref, now in ticks if ref in on_trigger]
+    assert np.median(lat) < 0.002  # right after the sample, not at the next deadline
+    tail = [now for _, now in ticks if now > fired[-1] + 0.015]
+    assert 6 <= len(tail) <= 11  # ~100 Hz on the clock while nothing fires
+    gaps = np.diff([now for _, now in ticks])
+    assert gaps.min() >= 0.004 - 1e-3  # never closer than min_spacing_s
+    with pytest.raises(ValueError):
+        asyncio.run(run_triggered(0.01, tick, timer, trig, min_spacing_s=0.02))
 
 
 def test_config_errors_name_the_key(tmp_path: Path) -> None:
