@@ -359,6 +359,11 @@ class MocapPipeline:
                 "out_of_range", f"position {msg.position_m} beyond {cfg.max_abs_position_m} m"
             )
         stamp_ns = msg.stamp_sec * 1_000_000_000 + msg.stamp_nanosec
+        if self.mapper.mode is StampMode.REALTIME:
+            # order on the receiver's monotonic clock: a step of the shared realtime clock
+            # (NTP, an operator's `date -s`; fault row 20) moves the stamps and the
+            # realtime-monotonic offset together, so it does not look like reordering
+            stamp_ns -= round(realtime_minus_mono_s * 1e9)
         if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
             self._backwards += 1
             if self._backwards < _STAMP_RESET_AFTER:

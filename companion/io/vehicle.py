@@ -54,7 +54,6 @@ from typing import Any
 import numpy as np
 
 from companion import frames
-from companion.io.mocap import StampMapper, StampMode
 from companion.types import ImuSample, MocapSample
 
 log = logging.getLogger(__name__)
@@ -88,6 +87,72 @@ class Px4Attitude:
 
     t_s: float
     q_enu_flu: np.ndarray
+
+
+class BootClockMapper:
+    """PX4 boot-time stamps (HIGHRES_IMU ``time_usec``, s) -> receiver monotonic time (s).
+
+    The two clocks differ by an unknown, (almost) constant offset; each sample shows
+    ``d = t_arrival - stamp = offset + latency`` with ``latency >= 0``, so the offset is the
+    *lowest* ``d`` seen. A windowed minimum (forget after a few seconds) is wrong under
+    sustained jitter: MAVLink keeps its order, so with 50 ms of jitter every message waits
+    for the one before it and the latency rarely comes near zero; a 2 s window then takes
+    the typical 30-40 ms queueing delay for clock offset and stamps the IMU 30-40 ms
+    later than it was measured (measured, fault row 12), which misaligns it with mocap.
+
+    So the minimum is kept for good and only *ages*: the stored offset rises by
+    ``max_drift`` s/s (crystal drift between the clocks, 200 ppm is generous) so a slow
+    drift either way is followed; a lower ``d`` replaces it at once. A step of the PX4
+    clock backwards (every sample ``resync_s`` later than the mapping for ``resync_window_s``)
+    re-anchors to the lowest ``d`` of that window; a reboot (boot time going back) is
+    handled by the caller with :meth:`reset`.
+    """
+
+    def __init__(
+        self, max_drift: float = 2e-4, resync_s: float = 0.25, resync_window_s: float = 2.0
+    ) -> None:
+        if not (0.0 <= max_drift < 0.01 and resync_s > 0.0 and resync_window_s > 0.0):
+            raise ValueError("BootClockMapper: bad drift or resync parameters")
+        self.max_drift = max_drift
+        self.resync_s = resync_s
+        self.resync_window_s = resync_window_s
+        self.resyncs = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self._offset_s = math.inf  # t_mono - stamp, aged to _t_ref_s
+        self._t_ref_s = -math.inf
+        self._late_since_s: float | None = None
+        self._late_min_s = math.inf
+
+    @property
+    def offset_s(self) -> float:
+        """Current offset estimate (receiver monotonic - sender stamp, s)."""
+        return self._offset_s
+
+    def map(self, stamp_s: float, t_arrival_s: float) -> float:
+        """Measurement time (receiver monotonic, s) of a sample stamped ``stamp_s``."""
+        d = t_arrival_s - stamp_s
+        if math.isinf(self._offset_s):  # first sample (after a reset)
+            self._offset_s, self._t_ref_s = d, t_arrival_s
+            return stamp_s + d
+        aged = self._offset_s + self.max_drift * max(0.0, t_arrival_s - self._t_ref_s)
+        if d <= aged:
+            aged = d
+            self._late_since_s = None
+        elif d - aged > self.resync_s:  # far behind the mapping: a clock step?
+            if self._late_since_s is None:
+                self._late_since_s, self._late_min_s = t_arrival_s, d
+            else:
+                self._late_min_s = min(self._late_min_s, d)
+                if t_arrival_s - self._late_since_s >= self.resync_window_s:
+                    aged = self._late_min_s
+                    self._late_since_s = None
+                    self.resyncs += 1
+        else:
+            self._late_since_s = None
+        self._offset_s, self._t_ref_s = aged, t_arrival_s
+        return stamp_s + aged
 
 
 class CommandFailed(RuntimeError):
@@ -150,11 +215,16 @@ class VehicleLink:
         self._imu_lock = threading.Lock()
         self._imu_pending: deque[ImuSample] = deque(maxlen=self.IMU_QUEUE)
         self._imu_wake = False
-        self._imu_mapper = StampMapper(StampMode.ESTIMATE, 0.0, 2.0)
+        self._imu_mapper = BootClockMapper()
         self._imu_last_stamp_us = -1
         self._imu_last_t = -math.inf
         self.imu_received = 0
         self.imu_dropped = 0
+        # link delay (fault row 12): TIMESYNC round trips and the IMU's lateness
+        self._delay_lock = threading.Lock()
+        self._timesync_sent: deque[int] = deque(maxlen=20)
+        self._rtt: deque[float] = deque(maxlen=3)
+        self._imu_delays: deque[float] = deque(maxlen=40)
         self.restarts = 0
         # counters
         self.setpoints_sent = 0
@@ -187,6 +257,7 @@ class VehicleLink:
         from mavsdk.plugins.offboard import (
             ActuatorControl,
             ActuatorControlGroup,
+            Attitude,
             AttitudeRate,
             Offboard,
             OffboardResult,
@@ -195,6 +266,7 @@ class VehicleLink:
 
         self._classes = {
             "AttitudeRate": AttitudeRate,
+            "Attitude": Attitude,
             "ActuatorControl": ActuatorControl,
             "ActuatorControlGroup": ActuatorControlGroup,
             "ActionResult": ActionResult,
@@ -272,6 +344,53 @@ class VehicleLink:
         tel.subscribe_status_text(lambda st, _ud: post("statustext", str(st.text)))
         tel.subscribe_attitude_quaternion(self._on_attitude)
         tel.subscribe_imu(self._on_imu)
+        if self._direct is not None:
+            self._direct.subscribe_message("TIMESYNC", self._on_timesync)
+
+    # --- link delay ------------------------------------------------------------------------
+
+    def send_timesync(self) -> None:
+        """One TIMESYNC request (ts1 = our monotonic ns); PX4 answers with ts1 echoed, so
+        :attr:`rtt_s` measures the round trip through the link (the loop, ~5 Hz)."""
+        if self._direct is None:
+            return
+        ts1 = time.monotonic_ns()
+        fields = json.dumps(
+            {"tc1": 0, "ts1": ts1, "target_system": self._target_system, "target_component": 1}
+        )
+        msg = self._classes["MavlinkMessage"]("TIMESYNC", 0, 0, self._target_system, 1, fields)
+        with self._delay_lock:
+            self._timesync_sent.append(ts1)
+        with contextlib.suppress(Exception):
+            self._direct.send_message(msg)
+
+    def _on_timesync(self, msg: Any, _ud: Any) -> None:  # MAVSDK thread
+        try:
+            t_ns = time.monotonic_ns()
+            fields = json.loads(msg.fields_json)
+            if int(fields.get("tc1", 0)) == 0:
+                return  # a request (from PX4), not an answer
+            ts1 = int(fields.get("ts1", -1))
+            with self._delay_lock:
+                if ts1 in self._timesync_sent:
+                    self._rtt.append((t_ns - ts1) * 1e-9)
+        except Exception:
+            log.exception("timesync callback")
+
+    @property
+    def rtt_s(self) -> float:
+        """Median TIMESYNC round trip of the last 3 answers (s); NaN before any."""
+        with self._delay_lock:
+            r = list(self._rtt)
+        return float(np.median(r)) if r else math.nan
+
+    @property
+    def imu_delay_s(self) -> float:
+        """Median delay of the last 40 HIGHRES_IMU samples (0.2 s) beyond the smallest ever
+        seen (s): how late PX4's data arrives now (the PX4 -> companion direction)."""
+        with self._delay_lock:
+            d = list(self._imu_delays)
+        return float(np.median(d)) if d else math.nan
 
     def _changed(self, name: str, value: Any) -> None:  # the loop
         if name == "armed":
@@ -306,8 +425,10 @@ class VehicleLink:
                 self._imu_last_t = -math.inf
                 restarted = True
             self._imu_last_stamp_us = stamp_us
-            t = self._imu_mapper.map(stamp_us * 1e-6, t_arrival, 0.0)
+            t = self._imu_mapper.map(stamp_us * 1e-6, t_arrival)
             t = min(max(t, self._imu_last_t + 1e-6), t_arrival)  # monotonic, never future
+            with self._delay_lock:
+                self._imu_delays.append(t_arrival - t)
             self._imu_last_t = t
             a, w = imu.acceleration_frd, imu.angular_velocity_frd
             sample = ImuSample(
@@ -420,6 +541,18 @@ class VehicleLink:
             float(thrust_norm),
         )
         return self._send(self._offboard.set_attitude_rate, sp)
+
+    def send_attitude(self, R_ned_frd: np.ndarray, thrust_norm: float) -> bool:
+        """Attitude (NED/FRD rotation) + normalised thrust: SET_ATTITUDE_TARGET with the
+        body rates ignored; PX4 closes the attitude and rate loops on board (the service's
+        degraded mode on a slow link, see ``[control] slow_link_*``)."""
+        if self._offboard is None:
+            return False
+        roll, pitch, yaw = frames.euler_zyx_from_R(R_ned_frd)
+        sp = self._classes["Attitude"](
+            math.degrees(roll), math.degrees(pitch), math.degrees(yaw), float(thrust_norm)
+        )
+        return self._send(self._offboard.set_attitude, sp)
 
     def send_actuators(self, motor_norm: np.ndarray) -> bool:
         """Per-motor outputs 0..1 (motor numbering of the vehicle config), group 0:

@@ -54,6 +54,11 @@ class ControlSettings:
     #: "clock": control on absolute deadlines at control_rate_hz; "mocap": right after
     #: each fused mocap sample, on the clock while mocap is late (benchmarks.latency)
     trigger: str = "clock"
+    #: link round trip (TIMESYNC) or twice PX4's IMU lateness above this for 0.2 s: the
+    #: rates path sends attitude setpoints instead (0 disables; fault row 12)
+    slow_link_rtt_s: float = 0.03
+    #: in that mode the controller runs on the estimate and reference this far ahead
+    slow_link_predict_s: float = 0.045
 
 
 @dataclass(frozen=True, slots=True)
@@ -252,6 +257,8 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
         planner_rate_hz=c.number("planner_rate_hz", 1.0, 500.0, "Hz", 50.0),
         analytic_reference_for_geometric=c.boolean("analytic_reference_for_geometric", True),
         trigger=c.string("trigger", CONTROL_TRIGGERS, "clock"),
+        slow_link_rtt_s=c.number("slow_link_rtt_s", 0.0, 1.0, "s", 0.03),
+        slow_link_predict_s=c.number("slow_link_predict_s", 0.0, 0.2, "s", 0.045),
     )
     if control.planner_rate_hz > control.control_rate_hz:
         raise _err(c, "planner_rate_hz", "must not exceed control.control_rate_hz")

@@ -131,6 +131,21 @@ def zenoh_config(cfg: ServiceConfig) -> zenoh.Config:
     return conf
 
 
+class _Since:
+    """How long a condition has held (s); 0 when it does not."""
+
+    def __init__(self) -> None:
+        self.t: float | None = None
+
+    def update(self, cond: bool, now: float) -> float:
+        if not cond:
+            self.t = None
+            return 0.0
+        if self.t is None:
+            self.t = now
+        return now - self.t
+
+
 class Service:
     """The companion service (see the module docstring). ``await Service(cfg).run()``."""
 
@@ -161,6 +176,8 @@ class Service:
         self.notifier = SystemdNotifier(cfg.systemd_notify)
         self.control_timer = LoopTimer(1.0 / c.control_rate_hz)
         self.control_trigger = Trigger()  # [control] trigger = "mocap": fired per sample
+        self.slow_link = False  # rates path degraded to attitude setpoints (slow MAVLink)
+        self.link_delay_s = math.nan
         self.planner_timer = LoopTimer(1.0 / c.planner_rate_hz)
         self.flightlog: FlightLogWriter | None = None
         self.log_file: Path | None = None
@@ -203,6 +220,7 @@ class Service:
             "mocap_forwarded": 0,
             "vehicle_failsafes": 0,
             "offboard_starts": 0,
+            "slow_link_switches": 0,
         }
         self._estimator_resets = 0
         self._resets_in_flight = 0
@@ -342,6 +360,7 @@ class Service:
             ),
         )
         self._spawn("link", self._link_loop)
+        self._spawn("link_delay", self._link_delay_loop)
         self.notifier.ready(f"connected, {self.lifecycle.state.value}")
         await self._stop.wait()
         return EXIT_OK
@@ -667,7 +686,13 @@ class Service:
         cmd: PipelineCommand | None = None
         if flying and est is not None and self._planner_started:
             on_ground = self._near_ground(est) and st in (State.TAKEOFF, State.LANDING)
-            cmd = self.pipeline.control_step(now, on_ground=on_ground, state=est)
+            if self.slow_link and path == "rates":  # PX4's attitude loop lags: look ahead
+                t_c = now + self.cfg.control.slow_link_predict_s
+                cmd = self.pipeline.control_step(
+                    t_c, on_ground=on_ground, state=self._estimate(t_c) or est
+                )
+            else:
+                cmd = self.pipeline.control_step(now, on_ground=on_ground, state=est)
             self.last_command = cmd
             self._touchdown_thrust = cmd.thrust_norm
             raw = (cmd.omega_sp_frd_rad_s, cmd.thrust_norm, cmd.motor_norm)
@@ -698,7 +723,10 @@ class Service:
             self.counters["setpoints_nonfinite"] += 1
         else:
             link = self.link
-            if path == "rates":
+            if path == "rates" and self.slow_link and cmd is not None and flying:
+                R_ned_frd = frames.R_ned_frd_from_R_enu_flu(cmd.output.R_ref_enu_flu)
+                sent = self.watchdog.send(lambda: link.send_attitude(R_ned_frd, sp.thrust_norm))
+            elif path == "rates":
                 sent = self.watchdog.send(
                     lambda: link.send_rates(sp.omega_frd_rad_s, sp.thrust_norm)
                 )
@@ -763,7 +791,11 @@ class Service:
             px4_attitude_age_s=att_age,
             imu_age_s=imu_age,
             nonfinite_streak=self.guard.nonfinite_streak,
-            thrust_saturated=self.guard.saturated,
+            # only while PX4 flies our setpoints: in its own Hold/Land (a link loss not yet
+            # seen) the controller fights a descent it does not command
+            thrust_saturated=self.guard.saturated
+            and self.link.flight_mode == "OFFBOARD"
+            and att_age <= self.cfg.safety.px4_telemetry_timeout_s,
         )
         d = self.supervisor.evaluate(x)
         prev = self.decision
@@ -1010,6 +1042,36 @@ class Service:
                 last_request = now
                 self._event("link", f"IMU at {rate:.0f} Hz: requesting message rates again")
                 await self.link.request_rates()
+
+    async def _link_delay_loop(self) -> None:
+        """TIMESYNC at 10 Hz; the slow-link switch of the rates path (``[control]
+        slow_link_*``, fault row 12) with hysteresis: on after 0.2 s above the threshold
+        (before the delayed attitude loop starts to oscillate), off after 2 s below half."""
+        c = self.cfg.control
+        above = _Since()
+        below = _Since()
+        while True:
+            await asyncio.sleep(0.1)
+            if not self.link.connected:
+                continue
+            self.link.send_timesync()
+            now = time.monotonic()
+            rtt, imu = self.link.rtt_s, self.link.imu_delay_s
+            delay = max(x for x in (rtt, 2.0 * imu, 0.0) if math.isfinite(x))
+            self.link_delay_s = delay
+            if c.slow_link_rtt_s <= 0.0 or c.command_path != "rates":
+                continue
+            if not self.slow_link and above.update(delay > c.slow_link_rtt_s, now) >= 0.2:
+                self.slow_link = True
+                self.counters["slow_link_switches"] += 1
+                self._event(
+                    "link",
+                    f"slow link (round trip {delay * 1e3:.0f} ms): attitude setpoints, "
+                    f"controller {c.slow_link_predict_s * 1e3:.0f} ms ahead",
+                )
+            elif self.slow_link and below.update(delay < 0.5 * c.slow_link_rtt_s, now) >= 2.0:
+                self.slow_link = False
+                self._event("link", f"link fast again ({delay * 1e3:.0f} ms): rate setpoints")
 
     async def _flightlog_loop(self) -> None:
         warned = False
@@ -1327,6 +1389,8 @@ class Service:
             "attitude_age_s": att_age,
             "imu_age_s": imu_age,
             "imu_rate_hz": self.imu_rate_hz,
+            "link_delay_s": self.link_delay_s,  # TIMESYNC round trip (or 2 x IMU lateness)
+            "slow_link": self.slow_link,  # rates path on attitude setpoints
         }
 
     def telemetry_message(self, now: float) -> dict[str, Any]:

@@ -198,6 +198,23 @@ def test_stale_future_and_out_of_order_stamps() -> None:
     pipe.process(payload(10.01), 10.02, RT)
 
 
+@pytest.mark.parametrize("step_s", [10.0, -10.0, -20.0])
+def test_a_step_of_the_shared_realtime_clock_is_not_reordering(step_s: float) -> None:
+    # fault row 20: sender and receiver share CLOCK_REALTIME, which jumps by step_s between
+    # two samples; the stamps and the realtime-monotonic offset move together
+    pipe = MocapPipeline(MocapIngestConfig())
+    for k in range(5):
+        pipe.process(payload(10.0 + k / 120), 10.002 + k / 120, RT)
+    for k in range(5, 10):  # after the step: stamps are RT + step_s ahead of monotonic
+        t = 10.0 + k / 120
+        sec, ns = stamp_from_seconds(t + RT + step_s)
+        data = encode_pose_stamped(
+            PoseStampedMsg(sec, ns, "world", (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0))
+        )
+        s = pipe.process(data, t + 0.002, RT + step_s)
+        assert abs(s.t_s - t) < 1e-6
+
+
 def test_sender_clock_reset_is_accepted_after_ten_backward_stamps() -> None:
     pipe = MocapPipeline(MocapIngestConfig(stamp_mode=StampMode.ESTIMATE))
     pipe.process(payload(1000.0), 1.0, RT)
