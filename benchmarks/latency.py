@@ -40,7 +40,7 @@ from companion.flightlog import read_flight_log
 from companion.io.commands import get_status, send_command
 from companion.io.zenoh_session import open_session, peer_config
 from sim.autopilot.control import send_control_request
-from sim.demo import ROOT, managed_process, service_config_for_sim, wait_until
+from sim.demo import ROOT, managed_process, service_config_for_sim, takeoff, wait_until
 
 NS = "quad1"
 AUTOPILOT_CONTROL_PORT = 14590  # config/sim/run.toml
@@ -156,9 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             return str(st.get("state", "")) if st else ""
 
         wait_until(lambda: state() == "ready", 90.0, "the service to be ready")
-        reply = send_command(session, NS, "takeoff 1.0", 5.0)
-        if not reply or not reply.get("accepted"):
-            raise RuntimeError(f"takeoff refused: {reply}")
+        takeoff(session, 1.0)
         wait_until(lambda: state() == "flying", 30.0, "take-off")
         time.sleep(2.0)
         proc = psutil.Process(svc.pid)

@@ -69,6 +69,21 @@ def wait_until(pred: Callable[[], Any], timeout_s: float, what: str) -> Any:
     raise TimeoutError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
 
+def takeoff(session: Any, altitude_m: float, tries: int = 3) -> None:
+    """``takeoff`` over Zenoh; a pre-arm refusal (a check that flickered on a loaded
+    machine) is asked again after a second, as a user would."""
+    from companion.io.commands import send_command
+
+    reply: dict[str, Any] | None = None
+    for _ in range(tries):
+        reply = send_command(session, NS, f"takeoff {altitude_m:g}", 5.0)
+        if reply and (reply.get("accepted") or "pre-arm" not in str(reply.get("reason"))):
+            break
+        time.sleep(1.0)
+    if not reply or not reply.get("accepted"):
+        raise RuntimeError(f"takeoff was not accepted: {reply}")
+
+
 def service_config_for_sim(work: Path, controller: str = "paper", path: str = "rates") -> Path:
     """The shipped service config, pointed at ``python -m sim run``'s Zenoh endpoint
     (config/sim/run.toml) with its flight log in ``work/logs``; written to ``work``."""
@@ -129,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             wait_until(lambda: state() == "ready", 90.0, "the service to be ready")
             _say("service ready (mocap fresh, PX4 telemetry flowing)")
-            command("takeoff 1.0")
+            takeoff(session, 1.0)
+            _say("'takeoff 1.0' accepted")
             wait_until(lambda: state() == "flying", 30.0, "take-off")
             _say("hovering")
             time.sleep(3.0)

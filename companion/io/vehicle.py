@@ -224,7 +224,7 @@ class VehicleLink:
         self._delay_lock = threading.Lock()
         self._timesync_sent: deque[int] = deque(maxlen=20)
         self._rtt: deque[float] = deque(maxlen=3)
-        self._imu_delays: deque[float] = deque(maxlen=40)
+        self._imu_delays: deque[float] = deque(maxlen=20)
         self.restarts = 0
         # counters
         self.setpoints_sent = 0
@@ -351,7 +351,7 @@ class VehicleLink:
 
     def send_timesync(self) -> None:
         """One TIMESYNC request (ts1 = our monotonic ns); PX4 answers with ts1 echoed, so
-        :attr:`rtt_s` measures the round trip through the link (the loop, ~5 Hz)."""
+        :attr:`rtt_s` measures the round trip through the link (the loop, 20 Hz)."""
         if self._direct is None:
             return
         ts1 = time.monotonic_ns()
@@ -386,7 +386,7 @@ class VehicleLink:
 
     @property
     def imu_delay_s(self) -> float:
-        """Median delay of the last 40 HIGHRES_IMU samples (0.2 s) beyond the smallest ever
+        """Median delay of the last 20 HIGHRES_IMU samples (0.1 s) beyond the smallest ever
         seen (s): how late PX4's data arrives now (the PX4 -> companion direction)."""
         with self._delay_lock:
             d = list(self._imu_delays)

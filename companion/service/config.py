@@ -54,7 +54,7 @@ class ControlSettings:
     #: "clock": control on absolute deadlines at control_rate_hz; "mocap": right after
     #: each fused mocap sample, on the clock while mocap is late (benchmarks.latency)
     trigger: str = "clock"
-    #: link round trip (TIMESYNC) or twice PX4's IMU lateness above this for 0.2 s: the
+    #: link round trip (TIMESYNC) or twice PX4's IMU lateness above this for 0.1 s: the
     #: rates path sends attitude setpoints instead (0 disables; fault row 12)
     slow_link_rtt_s: float = 0.03
     #: in that mode the controller runs on the estimate and reference this far ahead

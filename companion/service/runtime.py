@@ -1044,14 +1044,14 @@ class Service:
                 await self.link.request_rates()
 
     async def _link_delay_loop(self) -> None:
-        """TIMESYNC at 10 Hz; the slow-link switch of the rates path (``[control]
-        slow_link_*``, fault row 12) with hysteresis: on after 0.2 s above the threshold
+        """TIMESYNC at 20 Hz; the slow-link switch of the rates path (``[control]
+        slow_link_*``, fault row 12) with hysteresis: on after 0.1 s above the threshold
         (before the delayed attitude loop starts to oscillate), off after 2 s below half."""
         c = self.cfg.control
         above = _Since()
         below = _Since()
         while True:
-            await asyncio.sleep(0.1)
+            await asyncio.sleep(0.05)
             if not self.link.connected:
                 continue
             self.link.send_timesync()
@@ -1061,7 +1061,7 @@ class Service:
             self.link_delay_s = delay
             if c.slow_link_rtt_s <= 0.0 or c.command_path != "rates":
                 continue
-            if not self.slow_link and above.update(delay > c.slow_link_rtt_s, now) >= 0.2:
+            if not self.slow_link and above.update(delay > c.slow_link_rtt_s, now) >= 0.1:
                 self.slow_link = True
                 self.counters["slow_link_switches"] += 1
                 self._event(

@@ -26,6 +26,7 @@ Thresholds: :class:`companion.service.config.SafetySettings` (``[safety]``).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -263,6 +264,32 @@ class _Persist:
         return now_s - self.since
 
 
+class _Duty:
+    """How long a condition has held *mostly* (s): the time since it became true, kept
+    while it holds at least ``duty`` of the last ``window_s`` (a saturated controller dips
+    below its limit now and then); 0 once it falls below."""
+
+    def __init__(self, duty: float = 0.8) -> None:
+        self.duty = duty
+        self.since: float | None = None
+        self._hist: deque[tuple[float, bool]] = deque()
+
+    def update(self, cond: bool, now_s: float, window_s: float) -> float:
+        self._hist.append((now_s, cond))
+        while self._hist and self._hist[0][0] < now_s - max(window_s, 1e-3):
+            self._hist.popleft()
+        frac = sum(c for _, c in self._hist) / len(self._hist)
+        if self.since is None:
+            if not cond:
+                return 0.0
+            self.since = now_s
+        elif frac < self.duty:
+            self.since = None
+            self._hist.clear()
+            return 0.0
+        return now_s - self.since
+
+
 @dataclass(frozen=True, slots=True)
 class SupervisorInputs:
     now_s: float
@@ -316,7 +343,7 @@ class SafetySupervisor:
         self._rate = _Persist()
         self._fence = _Persist()
         self._diverge = _Persist()
-        self._saturated = _Persist()
+        self._saturated = _Duty()
 
     def evaluate(self, x: SupervisorInputs) -> Decision:
         s = self.s
@@ -367,7 +394,9 @@ class SafetySupervisor:
             flags.append("outside_fence")
         if x.nonfinite_streak > 0:
             flags.append("nonfinite_output")
-        sat_t = self._saturated.update(x.thrust_saturated and controlling, now)
+        sat_t = self._saturated.update(
+            x.thrust_saturated and controlling, now, s.saturation_land_after_s
+        )
         if x.thrust_saturated and controlling:
             flags.append("thrust_saturated")
         fl = tuple(flags)

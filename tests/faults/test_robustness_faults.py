@@ -1,10 +1,12 @@
 """Fault rows 17-21 and 23: planner failures, too much mass, CPU stress, wall-clock jumps,
 a goto outside the fence, and bad configuration. Rows 17, 18 (+40 % mass), 19, 20 and 21
-fly through their fault on the module's shared flight; 18 (saturation) ends its own."""
+fly through their fault on the module's shared flight; 18 (saturation) and 19 (with the
+service on its systemd scheduling) build their own."""
 
 from __future__ import annotations
 
 import contextlib
+import os
 import subprocess
 import time
 from pathlib import Path
@@ -135,14 +137,20 @@ def _status_texts(f: Flight) -> list[str]:
 
 
 @pytest.mark.fault_row(19, "CPU stress on both cores", unit="ms")
-def test_row19_cpu_stress_on_both_cores_keeps_the_deadlines(airborne: Flight, row) -> None:
-    f = airborne
+def test_row19_cpu_stress_on_both_cores_keeps_the_deadlines(stack: FlightStack, row) -> None:
+    # the service runs as its systemd unit runs it (SCHED_FIFO 40); the simulated autopilot
+    # stands for PX4's own processor, which a companion's CPU load does not touch (FIFO 45)
+    f = stack.make(service_fifo_priority=40, sim_fifo_priority=45)
+    if os.sched_getscheduler(f.svc.pid) != os.SCHED_FIFO:
+        pytest.skip("SCHED_FIFO needs CAP_SYS_NICE (root), as the systemd unit grants it")
+    fly_up(f)
+    time.sleep(1.0)
     before = _status(f)
     missed0 = before["timing"]["control"]["missed"]
     trips0 = before["watchdog"]["trips"]
     hogs = [
         subprocess.Popen([PY, "-c", "while True: pass"], stdout=subprocess.DEVNULL)
-        for _ in range(2)
+        for _ in range(2 * (os.cpu_count() or 2))  # more busy processes than cores
     ]
     t0 = time.monotonic()
     try:
@@ -163,6 +171,7 @@ def test_row19_cpu_stress_on_both_cores_keeps_the_deadlines(airborne: Flight, ro
         compute_ms_p99=timing["compute_ms_p99"],
         missed=missed,
         max_error_m=float(err.max()),
+        hogs=len(hogs),
     )
     assert during["watchdog"]["trips"] == trips0
     # deadlines kept: (nearly) no tick skipped, and 99 % of them run before the next one

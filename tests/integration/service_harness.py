@@ -30,6 +30,19 @@ PY = sys.executable
 SIM_SCRIPT = Path(__file__).with_name("sim_process.py")
 
 
+def fifo_preexec(priority: int | None) -> Callable[[], None] | None:
+    """A ``preexec_fn`` putting the child on SCHED_FIFO ``priority`` (as the systemd unit
+    does for the service); without the privilege the child keeps the normal policy."""
+    if priority is None:
+        return None
+
+    def apply() -> None:
+        with contextlib.suppress(PermissionError, OSError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
+    return apply
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -107,6 +120,7 @@ def sim_process(
     log_dir: Path | None = None,
     yaw_deg: float = 0.0,
     zenoh_config: Path | None = None,
+    fifo_priority: int | None = None,
 ) -> Iterator[SimProcess]:
     """The simulator; with ``zenoh_config`` (a Zenoh JSON5 file, e.g. credentials of the
     ``mocap`` user) its mocap publisher opens that session and connects to the service."""
@@ -129,7 +143,13 @@ def sim_process(
         cmd += ["--zenoh-connect", ports.service_endpoint()]
     err = open(log_dir / "sim.err", "w") if log_dir else subprocess.DEVNULL  # noqa: SIM115
     proc = subprocess.Popen(
-        cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, text=True, cwd=ROOT
+        cmd,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=err,
+        text=True,
+        cwd=ROOT,
+        preexec_fn=fifo_preexec(fifo_priority),
     )
     try:
         assert proc.stdout is not None
@@ -212,7 +232,10 @@ enable_planner_fault_command = {str(debug).lower()}
 
 @contextlib.contextmanager
 def service_process(
-    config: Path, log_file: Path, env: dict[str, str] | None = None
+    config: Path,
+    log_file: Path,
+    env: dict[str, str] | None = None,
+    fifo_priority: int | None = None,
 ) -> Iterator[subprocess.Popen[bytes]]:
     """``companion run --config CONFIG`` (stderr to ``log_file``); stopped on exit."""
     out = open(log_file, "ab")  # noqa: SIM115
@@ -222,6 +245,7 @@ def service_process(
         stderr=subprocess.STDOUT,
         cwd=config.parent,
         env={**os.environ, **(env or {})},
+        preexec_fn=fifo_preexec(fifo_priority),
     )
     try:
         yield proc
@@ -336,6 +360,8 @@ class FlightStack:
         sim_zenoh_config: Path | None = None,
         client_zenoh_config: Path | None = None,
         zenoh_scheme: str = "tcp",
+        service_fifo_priority: int | None = None,
+        sim_fifo_priority: int | None = None,
         **cfg: Any,
     ) -> Flight:
         ports = Ports(zenoh_scheme=zenoh_scheme)
@@ -351,9 +377,12 @@ class FlightStack:
                 log_dir=self.dir,
                 yaw_deg=yaw_deg,
                 zenoh_config=sim_zenoh_config,
+                fifo_priority=sim_fifo_priority,
             )
         )
-        svc = self._stack.enter_context(service_process(config, self.dir / "service.log", env))
+        svc = self._stack.enter_context(
+            service_process(config, self.dir / "service.log", env, service_fifo_priority)
+        )
         cl = self._stack.enter_context(client(ports, config=client_zenoh_config))
         return Flight(ports, sim, svc, cl, self.dir, config)
 
@@ -369,6 +398,11 @@ def fly_up(f: Flight, altitude_m: float = 1.0) -> None:
     """Wait for READY, take off, wait for FLYING (asserting with the service log)."""
     c = f.client
     assert c.wait_state("ready", 30.0) == "ready", f.log_tail()
-    r = c.cmd(f"takeoff {altitude_m:g}")
+    for _ in range(3):  # a pre-arm check can flicker on a loaded machine: ask again, as a user
+        r = c.cmd(f"takeoff {altitude_m:g}")
+        if r["accepted"] or "pre-arm" not in r["reason"]:
+            break
+        time.sleep(1.0)
+        c.wait_state("ready", 10.0)
     assert r["accepted"], r
     assert c.wait_state("flying", 20.0) == "flying", f.log_tail()

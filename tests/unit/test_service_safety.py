@@ -323,3 +323,12 @@ def test_output_guard_reports_saturation_only_in_flight() -> None:
     assert not g.saturated
     g.guard(np.zeros(3), 1.0, np.ones(4), in_flight=False)
     assert not g.saturated
+
+
+def test_saturation_with_brief_dips_still_counts_as_sustained() -> None:
+    sup = SafetySupervisor(S, FENCE)
+    hold = S.saturation_land_after_s
+    d = None
+    for k in range(int(hold * 50) + 2):  # 50 Hz, every tenth demand just below the limit
+        d = sup.evaluate(_inputs(k / 50, thrust_saturated=k % 10 != 5))
+    assert d is not None and d.action == "land", d
