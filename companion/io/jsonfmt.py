@@ -7,6 +7,7 @@ import re
 from typing import Any
 
 import numpy as np
+import orjson
 
 _NONFINITE = re.compile(r"-?\bInfinity\b|\bNaN\b")
 
@@ -21,13 +22,24 @@ def _default(value: Any) -> Any:
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
+_ORJSON_OPTS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
+
+
 def dumps(obj: Any) -> str:
     """JSON text of ``obj``: numpy values converted, NaN/Inf written as ``null``.
 
-    One C-speed ``json.dumps`` plus a regex over its output instead of a Python walk of
-    the message (this runs at 20 Hz on the loop and ~500 times a second in the flight-log
-    thread). A string value spelling the words NaN or Infinity would be changed too; the
-    service writes none.
+    orjson (numpy arrays natively, NaN/Inf as ``null``) runs at 20 Hz on the loop and
+    ~500 times a second in the flight-log thread; it was a third of the service's busy
+    time with the standard library (measured with py-spy). Objects orjson refuses
+    (non-contiguous arrays, exotic types) go through the standard encoder.
     """
+    try:
+        return orjson.dumps(obj, default=_default, option=_ORJSON_OPTS).decode()
+    except TypeError:
+        return dumps_stdlib(obj)
+
+
+def dumps_stdlib(obj: Any) -> str:
+    """:func:`dumps` with the standard library (the fallback, and the reference in tests)."""
     text = json.dumps(obj, separators=(",", ":"), default=_default)
     return _NONFINITE.sub("null", text) if ("NaN" in text or "Infinity" in text) else text

@@ -272,7 +272,7 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
         url=url,
         connect_timeout_s=m.number("connect_timeout_s", 0.1, 3600.0, "s", 30.0),
         command_timeout_s=m.number("command_timeout_s", 0.1, 30.0, "s", 3.0),
-        imu_rate_hz=m.number("imu_rate_hz", 10.0, 1000.0, "Hz", 200.0),
+        imu_rate_hz=m.number("imu_rate_hz", 10.0, 1000.0, "Hz", 100.0),
         attitude_rate_hz=m.number("attitude_rate_hz", 5.0, 500.0, "Hz", 50.0),
         mocap_forward=m.string("mocap_forward", MOCAP_FORWARD_MODES, "vision_position_estimate"),
     )

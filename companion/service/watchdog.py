@@ -140,8 +140,18 @@ class SetpointWatchdog:
         self.last_trip_done_s = self._clock()
         return True
 
+    def _next_wait_s(self) -> float:
+        """Sleep until the bound would be reached if no kick came (at least one check
+        period): with the loop kicking every 10 ms the thread wakes ~5 times a second
+        instead of 50, and still trips within a check period of the bound."""
+        with self._gate:
+            if not self._armed or self._tripped:
+                return self._period
+            due = self._last_kick + self.bound_s - self._clock()
+        return max(self._period, due + 1e-3) if due > 0.0 else 0.0
+
     def _run(self) -> None:
-        while not self._stop.wait(self._period):
+        while not self._stop.wait(self._next_wait_s()):
             try:
                 self.check()
             except Exception:
