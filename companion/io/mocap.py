@@ -312,6 +312,7 @@ class MocapPipeline:
         self.config = config
         self.mapper = StampMapper(config.stamp_mode, config.min_latency_s, config.offset_window_s)
         self._last_stamp_ns: int | None = None
+        self._rt_offset_ns: int | None = None  # realtime - monotonic, steps only
         self._backwards = 0
         self.last_transport_latency_s = math.nan
 
@@ -362,8 +363,13 @@ class MocapPipeline:
         if self.mapper.mode is StampMode.REALTIME:
             # order on the receiver's monotonic clock: a step of the shared realtime clock
             # (NTP, an operator's `date -s`; fault row 20) moves the stamps and the
-            # realtime-monotonic offset together, so it does not look like reordering
-            stamp_ns -= round(realtime_minus_mono_s * 1e9)
+            # realtime-monotonic offset together, so it does not look like reordering. The
+            # offset's read jitters by a microsecond: it is only taken over when it moved
+            # by more than 1 ms (a step), so stamps microseconds apart keep their order
+            off_ns = round(realtime_minus_mono_s * 1e9)
+            if self._rt_offset_ns is None or abs(off_ns - self._rt_offset_ns) > 1_000_000:
+                self._rt_offset_ns = off_ns
+            stamp_ns -= self._rt_offset_ns
         if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
             self._backwards += 1
             if self._backwards < _STAMP_RESET_AFTER:
