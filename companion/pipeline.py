@@ -147,12 +147,21 @@ class ControlPipeline:
         return np.array([curve.normalised_from_newtons(float(f) * curve.max_thrust_N) for f in y])
 
     def control_step(
-        self, t_s: float, *, on_ground: bool = False, state: VehicleState | None = None
+        self,
+        t_s: float,
+        *,
+        on_ground: bool = False,
+        state: VehicleState | None = None,
+        hold_observer: bool = False,
     ) -> Command:
-        """One controller step (100 Hz) on the estimate at ``t_s`` (or the given state)."""
+        """One controller step (100 Hz) on the estimate at ``t_s`` (or the given state).
+
+        ``hold_observer`` keeps the disturbance estimate where it is, as on the ground:
+        the service's slow-link mode, where integrating through the link's and PX4's
+        attitude-loop lag grew a slow oscillation (fault row 12, measured)."""
         s = self.estimator.estimate(t_s) if state is None else state
         ref = self.reference(t_s)
-        out = self.controller.step(s, ref, t_s, on_ground=on_ground)
+        out = self.controller.step(s, ref, t_s, on_ground=on_ground or hold_observer)
         curve = self.vehicle.thrust_curve
         if self.path == "rates":
             omega_frd = flu_to_frd(out.omega_d_flu_rad_s)

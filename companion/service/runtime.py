@@ -689,7 +689,10 @@ class Service:
             if self.slow_link and path == "rates":  # PX4's attitude loop lags: look ahead
                 t_c = now + self.cfg.control.slow_link_predict_s
                 cmd = self.pipeline.control_step(
-                    t_c, on_ground=on_ground, state=self._estimate(t_c) or est
+                    t_c,
+                    on_ground=on_ground,
+                    state=self._estimate(t_c) or est,
+                    hold_observer=True,
                 )
             else:
                 cmd = self.pipeline.control_step(now, on_ground=on_ground, state=est)

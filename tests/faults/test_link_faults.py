@@ -118,11 +118,11 @@ def test_packet_loss_and_jitter_keep_flying(airborne: Flight, row: Any) -> None:
     assert rates.min() > 40.0, rates
     # the estimate and the hover hold up although the IMU arrives late and bunched
     assert float(est_err.max()) < 0.05, est_err.max()
-    # measured: the service sees the slow link after ~0.3 s and PX4 takes the attitude
-    # loop; the hover then holds to 1-2 cm for 2-3 s but a slow oscillation grows (max
-    # 0.08-0.38 m by 6 s, RMSE 1.5-12 cm; not solved, see the README). Without the switch
-    # it oscillates at once: 0.2-0.5 m RMSE, 0.5-1.2 m peaks. The bound tells them apart.
-    assert rmse < 0.2 and err.max() < 0.5, (rmse, err.max())
+    # measured: the service sees the slow link after ~0.3 s, PX4 takes the attitude loop
+    # and the observer holds: 2-9 mm peaks. Without the switch the hover oscillates at
+    # once (0.2-0.5 m RMSE, 0.5-1.2 m peaks); with the observer integrating, a slow
+    # oscillation grew to 0.1-0.4 m within 6 s.
+    assert rmse < 0.03 and err.max() < 0.08, (rmse, err.max())
     # the service saw the slow link, flew it on attitude setpoints, and went back to rates
     st = f.client.status()
     assert st is not None and st["counters"]["slow_link_switches"] >= 1, st["counters"]
