@@ -169,7 +169,7 @@ class SharedFlight:
             self.stack = FlightStack(d)
             self.flight = self.stack.make()
             fly_up(self.flight)
-            time.sleep(1.0)
+            time.sleep(2.0)  # the take-off transient settles (else it shows in row figures)
         assert self.flight is not None
         return self.flight
 
