@@ -12,6 +12,13 @@ from typing import Any
 import numpy as np
 from service_harness import Flight
 
+from companion.service.lifecycle import STREAMING
+
+#: service states in which it streams setpoints (and owns offboard once airborne)
+STREAMING_STATES = frozenset(s.value for s in STREAMING)
+#: PX4's offboard-loss timeout (the shim's default, as PX4's)
+COM_OF_LOSS_T_S = 1.0
+
 
 @dataclass(frozen=True)
 class TruthSample:
@@ -32,7 +39,6 @@ class Recorder:
         self.f = f
         self.period_s = 1.0 / rate_hz
         self.truth: list[TruthSample] = []
-        self.statuses: list[dict[str, Any]] = []
         self._stop = threading.Event()
         self._th = threading.Thread(target=self._run, daemon=True)
         self.t0 = time.monotonic()
@@ -52,7 +58,6 @@ class Recorder:
                 s = self.f.sim.status()
             except Exception:
                 break
-            self.statuses.append(s)
             self.truth.append(
                 TruthSample(
                     float(s["t_mono_s"]),
@@ -72,34 +77,36 @@ class Recorder:
         """Telemetry received since the recorder was made."""
         return list(self.f.client.telemetry[self._tm0 :])
 
-    def truth_at(self, t_s: float) -> np.ndarray:
-        """True position at monotonic ``t_s`` (linear interpolation of the samples)."""
+    def truth_at(self, t_s: float | np.ndarray) -> np.ndarray:
+        """True position(s) at monotonic ``t_s`` (linear interpolation of the samples)."""
         ts = np.array([s.t_s for s in self.truth])
         ps = np.array([s.p_enu_m for s in self.truth])
-        return np.array([np.interp(t_s, ts, ps[:, i]) for i in range(3)])
+        return np.stack([np.interp(t_s, ts, ps[:, i]) for i in range(3)], axis=-1)
+
+    def _errors(self, t_from: float, t_to: float, field: str) -> np.ndarray:
+        """|truth - telemetry ``field``.p_enu_m| (m) at every telemetry message in the
+        window that has the field and lies within the recorded truth."""
+        if not self.truth:
+            return np.zeros(0)
+        lo, hi = max(t_from, self.truth[0].t_s), min(t_to, self.truth[-1].t_s)
+        rows = [
+            (float(m["t_s"]), m[field]["p_enu_m"])
+            for m in self.telemetry()
+            if m[field] is not None and lo <= float(m["t_s"]) <= hi
+        ]
+        if not rows:
+            return np.zeros(0)
+        t = np.array([r[0] for r in rows])
+        p = np.array([r[1] for r in rows], dtype=float)
+        return np.linalg.norm(self.truth_at(t) - p, axis=1)
 
     def tracking_errors(self, t_from: float, t_to: float) -> np.ndarray:
         """|truth - reference| (m) at every telemetry message with a reference in the window."""
-        out = []
-        t_first = self.truth[0].t_s if self.truth else np.inf
-        t_last = self.truth[-1].t_s if self.truth else -np.inf
-        for m in self.telemetry():
-            t = float(m["t_s"])
-            if not (t_from <= t <= t_to and t_first <= t <= t_last) or m["reference"] is None:
-                continue
-            out.append(np.linalg.norm(self.truth_at(t) - np.array(m["reference"]["p_enu_m"])))
-        return np.array(out)
+        return self._errors(t_from, t_to, "reference")
 
     def estimate_errors(self, t_from: float, t_to: float) -> np.ndarray:
         """|estimate - truth| (m) at every telemetry message in the window."""
-        out = []
-        for m in self.telemetry():
-            t = float(m["t_s"])
-            inside = bool(self.truth) and self.truth[0].t_s <= t <= self.truth[-1].t_s
-            if t_from <= t <= t_to and m["pose"] is not None and inside:
-                est = np.array(m["pose"]["p_enu_m"])
-                out.append(np.linalg.norm(est - self.truth_at(t)))
-        return np.array(out)
+        return self._errors(t_from, t_to, "pose")
 
     def states(self) -> list[tuple[float, str]]:
         """(t, service state) at every change in the telemetry."""
@@ -144,7 +151,6 @@ def first(rows: list[tuple[float, str, str, bool]], *, state: str = "", mode: st
     raise AssertionError(f"never reached {state or mode}: {rows}")
 
 
-def counters(f: Flight) -> dict[str, Any]:
-    st = f.client.status()
-    assert st is not None, "no status reply"
-    return st
+def modes_since(f: Flight, t_s: float) -> list[tuple[float, str, bool]]:
+    """The shim's mode log (monotonic s, mode, armed) since ``t_s``."""
+    return [(float(t), str(m), bool(a)) for t, m, a in f.sim.call("ap.mode_log", t_s)]

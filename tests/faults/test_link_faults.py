@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from fault_tools import Recorder, first, timeline
+from fault_tools import COM_OF_LOSS_T_S, STREAMING_STATES, Recorder, first, modes_since, timeline
 from service_harness import Flight, FlightStack, fly_up, wait_for
 
 from companion.service.config import load_service_config
@@ -21,25 +21,6 @@ from companion.service.config import load_service_config
 pytestmark = [pytest.mark.timeout(150)]
 
 SAFETY = load_service_config().safety
-#: PX4's offboard-loss timeout (the shim's default, as PX4's)
-COM_OF_LOSS_T_S = 1.0
-#: the harness's COM_FAIL_ACT_T (FlightStack.make): Hold this long before the failsafe action
-COM_FAIL_ACT_T_S = 1.0
-#: service states in which it streams setpoints / owns offboard
-STREAMING_STATES = {
-    "prestream",
-    "starting",
-    "takeoff",
-    "flying",
-    "suspended",
-    "landing",
-    "touchdown",
-}
-
-
-def _modes_since(f: Flight, t_s: float) -> list[tuple[float, str, bool]]:
-    """The shim's mode log (monotonic s, mode, armed) since ``t_s``."""
-    return [(float(t), str(m), bool(a)) for t, m, a in f.sim.call("ap.mode_log", t_s)]
 
 
 def _setpoint_rates_hz(f: Flight, t0: float, t1: float, window_s: float = 0.5) -> np.ndarray:
@@ -70,7 +51,7 @@ def test_link_loss_half_a_second_flies_through(airborne: Flight, row: Any) -> No
         telemetry_messages=int(err.size),
     )
     # no failsafe: PX4 stayed in Offboard, armed, the whole time
-    assert _modes_since(f, t0 - 0.5) == [], _modes_since(f, t0 - 0.5)
+    assert modes_since(f, t0 - 0.5) == [], modes_since(f, t0 - 0.5)
     assert all(s.mode == "Offboard" and s.armed and not s.failsafe for s in rec.truth), rec.modes()
     # the service held its state: flying (hovering), no safety action, no vehicle failsafe
     assert {s for _, s in rec.states()} == {"flying"}, rec.states()
@@ -111,7 +92,7 @@ def test_packet_loss_and_jitter_keep_flying(airborne: Flight, row: Any) -> None:
     )
     assert rates.size >= 10 and err.size > 80 and est_err.size > 80
     # PX4 stayed in Offboard (its loss timeout is 1 s, its minimum stream rate 2 Hz)
-    assert _modes_since(f, t0 - 0.3) == []
+    assert modes_since(f, t0 - 0.3) == []
     assert all(s.mode == "Offboard" and s.armed for s in rec.truth), rec.modes()
     assert {s for _, s in rec.states()} == {"flying"}, rec.states()
     # 100 Hz sent, 20 % lost (MAVSDK's 20 Hz re-sending on top): far above PX4's 2 Hz
@@ -145,14 +126,14 @@ def test_link_loss_three_seconds_failsafe_lands_no_reengagement(
     t0 = time.monotonic()
     f.sim.call("ap.drop_link", 3.0)
     rows = timeline(f, t0, 15.0)  # until disarmed on the ground, at most 15 s
-    modes = _modes_since(f, t0)
+    modes = modes_since(f, t0)
     t_fail = next((t - t0 for t, m, _ in modes if m != "Offboard"), None)
     # re-engagements: PX4 back in Offboard after its failsafe took it out
     i_fail = next((i for i, (_, m, _) in enumerate(modes) if m != "Offboard"), len(modes))
     reengaged = sum(1 for _, m, _ in modes[i_fail:] if m == "Offboard")
     # hold on in the end state a moment: the service must not re-arm or restart offboard
     time.sleep(1.0)
-    later = _modes_since(f, t0)
+    later = modes_since(f, t0)
     reengaged += sum(1 for _, m, a in later[len(modes) :] if m == "Offboard" or a)
     st = f.client.status()
     assert st is not None

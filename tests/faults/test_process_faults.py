@@ -15,28 +15,13 @@ from typing import Any
 
 import psutil
 import pytest
-from service_harness import Client, Flight, FlightStack, fly_up, wait_for
+from fault_tools import COM_OF_LOSS_T_S, STREAMING_STATES, modes_since
+from service_harness import Client, FlightStack, fly_up, wait_for
 
 pytestmark = [pytest.mark.timeout(150)]
 
-#: PX4's offboard-loss timeout (the shim's default, as PX4's)
-COM_OF_LOSS_T_S = 1.0
-#: service states in which it streams setpoints / owns offboard
-STREAMING_STATES = {
-    "prestream",
-    "starting",
-    "takeoff",
-    "flying",
-    "suspended",
-    "landing",
-    "touchdown",
-    "arming",
-}
-
-
-def _modes_since(f: Flight, t_s: float) -> list[tuple[float, str, bool]]:
-    """The shim's mode log (monotonic s, mode, armed) since ``t_s``."""
-    return [(float(t), str(m), bool(a)) for t, m, a in f.sim.call("ap.mode_log", t_s)]
+#: a restarted service must neither stream nor arm
+NOT_TAKING_OVER = STREAMING_STATES | {"arming"}
 
 
 def _alive(procs: list[psutil.Process]) -> list[str]:
@@ -98,7 +83,7 @@ def test_sigkill_in_flight_lands_restart_does_not_take_over(stack: FlightStack, 
             if disarmed_at is not None and now - disarmed_at > 1.5:
                 break  # a moment on the ground: it must not arm again by itself
             time.sleep(0.05)
-        modes = _modes_since(f, t_kill)
+        modes = modes_since(f, t_kill)
         setpoints2 = f.sim.call("ap.setpoint_log", t_start2)
         t_fail = next((t - t_kill for t, m, _ in modes if m != "Offboard"), None)
         first_seen = next((t for t, s in states2 if s not in ("?", "None")), None)
@@ -120,7 +105,7 @@ def test_sigkill_in_flight_lands_restart_does_not_take_over(stack: FlightStack, 
         assert first_seen is not None and disarmed_at is not None, states2
         assert first_seen < disarmed_at, (states2, disarmed_at)
         assert any(s == "external" for _, s in states2), states2
-        assert not any(s in STREAMING_STATES for _, s in states2), states2
+        assert not any(s in NOT_TAKING_OVER for _, s in states2), states2
         assert setpoints2 == [], setpoints2[:5]
         assert "Offboard" not in labels, modes
         rearmed = [e for e, nxt in itertools.pairwise(modes) if not e[2] and nxt[2]]
@@ -152,7 +137,7 @@ def test_kill_command_stops_the_motors_at_once(stack: FlightStack, row: Any) -> 
     t_reply = time.monotonic()
     assert r["accepted"], r
     assert wait_for(lambda: not f.sim.status()["armed"], 2.0)
-    modes = _modes_since(f, t_send)
+    modes = modes_since(f, t_send)
     t_disarm = next((t for t, _, a in modes if not a), None)
     latency_ms = None if t_disarm is None else (t_disarm - t_send) * 1e3
     # the vehicle falls: on the ground within a free fall from z0 (plus margin)
@@ -170,4 +155,4 @@ def test_kill_command_stops_the_motors_at_once(stack: FlightStack, row: Any) -> 
     assert f.client.wait_state(("killed", "waiting", "ready"), 3.0), f.log_tail()
     # nothing re-arms it
     time.sleep(0.5)
-    assert not any(a for t, _, a in _modes_since(f, t_disarm or t_send) if t > (t_disarm or 0))
+    assert not any(a for t, _, a in modes_since(f, t_disarm or t_send) if t > (t_disarm or 0))

@@ -126,14 +126,9 @@ def test_row18_sustained_saturation_lands_level(stack: FlightStack, row) -> None
         timeline=rows,
     )
     assert SAFETY.saturation_land_after_s <= t_land <= SAFETY.saturation_land_after_s + 1.0
-    assert any("saturated" in e for e in _status_texts(f)), _status_texts(f)
+    assert any("saturated" in e for e in f.events()), f.events()
     assert tilt < 20.0  # attitude first: it sinks level
     assert rows[-1][3] is False and f.sim.status()["landed"], rows
-
-
-def _status_texts(f: Flight) -> list[str]:
-    st = f.client.status()
-    return [] if st is None else [e["text"] for e in st["events"]]
 
 
 @pytest.mark.fault_row(19, "CPU stress on both cores", unit="ms")
