@@ -38,9 +38,8 @@ import psutil
 
 from companion.flightlog import read_flight_log
 from companion.io.commands import get_status, send_command
-from companion.io.zenoh_session import open_session, peer_config
 from sim.autopilot.control import send_control_request
-from sim.demo import ROOT, managed_process, service_config_for_sim, takeoff, wait_until
+from sim.demo import service_config_for_sim, simulated_stack, takeoff, wait_until
 
 NS = "quad1"
 AUTOPILOT_CONTROL_PORT = 14590  # config/sim/run.toml
@@ -134,26 +133,12 @@ def main(argv: list[str] | None = None) -> int:
     assert 'trigger = "clock"' in text
     cfg.write_text(text.replace('trigger = "clock"', f'trigger = "{args.trigger}"', 1))
     result: dict[str, Any] = {}
-    with contextlib.ExitStack() as stack:
-        print("latency: starting the simulator and the service ...", file=sys.stderr)
-        sim = stack.enter_context(
-            managed_process([sys.executable, "-m", "sim", "run", "--quiet"], work / "sim.log", ROOT)
-        )
-        svc = stack.enter_context(
-            managed_process(
-                [sys.executable, "-m", "companion", "run", "--config", str(cfg)],
-                work / "service.log",
-                ROOT,
-            )
-        )
-        session = stack.enter_context(open_session(peer_config(connect=["tcp/127.0.0.1:7447"])))
 
-        def state() -> str:
-            for proc, name in ((sim, "simulator"), (svc, "service")):
-                if proc.poll() is not None:
-                    raise RuntimeError(f"the {name} exited with code {proc.returncode}")
-            st = get_status(session, NS, 1.0)
-            return str(st.get("state", "")) if st else ""
+    def say(msg: str) -> None:
+        print(f"latency: {msg}", file=sys.stderr)
+
+    with simulated_stack(work, cfg, say) as stack:
+        session, state, svc = stack.session, stack.state, stack.service
 
         wait_until(lambda: state() == "ready", 90.0, "the service to be ready")
         takeoff(session, 1.0)

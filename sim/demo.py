@@ -23,6 +23,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -97,6 +98,51 @@ def service_config_for_sim(work: Path, controller: str = "paper", path: str = "r
     return cfg
 
 
+@dataclass
+class SimulatedStack:
+    """``python -m sim run`` and ``companion run`` started by :func:`simulated_stack`."""
+
+    sim: subprocess.Popen[bytes]
+    service: subprocess.Popen[bytes]
+    session: Any  # a Zenoh session connected to the service
+
+    def state(self) -> str:
+        """The service's state from a status query ("" without a reply); raises when
+        either process has exited."""
+        from companion.io.commands import get_status
+
+        for proc, name in ((self.sim, "simulator"), (self.service, "service")):
+            if proc.poll() is not None:
+                raise RuntimeError(f"the {name} exited with code {proc.returncode}")
+        st = get_status(self.session, NS, 1.0)
+        return str(st.get("state", "")) if st else ""
+
+
+@contextlib.contextmanager
+def simulated_stack(
+    work: Path, cfg: Path, say: Callable[[str], None] = lambda _: None
+) -> Iterator[SimulatedStack]:
+    """Start the simulator and the service on ``cfg`` (logs in ``work``) and a Zenoh
+    session to the service; everything ends when the context exits."""
+    from companion.io.zenoh_session import open_session, peer_config
+
+    with contextlib.ExitStack() as stack:
+        say("starting the simulator (python -m sim run) ...")
+        sim = stack.enter_context(
+            managed_process([sys.executable, "-m", "sim", "run", "--quiet"], work / "sim.log", ROOT)
+        )
+        say("starting the service (companion run) ...")
+        svc = stack.enter_context(
+            managed_process(
+                [sys.executable, "-m", "companion", "run", "--config", str(cfg)],
+                work / "service.log",
+                ROOT,
+            )
+        )
+        session = stack.enter_context(open_session(peer_config(connect=["tcp/127.0.0.1:7447"])))
+        yield SimulatedStack(sim, svc, session)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--out", default="reports/demo", help="report folder")
@@ -106,34 +152,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=24.0, help="figure-eight duration, s")
     args = ap.parse_args(argv)
 
-    from companion.io.commands import get_status, send_command
-    from companion.io.zenoh_session import open_session, peer_config
+    from companion.io.commands import send_command
 
     out = Path(args.out).resolve()
     work = Path(tempfile.mkdtemp(prefix="companion-demo-"))
     cfg = service_config_for_sim(work, args.controller, args.path)
     ok = False
-    with contextlib.ExitStack() as stack:
-        _say("starting the simulator (python -m sim run) ...")
-        sim = stack.enter_context(
-            managed_process([sys.executable, "-m", "sim", "run", "--quiet"], work / "sim.log", ROOT)
-        )
-        _say("starting the service (companion run) ...")
-        svc = stack.enter_context(
-            managed_process(
-                [sys.executable, "-m", "companion", "run", "--config", str(cfg)],
-                work / "service.log",
-                ROOT,
-            )
-        )
-        session = stack.enter_context(open_session(peer_config(connect=["tcp/127.0.0.1:7447"])))
-
-        def state() -> str:
-            for proc, name in ((sim, "simulator"), (svc, "service")):
-                if proc.poll() is not None:
-                    raise RuntimeError(f"the {name} exited with code {proc.returncode}")
-            st = get_status(session, NS, 1.0)
-            return str(st.get("state", "")) if st else ""
+    with simulated_stack(work, cfg, _say) as stack:
+        session, state = stack.session, stack.state
 
         def command(line: str) -> None:
             reply = send_command(session, NS, line, 5.0)
