@@ -89,6 +89,13 @@ class Px4Attitude:
     q_enu_flu: np.ndarray
 
 
+def _median(values: deque[float], lock: threading.Lock) -> float:
+    """Median of a deque a MAVSDK thread appends to (NaN when empty)."""
+    with lock:
+        v = list(values)
+    return float(np.median(v)) if v else math.nan
+
+
 class BootClockMapper:
     """PX4 boot-time stamps (HIGHRES_IMU ``time_usec``, s) -> receiver monotonic time (s).
 
@@ -220,7 +227,8 @@ class VehicleLink:
         self._imu_last_t = -math.inf
         self.imu_received = 0
         self.imu_dropped = 0
-        # link delay (fault row 12): TIMESYNC round trips and the IMU's lateness
+        # link delay (fault row 12): TIMESYNC round trips (under _delay_lock) and the
+        # IMU's lateness (under _imu_lock, taken once per sample anyway)
         self._delay_lock = threading.Lock()
         self._timesync_sent: deque[int] = deque(maxlen=20)
         self._rtt: deque[float] = deque(maxlen=3)
@@ -380,17 +388,13 @@ class VehicleLink:
     @property
     def rtt_s(self) -> float:
         """Median TIMESYNC round trip of the last 3 answers (s); NaN before any."""
-        with self._delay_lock:
-            r = list(self._rtt)
-        return float(np.median(r)) if r else math.nan
+        return _median(self._rtt, self._delay_lock)
 
     @property
     def imu_delay_s(self) -> float:
         """Median delay of the last 20 HIGHRES_IMU samples (0.1 s) beyond the smallest ever
         seen (s): how late PX4's data arrives now (the PX4 -> companion direction)."""
-        with self._delay_lock:
-            d = list(self._imu_delays)
-        return float(np.median(d)) if d else math.nan
+        return _median(self._imu_delays, self._imu_lock)
 
     def _changed(self, name: str, value: Any) -> None:  # the loop
         if name == "armed":
@@ -427,8 +431,6 @@ class VehicleLink:
             self._imu_last_stamp_us = stamp_us
             t = self._imu_mapper.map(stamp_us * 1e-6, t_arrival)
             t = min(max(t, self._imu_last_t + 1e-6), t_arrival)  # monotonic, never future
-            with self._delay_lock:
-                self._imu_delays.append(t_arrival - t)
             self._imu_last_t = t
             a, w = imu.acceleration_frd, imu.angular_velocity_frd
             sample = ImuSample(
@@ -438,6 +440,7 @@ class VehicleLink:
             )
             self.last_imu = sample
             with self._imu_lock:
+                self._imu_delays.append(t_arrival - t)
                 self.imu_received += 1
                 if len(self._imu_pending) == self._imu_pending.maxlen:
                     self.imu_dropped += 1

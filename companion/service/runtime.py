@@ -86,6 +86,7 @@ from companion.service.safety import (
     Fence,
     FrozenMocapDetector,
     OutputGuard,
+    Persist,
     SafetySupervisor,
     Setpoint,
     SupervisorInputs,
@@ -129,21 +130,6 @@ def zenoh_config(cfg: ServiceConfig) -> zenoh.Config:
     if z.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(z.connect)))
     return conf
-
-
-class _Since:
-    """How long a condition has held (s); 0 when it does not."""
-
-    def __init__(self) -> None:
-        self.t: float | None = None
-
-    def update(self, cond: bool, now: float) -> float:
-        if not cond:
-            self.t = None
-            return 0.0
-        if self.t is None:
-            self.t = now
-        return now - self.t
 
 
 class Service:
@@ -1051,8 +1037,8 @@ class Service:
         slow_link_*``, fault row 12) with hysteresis: on after 0.1 s above the threshold
         (before the delayed attitude loop starts to oscillate), off after 2 s below half."""
         c = self.cfg.control
-        above = _Since()
-        below = _Since()
+        above = Persist()
+        below = Persist()
         while True:
             await asyncio.sleep(0.05)
             if not self.link.connected:

@@ -249,7 +249,7 @@ class OutputGuard:
 # --- the in-flight supervisor ----------------------------------------------------------------
 
 
-class _Persist:
+class Persist:
     """How long a condition has been true (s), reset when it is false."""
 
     def __init__(self) -> None:
@@ -338,11 +338,11 @@ class SafetySupervisor:
     def __init__(self, s: SafetySettings, fence: Fence) -> None:
         self.s = s
         self.fence = fence
-        self._fresh = _Persist()
-        self._tilt = _Persist()
-        self._rate = _Persist()
-        self._fence = _Persist()
-        self._diverge = _Persist()
+        self._fresh = Persist()
+        self._tilt = Persist()
+        self._rate = Persist()
+        self._fence = Persist()
+        self._diverge = Persist()
         self._saturated = _Duty()
 
     def evaluate(self, x: SupervisorInputs) -> Decision:

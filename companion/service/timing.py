@@ -119,11 +119,9 @@ class Trigger:
     def __init__(self) -> None:
         self.event = asyncio.Event()
         self.t_fired_s = math.nan
-        self.fired = 0
 
     def fire(self, t_s: float) -> None:
         self.t_fired_s = t_s
-        self.fired += 1
         self.event.set()
 
 
