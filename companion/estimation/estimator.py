@@ -193,6 +193,7 @@ class EstimatorHealth:
     consecutive_rejections: int  # gated mocap samples in a row
     ok: bool  # initialised, mocap fresh, std within bound, IMU fresh if inertial
     # (gated samples do not refresh the mocap age, so a rejection streak ends "ok")
+    problems: tuple[str, ...] = ()  # why ``ok`` is False, for operators ("" when ok)
 
 
 # --- float helpers (Hamilton, scalar first; the conventions of companion.frames) ----------
@@ -515,12 +516,16 @@ class StateEstimator:
         mocap_fresh = mocap_age <= pr.mocap_timeout_s
         imu_fresh = imu_age <= pr.imu_timeout_s
         pos_std = _sqrt(pos_var)
-        ok = (
-            self._mode != MODE_NONE
-            and mocap_fresh
-            and pos_std <= pr.max_position_std_m
-            and (imu_fresh or self._mode != MODE_INERTIAL)
-        )
+        problems: list[str] = []
+        if self._mode == MODE_NONE:
+            problems.append("not initialised (no mocap sample fused yet)")
+        if not mocap_fresh:
+            problems.append(f"mocap {mocap_age:.3f} s old (limit {pr.mocap_timeout_s:g} s)")
+        if pos_std > pr.max_position_std_m and self._mode != MODE_NONE:
+            problems.append(f"position 1-sigma {pos_std:.3f} m (limit {pr.max_position_std_m:g} m)")
+        if self._mode == MODE_INERTIAL and not imu_fresh:
+            problems.append(f"IMU {imu_age:.3f} s old (limit {pr.imu_timeout_s:g} s)")
+        ok = not problems
         return EstimatorHealth(
             now_s=now_s,
             initialised=self._mode != MODE_NONE,
@@ -533,6 +538,7 @@ class StateEstimator:
             attitude_std_rad=_sqrt(att_var),
             consecutive_rejections=self._rej_run,
             ok=ok,
+            problems=tuple(problems),
         )
 
     # --- IMU ----------------------------------------------------------------------------

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,8 +110,12 @@ def prearm_failures(
     px4_q_enu_flu: Quat | None,
     px4_attitude_age_s: float,
     imu_age_s: float,
+    estimator_problems: Sequence[str] = (),
 ) -> list[str]:
-    """The service's own pre-arm checks; ``[]`` means it may arm."""
+    """The service's own pre-arm checks; ``[]`` means it may arm.
+
+    ``estimator_problems`` (:attr:`EstimatorHealth.problems`) says why the estimator is not
+    healthy, so the refusal names the input and its limit."""
     out: list[str] = []
     if mocap is None or mocap_age_s > s.mocap_stale_s:
         out.append(f"mocap not fresh (last accepted sample {mocap_age_s:.2f} s old)")
@@ -121,7 +126,8 @@ def prearm_failures(
     if imu_age_s > s.px4_telemetry_timeout_s:
         out.append(f"PX4 IMU not flowing ({imu_age_s:.2f} s old)")
     if not estimator_ok:
-        out.append("estimator not healthy")
+        why = "; ".join(estimator_problems)
+        out.append("estimator not healthy" + (f" ({why})" if why else ""))
     if mocap is not None and px4_q_enu_flu is not None:
         tilt, yaw = attitude_disagreement(mocap.q_enu_flu, px4_q_enu_flu)
         if tilt > s.prearm_tilt_tolerance_rad or yaw > s.prearm_yaw_tolerance_rad:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -445,6 +446,7 @@ def test_imu_loss_falls_back_to_mocap_only_and_back(params: EstimatorParams) -> 
     h = {round(float(t), 2): x for t, x in zip(f.t, f.health, strict=True)}
     assert h[4.9].mode == "inertial" and h[4.9].imu_fresh
     assert h[6.0].mode == "mocap_only" and not h[6.0].imu_fresh and h[6.0].ok
+    assert h[4.9].problems == h[6.0].problems == ()
 
     f = fly(params, imu_window=(2.0, 10.0))  # IMU starts late
     assert f.est.mode == "inertial"
@@ -460,6 +462,7 @@ def test_estimate_before_initialisation_raises(params: EstimatorParams) -> None:
         est.estimate(0.0)
     h = est.health(1.0)
     assert not h.ok and math.isinf(h.mocap_age_s) and math.isinf(est.age_of_last_mocap_s(1.0))
+    assert h.problems[0].startswith("not initialised") and "mocap inf s old" in h.problems[1]
 
 
 def test_reset_to_a_state_starts_from_it(params: EstimatorParams) -> None:
@@ -503,3 +506,15 @@ def test_config_loads_and_rejects_bad_values(params: EstimatorParams, tmp_path: 
         load_estimator(bad)
     changed = dataclasses.replace(params, rate_lpf_hz=10.0)
     assert StateEstimator(changed).params.rate_lpf_hz == 10.0
+
+
+def test_health_names_what_is_wrong(nominal: Flight, params: EstimatorParams) -> None:
+    est = nominal.est
+    assert est.mode == "inertial"
+    t_end = float(nominal.t[-1])
+    assert est.health(t_end).ok and est.health(t_end).problems == ()
+    late = est.health(t_end + 0.3)  # neither IMU nor mocap since: both named, with limits
+    assert not late.ok
+    text = " | ".join(late.problems)
+    assert re.search(rf"mocap 0\.[23]\d\d s old \(limit {params.mocap_timeout_s:g} s\)", text)
+    assert re.search(rf"IMU 0\.[23]\d\d s old \(limit {params.imu_timeout_s:g} s\)", text)

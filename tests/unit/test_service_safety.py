@@ -134,10 +134,12 @@ def test_prearm_passes_when_everything_agrees_and_lists_each_failure() -> None:
         imu_age_s=5.0,
         estimator_ok=False,
         estimate=state_at((10.0, 0.0, 0.0), q),
+        estimator_problems=("IMU 0.130 s old (limit 0.1 s)",),
     )
     fails = prearm_failures(S, FENCE, **bad)  # type: ignore[arg-type]
     text = " | ".join(fails)
     assert "mocap not fresh" in text and "IMU not flowing" in text
+    assert "estimator not healthy (IMU 0.130 s old (limit 0.1 s))" in text
     assert "estimator not healthy" in text and "outside the fence" in text
 
 
