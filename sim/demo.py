@@ -70,17 +70,12 @@ def wait_until(pred: Callable[[], Any], timeout_s: float, what: str) -> Any:
     raise TimeoutError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
 
-def takeoff(session: Any, altitude_m: float, tries: int = 3) -> None:
-    """``takeoff`` over Zenoh; a pre-arm refusal (a check that flickered on a loaded
-    machine) is asked again after a second, as a user would."""
-    from companion.io.commands import send_command
+def takeoff(session: Any, altitude_m: float, timeout_s: float = 20.0) -> None:
+    """``takeoff`` over Zenoh, asked again while a pre-arm check fails for a moment (see
+    :func:`companion.io.commands.takeoff_when_ready`)."""
+    from companion.io.commands import takeoff_when_ready
 
-    reply: dict[str, Any] | None = None
-    for _ in range(tries):
-        reply = send_command(session, NS, f"takeoff {altitude_m:g}", 5.0)
-        if reply and (reply.get("accepted") or "pre-arm" not in str(reply.get("reason"))):
-            break
-        time.sleep(1.0)
+    reply = takeoff_when_ready(session, NS, altitude_m, timeout_s)
     if not reply or not reply.get("accepted"):
         raise RuntimeError(f"takeoff was not accepted: {reply}")
 

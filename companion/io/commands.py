@@ -43,6 +43,7 @@ import contextlib
 import json
 import logging
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -322,3 +323,33 @@ def get_status(
     session: zenoh.Session, namespace: str, timeout_s: float = 3.0
 ) -> dict[str, Any] | None:
     return query_json(session, status_key(namespace), None, timeout_s)
+
+
+def takeoff_when_ready(
+    session: zenoh.Session,
+    namespace: str,
+    altitude_m: float,
+    timeout_s: float = 20.0,
+    poll_s: float = 0.2,
+) -> dict[str, Any] | None:
+    """``takeoff``, asked again while the service refuses it for a pre-arm check, as an
+    operator would: a check can fail for a moment (an input late on a loaded machine) while
+    the service is READY. Between tries it waits until the status shows no failing pre-arm
+    check. Any other refusal, an acceptance or ``timeout_s`` ends it; returns the last
+    reply (``None`` if the service never answered), whose reason names the failing checks.
+    """
+    end = time.monotonic() + timeout_s
+    reply: dict[str, Any] | None = None
+    while True:
+        reply = send_command(session, namespace, f"takeoff {altitude_m:g}")
+        if reply is not None and (
+            reply.get("accepted") or "pre-arm" not in str(reply.get("reason", ""))
+        ):
+            return reply
+        while time.monotonic() < end:  # until the checks pass again
+            st = get_status(session, namespace)
+            if st is not None and st.get("state") == "ready" and not st.get("prearm"):
+                break
+            time.sleep(poll_s)
+        if time.monotonic() >= end:
+            return reply

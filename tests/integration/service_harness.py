@@ -21,7 +21,7 @@ from typing import Any
 
 import zenoh
 
-from companion.io.commands import get_status, send_command
+from companion.io.commands import get_status, send_command, takeoff_when_ready
 from companion.io.telemetry import TelemetryListener
 from companion.io.zenoh_session import free_tcp_port, peer_config, tcp_endpoint
 
@@ -398,11 +398,6 @@ def fly_up(f: Flight, altitude_m: float = 1.0) -> None:
     """Wait for READY, take off, wait for FLYING (asserting with the service log)."""
     c = f.client
     assert c.wait_state("ready", 30.0) == "ready", f.log_tail()
-    for _ in range(3):  # a pre-arm check can flicker on a loaded machine: ask again, as a user
-        r = c.cmd(f"takeoff {altitude_m:g}")
-        if r["accepted"] or "pre-arm" not in r["reason"]:
-            break
-        time.sleep(1.0)
-        c.wait_state("ready", 10.0)
-    assert r["accepted"], r
+    r = takeoff_when_ready(c.session, c.ns, altitude_m, 20.0)
+    assert r is not None and r["accepted"], (r, f.sim.status(), f.log_tail())
     assert c.wait_state("flying", 20.0) == "flying", f.log_tail()

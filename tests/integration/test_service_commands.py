@@ -95,9 +95,7 @@ def test_commands_and_cli_exit_codes(stack: FlightStack) -> None:
     assert not f.sim.status()["armed"]
     refused(f, "abort", "state")
     # --- kill in flight: motors stop at once ---
-    assert c.wait_state("ready", 10.0) == "ready", f.log_tail()
-    assert c.cmd("takeoff 1.0")["accepted"]
-    assert c.wait_state("flying", 20.0) == "flying", f.log_tail()
+    fly_up(f)
     t0 = time.monotonic()
     r = c.cmd("kill")
     assert r["accepted"] and r["state"] == "killed", r

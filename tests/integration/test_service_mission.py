@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from service_harness import PY, ROOT, Flight, FlightStack, wait_for
+from service_harness import PY, ROOT, Flight, FlightStack, fly_up, wait_for
 
 from companion.flightlog import read_flight_log, traces_from_log
 from companion.io.zenoh_session import tcp_endpoint
@@ -41,10 +41,7 @@ def stack(tmp_path: Path) -> Iterator[FlightStack]:
 
 def _fly_mission(f: Flight, speed_m_s: float = 1.2) -> dict[str, Any]:
     c = f.client
-    assert c.wait_state("ready", 30.0) == "ready", f.log_tail()
-    r = c.cmd("takeoff 1.0")
-    assert r["accepted"], r
-    assert c.wait_state("flying", 20.0) == "flying", f.log_tail()
+    fly_up(f)
     assert f.sim.status()["mode"] == "Offboard"
     time.sleep(2.0)
     tm = c.last()
@@ -138,9 +135,7 @@ def test_full_mission(stack: FlightStack, controller: str, command_path: str) ->
 def test_status_and_monitor_see_the_flight(stack: FlightStack) -> None:
     f = stack.make("paper", "rates")
     c = f.client
-    assert c.wait_state("ready", 30.0) == "ready", f.log_tail()
-    assert c.cmd("takeoff 1.0")["accepted"]
-    assert c.wait_state("flying", 20.0) == "flying", f.log_tail()
+    fly_up(f)
     ep = tcp_endpoint(f.ports.zenoh_service)
     st = subprocess.run(
         [PY, "-m", "companion.cli", "status", "--ns", "itest", "--connect", ep, "--compact"],
