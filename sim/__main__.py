@@ -58,6 +58,7 @@ def _load_run_config(path: Path, vehicle: str | None) -> tuple[Any, dict[str, An
     ap_path = Path(ap_name) if ap_name.endswith(".toml") else CONFIG_DIR / "sim" / f"{ap_name}.toml"
     ap_cfg = load_autopilot_config(ap_path)
     ctl_port = s.integer("autopilot_control_port", 0, 65535, 0)
+    fifo = s.integer("fifo_priority", 0, 99, 0)
     if ctl_port:
         ap_cfg = ap_cfg.with_changes(control_port=ctl_port)
     if vehicle is not None:
@@ -79,6 +80,7 @@ def _load_run_config(path: Path, vehicle: str | None) -> tuple[Any, dict[str, An
         "seed": m.integer("seed", 0, 2**31 - 1, 1),
         "listen": listen,
         "zenoh_config": (Path(zenoh_file) if zenoh_file else None),
+        "fifo_priority": fifo,
     }
     m.done()
     s.done()
@@ -129,7 +131,7 @@ def _run(args: argparse.Namespace) -> int:
     from companion.io.mocap import MocapFrame
     from companion.io.zenoh_session import peer_config
     from sim.autopilot import Autopilot
-    from sim.autopilot.runner import ControlChannel
+    from sim.autopilot.runner import ControlChannel, request_realtime
     from sim.mocap import MocapPublisher
     from sim.mocap_model import MocapModel
 
@@ -141,6 +143,8 @@ def _run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
+    # before any thread starts, so the physics, mocap and Zenoh threads all inherit it
+    print(f"sim: {request_realtime(mc['fifo_priority'])}", flush=True)
     autopilot = Autopilot(ap_cfg)
     publisher = None
     control = None

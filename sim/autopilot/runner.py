@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import queue
 import socket
 import sys
@@ -42,8 +43,27 @@ from sim.vehicle import PhysicsModel, TrueVehicle
 
 T = TypeVar("T")
 
-#: ticks later than this are not caught up: the schedule is re-anchored (counted)
-RESYNC_LATENESS_S = 0.2
+#: ticks later than this are not caught up: the schedule is re-anchored (counted). A real
+#: PX4 and mocap system do not slow down when the companion's machine is busy; a starved
+#: simulator that caught up lag of up to 0.2 s stamped IMU and mocap 0.1-0.2 s in the past
+#: for seconds at a time, and the service rightly refused to take off (mocap "not fresh").
+#: Past 50 ms the bench's time jumps ahead instead, and the service's freshness limits
+#: (0.1 s) see a short gap, as they would see one from a real vehicle.
+RESYNC_LATENESS_S = 0.05
+
+
+def request_realtime(priority: int) -> str:
+    """Put the calling thread (and the threads it starts later) on SCHED_FIFO ``priority``:
+    the simulated autopilot stands for PX4's own processor, which the companion's load
+    does not touch. ``0`` keeps normal scheduling. Without CAP_SYS_NICE the process keeps
+    normal scheduling; the answer says which, for the log."""
+    if priority <= 0:
+        return "normal scheduling"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as exc:
+        return f"normal scheduling (SCHED_FIFO {priority} refused: {exc})"
+    return f"SCHED_FIFO {priority}"
 
 
 class Autopilot:

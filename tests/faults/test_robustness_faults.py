@@ -171,8 +171,9 @@ def _stress_window(f: Flight) -> dict:
 @pytest.mark.fault_row(19, "CPU stress on both cores", unit="ms")
 def test_row19_cpu_stress_on_both_cores_keeps_the_deadlines(stack: FlightStack, row) -> None:
     # the service runs as its systemd unit runs it (SCHED_FIFO 40); the simulated autopilot
-    # stands for PX4's own processor, which a companion's CPU load does not touch (FIFO 45)
-    f = stack.make(service_fifo_priority=40, sim_fifo_priority=45)
+    # stands for PX4's own processor, which a companion's CPU load does not touch (FIFO 45,
+    # as in every test)
+    f = stack.make(service_fifo_priority=40)
     if os.sched_getscheduler(f.svc.pid) != os.SCHED_FIFO:
         pytest.skip("SCHED_FIFO needs CAP_SYS_NICE (root), as the systemd unit grants it")
     fly_up(f)

@@ -30,6 +30,10 @@ PY = sys.executable
 SIM_SCRIPT = Path(__file__).with_name("sim_process.py")
 
 
+#: the simulator's SCHED_FIFO priority (config/sim/run.toml), above the service's 40
+SIM_FIFO_PRIORITY = 45
+
+
 def fifo_preexec(priority: int | None) -> Callable[[], None] | None:
     """A ``preexec_fn`` putting the child on SCHED_FIFO ``priority`` (as the systemd unit
     does for the service); without the privilege the child keeps the normal policy."""
@@ -120,10 +124,12 @@ def sim_process(
     log_dir: Path | None = None,
     yaw_deg: float = 0.0,
     zenoh_config: Path | None = None,
-    fifo_priority: int | None = None,
+    fifo_priority: int | None = SIM_FIFO_PRIORITY,
 ) -> Iterator[SimProcess]:
     """The simulator; with ``zenoh_config`` (a Zenoh JSON5 file, e.g. credentials of the
-    ``mocap`` user) its mocap publisher opens that session and connects to the service."""
+    ``mocap`` user) its mocap publisher opens that session and connects to the service.
+    It runs on SCHED_FIFO ``fifo_priority`` where allowed, as ``python -m sim run`` does
+    (config/sim/run.toml): the vehicle's time must not slow down with the test machine."""
     cmd = [
         PY,
         str(SIM_SCRIPT),
@@ -361,7 +367,7 @@ class FlightStack:
         client_zenoh_config: Path | None = None,
         zenoh_scheme: str = "tcp",
         service_fifo_priority: int | None = None,
-        sim_fifo_priority: int | None = None,
+        sim_fifo_priority: int | None = SIM_FIFO_PRIORITY,
         **cfg: Any,
     ) -> Flight:
         ports = Ports(zenoh_scheme=zenoh_scheme)

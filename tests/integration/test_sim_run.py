@@ -28,6 +28,19 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _may_use_fifo() -> bool:
+    """Whether this process may ask for SCHED_FIFO (root or CAP_SYS_NICE): tried on a child."""
+    probe = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))",
+        ],
+        capture_output=True,
+    )
+    return probe.returncode == 0
+
+
 def test_sim_run_streams_mocap_takes_faults_and_stops_cleanly(tmp_path: Path) -> None:
     zport, mav, local, ctl, mctl = free_tcp_port(), *(_free_udp_port() for _ in range(4))
     ap = tmp_path / "ap.toml"
@@ -55,6 +68,13 @@ def test_sim_run_streams_mocap_takes_faults_and_stops_cleanly(tmp_path: Path) ->
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
+        sched = proc.stdout.readline()  # type: ignore[union-attr]
+        # run.toml's fifo_priority = 45: the bench keeps its time when the machine is busy
+        if _may_use_fifo():
+            assert sched.strip() == "sim: SCHED_FIFO 45", sched
+            assert os.sched_getscheduler(proc.pid) == os.SCHED_FIFO
+        else:
+            assert sched.startswith("sim: normal scheduling (SCHED_FIFO 45 refused"), sched
         banner = proc.stdout.readline()  # type: ignore[union-attr]
         assert "mocap on Zenoh key mocap/quad/pose" in banner, banner
         received: list[float] = []
