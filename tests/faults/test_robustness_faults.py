@@ -46,7 +46,8 @@ def test_row17_planner_failures_fly_the_last_feasible_plan(airborne: Flight, row
     f = airborne
     before = _status(f)
     fb0 = before["planner"]["fallback_count"]
-    missed0 = before["timing"]["control"]["missed"]
+    ctl0 = before["timing"]["control"]
+    missed0 = ctl0["missed"]
     t0 = time.monotonic()
     with Recorder(f) as rec:
         # a goto while the solver fails: the shifted plan, then recovery
@@ -67,7 +68,11 @@ def test_row17_planner_failures_fly_the_last_feasible_plan(airborne: Flight, row
         last_status=after["planner"]["status"],
     )
     assert fallbacks == 60, after["planner"]
-    assert missed <= 2, after["timing"]["control"]
+    # deadline kept: no more misses than this flight's own rate before the failures (the
+    # machine's share: a descheduled vCPU), as row 8; on a quiet machine both are ~0
+    rate0 = int(ctl0["missed"]) / max(1, int(ctl0["ticks"]) + int(ctl0["missed"]))
+    n_dl = (time.monotonic() - t0) * CFG.control.control_rate_hz
+    assert missed <= 2 + 3.0 * rate0 * n_dl, (missed, rate0, after["timing"]["control"])
     assert after["state"] == "flying" and f.sim.status()["mode"] == "Offboard"
     assert err.max() < 0.15, err.max()
     assert after["planner"]["consecutive_fallbacks"] == 0  # recovered

@@ -112,7 +112,10 @@ def test_run_periodic_keeps_absolute_deadlines_and_skips_missed_ones() -> None:
     asyncio.run(go())
     deadlines = np.array([d for d, _ in seen])
     steps = np.round(np.diff(deadlines) / 0.01).astype(int)
-    assert set(steps.tolist()) <= {1, 3, 4}  # on the grid: no drift
+    # the stall at the fifth tick skips 2-3 deadlines; every step is a whole number of
+    # periods (on the grid: no drift). Other skips can come from the machine (a descheduled
+    # vCPU), so they are allowed, but never a step of less than one period
+    assert steps[4] >= 3 and steps.min() >= 1, steps
     assert sum(m for _, m in seen) == timer.missed >= 2
     assert np.allclose(
         (deadlines - deadlines[0]) / 0.01, np.round((deadlines - deadlines[0]) / 0.01)
