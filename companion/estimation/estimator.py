@@ -193,7 +193,7 @@ class EstimatorHealth:
     consecutive_rejections: int  # gated mocap samples in a row
     ok: bool  # initialised, mocap fresh, std within bound, IMU fresh if inertial
     # (gated samples do not refresh the mocap age, so a rejection streak ends "ok")
-    problems: tuple[str, ...] = ()  # why ``ok`` is False, for operators ("" when ok)
+    problems: tuple[str, ...] = ()  # why ``ok`` is False, for operators (empty when ok)
 
 
 # --- float helpers (Hamilton, scalar first; the conventions of companion.frames) ----------

@@ -607,19 +607,17 @@ class Service:
     def _prearm(self, now: float) -> list[str]:
         mocap_age, att_age, imu_age = self._ages(now)
         att = self.link.attitude
-        health = self._health(now)
         fails = prearm_failures(
             self.cfg.safety,
             self.fence,
             mocap=self.last_mocap,
             mocap_age_s=mocap_age,
             mocap_frozen=self.frozen.frozen,
-            estimator_ok=health.ok,
+            estimator_problems=self._health(now).problems,
             estimate=self._estimate(now),
             px4_q_enu_flu=None if att is None else att.q_enu_flu,
             px4_attitude_age_s=att_age,
             imu_age_s=imu_age,
-            estimator_problems=health.problems,
         )
         if not self.link.connected:
             fails.insert(0, "no autopilot link")

@@ -105,17 +105,16 @@ def prearm_failures(
     mocap: MocapSample | None,
     mocap_age_s: float,
     mocap_frozen: bool,
-    estimator_ok: bool,
+    estimator_problems: Sequence[str],
     estimate: VehicleState | None,
     px4_q_enu_flu: Quat | None,
     px4_attitude_age_s: float,
     imu_age_s: float,
-    estimator_problems: Sequence[str] = (),
 ) -> list[str]:
     """The service's own pre-arm checks; ``[]`` means it may arm.
 
-    ``estimator_problems`` (:attr:`EstimatorHealth.problems`) says why the estimator is not
-    healthy, so the refusal names the input and its limit."""
+    ``estimator_problems`` (:attr:`EstimatorHealth.problems`, empty when healthy) says why
+    the estimator is not healthy, so the refusal names the input and its limit."""
     out: list[str] = []
     if mocap is None or mocap_age_s > s.mocap_stale_s:
         out.append(f"mocap not fresh (last accepted sample {mocap_age_s:.2f} s old)")
@@ -125,9 +124,8 @@ def prearm_failures(
         out.append(f"PX4 attitude not flowing ({px4_attitude_age_s:.2f} s old)")
     if imu_age_s > s.px4_telemetry_timeout_s:
         out.append(f"PX4 IMU not flowing ({imu_age_s:.2f} s old)")
-    if not estimator_ok:
-        why = "; ".join(estimator_problems)
-        out.append("estimator not healthy" + (f" ({why})" if why else ""))
+    if estimator_problems:
+        out.append(f"estimator not healthy ({'; '.join(estimator_problems)})")
     if mocap is not None and px4_q_enu_flu is not None:
         tilt, yaw = attitude_disagreement(mocap.q_enu_flu, px4_q_enu_flu)
         if tilt > s.prearm_tilt_tolerance_rad or yaw > s.prearm_yaw_tolerance_rad:

@@ -69,7 +69,7 @@ def _prearm(mocap: MocapSample, q_px4: np.ndarray) -> list[str]:
         mocap=mocap,
         mocap_age_s=0.01,
         mocap_frozen=False,
-        estimator_ok=True,
+        estimator_problems=(),
         estimate=state_at((0.0, 0.0, 0.0)),
         px4_q_enu_flu=q_px4,
         px4_attitude_age_s=0.01,
@@ -121,7 +121,7 @@ def test_prearm_passes_when_everything_agrees_and_lists_each_failure() -> None:
         mocap=MocapSample(0.0, np.zeros(3), q),
         mocap_age_s=0.01,
         mocap_frozen=False,
-        estimator_ok=True,
+        estimator_problems=(),
         estimate=state_at((0.0, 0.0, 0.1), q),
         px4_q_enu_flu=q,
         px4_attitude_age_s=0.02,
@@ -132,9 +132,8 @@ def test_prearm_passes_when_everything_agrees_and_lists_each_failure() -> None:
         good,
         mocap_age_s=1.0,
         imu_age_s=5.0,
-        estimator_ok=False,
-        estimate=state_at((10.0, 0.0, 0.0), q),
         estimator_problems=("IMU 0.130 s old (limit 0.1 s)",),
+        estimate=state_at((10.0, 0.0, 0.0), q),
     )
     fails = prearm_failures(S, FENCE, **bad)  # type: ignore[arg-type]
     text = " | ".join(fails)
