@@ -24,6 +24,7 @@ import zenoh
 from companion.io.commands import get_status, send_command, takeoff_when_ready
 from companion.io.telemetry import TelemetryListener
 from companion.io.zenoh_session import free_tcp_port, peer_config, tcp_endpoint
+from sim.autopilot.runner import request_realtime
 
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
@@ -36,13 +37,13 @@ SIM_FIFO_PRIORITY = 45
 
 def fifo_preexec(priority: int | None) -> Callable[[], None] | None:
     """A ``preexec_fn`` putting the child on SCHED_FIFO ``priority`` (as the systemd unit
-    does for the service); without the privilege the child keeps the normal policy."""
+    does for the service) with :func:`sim.autopilot.runner.request_realtime`; without the
+    privilege the child keeps the normal policy."""
     if priority is None:
         return None
 
     def apply() -> None:
-        with contextlib.suppress(PermissionError, OSError):
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        request_realtime(priority)
 
     return apply
 
