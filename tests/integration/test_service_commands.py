@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from service_harness import PY, ROOT, Flight, FlightStack, fly_up, wait_for
 
+from companion.io.commands import takeoff_when_ready
 from companion.io.zenoh_session import tcp_endpoint
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
@@ -128,3 +129,25 @@ def test_a_vehicle_found_armed_is_only_observed_until_hover_takes_it_over(
     assert f.client.cmd("land")["accepted"]
     assert f.client.wait_state(("waiting", "ready"), 25.0)
     assert svc2.poll() is None
+
+
+def test_takeoff_when_ready_asks_again_once_a_failing_pre_arm_check_clears(
+    stack: FlightStack,
+) -> None:
+    f = stack.make()
+    c = f.client
+    assert c.wait_state("ready", 30.0) == "ready", f.log_tail()
+    f.sim.call("mocap.inject_gap", 1.0)  # mocap stale for 1 s: pre-arm fails meanwhile
+    assert wait_for(lambda: (c.status() or {}).get("prearm"), 0.8), "pre-arm never failed"
+    refused(f, "takeoff 1", "pre-arm: ")  # what the helper meets first (mocap too old)
+    t0 = time.monotonic()
+    r = takeoff_when_ready(c.session, c.ns, 1.0, 10.0)
+    waited = time.monotonic() - t0
+    assert r is not None and r["accepted"], r
+    assert 0.05 < waited < 3.0, waited  # it waited for the checks, then asked again
+    assert c.wait_state("flying", 20.0) == "flying", f.log_tail()
+    # any other refusal (here: already flying) is returned at once, not retried
+    t0 = time.monotonic()
+    r2 = takeoff_when_ready(c.session, c.ns, 1.0, 5.0)
+    assert r2 is not None and not r2["accepted"] and "pre-arm" not in r2["reason"], r2
+    assert time.monotonic() - t0 < 1.0
