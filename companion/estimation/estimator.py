@@ -153,6 +153,7 @@ class EstimatorStats:
     imu_rejected_out_of_range: int
     imu_rejected_duplicate: int
     imu_rejected_out_of_order: int
+    imu_rejected_too_old: int  # older than the mocap-only state (a late backlog)
     imu_gaps: int  # the IMU went silent for longer than imu_timeout_s
     mode_switches: int
 
@@ -174,6 +175,7 @@ class EstimatorStats:
             + self.imu_rejected_out_of_range
             + self.imu_rejected_duplicate
             + self.imu_rejected_out_of_order
+            + self.imu_rejected_too_old
         )
 
 
@@ -383,6 +385,7 @@ class StateEstimator:
         self._n_i_range = 0
         self._n_i_dup = 0
         self._n_i_ooo = 0
+        self._n_i_old = 0
         self._n_i_gap = 0
         self._n_switch = 0
         self.reset()
@@ -487,6 +490,7 @@ class StateEstimator:
             imu_rejected_out_of_range=self._n_i_range,
             imu_rejected_duplicate=self._n_i_dup,
             imu_rejected_out_of_order=self._n_i_ooo,
+            imu_rejected_too_old=self._n_i_old,
             imu_gaps=self._n_i_gap,
             mode_switches=self._n_switch,
         )
@@ -599,9 +603,16 @@ class StateEstimator:
             else:
                 self._n_i_ooo += 1
             return False
+        mode = self._mode
+        if mode == MODE_MOCAP_ONLY and t <= self._ca[0]:
+            # older than the mocap-only state: a backlog that arrived after the mocap of the
+            # same time (a stalled process catching up). Starting the inertial filter here
+            # would put the newest pose at this old stamp and integrate it forward again;
+            # the first sample newer than the state starts it instead.
+            self._n_i_old += 1
+            return False
         self._n_i_ok += 1
         self._t_imu = t
-        mode = self._mode
         if mode == MODE_INERTIAL and t - t_prev > pr.imu_timeout_s:
             # The IMU was silent too long to integrate across: restart from the pose.
             self._n_i_gap += 1

@@ -127,6 +127,7 @@ def fly(
     dropout: tuple[float, float] | None = None,
     mocap_mod: MocapMod | None = None,
     extra: list[tuple[float, int, tuple[float, ...]]] | None = None,
+    stall: tuple[float, float] | None = None,
     seed: int = 1,
 ) -> Flight:
     """Feed the estimator in arrival order and query it at 100 Hz.
@@ -134,7 +135,10 @@ def fly(
     ``imu_window``: IMU samples only with stamps inside it. ``stamp_at_arrival``: the mocap
     stamps carry the arrival time (the latency ignored: the uncompensated baseline).
     ``mocap_mod(t, z, q)`` may alter a mocap sample (``None`` drops it). ``extra`` events are
-    ``(arrival_s, kind, args)`` with kind 0 = IMU values, 1 = mocap values.
+    ``(arrival_s, kind, args)`` with kind 0 = IMU values, 1 = mocap values. ``stall``: the
+    receiving process is stopped over this window: no control ticks, and everything that
+    arrived meanwhile is delivered at its end, all the mocap before all the IMU (a Zenoh
+    backlog handled before MAVSDK's).
     """
     rng = np.random.default_rng(seed)
     est = StateEstimator(params)
@@ -165,7 +169,16 @@ def fly(
         events.append((tk + LATENCY_S, 1, (float(stamp), *z, *q)))
     t_ctrl = np.arange(0.01, duration_s, 0.01)
     events.extend((float(tc), 2, (float(tc),)) for tc in t_ctrl)
-    events.sort(key=lambda e: (e[0], e[1]))
+    rank = {0: 0, 1: 1, 2: 2}
+    if stall is not None:
+        t0, t1 = stall
+        events = [
+            (t1, kind, args) if t0 <= arr < t1 else (arr, kind, args)
+            for arr, kind, args in events
+            if not (t0 <= arr < t1 and kind == 2)
+        ]
+        rank = {1: 0, 0: 1, 2: 2}
+    events.sort(key=lambda e: (e[0], rank[e[1]]))
     times: list[float] = []
     states: list[VehicleState] = []
     flight = Flight(np.empty(0), states, est)
@@ -453,6 +466,26 @@ def test_imu_loss_falls_back_to_mocap_only_and_back(params: EstimatorParams) -> 
     assert f.est.stats.mode_switches == 2  # none -> mocap only -> inertial
     m = f.t > 5.0
     assert rms(f.errors()["p"][m]) < 1.5e-3
+
+
+def test_a_stalled_receiver_catching_up_mocap_first_keeps_the_estimate(
+    params: EstimatorParams,
+) -> None:
+    """The receiving process stopped 0.35 s in the figure-eight (a host stall), then got
+    its backlog mocap first: the first pose 0.35 s newer than the IMU looks like an IMU
+    loss (mocap-only), and the IMU backlog that follows is older than that state. It must
+    not start the inertial filter from the newest pose at its old stamps (0.4 m error and a
+    reset before); the first IMU sample newer than the state does."""
+    stall = (5.0, 5.35)
+    f = fly(params, stall=stall)
+    e = np.linalg.norm(f.errors()["p"], axis=1)
+    after = (f.t >= stall[1]) & (f.t < stall[1] + 1.0)
+    st = f.est.stats
+    assert st.mocap_resets == 0 and st.imu_gaps == 1
+    assert st.imu_rejected_too_old >= 80  # the 0.35 s backlog at 250 Hz
+    assert f.est.mode == "inertial"
+    assert float(e[after].max()) < 0.005, float(e[after].max())
+    assert rms(f.errors()["p"][f.t > stall[1] + 1.0]) < 0.002
 
 
 def test_estimate_before_initialisation_raises(params: EstimatorParams) -> None:
