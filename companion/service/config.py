@@ -143,6 +143,9 @@ class SafetySettings:
     # link, watchdog, failsafe sequence
     px4_telemetry_timeout_s: float  # PX4 attitude/IMU older than this: not "flowing"
     setpoint_watchdog_s: float  # control loop silent this long: the watchdog thread holds
+    #: the watchdog thread itself woke late (the whole process was stalled): the loop gets
+    #: this long after the stall before the trip (0: trip at once)
+    setpoint_watchdog_stall_grace_s: float
     watchdog_then_land: bool
     hold_before_land_s: float  # abort: PX4 Hold for this long, then PX4 Land
 
@@ -352,6 +355,9 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
         fence_goto=sa.string("fence_goto", FENCE_GOTO_ACTIONS, "refuse"),
         px4_telemetry_timeout_s=sa.number("px4_telemetry_timeout_s", 0.05, 10.0, "s", 0.5),
         setpoint_watchdog_s=sa.number("setpoint_watchdog_s", 0.02, 5.0, "s", 0.2),
+        setpoint_watchdog_stall_grace_s=sa.number(
+            "setpoint_watchdog_stall_grace_s", 0.0, 1.0, "s", 0.1
+        ),
         watchdog_then_land=sa.boolean("watchdog_then_land", True),
         hold_before_land_s=sa.number("hold_before_land_s", 0.0, 60.0, "s", 2.0),
     )

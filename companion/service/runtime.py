@@ -158,7 +158,11 @@ class Service:
             command_timeout_s=cfg.mavlink.command_timeout_s,
             mocap_forward=cfg.mavlink.mocap_forward,
         )
-        self.watchdog = SetpointWatchdog(s.setpoint_watchdog_s, self.link.hold_blocking)
+        self.watchdog = SetpointWatchdog(
+            s.setpoint_watchdog_s,
+            self.link.hold_blocking,
+            stall_grace_s=s.setpoint_watchdog_stall_grace_s,
+        )
         self.notifier = SystemdNotifier(cfg.systemd_notify)
         self.control_timer = LoopTimer(1.0 / c.control_rate_hz)
         self.control_trigger = Trigger()  # [control] trigger = "mocap": fired per sample
@@ -1493,6 +1497,8 @@ class Service:
                 "bound_s": self.watchdog.bound_s,
                 "last_trip_silence_s": self.watchdog.last_trip_silence_s,
                 "last_trip_result": self.watchdog.last_trip_result,
+                "host_stalls": self.watchdog.host_stalls,
+                "last_host_stall_s": self.watchdog.last_host_stall_s,
             },
             prearm=self._prearm(now) if not self.lifecycle.armed else [],
             events=list(self.events)[-20:],

@@ -18,6 +18,15 @@ loop calls :meth:`SetpointWatchdog.kick` every tick; when the kicks stop for lon
 If Hold cannot be commanded at all, the gate stays closed and PX4's own offboard-loss
 failsafe (``COM_OF_LOSS_T``) takes over, since nothing is re-sent any more.
 
+A stall of the whole process is not the loop's fault: when the host deschedules the
+machine (hypervisor steal, an SMI, a thermal stop) every thread stops, MAVSDK's re-sending
+too, so PX4 sees the silence itself. When such a stall ends, the watchdog thread and the
+loop become runnable together; if the thread ran first it would trip on a loop that was
+never given the CPU. So when the thread itself wakes more than ``STALL_LATENESS_S`` after
+it asked to, it gives the loop ``stall_grace_s`` more (once per silence) and trips only if
+no kick comes in that time. A loop that is really stuck is held at most ``stall_grace_s``
+later than ``bound_s`` plus the stall; ``host_stalls`` counts the graces given.
+
 The systemd watchdog is the outer layer (``Type=notify``, ``WatchdogSec=``): the control
 loop itself sends ``WATCHDOG=1`` (:meth:`SystemdNotifier.watchdog`), so a stalled loop
 stops the pings and systemd kills and restarts the service. A datagram to
@@ -36,6 +45,10 @@ from typing import Any
 
 log = logging.getLogger(__name__)
 
+#: the watchdog thread woke this much later than it asked: the process itself was stalled
+#: (a wake-up on the real-time class is late by well under 1 ms; the GIL hands over in 5 ms)
+STALL_LATENESS_S = 0.01
+
 
 class SetpointWatchdog:
     """Trips when :meth:`kick` is not called for ``bound_s`` while :meth:`arm`-ed."""
@@ -47,10 +60,14 @@ class SetpointWatchdog:
         *,
         clock: Callable[[], float] = time.monotonic,
         check_period_s: float | None = None,
+        stall_grace_s: float = 0.1,
     ) -> None:
         if not bound_s > 0.0:
             raise ValueError(f"bound_s = {bound_s} must be > 0")
+        if not stall_grace_s >= 0.0:
+            raise ValueError(f"stall_grace_s = {stall_grace_s} must be >= 0")
         self.bound_s = bound_s
+        self.stall_grace_s = stall_grace_s
         self._on_trip = on_trip
         self._clock = clock
         self._period = check_period_s if check_period_s is not None else min(0.02, bound_s / 4)
@@ -65,6 +82,10 @@ class SetpointWatchdog:
         self.last_trip_silence_s = 0.0  # how long the loop had been silent then
         self.last_trip_result = ""
         self.last_trip_done_s: float | None = None  # when on_trip() returned
+        self._grace_kick: float | None = None  # the kick whose silence got a grace
+        self._grace_until = 0.0
+        self.host_stalls = 0  # graces given: the thread itself woke late past the bound
+        self.last_host_stall_s = 0.0  # how late the thread woke then
 
     # -- lifecycle --
 
@@ -117,8 +138,10 @@ class SetpointWatchdog:
 
     # -- the thread --
 
-    def check(self) -> bool:
-        """One check (the thread calls it every ``check_period_s``); True when it tripped."""
+    def check(self, wake_late_s: float = 0.0) -> bool:
+        """One check; True when it tripped. The thread calls it when the bound would be
+        reached, with ``wake_late_s`` = how much later than that it woke (see the module
+        docstring: a late wake-up gives the loop ``stall_grace_s`` before the trip)."""
         with self._gate:
             if not self._armed or self._tripped:
                 return False
@@ -126,11 +149,30 @@ class SetpointWatchdog:
             silence = now - self._last_kick
             if silence <= self.bound_s:
                 return False
-            self._tripped = True
-            self._armed = False
-            self.trips += 1
-            self.last_trip_s = now
-            self.last_trip_silence_s = silence
+            in_grace = self._grace_kick == self._last_kick
+            if in_grace and now < self._grace_until:
+                return False
+            grace = not in_grace and self.stall_grace_s > 0.0 and wake_late_s > STALL_LATENESS_S
+            if grace:
+                self._grace_kick = self._last_kick
+                self._grace_until = now + self.stall_grace_s
+                self.host_stalls += 1
+                self.last_host_stall_s = wake_late_s
+            else:
+                self._tripped = True
+                self._armed = False
+                self.trips += 1
+                self.last_trip_s = now
+                self.last_trip_silence_s = silence
+        if grace:
+            log.warning(
+                "setpoint watchdog woke %.0f ms late (the whole process was stalled) with the "
+                "loop silent for %.3f s: giving it %.0f ms",
+                wake_late_s * 1e3,
+                silence,
+                self.stall_grace_s * 1e3,
+            )
+            return False
         log.critical("setpoint watchdog: control loop silent for %.3f s: commanding Hold", silence)
         try:
             self.last_trip_result = str(self._on_trip())
@@ -143,17 +185,25 @@ class SetpointWatchdog:
     def _next_wait_s(self) -> float:
         """Sleep until the bound would be reached if no kick came (at least one check
         period): with the loop kicking every 10 ms the thread wakes ~5 times a second
-        instead of 50, and still trips within a check period of the bound."""
+        instead of 50, and still trips within a check period of the bound. In a grace:
+        until it ends."""
         with self._gate:
             if not self._armed or self._tripped:
                 return self._period
-            due = self._last_kick + self.bound_s - self._clock()
+            now = self._clock()
+            if self._grace_kick == self._last_kick:
+                return max(0.0, self._grace_until - now)
+            due = self._last_kick + self.bound_s - now
         return max(self._period, due + 1e-3) if due > 0.0 else 0.0
 
     def _run(self) -> None:
-        while not self._stop.wait(self._next_wait_s()):
+        while True:
+            wait = self._next_wait_s()
+            wake_at = self._clock() + wait
+            if self._stop.wait(wait):
+                return
             try:
-                self.check()
+                self.check(wake_late_s=self._clock() - wake_at)
             except Exception:
                 log.exception("setpoint watchdog check failed")
 

@@ -1,6 +1,7 @@
 """Fault rows 3, 7 (arming), 15 and 16: mocap lost for good, mocap in the wrong frame
-on the ground, the event loop blocked (setpoint watchdog, systemd watchdog) and an
-exception in the control task. Each row ends its flight, so each builds its own stack."""
+on the ground, the event loop blocked (setpoint watchdog, systemd watchdog; and its
+counterpart, the whole process stopped, which must not trip it) and an exception in the
+control task. Each test builds its own stack (most end their flight)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fault_tools import Recorder, first, timeline
+from fault_tools import Recorder, first, modes_since, timeline
 from service_harness import FlightStack, fly_up, wait_for
 
 from companion.service.config import load_service_config
@@ -155,3 +156,60 @@ def test_row16_exception_in_the_control_task_holds_then_lands(stack: FlightStack
     st = f.client.status()
     assert st is not None and st["counters"]["task_restarts"] == {"control": 1}
     assert any("task control died" in e["text"] for e in st["events"])
+
+
+def _stop_process_tree(pid: int, seconds: float) -> None:
+    """SIGSTOP ``pid`` and its children (mavsdk_server) for ``seconds``, as a host that
+    deschedules the whole companion computer would; the simulator (PX4, mocap) runs on."""
+    import psutil
+
+    procs = [psutil.Process(pid), *psutil.Process(pid).children(recursive=True)]
+    for p in procs:
+        p.suspend()
+    try:
+        time.sleep(seconds)
+    finally:
+        for p in procs:
+            p.resume()
+
+
+@pytest.mark.fault_row(15, "event loop blocked 2 s", unit="Hold commands")
+def test_row15_whole_process_stall_is_not_a_loop_stall(stack: FlightStack, row) -> None:
+    """The other side of row 15: the whole companion stopped for longer than the watchdog
+    bound (vCPU steal, an SMI), five times in a hover. The loop and the watchdog thread
+    resume together; when the watchdog sees that it woke late it lets the loop tick first,
+    so the vehicle flies on in Offboard instead of being put into Hold. Measured here with
+    the grace off (``setpoint_watchdog_stall_grace_s = 0``): held in 3 of 3 flights. The
+    backlog after each stall also reaches the estimator mocap first, IMU second; before
+    the estimator handled that order, 1 flight in 3 jumped 0.6 m and aborted."""
+    f = stack.make()
+    fly_up(f)
+    time.sleep(1.0)
+    stall_s = SAFETY.setpoint_watchdog_s + 0.15
+    stalls = 5
+    with Recorder(f) as rec:
+        t0 = time.monotonic()
+        for _ in range(stalls):
+            _stop_process_tree(f.svc.pid, stall_s)
+            time.sleep(1.0)
+        rows = timeline(f, time.monotonic(), 1.0)
+    p_hover = rec.truth_at(t0)
+    st = f.client.status()
+    assert st is not None
+    wd = st["watchdog"]
+    err = max(float(np.linalg.norm(s.p_enu_m - p_hover)) for s in rec.truth if s.t_s > t0)
+    modes = modes_since(f, t0)
+    row.figure(
+        wd["trips"],
+        stall_s=stall_s,
+        stalls=stalls,
+        host_stalls=wd["host_stalls"],
+        last_host_stall_s=wd["last_host_stall_s"],
+        max_error_m=err,
+        modes=modes,
+    )
+    assert wd["trips"] == 0, (wd, f.log_tail())
+    assert [m for _, m, _ in modes] in ([], ["Offboard"]), (modes, f.log_tail())
+    assert rows and all(s == "flying" and m == "Offboard" for _, s, m, _ in rows), rows
+    assert f.sim.status()["failsafe"] == ""
+    assert err < 0.15, err

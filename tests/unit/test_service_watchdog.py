@@ -69,6 +69,75 @@ def test_watchdog_survives_a_failing_hold() -> None:
     assert wd.last_trip_result.startswith("failed") and wd.tripped
 
 
+def test_watchdog_gives_a_stalled_process_one_grace_then_trips() -> None:
+    """The thread woke late (the whole process stalled): the loop gets stall_grace_s to
+    run first; a kick in that time means no trip. Without a kick it trips at the end of
+    the grace, and a silence gets only one grace."""
+    clock = Clock()
+    trips: list[float] = []
+    wd = SetpointWatchdog(0.2, lambda: trips.append(clock.t), clock=clock, stall_grace_s=0.03)
+    wd.arm()
+    t0 = clock.t
+    # a 0.25 s stall of the machine: the thread wakes 49 ms after its 0.201 s deadline
+    clock.t = t0 + 0.25
+    assert not wd.check(wake_late_s=0.049) and wd.host_stalls == 1 and not wd.tripped
+    assert wd.last_host_stall_s == pytest.approx(0.049)
+    assert wd._next_wait_s() == pytest.approx(0.03)  # sleeps until the grace ends
+    clock.t += 0.002
+    wd.kick()  # the loop ran as soon as it had the CPU
+    clock.t += 0.028
+    assert not wd.check() and not wd.tripped and trips == []
+    # next silence, the thread late again, the loop never ticks: trips after the grace
+    wd.kick()
+    t1 = clock.t
+    clock.t = t1 + 0.23
+    assert not wd.check(wake_late_s=0.029) and wd.host_stalls == 2
+    clock.t += 0.01
+    assert not wd.check()  # still inside the grace
+    clock.t += 0.02
+    assert wd.check(wake_late_s=0.5) and wd.tripped and trips == [clock.t]
+    assert wd.last_trip_silence_s == pytest.approx(0.26) and wd.host_stalls == 2
+
+
+def test_watchdog_on_time_or_without_grace_trips_at_the_bound() -> None:
+    """A thread that woke on time saw a loop that had the CPU and did not tick: no grace.
+    stall_grace_s = 0 switches the grace off."""
+    for late, grace in ((0.001, 0.03), (0.3, 0.0)):
+        clock = Clock()
+        wd = SetpointWatchdog(0.2, lambda: "hold", clock=clock, stall_grace_s=grace)
+        wd.arm()
+        clock.t += 0.21
+        assert wd.check(wake_late_s=late) and wd.host_stalls == 0
+    with pytest.raises(ValueError):
+        SetpointWatchdog(0.2, lambda: None, stall_grace_s=-0.1)
+
+
+def test_watchdog_thread_trips_a_loop_blocked_by_itself_at_the_bound() -> None:
+    """The real thread on the real clock: a loop that stops kicking while the process runs
+    trips, and not before the bound. (A grace is given only if this machine happened to
+    stall the thread itself; then it says by how much.)"""
+    import threading
+    import time
+
+    tripped = threading.Event()
+    wd = SetpointWatchdog(0.1, tripped.set, stall_grace_s=0.03)
+    wd.start()
+    try:
+        wd.arm()
+        t0 = time.monotonic()
+        for _ in range(20):  # a healthy loop for 0.2 s
+            time.sleep(0.01)
+            wd.kick()
+        last = time.monotonic()
+        assert not wd.tripped
+        assert tripped.wait(2.0)
+        assert wd.last_trip_silence_s >= 0.1 and wd.last_trip_s is not None
+        assert wd.last_trip_s - last >= 0.1 and t0 < last
+        assert wd.host_stalls == 0 or wd.last_host_stall_s > 0.01
+    finally:
+        wd.stop()
+
+
 def test_systemd_notifier_sends_the_protocol(tmp_path: Path) -> None:
     addr = str(tmp_path / "notify.sock")
     srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
