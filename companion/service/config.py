@@ -144,7 +144,7 @@ class SafetySettings:
     px4_telemetry_timeout_s: float  # PX4 attitude/IMU older than this: not "flowing"
     setpoint_watchdog_s: float  # control loop silent this long: the watchdog thread holds
     #: the watchdog thread itself woke late (the whole process was stalled): the loop gets
-    #: this long after the stall before the trip (0: trip at once)
+    #: this plus the lateness after the stall before the trip (0: trip at once)
     setpoint_watchdog_stall_grace_s: float
     watchdog_then_land: bool
     hold_before_land_s: float  # abort: PX4 Hold for this long, then PX4 Land

@@ -23,9 +23,12 @@ machine (hypervisor steal, an SMI, a thermal stop) every thread stops, MAVSDK's 
 too, so PX4 sees the silence itself. When such a stall ends, the watchdog thread and the
 loop become runnable together; if the thread ran first it would trip on a loop that was
 never given the CPU. So when the thread itself wakes more than ``STALL_LATENESS_S`` after
-it asked to, it gives the loop ``stall_grace_s`` more (once per silence) and trips only if
-no kick comes in that time. A loop that is really stuck is held at most ``stall_grace_s``
-later than ``bound_s`` plus the stall; ``host_stalls`` counts the graces given.
+it asked to, by ``late``, it gives the loop ``stall_grace_s + late`` more (once per silence)
+and trips only if no kick comes in that time. The ``late`` part is for the backlog: the
+loop first handles everything that queued up during the stall (mocap, MAVSDK telemetry),
+which takes about the stall times its CPU share (0.3 at the default rates). A loop that
+is really stuck is held at most ``stall_grace_s + 2 late`` later than ``bound_s``;
+``host_stalls`` counts the graces given.
 
 The systemd watchdog is the outer layer (``Type=notify``, ``WatchdogSec=``): the control
 loop itself sends ``WATCHDOG=1`` (:meth:`SystemdNotifier.watchdog`), so a stalled loop
@@ -155,7 +158,7 @@ class SetpointWatchdog:
             grace = not in_grace and self.stall_grace_s > 0.0 and wake_late_s > STALL_LATENESS_S
             if grace:
                 self._grace_kick = self._last_kick
-                self._grace_until = now + self.stall_grace_s
+                self._grace_until = now + self.stall_grace_s + wake_late_s
                 self.host_stalls += 1
                 self.last_host_stall_s = wake_late_s
             else:
@@ -167,10 +170,10 @@ class SetpointWatchdog:
         if grace:
             log.warning(
                 "setpoint watchdog woke %.0f ms late (the whole process was stalled) with the "
-                "loop silent for %.3f s: giving it %.0f ms",
+                "loop silent for %.3f s: giving it %.0f ms to catch up",
                 wake_late_s * 1e3,
                 silence,
-                self.stall_grace_s * 1e3,
+                (self.stall_grace_s + wake_late_s) * 1e3,
             )
             return False
         log.critical("setpoint watchdog: control loop silent for %.3f s: commanding Hold", silence)

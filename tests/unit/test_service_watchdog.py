@@ -70,9 +70,9 @@ def test_watchdog_survives_a_failing_hold() -> None:
 
 
 def test_watchdog_gives_a_stalled_process_one_grace_then_trips() -> None:
-    """The thread woke late (the whole process stalled): the loop gets stall_grace_s to
-    run first; a kick in that time means no trip. Without a kick it trips at the end of
-    the grace, and a silence gets only one grace."""
+    """The thread woke ``late`` (the whole process stalled): the loop gets
+    stall_grace_s + late to catch up; a kick in that time means no trip. Without a kick it
+    trips at the end of the grace, and a silence gets only one grace."""
     clock = Clock()
     trips: list[float] = []
     wd = SetpointWatchdog(0.2, lambda: trips.append(clock.t), clock=clock, stall_grace_s=0.03)
@@ -82,21 +82,21 @@ def test_watchdog_gives_a_stalled_process_one_grace_then_trips() -> None:
     clock.t = t0 + 0.25
     assert not wd.check(wake_late_s=0.049) and wd.host_stalls == 1 and not wd.tripped
     assert wd.last_host_stall_s == pytest.approx(0.049)
-    assert wd._next_wait_s() == pytest.approx(0.03)  # sleeps until the grace ends
-    clock.t += 0.002
-    wd.kick()  # the loop ran as soon as it had the CPU
-    clock.t += 0.028
+    assert wd._next_wait_s() == pytest.approx(0.079)  # sleeps until the grace ends
+    clock.t += 0.06
+    wd.kick()  # the loop ticked once it had caught up
+    clock.t += 0.019
     assert not wd.check() and not wd.tripped and trips == []
     # next silence, the thread late again, the loop never ticks: trips after the grace
     wd.kick()
     t1 = clock.t
     clock.t = t1 + 0.23
     assert not wd.check(wake_late_s=0.029) and wd.host_stalls == 2
+    clock.t += 0.05
+    assert not wd.check()  # still inside the grace (0.03 + 0.029 s)
     clock.t += 0.01
-    assert not wd.check()  # still inside the grace
-    clock.t += 0.02
     assert wd.check(wake_late_s=0.5) and wd.tripped and trips == [clock.t]
-    assert wd.last_trip_silence_s == pytest.approx(0.26) and wd.host_stalls == 2
+    assert wd.last_trip_silence_s == pytest.approx(0.29) and wd.host_stalls == 2
 
 
 def test_watchdog_on_time_or_without_grace_trips_at_the_bound() -> None:
