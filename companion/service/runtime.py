@@ -114,6 +114,8 @@ ESTIMATOR_JUMP_REPLAN_M = 0.25
 READY_HYSTERESIS_S = 0.5  # READY -> WAITING only when a pre-arm check fails this long
 LANDING_SETTLE_MAX_S = 3.0  # `land`: hover at most this long for the vehicle to slow down
 TOUCHDOWN_DEBOUNCE_S = 0.2  # near the ground and slow this long: touchdown
+OFFBOARD_START_ATTEMPTS = 3  # PX4 refused Offboard: ask again, at most this many times in all
+OFFBOARD_RETRY_S = 0.5  # ... after this much more streaming
 
 
 def zenoh_config(cfg: ServiceConfig) -> zenoh.Config:
@@ -1104,13 +1106,30 @@ class Service:
         self.lifecycle.go(State.PRESTREAM, now, "armed")
 
     async def _offboard_start(self) -> None:
-        try:
-            await self.link.offboard_start()
-        except CommandFailed as exc:
-            self._offboard_requested = False
-            if self.lifecycle.state is State.STARTING:
-                self._abort(f"offboard start failed: {exc}")
-            return
+        """Ask PX4 for Offboard; a refusal is asked again after OFFBOARD_RETRY_S of more
+        setpoints (PX4 refuses while its setpoint stream looks stale, e.g. right after the
+        companion was stalled), up to OFFBOARD_START_ATTEMPTS times within the mission's
+        ``offboard_start_timeout_s``; then abort."""
+        m = self.cfg.mission
+        for attempt in range(1, OFFBOARD_START_ATTEMPTS + 1):
+            if attempt > 1 and self.lifecycle.state is not State.STARTING:
+                self._offboard_requested = False
+                return  # aborted or killed while waiting to ask again
+            try:
+                await self.link.offboard_start()
+                break
+            except CommandFailed as exc:
+                now = time.monotonic()
+                if self.lifecycle.state is not State.STARTING:
+                    self._offboard_requested = False
+                    return
+                waited = self.lifecycle.time_in_state(now) + OFFBOARD_RETRY_S
+                if attempt == OFFBOARD_START_ATTEMPTS or waited >= m.offboard_start_timeout_s:
+                    self._offboard_requested = False
+                    self._abort(f"offboard start failed: {exc} ({attempt} attempts)")
+                    return
+                self._event("offboard", f"offboard start refused ({exc}): asking again")
+                await asyncio.sleep(OFFBOARD_RETRY_S)
         self.counters["offboard_starts"] += 1
         self._offboard_requested = False
         now = time.monotonic()

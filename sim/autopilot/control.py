@@ -29,6 +29,7 @@ CONTROL_OPS: dict[str, tuple[str, ...]] = {
     "gust": ("wind_enu_m_s", "duration_s"),
     "push": ("force_enu_N", "duration_s"),
     "set_payload": ("mass_kg", "position_flu_m"),
+    "refuse_mode": ("mode", "count"),
     "setpoint_log": ("since_s", "until_s"),
     "mode_log": ("since_s",),
     "nonfinite_rx": (),

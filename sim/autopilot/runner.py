@@ -37,6 +37,7 @@ from companion.types import VehicleState
 from sim.autopilot.control import CONTROL_OPS
 from sim.autopilot.faults import LinkFaults
 from sim.autopilot.link import MavlinkLink
+from sim.autopilot.modes import FlightMode
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.vehicle import AutopilotStatus, PX4Vehicle
 from sim.vehicle import PhysicsModel, TrueVehicle
@@ -412,6 +413,17 @@ class Autopilot:
     def resume_heartbeats(self) -> None:
         self.faults.resume_heartbeats()
 
+    def refuse_mode(self, mode: str, count: int = 1) -> None:
+        """Refuse the next ``count`` requests for ``mode`` (a MAVSDK flight-mode name such
+        as ``"Offboard"``) with TEMPORARILY_REJECTED and a STATUSTEXT, as PX4 refuses a mode
+        whose conditions it finds unmet at that moment."""
+        fm = {m.label: m for m in FlightMode}.get(mode)
+        if fm is None:
+            raise ValueError(f"unknown mode {mode!r}: one of {[m.label for m in FlightMode]}")
+        if not 0 <= count <= 1000:
+            raise ValueError(f"count {count} not in 0..1000")
+        self.call(lambda: self._v().refuse_mode_requests.__setitem__(fm, int(count)))
+
     def clear_faults(self) -> None:
         """End every link fault; also restores motors, wind and external force."""
         self.faults.clear()
@@ -491,6 +503,7 @@ class Autopilot:
 
     def _clear_physical_faults(self) -> None:
         v = self._v()
+        v.refuse_mode_requests.clear()
         for i in range(1, 5):
             _set_motor_efficiency(v, i, 1.0)
         _set_wind(v.physics, np.zeros(3))

@@ -255,6 +255,8 @@ class PX4Vehicle:
         self.land_detector = modes.LandDetector()
         self.offboard = modes.OffboardSignal(self.params.get("COM_OF_LOSS_T"))
         self.statustexts: deque[str] = deque(maxlen=50)
+        #: fault hook: refuse this many more requests for a mode (as PX4 refuses one)
+        self.refuse_mode_requests: dict[FlightMode, int] = {}
         self.boot_count = 0
         self.rejected_setpoints = 0
         self.rx_counts: dict[str, int] = {}  # messages handled, by type
@@ -518,6 +520,9 @@ class PX4Vehicle:
 
     def request_mode(self, mode: FlightMode, now_s: float) -> int:
         why = self.can_run(mode, now_s)
+        if not why and self.refuse_mode_requests.get(mode, 0) > 0:
+            self.refuse_mode_requests[mode] -= 1
+            why = f"{mode.label} refused (fault hook)"
         if why:
             self.statustext(M.MAV_SEVERITY_CRITICAL, why)
             return TEMPORARILY_REJECTED

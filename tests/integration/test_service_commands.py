@@ -151,3 +151,29 @@ def test_takeoff_when_ready_asks_again_once_a_failing_pre_arm_check_clears(
     r2 = takeoff_when_ready(c.session, c.ns, 1.0, 5.0)
     assert r2 is not None and not r2["accepted"] and "pre-arm" not in r2["reason"], r2
     assert time.monotonic() - t0 < 1.0
+
+
+@pytest.mark.parametrize(("refusals", "flies"), [(1, True), (3, False)])
+def test_a_refused_offboard_start_is_asked_again_then_aborted(
+    stack: FlightStack, refusals: int, flies: bool
+) -> None:
+    """PX4 refuses Offboard while its setpoint stream looks stale (right after the
+    companion was stalled, say). The service keeps streaming and asks again after 0.5 s,
+    three times in all; then it aborts (Hold, Land, disarm) instead of waiting forever."""
+    f = stack.make()
+    f.sim.call("ap.refuse_mode", "Offboard", refusals)
+    c = f.client
+    assert c.wait_state("ready", 30.0) == "ready", f.log_tail()
+    r = takeoff_when_ready(c.session, c.ns, 1.0, 20.0)
+    assert r is not None and r["accepted"], r
+    asked_again = lambda: sum("offboard start refused" in e for e in f.events())  # noqa: E731
+    if flies:
+        assert c.wait_state("flying", 20.0) == "flying", f.log_tail()
+        assert asked_again() == 1, f.events()
+        assert any("Offboard refused (fault hook)" in t for t in f.sim.status()["statustexts"])
+    else:
+        assert c.wait_state("px4_hold", 10.0) == "px4_hold", f.log_tail()
+        assert any("offboard start failed" in e and "(3 attempts)" in e for e in f.events())
+        assert asked_again() == 2, f.events()
+        assert c.wait_state(("waiting", "ready"), 20.0), f.log_tail()
+        assert not f.sim.status()["armed"]
