@@ -20,7 +20,8 @@ time), i.e. the publisher's monotonic time of the sample mapped through the curr
 fault show up as measured latency.
 
 Fault hooks (off by default, thread-safe, callable from tests while it runs; windows are
-on the publisher's monotonic clock and start when called):
+on the publisher's monotonic clock, start when called, and apply to the samples *measured*
+inside them, so a publisher catching up after a stall does not fault older samples):
 
 * :meth:`MocapPublisher.inject_gap` -- publish nothing for a while;
 * :meth:`MocapPublisher.inject_freeze` -- keep publishing the pose of the moment the
@@ -393,7 +394,9 @@ class MocapPublisher:
         with self._lock:
             self._counts["ticks"] += 1
             for s in samples:
-                payload = self._encode_with_faults(s, now, rt_minus_mono)
+                # fault windows apply to the samples *measured* in them: after a stall the
+                # catch-up samples measured before an injection are not faulted by it
+                payload = self._encode_with_faults(s, self._t0 + s.t_s, rt_minus_mono)
                 if payload is not None:
                     publish_at = now + self._faults.extra_latency_s
                     t_meas = self._t0 + s.t_s
@@ -415,6 +418,7 @@ class MocapPublisher:
             return [[a, b] for a, b in self._publish_log if since_s <= b < until_s]
 
     def _encode_with_faults(self, s: MocapSample, now: float, rt_minus_mono: float) -> bytes | None:
+        """``now``: the sample's measurement time (monotonic s), what the windows compare."""
         f = self._faults  # the caller holds the lock
         if now < f.gap_until:
             self._counts["dropped_by_gap"] += 1
