@@ -144,7 +144,8 @@ class SetpointWatchdog:
     def check(self, wake_late_s: float = 0.0) -> bool:
         """One check; True when it tripped. The thread calls it when the bound would be
         reached, with ``wake_late_s`` = how much later than that it woke (see the module
-        docstring: a late wake-up gives the loop ``stall_grace_s`` before the trip)."""
+        docstring: a late wake-up gives the loop ``stall_grace_s + wake_late_s`` before the
+        trip)."""
         with self._gate:
             if not self._armed or self._tripped:
                 return False
