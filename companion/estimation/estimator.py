@@ -604,11 +604,12 @@ class StateEstimator:
                 self._n_i_ooo += 1
             return False
         mode = self._mode
-        if mode == MODE_MOCAP_ONLY and t <= self._ca[0]:
-            # older than the mocap-only state: a backlog that arrived after the mocap of the
-            # same time (a stalled process catching up). Starting the inertial filter here
-            # would put the newest pose at this old stamp and integrate it forward again;
-            # the first sample newer than the state starts it instead.
+        if mode == MODE_MOCAP_ONLY and t < self._ca[0] - pr.imu_timeout_s:
+            # far older than the mocap-only state: a backlog that arrived after the mocap of
+            # the same time (a stalled process catching up). The inertial filter starts at
+            # a sample's stamp from that state predicted back to it, which is accurate only
+            # over a short span (an IMU lagging the mocap by up to its own timeout, e.g. a
+            # slower link); an older sample would put the newest pose at an old stamp.
             self._n_i_old += 1
             return False
         self._n_i_ok += 1
@@ -1157,10 +1158,13 @@ class StateEstimator:
     # --- mode switches ----------------------------------------------------------------
 
     def _ins_from_ca(self, t: float) -> None:
-        """Start the inertial filter at IMU stamp ``t`` from the mocap-only state."""
+        """Start the inertial filter at IMU stamp ``t`` from the mocap-only state, predicted
+        to ``t`` (forward, or back when the IMU arrives later than the mocap: a slower link,
+        a backlog), at most ``max_extrapolation_s`` either way."""
         pr = self._params
         (tc, px, py, pz, vx, vy, vz, ax, ay, az, qw, qx, qy, qz, wx, wy, wz) = self._ca
-        d = min(max(t - tc, 0.0), pr.max_extrapolation_s)
+        xmax = pr.max_extrapolation_s
+        d = min(max(t - tc, -xmax), xmax)
         h = 0.5 * d * d
         qw, qx, qy, qz = _qmul(qw, qx, qy, qz, *_qexp(wx * d, wy * d, wz * d))
         gx, gy, gz, fx, fy, fz = self._imu_prev
@@ -1188,8 +1192,9 @@ class StateEstimator:
         self._count = 1
         self._a_f = a
         self._w_f = w
-        P = _cov3_predict(self._P_ca, d, 0.0, self._qj)
-        A = _cov2_predict(self._Pq_ca, d, 0.0, self._qal)
+        # uncertainty grows whichever way the state is predicted (|d|: conservative back)
+        P = _cov3_predict(self._P_ca, abs(d), 0.0, self._qj)
+        A = _cov2_predict(self._Pq_ca, abs(d), 0.0, self._qal)
         self._P_pos = (P[0], P[1], 0.0, P[3], 0.0, pr.initial_accel_bias_std_m_s2**2)
         self._P_att = (A[0], 0.0, pr.initial_gyro_bias_std_rad_s**2)
         self._t_cov = t

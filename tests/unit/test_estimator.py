@@ -128,6 +128,8 @@ def fly(
     mocap_mod: MocapMod | None = None,
     extra: list[tuple[float, int, tuple[float, ...]]] | None = None,
     stall: tuple[float, float] | None = None,
+    imu_latency_s: float = 0.001,
+    imu_gap: tuple[float, float] | None = None,
     seed: int = 1,
 ) -> Flight:
     """Feed the estimator in arrival order and query it at 100 Hz.
@@ -138,7 +140,8 @@ def fly(
     ``(arrival_s, kind, args)`` with kind 0 = IMU values, 1 = mocap values. ``stall``: the
     receiving process is stopped over this window: no control ticks, and everything that
     arrived meanwhile is delivered at its end, all the mocap before all the IMU (a Zenoh
-    backlog handled before MAVSDK's).
+    backlog handled before MAVSDK's). ``imu_latency_s``: IMU delivery delay; ``imu_gap``:
+    no IMU samples with stamps inside it.
     """
     rng = np.random.default_rng(seed)
     est = StateEstimator(params)
@@ -152,7 +155,9 @@ def fly(
         gyro = w + GYRO_BIAS + rng.normal(0.0, math.radians(0.3), w.shape)
         accel = specific_force(R, a) + ACCEL_BIAS + rng.normal(0.0, 0.3, a.shape)
         for k, tk in enumerate(t_imu):
-            events.append((tk + 0.001, 0, (float(tk), *gyro[k], *accel[k])))
+            if imu_gap is not None and imu_gap[0] <= tk < imu_gap[1]:
+                continue
+            events.append((tk + imu_latency_s, 0, (float(tk), *gyro[k], *accel[k])))
     t_mocap = np.arange(0.0, duration_s, 1.0 / 120.0)
     p, _, _, R, _ = truth(t_mocap)
     for k, tk in enumerate(t_mocap):
@@ -475,17 +480,32 @@ def test_a_stalled_receiver_catching_up_mocap_first_keeps_the_estimate(
     its backlog mocap first: the first pose 0.35 s newer than the IMU looks like an IMU
     loss (mocap-only), and the IMU backlog that follows is older than that state. It must
     not start the inertial filter from the newest pose at its old stamps (0.4 m error and a
-    reset before); the first IMU sample newer than the state does."""
+    reset before); the first IMU sample within imu_timeout_s of the state does."""
     stall = (5.0, 5.35)
     f = fly(params, stall=stall)
     e = np.linalg.norm(f.errors()["p"], axis=1)
     after = (f.t >= stall[1]) & (f.t < stall[1] + 1.0)
     st = f.est.stats
     assert st.mocap_resets == 0 and st.imu_gaps == 1
-    assert st.imu_rejected_too_old >= 80  # the 0.35 s backlog at 250 Hz
+    assert st.imu_rejected_too_old >= 50  # the backlog's first 0.25 s at 250 Hz
     assert f.est.mode == "inertial"
     assert float(e[after].max()) < 0.005, float(e[after].max())
     assert rms(f.errors()["p"][f.t > stall[1] + 1.0]) < 0.002
+
+
+def test_an_imu_lagging_the_mocap_restarts_the_inertial_filter_after_a_gap(
+    params: EstimatorParams,
+) -> None:
+    """A slow link: the IMU arrives 40 ms after its stamp, the mocap 8 ms. After a 0.3 s IMU
+    gap (mocap only), every IMU sample is older than the newest mocap state; the filter
+    must still go back to inertial, from that state predicted back to the IMU stamp."""
+    f = fly(params, imu_latency_s=0.04, imu_gap=(5.0, 5.3))
+    st = f.est.stats
+    assert st.imu_gaps == 1 and f.est.mode == "inertial"
+    assert st.imu_rejected_too_old == 0
+    e = np.linalg.norm(f.errors()["p"], axis=1)
+    assert float(e[(f.t >= 5.3) & (f.t < 6.3)].max()) < 0.01
+    assert rms(f.errors()["p"][f.t > 6.3]) < 0.002
 
 
 def test_estimate_before_initialisation_raises(params: EstimatorParams) -> None:
