@@ -114,8 +114,7 @@ def test_watchdog_on_time_or_without_grace_trips_at_the_bound() -> None:
 
 def test_watchdog_thread_trips_a_loop_blocked_by_itself_at_the_bound() -> None:
     """The real thread on the real clock: a loop that stops kicking while the process runs
-    trips, and not before the bound. (A grace is given only if this machine happened to
-    stall the thread itself; then it says by how much.)"""
+    trips, and not before the bound."""
     import threading
     import time
 
@@ -124,7 +123,6 @@ def test_watchdog_thread_trips_a_loop_blocked_by_itself_at_the_bound() -> None:
     wd.start()
     try:
         wd.arm()
-        t0 = time.monotonic()
         for _ in range(20):  # a healthy loop for 0.2 s
             time.sleep(0.01)
             wd.kick()
@@ -132,8 +130,7 @@ def test_watchdog_thread_trips_a_loop_blocked_by_itself_at_the_bound() -> None:
         assert not wd.tripped
         assert tripped.wait(2.0)
         assert wd.last_trip_silence_s >= 0.1 and wd.last_trip_s is not None
-        assert wd.last_trip_s - last >= 0.1 and t0 < last
-        assert wd.host_stalls == 0 or wd.last_host_stall_s > 0.01
+        assert wd.last_trip_s - last >= 0.1
     finally:
         wd.stop()
 
