@@ -394,12 +394,12 @@ class MocapPublisher:
         with self._lock:
             self._counts["ticks"] += 1
             for s in samples:
+                t_meas = self._t0 + s.t_s
                 # fault windows apply to the samples *measured* in them: after a stall the
                 # catch-up samples measured before an injection are not faulted by it
-                payload = self._encode_with_faults(s, self._t0 + s.t_s, rt_minus_mono)
+                payload = self._encode_with_faults(s, t_meas, rt_minus_mono)
                 if payload is not None:
                     publish_at = now + self._faults.extra_latency_s
-                    t_meas = self._t0 + s.t_s
                     heapq.heappush(self._held, (publish_at, next(self._seq), payload, t_meas))
             due: list[tuple[bytes, float]] = []
             while self._held and self._held[0][0] <= now:
@@ -417,31 +417,33 @@ class MocapPublisher:
         with self._lock:
             return [[a, b] for a, b in self._publish_log if since_s <= b < until_s]
 
-    def _encode_with_faults(self, s: MocapSample, now: float, rt_minus_mono: float) -> bytes | None:
-        """``now``: the sample's measurement time (monotonic s), what the windows compare."""
+    def _encode_with_faults(
+        self, s: MocapSample, t_meas_s: float, rt_minus_mono: float
+    ) -> bytes | None:
+        """``t_meas_s``: the sample's measurement time (monotonic), what the windows compare."""
         f = self._faults  # the caller holds the lock
-        if now < f.gap_until:
+        if t_meas_s < f.gap_until:
             self._counts["dropped_by_gap"] += 1
             return None
         p = np.asarray(s.p_enu_m, dtype=float)
         q = np.asarray(s.q_enu_flu, dtype=float)
-        if now < f.freeze_until:
+        if t_meas_s < f.freeze_until:
             if f.frozen_pose is None:
                 f.frozen_pose = (p.copy(), q.copy())
             p, q = f.frozen_pose
             self._counts["frozen"] += 1
-        if now < f.jump_until:
+        if t_meas_s < f.jump_until:
             p = p + f.jump_p_enu_m
             q = frames.quat_multiply(f.jump_q, q)  # yaw about world z
             self._counts["jumped"] += 1
         p_m, q_m = enu_flu_pose_to_mocap(f.wrong_frame or self.frame, p, q)
-        if now < f.non_finite_until:
+        if t_meas_s < f.non_finite_until:
             p_m = np.full(3, math.nan)
             self._counts["non_finite"] += 1
-        if now < f.infinite_until:
+        if t_meas_s < f.infinite_until:
             p_m = np.array([math.inf, -math.inf, math.inf])
             self._counts["infinite"] += 1
-        if now < f.bad_quat_until:
+        if t_meas_s < f.bad_quat_until:
             q_m = np.asarray(q_m, dtype=float) * f.bad_quat_scale  # after the normalising frame map
             self._counts["bad_quaternion"] += 1
         sec, nanosec = stamp_from_seconds(self._t0 + s.t_s + rt_minus_mono)
