@@ -1110,28 +1110,26 @@ class Service:
         setpoints (PX4 refuses while its setpoint stream looks stale, e.g. right after the
         companion was stalled), up to OFFBOARD_START_ATTEMPTS times within the mission's
         ``offboard_start_timeout_s``; then abort."""
-        m = self.cfg.mission
-        for attempt in range(1, OFFBOARD_START_ATTEMPTS + 1):
-            if attempt > 1 and self.lifecycle.state is not State.STARTING:
-                self._offboard_requested = False
-                return  # aborted or killed while waiting to ask again
-            try:
-                await self.link.offboard_start()
-                break
-            except CommandFailed as exc:
-                now = time.monotonic()
+        try:
+            for attempt in range(1, OFFBOARD_START_ATTEMPTS + 1):
+                try:
+                    await self.link.offboard_start()
+                    break
+                except CommandFailed as exc:
+                    if self.lifecycle.state is not State.STARTING:
+                        return  # aborted or killed meanwhile
+                    waited = self.lifecycle.time_in_state(time.monotonic()) + OFFBOARD_RETRY_S
+                    last = attempt == OFFBOARD_START_ATTEMPTS
+                    if last or waited >= self.cfg.mission.offboard_start_timeout_s:
+                        self._abort(f"offboard start failed: {exc} ({attempt} attempts)")
+                        return
+                    self._event("offboard", f"offboard start refused ({exc}): asking again")
+                    await asyncio.sleep(OFFBOARD_RETRY_S)
                 if self.lifecycle.state is not State.STARTING:
-                    self._offboard_requested = False
-                    return
-                waited = self.lifecycle.time_in_state(now) + OFFBOARD_RETRY_S
-                if attempt == OFFBOARD_START_ATTEMPTS or waited >= m.offboard_start_timeout_s:
-                    self._offboard_requested = False
-                    self._abort(f"offboard start failed: {exc} ({attempt} attempts)")
-                    return
-                self._event("offboard", f"offboard start refused ({exc}): asking again")
-                await asyncio.sleep(OFFBOARD_RETRY_S)
+                    return  # aborted or killed while waiting to ask again
+        finally:
+            self._offboard_requested = False
         self.counters["offboard_starts"] += 1
-        self._offboard_requested = False
         now = time.monotonic()
         if self.lifecycle.state is not State.STARTING:
             return
