@@ -422,7 +422,7 @@ class Autopilot:
             raise ValueError(f"unknown mode {mode!r}: one of {[m.label for m in FlightMode]}")
         if not 0 <= count <= 1000:
             raise ValueError(f"count {count} not in 0..1000")
-        self.call(lambda: self._v().refuse_mode_requests.__setitem__(fm, int(count)))
+        self.call(lambda: self._v().refuse_next_requests(fm, int(count)))
 
     def clear_faults(self) -> None:
         """End every link fault; also restores motors, wind and external force."""

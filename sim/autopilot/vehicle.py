@@ -518,6 +518,10 @@ class PX4Vehicle:
     def _log_mode(self, now_s: float) -> None:
         self.mode_log.append((time.monotonic(), self.mode.label, self.armed))
 
+    def refuse_next_requests(self, mode: FlightMode, count: int) -> None:
+        """Fault hook: refuse the next ``count`` requests for ``mode``."""
+        self.refuse_mode_requests[mode] = count
+
     def request_mode(self, mode: FlightMode, now_s: float) -> int:
         why = self.can_run(mode, now_s)
         if not why and self.refuse_mode_requests.get(mode, 0) > 0:

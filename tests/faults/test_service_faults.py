@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 from fault_tools import Recorder, first, modes_since, timeline
 from service_harness import FlightStack, fly_up, wait_for
@@ -161,9 +162,8 @@ def test_row16_exception_in_the_control_task_holds_then_lands(stack: FlightStack
 def _stop_process_tree(pid: int, seconds: float) -> None:
     """SIGSTOP ``pid`` and its children (mavsdk_server) for ``seconds``, as a host that
     deschedules the whole companion computer would; the simulator (PX4, mocap) runs on."""
-    import psutil
-
-    procs = [psutil.Process(pid), *psutil.Process(pid).children(recursive=True)]
+    top = psutil.Process(pid)
+    procs = [top, *top.children(recursive=True)]
     for p in procs:
         p.suspend()
     try:

@@ -166,7 +166,10 @@ def test_a_refused_offboard_start_is_asked_again_then_aborted(
     assert c.wait_state("ready", 30.0) == "ready", f.log_tail()
     r = takeoff_when_ready(c.session, c.ns, 1.0, 20.0)
     assert r is not None and r["accepted"], r
-    asked_again = lambda: sum("offboard start refused" in e for e in f.events())  # noqa: E731
+
+    def asked_again() -> int:
+        return sum("offboard start refused" in e for e in f.events())
+
     if flies:
         assert c.wait_state("flying", 20.0) == "flying", f.log_tail()
         assert asked_again() == 1, f.events()
