@@ -14,6 +14,7 @@ import subprocess
 import sys
 import threading
 import time
+import tomllib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,8 +32,10 @@ PY = sys.executable
 SIM_SCRIPT = Path(__file__).with_name("sim_process.py")
 
 
-#: the simulator's SCHED_FIFO priority (config/sim/run.toml), above the service's 40
-SIM_FIFO_PRIORITY = 45
+#: the simulator's SCHED_FIFO priority, as `python -m sim run` takes it (above the service's 40)
+SIM_FIFO_PRIORITY = int(
+    tomllib.loads((ROOT / "config" / "sim" / "run.toml").read_text())["fifo_priority"]
+)
 
 
 def fifo_preexec(priority: int | None) -> Callable[[], None] | None:
