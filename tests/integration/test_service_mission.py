@@ -174,7 +174,10 @@ def test_status_and_monitor_see_the_flight(stack: FlightStack) -> None:
     assert "[itest] flying" in mon.stdout and "ARMED" in mon.stdout and "alive" in mon.stdout
     assert "OFFBOARD" in mon.stdout and "loop jitter p99" in mon.stdout
     assert c.cmd("land")["accepted"]
-    assert c.wait_state(("waiting", "ready"), 25.0), f.log_tail()
+    # back to ready after the landing: the take-off can follow READY within one telemetry
+    # period (and before this client's subscription delivers), so the flight's own READY
+    # is not a given, but this one is
+    assert c.wait_state("ready", 25.0) == "ready", f.log_tail()
     # telemetry carried the whole flight: these states were all published
     states = {m["state"] for m in c.telemetry}
     assert {"ready", "takeoff", "flying", "landing"} <= states, states
