@@ -21,6 +21,7 @@ boundary, each by calling a function of this module.
 
 from __future__ import annotations
 
+import enum
 import math
 
 import numpy as np
@@ -265,7 +266,7 @@ def tilt_angle(R_enu_flu: Mat3) -> float:
     return math.acos(max(-1.0, min(1.0, float(R_enu_flu[2, 2]))))
 
 
-# --- y-up motion-capture frames (appended for companion.io.mocap) --------------------------
+# --- y-up motion-capture frames ------------------------------------------------------------
 
 #: Change of basis from a right-handed **y-up** motion-capture frame into ENU:
 #: ``v_enu = T_ENU_YUP @ v_yup``, i.e. ``(x_enu, y_enu, z_enu) = (x_m, -z_m, y_m)``.
@@ -308,3 +309,51 @@ def quat_enu_flu_from_quat_yup(q_yup_body: Quat) -> Quat:
 def quat_yup_from_quat_enu_flu(q_enu_flu: Quat) -> Quat:
     """Y-up mocap quaternion (w, x, y, z) from the paper-frame quaternion."""
     return matrix_to_quat(R_yup_body_from_R_enu_flu(quat_to_matrix(q_enu_flu)))
+
+
+# --- a mocap system's frames -> the paper's frames -------------------------------------------
+
+
+class MocapFrame(enum.StrEnum):
+    """World and body frame a mocap system reports its poses in.
+
+    ``enu``  ROS REP-103: world x east, y north, z up; body FLU. No conversion.
+    ``ned``  world NED, body FRD (PX4 / aerospace convention).
+    ``yup``  right-handed y-up (OptiTrack Motive's default, Vicon/Unity-style y-up
+             exports): world (x, y up, z) with ``ENU = (x, -z, y)``, body x forward,
+             y up, z right; see :data:`T_ENU_YUP` for the exact axes.
+    """
+
+    ENU = "enu"
+    NED = "ned"
+    YUP = "yup"
+
+
+def _unit(q: Quat) -> Quat:
+    q = np.asarray(q, dtype=float)
+    return np.asarray(q / np.linalg.norm(q), dtype=float)
+
+
+def mocap_pose_to_enu_flu(frame: MocapFrame, p_m: Vec3, q_m_wxyz: Quat) -> tuple[Vec3, Quat]:
+    """Position (m) and attitude (w, x, y, z) in ``frame`` -> ``(p_enu_m, q_enu_flu)``.
+
+    The quaternion is normalised; its sign is not significant.
+    """
+    if frame is MocapFrame.ENU:
+        return np.asarray(p_m, dtype=float).copy(), _unit(q_m_wxyz)
+    if frame is MocapFrame.NED:
+        return ned_to_enu(p_m), quat_enu_flu_from_quat_ned_frd(q_m_wxyz)
+    if frame is MocapFrame.YUP:
+        return yup_to_enu(p_m), quat_enu_flu_from_quat_yup(q_m_wxyz)
+    raise ValueError(f"unknown mocap frame {frame!r}")
+
+
+def enu_flu_pose_to_mocap(frame: MocapFrame, p_enu_m: Vec3, q_enu_flu: Quat) -> tuple[Vec3, Quat]:
+    """Inverse of :func:`mocap_pose_to_enu_flu` (the simulator's mocap publisher uses it)."""
+    if frame is MocapFrame.ENU:
+        return np.asarray(p_enu_m, dtype=float).copy(), _unit(q_enu_flu)
+    if frame is MocapFrame.NED:
+        return enu_to_ned(p_enu_m), quat_ned_frd_from_quat_enu_flu(q_enu_flu)
+    if frame is MocapFrame.YUP:
+        return enu_to_yup(p_enu_m), quat_yup_from_quat_enu_flu(q_enu_flu)
+    raise ValueError(f"unknown mocap frame {frame!r}")

@@ -128,7 +128,7 @@ def _status_line(ap: Any, pub: Any) -> str:
 def _run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from companion.io.mocap import MocapFrame
+    from companion.frames import MocapFrame
     from companion.io.zenoh_session import peer_config
     from sim.autopilot import Autopilot
     from sim.autopilot.runner import ControlChannel, request_realtime

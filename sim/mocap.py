@@ -11,7 +11,7 @@ stamps are exact and a delivery is late by at most 1/``tick_hz`` beyond the mode
 Each sample goes out as a ROS 2 ``geometry_msgs/msg/PoseStamped`` in CDR
 (:mod:`companion.io.cdr`, the payload ``zenoh-bridge-ros2dds`` carries) on ``key`` (default
 ``mocap/<body>/pose``), world ENU / body FLU unless another
-:class:`~companion.io.mocap.MocapFrame` is asked for.
+:class:`~companion.frames.MocapFrame` is asked for.
 
 Stamps: ``header.stamp`` is the sample's *measurement* time on ``CLOCK_REALTIME`` (ROS
 time), i.e. the publisher's monotonic time of the sample mapped through the current
@@ -61,13 +61,9 @@ import numpy as np
 import zenoh
 
 from companion import frames
+from companion.frames import MocapFrame, enu_flu_pose_to_mocap
 from companion.io.cdr import PoseStampedMsg, encode_pose_stamped, stamp_from_seconds
-from companion.io.mocap import (
-    MocapFrame,
-    default_key,
-    enu_flu_pose_to_mocap,
-    realtime_minus_monotonic_s,
-)
+from companion.io.mocap import default_key, realtime_minus_monotonic_s
 from companion.types import MocapSample, VehicleState
 from sim.mocap_model import MocapConfig, MocapModel
 

@@ -66,9 +66,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from companion import frames
 from companion.config import ConfigError, Section
-from companion.frames import Quat, Vec3
+from companion.frames import MocapFrame, mocap_pose_to_enu_flu
 from companion.io.cdr import (
     DEFAULT_MAX_FRAME_ID_BYTES,
     DEFAULT_MAX_PAYLOAD_BYTES,
@@ -86,54 +85,6 @@ DEFAULT_BODY = "quad"
 def default_key(body: str = DEFAULT_BODY) -> str:
     """Default Zenoh key of a rigid body's pose: ``mocap/<body>/pose``."""
     return f"mocap/{body}/pose"
-
-
-# --- frames ----------------------------------------------------------------------------
-
-
-class MocapFrame(enum.StrEnum):
-    """World and body frame a mocap system reports its poses in.
-
-    ``enu``  ROS REP-103: world x east, y north, z up; body FLU. No conversion.
-    ``ned``  world NED, body FRD (PX4 / aerospace convention).
-    ``yup``  right-handed y-up (OptiTrack Motive's default, Vicon/Unity-style y-up
-             exports): world (x, y up, z) with ``ENU = (x, -z, y)``, body x forward,
-             y up, z right; see :data:`companion.frames.T_ENU_YUP` for the exact axes.
-    """
-
-    ENU = "enu"
-    NED = "ned"
-    YUP = "yup"
-
-
-def _unit(q: Quat) -> Quat:
-    q = np.asarray(q, dtype=float)
-    return np.asarray(q / np.linalg.norm(q), dtype=float)
-
-
-def mocap_pose_to_enu_flu(frame: MocapFrame, p_m: Vec3, q_m_wxyz: Quat) -> tuple[Vec3, Quat]:
-    """Position (m) and attitude (w, x, y, z) in ``frame`` -> ``(p_enu_m, q_enu_flu)``.
-
-    The quaternion is normalised; its sign is not significant.
-    """
-    if frame is MocapFrame.ENU:
-        return np.asarray(p_m, dtype=float).copy(), _unit(q_m_wxyz)
-    if frame is MocapFrame.NED:
-        return frames.ned_to_enu(p_m), frames.quat_enu_flu_from_quat_ned_frd(q_m_wxyz)
-    if frame is MocapFrame.YUP:
-        return frames.yup_to_enu(p_m), frames.quat_enu_flu_from_quat_yup(q_m_wxyz)
-    raise ValueError(f"unknown mocap frame {frame!r}")
-
-
-def enu_flu_pose_to_mocap(frame: MocapFrame, p_enu_m: Vec3, q_enu_flu: Quat) -> tuple[Vec3, Quat]:
-    """Inverse of :func:`mocap_pose_to_enu_flu` (the simulator's publisher uses it)."""
-    if frame is MocapFrame.ENU:
-        return np.asarray(p_enu_m, dtype=float).copy(), _unit(q_enu_flu)
-    if frame is MocapFrame.NED:
-        return frames.enu_to_ned(p_enu_m), frames.quat_ned_frd_from_quat_enu_flu(q_enu_flu)
-    if frame is MocapFrame.YUP:
-        return frames.enu_to_yup(p_enu_m), frames.quat_yup_from_quat_enu_flu(q_enu_flu)
-    raise ValueError(f"unknown mocap frame {frame!r}")
 
 
 # --- configuration -----------------------------------------------------------------------

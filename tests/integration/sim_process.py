@@ -37,7 +37,7 @@ from typing import Any
 
 import zenoh
 
-from companion.io.mocap import MocapFrame
+from companion.frames import MocapFrame
 from companion.io.zenoh_session import peer_config
 from sim.autopilot import Autopilot
 from sim.autopilot.runner import _status_dict

@@ -20,10 +20,10 @@ import zenoh
 from rosbags.typesys import Stores, get_typestore
 
 from companion import frames
+from companion.frames import MocapFrame
 from companion.io.cdr import POSE_STAMPED_TYPENAME, decode_pose_stamped
 from companion.io.mocap import (
     Handoff,
-    MocapFrame,
     MocapIngest,
     MocapIngestConfig,
     realtime_minus_monotonic_s,

@@ -11,16 +11,14 @@ from hypothesis import strategies as st
 
 from companion import frames
 from companion.config import ConfigError, Section
+from companion.frames import MocapFrame, enu_flu_pose_to_mocap, mocap_pose_to_enu_flu
 from companion.io.cdr import PoseStampedMsg, encode_pose_stamped, stamp_from_seconds
 from companion.io.mocap import (
-    MocapFrame,
     MocapIngestConfig,
     MocapPipeline,
     MocapReject,
     StampMapper,
     StampMode,
-    enu_flu_pose_to_mocap,
-    mocap_pose_to_enu_flu,
 )
 
 pytestmark = pytest.mark.unit

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from companion import frames
-from companion.io.mocap import MocapFrame, enu_flu_pose_to_mocap, mocap_pose_to_enu_flu
+from companion.frames import MocapFrame, enu_flu_pose_to_mocap, mocap_pose_to_enu_flu
 from companion.service.config import load_service_config
 from companion.service.lifecycle import State
 from companion.service.safety import (
