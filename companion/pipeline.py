@@ -1,19 +1,17 @@
-"""The control pipeline, pure: sensor samples and time in, a PX4 command out.
+"""The control pipeline, pure: sensor samples and time in, a command out.
 
-estimator -> planner (50 Hz) -> controller (100 Hz) -> command for one of the two paths:
+estimator -> planner (50 Hz) -> controller (100 Hz) -> the command for one of two paths,
+in the paper's frames and SI units (:data:`companion.types.ControlCommand`):
 
-* ``rates``: body rates converted FLU -> FRD (the PX4 boundary) and the thrust in newtons
-  converted to PX4's normalised thrust by the vehicle's thrust curve (what MAVSDK's
-  ``set_attitude_rate`` carries);
-* ``actuators``: ``tau_d`` + thrust -> rotor allocation -> rotor speeds and the
-  normalised motor outputs (what SET_ACTUATOR_CONTROL_TARGET carries; PX4 1.13 and older,
-  or the simulator). PX4's outputs are *thrust*-linear through ``THR_MDL_FAC`` = k:
-  a motor at output ``u`` makes ``f_max ((1 - k) u + k u^2)`` with ``f_max = c_T w_max^2``,
-  so ``u`` is the inverse of that at ``f = c_T w^2`` (for k = 0, ``u = (w / w_max)^2``).
+* ``rates``: :class:`~companion.types.RatesThrustCommand`, the body-rate setpoint (FLU)
+  and the collective thrust (N);
+* ``actuators``: :class:`~companion.types.TorqueThrustCommand`, ``tau_d`` + thrust and the
+  rotor speeds the allocation (PAPER.md eqs. (3)-(4)) gives for them.
 
-The service (``companion.service``) and the lockstep simulator (``sim.lockstep``) both
-drive this one object, so what is benchmarked is what flies. No I/O, no clock: every
-call takes its time argument (monotonic seconds).
+Everything PX4-side (FRD, normalised thrust, motor outputs) is done by the PX4 boundary,
+:mod:`companion.io.px4`. The service (``companion.service``) and the lockstep simulator
+(``sim.lockstep``) both drive this one object, so what is benchmarked is what flies. No
+I/O, no clock: every call takes its time argument (monotonic seconds).
 """
 
 from __future__ import annotations
@@ -29,10 +27,18 @@ from companion.control.base import Controller
 from companion.control.geometric import GeometricController
 from companion.control.paper import PaperController
 from companion.estimation.estimator import StateEstimator
-from companion.frames import flu_to_frd
 from companion.planning.mpc import MpcPlanner, Plan
 from companion.planning.references import PositionPath, ReferenceSource
-from companion.types import ControlOutput, ImuSample, MocapSample, Reference, VehicleState
+from companion.types import (
+    ControlCommand,
+    ControlOutput,
+    ImuSample,
+    MocapSample,
+    RatesThrustCommand,
+    Reference,
+    TorqueThrustCommand,
+    VehicleState,
+)
 
 CONTROLLER_NAMES = ("paper", "geometric")
 COMMAND_PATHS = ("rates", "actuators")
@@ -47,25 +53,14 @@ def make_controller(name: str, vehicle: VehicleParams, gains: GainSet) -> Contro
 
 
 @dataclass(frozen=True, slots=True)
-class Command:
-    """One control step's output, ready for the PX4 boundary."""
+class ControlStep:
+    """One control step: the command and what it was computed from (diagnostics)."""
 
     t_s: float
-    path: str
-    omega_sp_frd_rad_s: np.ndarray  # rates path: body-rate setpoint, FRD
-    thrust_norm: float  # PX4 normalised collective thrust, 0..1
-    rotor_speeds_rad_s: np.ndarray  # actuators path: rotor speed commands, motor numbering
-    motor_norm: np.ndarray  # actuators path: thrust-linear output per motor, 0..1
-    output: ControlOutput  # the controller's own output (diagnostics)
+    command: RatesThrustCommand | TorqueThrustCommand
+    output: ControlOutput  # the controller's own output
     reference: Reference
     state: VehicleState
-
-    def is_finite(self) -> bool:
-        return bool(
-            math.isfinite(self.thrust_norm)
-            and np.all(np.isfinite(self.omega_sp_frd_rad_s))
-            and np.all(np.isfinite(self.motor_norm))
-        )
 
 
 class ControlPipeline:
@@ -89,7 +84,6 @@ class ControlPipeline:
         self.estimator = StateEstimator(estimator)
         self.planner = MpcPlanner(planner)
         self.allocator = Allocator(vehicle)
-        self._w_max = vehicle.rotor_speed_max_rad_s
         self._plan: Plan | None = None
         #: when set, the controller is fed this analytic reference instead of the plan
         #: (the paper fed the Lee baseline the figure-eight's analytic derivatives)
@@ -139,12 +133,14 @@ class ControlPipeline:
             raise RuntimeError("the planner has not run yet: call start_planner() first")
         return self._plan.sample(t_s)
 
-    def motor_outputs(self, rotor_speeds_rad_s: np.ndarray) -> np.ndarray:
-        """PX4 motor outputs (0..1, thrust-linear by ``THR_MDL_FAC``) for rotor speeds."""
-        curve = self.vehicle.thrust_curve
-        # each motor's thrust as a fraction of its maximum, inverted through the same curve
-        y = (np.asarray(rotor_speeds_rad_s, dtype=float) / self._w_max) ** 2
-        return np.array([curve.normalised_from_newtons(float(f) * curve.max_thrust_N) for f in y])
+    def collective_command(self, thrust_N: float) -> ControlCommand:
+        """Collective thrust only, no torque and no body rate, on this pipeline's path (idle
+        on the ground, the spool-down after touchdown): every rotor at an equal share."""
+        if self.path == "rates":
+            return RatesThrustCommand(np.zeros(3), thrust_N)
+        n = len(self.vehicle.motors)
+        w = math.sqrt(max(0.0, thrust_N) / (n * self.vehicle.c_T_N_s2))
+        return TorqueThrustCommand(np.zeros(3), thrust_N, np.full(n, w))
 
     def control_step(
         self,
@@ -153,7 +149,7 @@ class ControlPipeline:
         on_ground: bool = False,
         state: VehicleState | None = None,
         hold_observer: bool = False,
-    ) -> Command:
+    ) -> ControlStep:
         """One controller step (100 Hz) on the estimate at ``t_s`` (or the given state).
 
         ``hold_observer`` keeps the disturbance estimate where it is, as on the ground:
@@ -162,24 +158,10 @@ class ControlPipeline:
         s = self.estimator.estimate(t_s) if state is None else state
         ref = self.reference(t_s)
         out = self.controller.step(s, ref, t_s, on_ground=on_ground or hold_observer)
-        curve = self.vehicle.thrust_curve
+        command: RatesThrustCommand | TorqueThrustCommand
         if self.path == "rates":
-            omega_frd = flu_to_frd(out.omega_d_flu_rad_s)
-            rotors = np.zeros(len(self.vehicle.motors))
-            motor_norm = rotors
+            command = RatesThrustCommand(out.omega_d_flu_rad_s, out.thrust_N)
         else:
             alloc = self.allocator.allocate(out.thrust_N, out.tau_d_flu_N_m)
-            rotors = alloc.omega_rad_s
-            motor_norm = self.motor_outputs(rotors)
-            omega_frd = np.zeros(3)
-        return Command(
-            t_s=t_s,
-            path=self.path,
-            omega_sp_frd_rad_s=omega_frd,
-            thrust_norm=curve.normalised_from_newtons(out.thrust_N),
-            rotor_speeds_rad_s=rotors,
-            motor_norm=motor_norm,
-            output=out,
-            reference=ref,
-            state=s,
-        )
+            command = TorqueThrustCommand(out.tau_d_flu_N_m, out.thrust_N, alloc.omega_rad_s)
+        return ControlStep(t_s=t_s, command=command, output=out, reference=ref, state=s)

@@ -95,16 +95,45 @@ class RotorCommand:
 
 @dataclass(frozen=True, slots=True)
 class RatesThrustCommand:
-    """What a PX4 attitude-rate setpoint carries, before the MAVLink frame conversion.
-
-    Body rates in FLU (rad/s) and PX4's normalised collective thrust in [0, 1].
-    """
+    """The ``rates`` path's command: body-rate setpoint (FLU, rad/s) and collective thrust
+    (N), before the PX4 boundary (:mod:`companion.io.px4`) turns it into a setpoint."""
 
     omega_flu_rad_s: Vec3
-    thrust_norm: float
+    thrust_N: float
 
     def is_finite(self) -> bool:
-        return bool(np.isfinite(self.thrust_norm)) and _finite(self.omega_flu_rad_s)
+        return bool(np.isfinite(self.thrust_N)) and _finite(self.omega_flu_rad_s)
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeThrustCommand:
+    """An attitude setpoint (``R_enu_flu``) and collective thrust (N): the rates path's
+    degraded mode on a slow link, where PX4 closes attitude and rates on board."""
+
+    R_enu_flu: Mat3
+    thrust_N: float
+
+    def is_finite(self) -> bool:
+        return bool(np.isfinite(self.thrust_N)) and _finite(self.R_enu_flu)
+
+
+@dataclass(frozen=True, slots=True)
+class TorqueThrustCommand:
+    """The ``actuators`` path's command: body torque (FLU, N m) and collective thrust (N),
+    with the rotor speeds (rad/s, motor numbering) the allocation gives for them."""
+
+    tau_flu_N_m: Vec3
+    thrust_N: float
+    rotor_speeds_rad_s: np.ndarray
+
+    def is_finite(self) -> bool:
+        return bool(np.isfinite(self.thrust_N)) and _finite(
+            self.tau_flu_N_m, self.rotor_speeds_rad_s
+        )
+
+
+#: what one control step commands, in the paper's frames and SI units
+ControlCommand = RatesThrustCommand | AttitudeThrustCommand | TorqueThrustCommand
 
 
 @dataclass(frozen=True, slots=True)

@@ -8,9 +8,10 @@ latency, dropouts), control 100 Hz, planner 50 Hz.
 
 Command paths:
 
-* ``rates``: controller -> ``omega_d`` (FLU -> FRD at the PX4 boundary) + thrust (N -> PX4's
-  normalised thrust through the vehicle's thrust curve) -> the PX4-like rate controller
-  and mixer of :mod:`sim.autopilot.rate_control` -> rotor speeds;
+* ``rates``: controller -> ``omega_d`` + thrust -> the PX4 boundary
+  (:mod:`companion.io.px4`: FLU -> FRD, N -> PX4's normalised thrust through the vehicle's
+  thrust curve) -> the PX4-like rate controller and mixer of
+  :mod:`sim.autopilot.rate_control` -> rotor speeds;
 * ``actuators``: controller -> ``tau_d`` + thrust -> :class:`companion.control.allocation.Allocator`
   -> rotor speeds (what SET_ACTUATOR_CONTROL_TARGET carries);
 * ``position`` (controller ``px4``): the reference position, velocity and acceleration as a
@@ -38,9 +39,10 @@ from companion.frames import (
     matrix_to_quat,
     yaw_ned_from_yaw_enu,
 )
+from companion.io.px4 import Px4Boundary
 from companion.pipeline import ControlPipeline
 from companion.report import FlightTrace
-from companion.types import ImuSample, Reference, RotorCommand, VehicleState
+from companion.types import ImuSample, Reference, RotorCommand, TorqueThrustCommand, VehicleState
 from sim.scenario import Scenario
 from sim.vehicle import PhysicsModel, TrueVehicle
 
@@ -157,6 +159,7 @@ def fly(
         path="rates" if is_px4 else setup.path,
     )
     pipeline.start_planner(start)
+    boundary = Px4Boundary(nominal)
     px4 = _Px4Position(true_vehicle) if is_px4 else None
     rate_ctrl = RateController(load_rate_control_params(), nominal)
     # the geometric baseline (and the PX4 user) get the figure-eight's analytic
@@ -222,13 +225,15 @@ def fly(
                 ref = pipeline.reference(t)
                 omega_sp_frd, thrust_norm = px4.step(est, ref, 1.0 / CONTROL_HZ)
             else:
-                cmd = pipeline.control_step(t, state=est)
-                ref = cmd.reference
-                thrust_norm = cmd.thrust_norm
-                if rates_path:
-                    omega_sp_frd = cmd.omega_sp_frd_rad_s
-                else:
+                step = pipeline.control_step(t, state=est)
+                ref = step.reference
+                cmd = step.command
+                if isinstance(cmd, TorqueThrustCommand):  # actuators: rotor speeds as told
                     rotor_cmd = cmd.rotor_speeds_rad_s
+                    thrust_norm = boundary.thrust_norm(cmd.thrust_N)
+                else:  # rates: through the PX4 boundary into the PX4-like inner loop
+                    sp = boundary.setpoint(cmd)
+                    omega_sp_frd, thrust_norm = sp.omega_frd_rad_s, sp.thrust_norm
             if t >= 0.0:
                 R = state.R_enu_flu
                 rec["t"][n] = t

@@ -18,9 +18,9 @@ and more latency for nothing, since ``set_attitude_rate`` never waits for the ve
 encodes and sends one datagram; MAVSDK's own thread re-sends it every 50 ms). So the
 service uses the **sync API**:
 
-* setpoints (:meth:`VehicleLink.send_rates`, :meth:`send_actuators`) and mocap forwarding
-  (:meth:`send_mocap`) are called directly on the loop: fire-and-forget sends, 26 us
-  (actuator setpoints also through MavlinkDirect: see :meth:`VehicleLink.send_actuators`);
+* setpoints (:meth:`VehicleLink.send`) and mocap forwarding (:meth:`send_mocap`) are
+  called directly on the loop: fire-and-forget sends, 26 us (actuator setpoints also
+  through MavlinkDirect: see :meth:`VehicleLink._send_actuators`);
 * everything that waits for an answer (arm, disarm, kill, mode changes, message rates) uses
   MAVSDK's ``*_async(callback)`` variants: nothing blocks, the callback resolves an
   asyncio future through ``loop.call_soon_threadsafe``, bounded by ``command_timeout_s``;
@@ -32,9 +32,9 @@ service uses the **sync API**:
 * the *blocking* calls exist only for the setpoint watchdog's own thread
   (:meth:`hold_blocking`), which must work while the loop is stalled.
 
-Frames: PX4 sends attitude (NED world / FRD body) and HIGHRES_IMU (FRD); both are
-converted at this boundary with :mod:`companion.frames` into the core's ENU / FLU. Mocap
-poses go out NED / FRD.
+Frames and units: every conversion (attitude and HIGHRES_IMU in, setpoints and mocap
+poses out) is done by the PX4 boundary, :mod:`companion.io.px4`; this module only moves
+its values through MAVSDK.
 """
 
 from __future__ import annotations
@@ -53,7 +53,8 @@ from typing import Any
 
 import numpy as np
 
-from companion import frames
+from companion.io import px4
+from companion.io.px4 import Setpoint, SetpointKind
 from companion.types import ImuSample, MocapSample
 
 log = logging.getLogger(__name__)
@@ -413,9 +414,7 @@ class VehicleLink:
             q_ned_frd = np.array([q.w, q.x, q.y, q.z], dtype=float)
             if not np.all(np.isfinite(q_ned_frd)) or np.linalg.norm(q_ned_frd) < 0.5:
                 return
-            self.attitude = Px4Attitude(
-                time.monotonic(), frames.quat_enu_flu_from_quat_ned_frd(q_ned_frd)
-            )
+            self.attitude = Px4Attitude(time.monotonic(), px4.q_enu_flu_from_px4(q_ned_frd))
         except Exception:  # never raise into MAVSDK
             log.exception("attitude callback")
 
@@ -433,10 +432,10 @@ class VehicleLink:
             t = min(max(t, self._imu_last_t + 1e-6), t_arrival)  # monotonic, never future
             self._imu_last_t = t
             a, w = imu.acceleration_frd, imu.angular_velocity_frd
-            sample = ImuSample(
+            sample = px4.imu_from_px4(
                 t,
-                frames.frd_to_flu(np.array([w.forward_rad_s, w.right_rad_s, w.down_rad_s])),
-                frames.frd_to_flu(np.array([a.forward_m_s2, a.right_m_s2, a.down_m_s2])),
+                np.array([w.forward_rad_s, w.right_rad_s, w.down_rad_s]),
+                np.array([a.forward_m_s2, a.right_m_s2, a.down_m_s2]),
             )
             self.last_imu = sample
             with self._imu_lock:
@@ -532,32 +531,34 @@ class VehicleLink:
 
     # --- setpoints and mocap (direct, non-waiting sends) -------------------------------------
 
-    def send_rates(self, omega_frd_rad_s: np.ndarray, thrust_norm: float) -> bool:
-        """Body-rate setpoint (FRD, rad/s) + normalised thrust: SET_ATTITUDE_TARGET (mask 128)."""
+    def send(self, sp: Setpoint) -> bool:
+        """Send one offboard setpoint (fire and forget); ``False`` when it could not go."""
+        if sp.kind is SetpointKind.RATES:
+            return self._send_rates(sp)
+        if sp.kind is SetpointKind.ATTITUDE:
+            return self._send_attitude(sp)
+        return self._send_actuators(sp)
+
+    def _send_rates(self, sp: Setpoint) -> bool:
+        """Body rates + normalised thrust: SET_ATTITUDE_TARGET (type_mask 128)."""
         if self._offboard is None:
             return False
-        w = omega_frd_rad_s
-        sp = self._classes["AttitudeRate"](
-            math.degrees(float(w[0])),
-            math.degrees(float(w[1])),
-            math.degrees(float(w[2])),
-            float(thrust_norm),
+        return self._send(
+            self._offboard.set_attitude_rate,
+            self._classes["AttitudeRate"](*px4.attitude_rate_deg(sp)),
         )
-        return self._send(self._offboard.set_attitude_rate, sp)
 
-    def send_attitude(self, R_ned_frd: np.ndarray, thrust_norm: float) -> bool:
-        """Attitude (NED/FRD rotation) + normalised thrust: SET_ATTITUDE_TARGET with the
-        body rates ignored; PX4 closes the attitude and rate loops on board (the service's
-        degraded mode on a slow link, see ``[control] slow_link_*``)."""
+    def _send_attitude(self, sp: Setpoint) -> bool:
+        """Attitude + normalised thrust: SET_ATTITUDE_TARGET with the body rates ignored;
+        PX4 closes the attitude and rate loops on board (the service's degraded mode on a
+        slow link, see ``[control] slow_link_*``)."""
         if self._offboard is None:
             return False
-        roll, pitch, yaw = frames.euler_zyx_from_R(R_ned_frd)
-        sp = self._classes["Attitude"](
-            math.degrees(roll), math.degrees(pitch), math.degrees(yaw), float(thrust_norm)
+        return self._send(
+            self._offboard.set_attitude, self._classes["Attitude"](*px4.attitude_deg(sp))
         )
-        return self._send(self._offboard.set_attitude, sp)
 
-    def send_actuators(self, motor_norm: np.ndarray) -> bool:
+    def _send_actuators(self, sp: Setpoint) -> bool:
         """Per-motor outputs 0..1 (motor numbering of the vehicle config), group 0:
         SET_ACTUATOR_CONTROL_TARGET. PX4 <= 1.13 or the simulator only.
 
@@ -570,10 +571,11 @@ class VehicleLink:
         """
         if self._offboard is None or self._direct is None:
             return False
+        motor_norm = sp.motor_norm
         n = len(motor_norm)
         values = [float(u) for u in motor_norm]
         grp = self._classes["ActuatorControlGroup"]
-        sp = self._classes["ActuatorControl"](
+        ac = self._classes["ActuatorControl"](
             [grp(values + [math.nan] * (8 - n)), grp([math.nan] * 8)]
         )
         fields = json.dumps(
@@ -588,7 +590,7 @@ class VehicleLink:
         msg = self._classes["MavlinkMessage"](
             "SET_ACTUATOR_CONTROL_TARGET", 0, 0, self._target_system, 1, fields
         )
-        ok = self._send(self._offboard.set_actuator_control, sp)
+        ok = self._send(self._offboard.set_actuator_control, ac)
         try:
             self._direct.send_message(msg)
         except Exception as exc:
@@ -614,12 +616,10 @@ class VehicleLink:
         if self._mocap is None or self.mocap_forward == "off":
             return False
         c = self._classes
-        p_ned = frames.enu_to_ned(sample.p_enu_m)
-        R_ned_frd = frames.R_ned_frd_from_R_enu_flu(frames.quat_to_matrix(sample.q_enu_flu))
         t_us = int(sample.t_s * 1e6)
         try:
             if self.mocap_forward == "odometry":
-                q_ned_frd = frames.matrix_to_quat(R_ned_frd)
+                p_ned, q_ned_frd = px4.odometry_pose_ned(sample)
                 nan = math.nan
                 odo = c["Odometry"](
                     t_us,
@@ -636,7 +636,7 @@ class VehicleLink:
                 )
                 self._mocap.set_odometry(odo)
             else:
-                roll, pitch, yaw = frames.euler_zyx_from_R(R_ned_frd)
+                p_ned, (roll, pitch, yaw) = px4.vision_pose_ned(sample)
                 vpe = c["VisionPositionEstimate"](
                     t_us,
                     c["PositionBody"](float(p_ned[0]), float(p_ned[1]), float(p_ned[2])),

@@ -65,11 +65,11 @@ from companion.io.commands import (
 )
 from companion.io.jsonfmt import dumps
 from companion.io.mocap import MocapIngest
+from companion.io.px4 import Px4Boundary, Setpoint
 from companion.io.telemetry import TelemetryPublisher
 from companion.io.vehicle import CommandFailed, VehicleLink, route_mavsdk_logs
 from companion.io.zenoh_session import peer_config
-from companion.pipeline import Command as PipelineCommand
-from companion.pipeline import ControlPipeline
+from companion.pipeline import ControlPipeline, ControlStep
 from companion.planning.references import FigureEight
 from companion.service.config import ServiceConfig
 from companion.service.lifecycle import (
@@ -88,13 +88,18 @@ from companion.service.safety import (
     OutputGuard,
     Persist,
     SafetySupervisor,
-    Setpoint,
     SupervisorInputs,
     prearm_failures,
 )
 from companion.service.timing import LoopTimer, Trigger, run_periodic, run_triggered
 from companion.service.watchdog import SetpointWatchdog, SystemdNotifier
-from companion.types import ImuSample, MocapSample, VehicleState
+from companion.types import (
+    AttitudeThrustCommand,
+    ControlCommand,
+    ImuSample,
+    MocapSample,
+    VehicleState,
+)
 
 log = logging.getLogger("companion.service")
 
@@ -151,6 +156,7 @@ class Service:
         self.fence = Fence(s.fence_min_enu_m.copy(), s.fence_max_enu_m.copy())
         self.supervisor = SafetySupervisor(s, self.fence)
         self.guard = OutputGuard(s)
+        self.boundary = Px4Boundary(cfg.vehicle)
         self.frozen = FrozenMocapDetector(s)
         self.lifecycle = Lifecycle(on_change=self._on_transition)
         self.link = VehicleLink(
@@ -189,7 +195,7 @@ class Service:
         self._takeover = False
         self._land_after_hold = True
         self._planner_started = False
-        self._touchdown_thrust = 0.0
+        self._touchdown_thrust_N = 0.0  # the controller's last thrust: spool-down from it
         self._offboard_requested = False
         self._last_disarm_try = -math.inf
         self._descent_stalled_since: float | None = None
@@ -197,7 +203,7 @@ class Service:
         self._mocap_stats_cache: tuple[float, Any] | None = None
         self.imu_rate_hz = math.nan  # PX4 IMU samples received per second (last 2 s)
         self.last_mocap: MocapSample | None = None
-        self.last_command: PipelineCommand | None = None
+        self.last_command: ControlStep | None = None
         self.last_setpoint: Setpoint | None = None
         self.last_estimate: VehicleState | None = None
         self.decision = Decision("ok")
@@ -673,73 +679,66 @@ class Service:
     def _stream(self, st: State, now: float, est: VehicleState | None) -> None:
         """Compute and send this tick's setpoint."""
         path = self.cfg.control.command_path
-        n_motors = len(self.cfg.vehicle.motors)
         flying = st in CONTROLLING or (self._takeover and st in (State.PRESTREAM, State.STARTING))
-        cmd: PipelineCommand | None = None
+        command: ControlCommand
         if flying and est is not None and self._planner_started:
             on_ground = self._near_ground(est) and st in (State.TAKEOFF, State.LANDING)
             if self.slow_link and path == "rates":  # PX4's attitude loop lags: look ahead
                 t_c = now + self.cfg.control.slow_link_predict_s
-                cmd = self.pipeline.control_step(
+                step = self.pipeline.control_step(
                     t_c,
                     on_ground=on_ground,
                     state=self._estimate(t_c) or est,
                     hold_observer=True,
                 )
+                # PX4 closes attitude and rates on board
+                command = AttitudeThrustCommand(step.output.R_ref_enu_flu, step.output.thrust_N)
             else:
-                cmd = self.pipeline.control_step(now, on_ground=on_ground, state=est)
-            self.last_command = cmd
-            self._touchdown_thrust = cmd.thrust_norm
-            raw = (cmd.omega_sp_frd_rad_s, cmd.thrust_norm, cmd.motor_norm)
+                step = self.pipeline.control_step(now, on_ground=on_ground, state=est)
+                command = step.command
+            self.last_command = step
+            self._touchdown_thrust_N = step.output.thrust_N
             self._log(
                 "/reference",
                 now,
                 {
-                    "p_enu_m": cmd.reference.p_enu_m,
-                    "v_enu_m_s": cmd.reference.v_enu_m_s,
-                    "a_enu_m_s2": cmd.reference.a_enu_m_s2,
-                    "j_enu_m_s3": cmd.reference.j_enu_m_s3,
-                    "yaw_enu_rad": cmd.reference.yaw_enu_rad,
+                    "p_enu_m": step.reference.p_enu_m,
+                    "v_enu_m_s": step.reference.v_enu_m_s,
+                    "a_enu_m_s2": step.reference.a_enu_m_s2,
+                    "j_enu_m_s3": step.reference.j_enu_m_s3,
+                    "yaw_enu_rad": step.reference.yaw_enu_rad,
                 },
             )
         elif st is State.TOUCHDOWN:
             spool = self.cfg.mission.spool_down_s
             k = 0.0 if spool <= 0 else max(0.0, 1.0 - self.lifecycle.time_in_state(now) / spool)
-            # collective only: all motors at the mean output, no torque while on the skids
-            last = self.last_setpoint
-            u_mean = float(np.mean(last.motor_norm)) if last is not None else 0.0
-            raw = (np.zeros(3), self._touchdown_thrust * k, np.full(n_motors, u_mean * k))
+            # collective only, ramped down: no torque while on the skids
+            command = self.pipeline.collective_command(self._touchdown_thrust_N * k)
             flying = False
         else:  # idle on the ground (prestream): zero rates, zero thrust, motors at idle
-            raw = (np.zeros(3), 0.0, np.zeros(n_motors))
-        sp = self.guard.guard(*raw, in_flight=flying)
+            command = self.pipeline.collective_command(0.0)
+        raw = self.boundary.setpoint(command)
+        sp = self.guard.guard(raw, in_flight=flying)
         sent = False
         if sp is None:
             self.counters["setpoints_nonfinite"] += 1
         else:
             link = self.link
-            if path == "rates" and self.slow_link and cmd is not None and flying:
-                R_ned_frd = frames.R_ned_frd_from_R_enu_flu(cmd.output.R_ref_enu_flu)
-                sent = self.watchdog.send(lambda: link.send_attitude(R_ned_frd, sp.thrust_norm))
-            elif path == "rates":
-                sent = self.watchdog.send(
-                    lambda: link.send_rates(sp.omega_frd_rad_s, sp.thrust_norm)
-                )
-            else:
-                sent = self.watchdog.send(lambda: link.send_actuators(sp.motor_norm))
+            sent = self.watchdog.send(lambda: link.send(sp))
             if sent:
                 self.last_setpoint = sp
             else:
                 self.counters["setpoints_gated"] += 1
+        out = raw if sp is None else sp
         self._log(
             "/command",
             now,
             {
                 "path": path,
                 "sent": sent,
-                "omega_sp_frd_rad_s": raw[0] if sp is None else sp.omega_frd_rad_s,
-                "thrust_norm": raw[1] if sp is None else sp.thrust_norm,
-                "motor_norm": raw[2] if sp is None else sp.motor_norm,
+                "omega_sp_frd_rad_s": out.omega_frd_rad_s,
+                "thrust_norm": out.thrust_norm,
+                "motor_norm": out.motor_norm,
             },
         )
 
@@ -903,9 +902,6 @@ class Service:
         if st is State.LANDING and est is not None:
             self._landing_step(now, est)
             if self._touchdown(now, est):
-                self._touchdown_thrust = (
-                    self.last_setpoint.thrust_norm if self.last_setpoint is not None else 0.0
-                )
                 self.lifecycle.go(State.TOUCHDOWN, now, "touchdown")
             return
         if st is State.TOUCHDOWN:

@@ -13,9 +13,10 @@
   which mocap-only flight has not.
 * :class:`FrozenMocapDetector` -- the same pose with new stamps while PX4's IMU says the
   vehicle moves (or it is airborne: a flying vehicle is never still to the last bit).
-* :class:`OutputGuard` -- every command leaving the service: finite (else not sent and
-  counted), rates clamped to ``max_body_rate_rad_s``, thrust to ``[thrust_min, thrust_max]``
-  in flight, motor outputs to [0, 1].
+* :class:`OutputGuard` -- every setpoint leaving the service
+  (:class:`companion.io.px4.Setpoint`): finite (else not sent and counted), rates clamped
+  to ``max_body_rate_rad_s``, thrust to ``[thrust_min, thrust_max]`` in flight, motor
+  outputs to [0, 1].
 * :class:`SafetySupervisor` -- the in-flight rules with their persistence timers, turned
   into one :class:`Decision` per evaluation: ``suspend`` (hold on the estimate), ``resume``,
   ``land`` (PX4 Land), ``abort`` (PX4 Hold, then Land).
@@ -35,6 +36,7 @@ import numpy as np
 from companion import frames
 from companion.config import GRAVITY_M_S2
 from companion.frames import Quat, Vec3
+from companion.io.px4 import Setpoint
 from companion.service.config import SafetySettings
 from companion.service.lifecycle import CONTROLLING, State
 from companion.types import ImuSample, MocapSample, VehicleState
@@ -201,17 +203,8 @@ class FrozenMocapDetector:
 # --- outputs ---------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True)
-class Setpoint:
-    """What leaves the service: FRD body rates (rad/s), normalised thrust, motor outputs."""
-
-    omega_frd_rad_s: np.ndarray
-    thrust_norm: float
-    motor_norm: np.ndarray
-
-
 class OutputGuard:
-    """Checks and clamps every command before it is sent (see the module docstring)."""
+    """Checks and clamps every setpoint before it is sent (see the module docstring)."""
 
     def __init__(self, s: SafetySettings) -> None:
         self.s = s
@@ -221,33 +214,24 @@ class OutputGuard:
         #: the last in-flight demand reached the thrust limit or put a motor at full output
         self.saturated = False
 
-    def guard(
-        self,
-        omega_frd_rad_s: np.ndarray,
-        thrust_norm: float,
-        motor_norm: np.ndarray,
-        *,
-        in_flight: bool,
-    ) -> Setpoint | None:
+    def guard(self, sp: Setpoint, *, in_flight: bool) -> Setpoint | None:
         """The clamped setpoint, or ``None`` (not to be sent) when anything is non-finite."""
-        w = np.asarray(omega_frd_rad_s, dtype=float)
-        u = np.asarray(motor_norm, dtype=float)
-        if not (np.all(np.isfinite(w)) and math.isfinite(thrust_norm) and np.all(np.isfinite(u))):
+        if not sp.is_finite():
             self.nonfinite_streak += 1
             self.nonfinite_total += 1
             return None
         self.nonfinite_streak = 0
-        self.saturated = in_flight and (
-            float(thrust_norm) >= self.s.thrust_max or bool(np.any(u >= 1.0))
-        )
+        w, thrust, u = sp.omega_frd_rad_s, sp.thrust_norm, sp.motor_norm
+        self.saturated = in_flight and (thrust >= self.s.thrust_max or bool(np.any(u >= 1.0)))
         lim = self.s.max_body_rate_rad_s
         lo = self.s.thrust_min if in_flight else 0.0
         w_c = np.clip(w, -lim, lim)
-        t_c = min(self.s.thrust_max, max(lo, float(thrust_norm)))
+        t_c = min(self.s.thrust_max, max(lo, float(thrust)))
         u_c = np.clip(u, 0.0, 1.0)
-        if t_c != thrust_norm or not np.array_equal(w_c, w) or not np.array_equal(u_c, u):
-            self.clamped_total += 1
-        return Setpoint(w_c, t_c, u_c)
+        if t_c == thrust and np.array_equal(w_c, w) and np.array_equal(u_c, u):
+            return sp
+        self.clamped_total += 1
+        return sp.replace_values(w_c, t_c, u_c)
 
 
 # --- the in-flight supervisor ----------------------------------------------------------------

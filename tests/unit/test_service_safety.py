@@ -10,6 +10,7 @@ import pytest
 
 from companion import frames
 from companion.frames import MocapFrame, enu_flu_pose_to_mocap, mocap_pose_to_enu_flu
+from companion.io.px4 import Setpoint, SetpointKind
 from companion.service.config import load_service_config
 from companion.service.lifecycle import State
 from companion.service.safety import (
@@ -202,25 +203,34 @@ def test_identical_poses_of_a_vehicle_at_rest_are_not_frozen() -> None:
 # --- outputs -------------------------------------------------------------------------------------
 
 
+def _sp(omega_frd: list[float], thrust: float, motors: list[float]) -> Setpoint:
+    return Setpoint(
+        SetpointKind.RATES, thrust, np.array(omega_frd), np.array([1.0, 0, 0, 0]), np.array(motors)
+    )
+
+
 def test_output_guard_clamps_and_blocks_non_finite() -> None:
     g = OutputGuard(S)
-    sp = g.guard(np.array([20.0, -20.0, 0.5]), 1.5, np.array([0.2, 1.3, -0.1, 0.5]), in_flight=True)
-    assert sp is not None
+    sp = g.guard(_sp([20.0, -20.0, 0.5], 1.5, [0.2, 1.3, -0.1, 0.5]), in_flight=True)
+    assert sp is not None and sp.kind is SetpointKind.RATES
     np.testing.assert_allclose(
         sp.omega_frd_rad_s, [S.max_body_rate_rad_s, -S.max_body_rate_rad_s, 0.5]
     )
     assert sp.thrust_norm == S.thrust_max
     np.testing.assert_allclose(sp.motor_norm, [0.2, 1.0, 0.0, 0.5])
-    assert g.clamped_total == 1
-    low = g.guard(np.zeros(3), 0.0, np.zeros(4), in_flight=True)
+    assert g.clamped_total == 1 and g.saturated
+    zero = [0.0, 0.0, 0.0, 0.0]
+    low = g.guard(_sp([0, 0, 0], 0.0, zero), in_flight=True)
     assert low is not None and low.thrust_norm == S.thrust_min
-    idle = g.guard(np.zeros(3), 0.0, np.zeros(4), in_flight=False)
+    idle = g.guard(_sp([0, 0, 0], 0.0, zero), in_flight=False)
     assert idle is not None and idle.thrust_norm == 0.0
+    inside = _sp([0.1, 0, 0], 0.5, zero)
+    assert g.guard(inside, in_flight=True) is inside  # nothing to clamp: the same setpoint
     for _ in range(3):
-        assert g.guard(np.array([math.nan, 0, 0]), 0.5, np.zeros(4), in_flight=True) is None
-    assert g.guard(np.zeros(3), math.inf, np.zeros(4), in_flight=True) is None
+        assert g.guard(_sp([math.nan, 0, 0], 0.5, zero), in_flight=True) is None
+    assert g.guard(_sp([0, 0, 0], math.inf, zero), in_flight=True) is None
     assert g.nonfinite_streak == 4 and g.nonfinite_total == 4
-    assert g.guard(np.zeros(3), 0.5, np.zeros(4), in_flight=True) is not None
+    assert g.guard(_sp([0, 0, 0], 0.5, zero), in_flight=True) is not None
     assert g.nonfinite_streak == 0
 
 
@@ -316,13 +326,13 @@ def test_sustained_thrust_saturation_lands_and_a_short_one_is_flown_through() ->
 
 def test_output_guard_reports_saturation_only_in_flight() -> None:
     g = OutputGuard(S)
-    g.guard(np.zeros(3), S.thrust_max + 0.01, np.full(4, 0.6), in_flight=True)
+    g.guard(_sp([0, 0, 0], S.thrust_max + 0.01, [0.6] * 4), in_flight=True)
     assert g.saturated
-    g.guard(np.zeros(3), 0.5, np.array([0.5, 0.5, 1.0, 0.4]), in_flight=True)
+    g.guard(_sp([0, 0, 0], 0.5, [0.5, 0.5, 1.0, 0.4]), in_flight=True)
     assert g.saturated  # one motor at full output
-    g.guard(np.zeros(3), 0.5, np.full(4, 0.5), in_flight=True)
+    g.guard(_sp([0, 0, 0], 0.5, [0.5] * 4), in_flight=True)
     assert not g.saturated
-    g.guard(np.zeros(3), 1.0, np.ones(4), in_flight=False)
+    g.guard(_sp([0, 0, 0], 1.0, [1.0] * 4), in_flight=False)
     assert not g.saturated
 
 

@@ -10,8 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.config import ConfigError, load_estimator, load_gains, load_planner, load_vehicle
-from companion.pipeline import ControlPipeline
+from companion.config import ConfigError
 from companion.service.config import load_service_config
 from companion.service.mission import LandingRamp
 from companion.service.timing import LoopTimer, Trigger, run_periodic, run_triggered
@@ -257,12 +256,3 @@ def test_landing_ramp_starts_smoothly_then_descends_at_the_speed_to_the_floor() 
     v = np.diff(r.positions([10.0, 10.0 + dt, 11.0 - dt, 11.0, 11.0 + dt])[:, 2]) / dt
     assert abs(v[0]) < 1e-3 and v[2] == pytest.approx(-0.5, abs=1e-3)
     assert v[3] == pytest.approx(-0.5, abs=1e-3)
-
-
-def test_actuator_outputs_are_thrust_linear() -> None:
-    pipe = ControlPipeline(
-        load_vehicle("quadro_xl"), load_gains(), load_planner(), load_estimator(), path="actuators"
-    )
-    w_max = pipe.vehicle.rotor_speed_max_rad_s
-    u = pipe.motor_outputs(np.array([w_max, 0.5 * w_max, 0.0, 2 * w_max]))
-    np.testing.assert_allclose(u, [1.0, 0.25, 0.0, 1.0])  # thrust ~ w^2, THR_MDL_FAC = 0

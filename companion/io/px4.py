@@ -1,0 +1,185 @@
+"""The PX4 boundary: every conversion between the paper's frames and units and PX4's, pure.
+
+The control core works in world ENU / body FLU, SI units (:mod:`companion.frames`); PX4
+and MAVLink in world NED / body FRD, with normalised thrust and motor outputs, and
+MAVSDK takes angles in degrees. This module is the one place those meet, used by the
+vehicle link (:mod:`companion.io.vehicle`), the service and the lockstep simulator:
+
+outgoing
+    :class:`Px4Boundary` turns one control step's command (:data:`~companion.types.ControlCommand`,
+    SI, paper frames) into the :class:`Setpoint` the vehicle link sends: body rates FLU ->
+    FRD, an attitude ``R_enu_flu`` -> ``q_ned_frd``, collective thrust N -> PX4's
+    normalised thrust through the vehicle's thrust curve (``THR_MDL_FAC``), rotor speeds
+    -> PX4 motor outputs; :func:`attitude_rate_deg` and :func:`attitude_deg` give the
+    degrees MAVSDK's ``set_attitude_rate`` / ``set_attitude`` take.
+incoming
+    :func:`q_enu_flu_from_px4` (ATTITUDE_QUATERNION), :func:`imu_from_px4` (HIGHRES_IMU,
+    FRD -> FLU).
+mocap to PX4
+    :func:`vision_pose_ned` (VISION_POSITION_ESTIMATE: NED position, FRD Euler angles)
+    and :func:`odometry_pose_ned` (ODOMETRY: NED position, ``q_ned_frd``).
+
+PX4's motor outputs are *thrust*-linear through ``THR_MDL_FAC`` = k: a motor at output
+``u`` makes ``f_max ((1 - k) u + k u^2)`` with ``f_max = c_T w_max^2``, so ``u`` is the
+inverse of that at ``f = c_T w^2`` (for k = 0, ``u = (w / w_max)^2``).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion import frames
+from companion.config import VehicleParams
+from companion.frames import Quat, Vec3
+from companion.types import (
+    AttitudeThrustCommand,
+    ControlCommand,
+    ImuSample,
+    MocapSample,
+    RatesThrustCommand,
+    TorqueThrustCommand,
+)
+
+_ZERO3 = np.zeros(3)
+_Q_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+class SetpointKind(enum.StrEnum):
+    """Which offboard setpoint a :class:`Setpoint` is (and which MAVLink message)."""
+
+    RATES = "rates"  # SET_ATTITUDE_TARGET: body rates + thrust (type_mask 128)
+    ATTITUDE = "attitude"  # SET_ATTITUDE_TARGET: attitude + thrust, rates ignored
+    ACTUATORS = "actuators"  # SET_ACTUATOR_CONTROL_TARGET group 0: per-motor outputs
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """What the vehicle link sends, in PX4's frames and units; fields a kind does not use
+    are zero (identity for ``q_ned_frd``)."""
+
+    kind: SetpointKind
+    thrust_norm: float  # PX4 normalised collective thrust, 0..1 (RATES, ATTITUDE)
+    omega_frd_rad_s: Vec3  # body-rate setpoint, FRD (RATES)
+    q_ned_frd: Quat  # attitude setpoint (ATTITUDE), (w, x, y, z)
+    motor_norm: np.ndarray  # per-motor outputs 0..1, motor numbering (ACTUATORS)
+
+    def is_finite(self) -> bool:
+        return bool(
+            math.isfinite(self.thrust_norm)
+            and np.all(np.isfinite(self.omega_frd_rad_s))
+            and np.all(np.isfinite(self.q_ned_frd))
+            and np.all(np.isfinite(self.motor_norm))
+        )
+
+    def replace_values(
+        self, omega_frd_rad_s: Vec3, thrust_norm: float, motor_norm: np.ndarray
+    ) -> Setpoint:
+        """The same setpoint with clamped values (:class:`companion.service.safety.OutputGuard`)."""
+        return Setpoint(self.kind, thrust_norm, omega_frd_rad_s, self.q_ned_frd, motor_norm)
+
+
+class Px4Boundary:
+    """Outgoing conversions for one vehicle (its thrust curve and rotor limits)."""
+
+    def __init__(self, vehicle: VehicleParams) -> None:
+        self.vehicle = vehicle
+        self._curve = vehicle.thrust_curve
+        self._w_max = vehicle.rotor_speed_max_rad_s
+        self._n_motors = len(vehicle.motors)
+        self._no_motors = np.zeros(self._n_motors)
+
+    def thrust_norm(self, thrust_N: float) -> float:
+        """PX4's normalised collective thrust (0..1) for ``thrust_N`` newtons."""
+        return self._curve.normalised_from_newtons(thrust_N)
+
+    def motor_outputs(self, rotor_speeds_rad_s: np.ndarray) -> np.ndarray:
+        """PX4 motor outputs (0..1, thrust-linear by ``THR_MDL_FAC``) for rotor speeds."""
+        curve = self._curve
+        # each motor's thrust as a fraction of its maximum, inverted through the same curve
+        y = (np.asarray(rotor_speeds_rad_s, dtype=float) / self._w_max) ** 2
+        return np.array([curve.normalised_from_newtons(float(f) * curve.max_thrust_N) for f in y])
+
+    def setpoint(self, command: ControlCommand) -> Setpoint:
+        """The setpoint that flies ``command`` (see the module docstring)."""
+        if isinstance(command, RatesThrustCommand):
+            return Setpoint(
+                SetpointKind.RATES,
+                self.thrust_norm(command.thrust_N),
+                frames.flu_to_frd(command.omega_flu_rad_s),
+                _Q_IDENTITY,
+                self._no_motors,
+            )
+        if isinstance(command, TorqueThrustCommand):
+            return Setpoint(
+                SetpointKind.ACTUATORS,
+                self.thrust_norm(command.thrust_N),
+                _ZERO3,
+                _Q_IDENTITY,
+                self.motor_outputs(command.rotor_speeds_rad_s),
+            )
+        if isinstance(command, AttitudeThrustCommand):
+            R_ned_frd = frames.R_ned_frd_from_R_enu_flu(command.R_enu_flu)
+            return Setpoint(
+                SetpointKind.ATTITUDE,
+                self.thrust_norm(command.thrust_N),
+                _ZERO3,
+                frames.matrix_to_quat(R_ned_frd),
+                self._no_motors,
+            )
+        raise TypeError(f"not a control command: {command!r}")
+
+
+# --- what MAVSDK takes -------------------------------------------------------------------
+
+
+def attitude_rate_deg(sp: Setpoint) -> tuple[float, float, float, float]:
+    """``(roll, pitch, yaw)`` body rates in deg/s (FRD) and the thrust of a RATES setpoint,
+    in the order of MAVSDK's ``AttitudeRate``."""
+    w = sp.omega_frd_rad_s
+    return (
+        math.degrees(float(w[0])),
+        math.degrees(float(w[1])),
+        math.degrees(float(w[2])),
+        float(sp.thrust_norm),
+    )
+
+
+def attitude_deg(sp: Setpoint) -> tuple[float, float, float, float]:
+    """``(roll, pitch, yaw)`` in deg (z-y-x Euler angles of ``q_ned_frd``) and the thrust
+    of an ATTITUDE setpoint, in the order of MAVSDK's ``Attitude``."""
+    roll, pitch, yaw = frames.euler_zyx_from_R(frames.quat_to_matrix(sp.q_ned_frd))
+    return math.degrees(roll), math.degrees(pitch), math.degrees(yaw), float(sp.thrust_norm)
+
+
+# --- incoming ----------------------------------------------------------------------------
+
+
+def q_enu_flu_from_px4(q_ned_frd: Quat) -> Quat:
+    """PX4's attitude (ATTITUDE_QUATERNION, NED / FRD, (w, x, y, z)) in the paper's frames."""
+    return frames.quat_enu_flu_from_quat_ned_frd(q_ned_frd)
+
+
+def imu_from_px4(t_s: float, gyro_frd_rad_s: Vec3, accel_frd_m_s2: Vec3) -> ImuSample:
+    """A HIGHRES_IMU sample (FRD gyro and specific force) in body FLU, stamped ``t_s``."""
+    return ImuSample(t_s, frames.frd_to_flu(gyro_frd_rad_s), frames.frd_to_flu(accel_frd_m_s2))
+
+
+# --- mocap to PX4 --------------------------------------------------------------------------
+
+
+def vision_pose_ned(sample: MocapSample) -> tuple[Vec3, tuple[float, float, float]]:
+    """VISION_POSITION_ESTIMATE's content: position NED (m) and the body's FRD attitude as
+    z-y-x Euler angles ``(roll, pitch, yaw)`` (rad)."""
+    R_ned_frd = frames.R_ned_frd_from_R_enu_flu(frames.quat_to_matrix(sample.q_enu_flu))
+    return frames.enu_to_ned(sample.p_enu_m), frames.euler_zyx_from_R(R_ned_frd)
+
+
+def odometry_pose_ned(sample: MocapSample) -> tuple[Vec3, Quat]:
+    """ODOMETRY's pose (MAV_FRAME_MOCAP_NED): position NED (m) and ``q_ned_frd``."""
+    return frames.enu_to_ned(sample.p_enu_m), frames.quat_ned_frd_from_quat_enu_flu(
+        sample.q_enu_flu
+    )
