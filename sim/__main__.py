@@ -30,10 +30,14 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import field
 from pathlib import Path
 from typing import Any
 
 from companion.config import CONFIG_DIR, ConfigError, Section
+from companion.params import integer, load, settings, string
+from sim.autopilot.settings import AutopilotConfig, load_autopilot_config
+from sim.mocap_model import MocapConfig
 
 EXIT_CONFIG = 78
 
@@ -48,43 +52,61 @@ MOCAP_OPS = {
 }
 
 
-def _load_run_config(path: Path, vehicle: str | None) -> tuple[Any, dict[str, Any]]:
-    """``config/sim/run.toml``: the autopilot config file, Zenoh and the mocap publisher."""
-    from sim.autopilot.settings import load_autopilot_config
-    from sim.mocap_model import MocapConfig
+@settings
+class RunZenoh:
+    """``[zenoh]`` of the run config: the mocap publisher's Zenoh session."""
 
+    listen: str = string(default="tcp/127.0.0.1:7448", doc="the service connects here")
+    config_file: str = string(
+        default="",
+        doc="optional Zenoh JSON5 file for the mocap publisher's session (authentication, "
+        "TLS, connect endpoints: config/zenoh/mocap-bridge.json5); `listen` is applied on "
+        "top of it; relative to the working directory",
+    )
+
+
+@settings
+class RunMocap:
+    """``[mocap]`` of the run config: the mocap publisher."""
+
+    key: str = string(default="mocap/quad1/pose", doc="Zenoh key of the published poses")
+    frame: str = string(choices=("enu", "ned", "yup"), default="enu", doc="published frame")
+    control_port: int = integer(0, 65535, "UDP port", default=0, doc="fault hooks, 0 = off")
+    seed: int = integer(0, 2**31 - 1, "1", default=1)
+    model: MocapConfig = field(default_factory=MocapConfig)  # [mocap.model]
+
+
+@settings
+class RunConfig:
+    """``config/sim/run.toml``: what ``python -m sim run`` starts besides the autopilot."""
+
+    autopilot: str = string(
+        default="autopilot", doc="config/sim/<name>.toml or a .toml path: the autopilot"
+    )
+    autopilot_control_port: int = integer(
+        0, 65535, "UDP port", default=0, doc="the autopilot's fault hooks; 0: its own setting"
+    )
+    fifo_priority: int = integer(0, 99, "SCHED_FIFO priority", default=0, doc="0 = normal")
+    zenoh: RunZenoh = field(default_factory=RunZenoh)  # [zenoh]
+    mocap: RunMocap = field(default_factory=RunMocap)  # [mocap]
+
+
+def _load_run_config(path: Path, vehicle: str | None) -> tuple[AutopilotConfig, RunConfig]:
+    """``config/sim/run.toml``: the autopilot config file, Zenoh and the mocap publisher."""
     s = Section.from_file(path)
-    ap_name = s.string("autopilot", default="autopilot")
+    m = s.table("mocap")
+    mocap = load(RunMocap, m, model=MocapConfig.from_section(m.table("model")))
+    run = load(RunConfig, s, zenoh=load(RunZenoh, s.table("zenoh")), mocap=mocap)
+    if run.zenoh.config_file and not Path(run.zenoh.config_file).is_file():
+        raise ValueError(f"{path}: [zenoh] config_file {run.zenoh.config_file!r} is not a file")
+    ap_name = run.autopilot
     ap_path = Path(ap_name) if ap_name.endswith(".toml") else CONFIG_DIR / "sim" / f"{ap_name}.toml"
     ap_cfg = load_autopilot_config(ap_path)
-    ctl_port = s.integer("autopilot_control_port", 0, 65535, 0)
-    fifo = s.integer("fifo_priority", 0, 99, 0)
-    if ctl_port:
-        ap_cfg = ap_cfg.with_changes(control_port=ctl_port)
+    if run.autopilot_control_port:
+        ap_cfg = ap_cfg.with_changes(control_port=run.autopilot_control_port)
     if vehicle is not None:
         ap_cfg = ap_cfg.with_changes(vehicle=vehicle)
-    z = s.table("zenoh")
-    listen = [z.string("listen", default="tcp/127.0.0.1:7448")]
-    # optional Zenoh JSON5 file for the mocap publisher's session (authentication, TLS,
-    # connect endpoints: config/zenoh/mocap-bridge.json5); `listen` is applied on top of it
-    zenoh_file = z.string("config_file", default="")
-    z.done()
-    if zenoh_file and not Path(zenoh_file).is_file():
-        raise ValueError(f"{path}: [zenoh] config_file {zenoh_file!r} is not a file")
-    m = s.table("mocap")
-    mocap = {
-        "key": m.string("key", default="mocap/quad1/pose"),
-        "frame": m.string("frame", ("enu", "ned", "yup"), "enu"),
-        "control_port": m.integer("control_port", 0, 65535, 0),
-        "model": MocapConfig.from_section(m.table("model")),
-        "seed": m.integer("seed", 0, 2**31 - 1, 1),
-        "listen": listen,
-        "zenoh_config": (Path(zenoh_file) if zenoh_file else None),
-        "fifo_priority": fifo,
-    }
-    m.done()
-    s.done()
-    return ap_cfg, mocap
+    return ap_cfg, run
 
 
 def _mocap_control_handler(publisher: Any) -> Callable[[bytes], dict[str, Any]]:
@@ -136,7 +158,7 @@ def _run(args: argparse.Namespace) -> int:
     from sim.mocap_model import MocapModel
 
     try:
-        ap_cfg, mc = _load_run_config(Path(args.config), args.vehicle)
+        ap_cfg, run = _load_run_config(Path(args.config), args.vehicle)
     except (ConfigError, ValueError) as exc:
         print(f"python -m sim run: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -144,36 +166,37 @@ def _run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     # before any thread starts, so the physics, mocap and Zenoh threads all inherit it
-    print(f"sim: {request_realtime(mc['fifo_priority'])}", flush=True)
+    print(f"sim: {request_realtime(run.fifo_priority)}", flush=True)
     autopilot = Autopilot(ap_cfg)
     publisher = None
     control = None
     try:
         autopilot.start()
-        if mc["zenoh_config"] is None:
-            zconf = peer_config(listen=mc["listen"])
+        listen = [run.zenoh.listen]
+        if not run.zenoh.config_file:
+            zconf = peer_config(listen=listen)
         else:
-            zconf = zenoh.Config.from_file(str(mc["zenoh_config"]))
-            zconf.insert_json5("listen/endpoints", json.dumps(mc["listen"]))
+            zconf = zenoh.Config.from_file(run.zenoh.config_file)
+            zconf.insert_json5("listen/endpoints", json.dumps(listen))
         publisher = MocapPublisher(
             zconf,
             autopilot,  # its physics' true state, stamped with the tick it belongs to
-            key=mc["key"],
-            rate_hz=mc["model"].rate_hz,
-            model=MocapModel(mc["model"], seed=mc["seed"]),
-            frame=MocapFrame(mc["frame"]),
+            key=run.mocap.key,
+            rate_hz=run.mocap.model.rate_hz,
+            model=MocapModel(run.mocap.model, seed=run.mocap.seed),
+            frame=MocapFrame(run.mocap.frame),
         )
         publisher.start()
-        if mc["control_port"]:
+        if run.mocap.control_port:
             control = ControlChannel(
-                _mocap_control_handler(publisher), mc["control_port"], "sim.mocap.ctl"
+                _mocap_control_handler(publisher), run.mocap.control_port, "sim.mocap.ctl"
             )
             control.start()
         print(
             f"sim: vehicle {ap_cfg.vehicle} ({autopilot.model_name}) sending MAVLink to "
             f"{ap_cfg.remote_host}:{ap_cfg.remote_port} "
             f"(MAVSDK: udpin://0.0.0.0:{ap_cfg.remote_port}); "
-            f"mocap on Zenoh key {mc['key']} at {mc['listen'][0]}; Ctrl-C stops",
+            f"mocap on Zenoh key {run.mocap.key} at {run.zenoh.listen}; Ctrl-C stops",
             flush=True,
         )
         next_status = time.monotonic()

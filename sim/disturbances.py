@@ -28,13 +28,14 @@ the same disturbances, and switching one stream on or off leaves the others unch
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 from companion.config import Section
 from companion.frames import Vec3
+from companion.params import integer, load, load_each, real, settings, vector
 
 _STREAM_WIND = 1
 _STREAM_FORCE = 2
@@ -61,47 +62,63 @@ class GaussMarkov:
     correlation_time_s: float
 
 
-@dataclass(frozen=True, slots=True)
+@settings
+class _TurbulenceTable:
+    """``[disturbances.turbulence]``: wind, acts through the drag."""
+
+    sigma_m_s: np.ndarray = vector(0.0, 10.0, "m/s")
+    correlation_time_s: float = real(0.0, 100.0, "s", lo_open=True)
+
+
+@settings
+class _ForceNoiseTable:
+    """``[disturbances.force_noise]``: external force, needs no drag."""
+
+    sigma_N: np.ndarray = vector(0.0, 100.0, "N")
+    correlation_time_s: float = real(0.0, 100.0, "s", lo_open=True)
+
+
+@settings
 class Gust:
     """``1 - cos`` gust: wind ``peak (1 - cos(2 pi (t - start) / duration)) / 2`` in the window."""
 
-    start_s: float
-    duration_s: float
-    peak_enu_m_s: np.ndarray
+    start_s: float = real(0.0, 1e6, "s")
+    duration_s: float = real(0.0, 1e3, "s", lo_open=True)
+    peak_enu_m_s: np.ndarray = vector(-30.0, 30.0, "m/s")
 
 
-@dataclass(frozen=True, slots=True)
+@settings
 class Push:
     """Constant external force (world ENU, N) for ``start_s <= t < start_s + duration_s``."""
 
-    start_s: float
-    duration_s: float
-    force_enu_N: np.ndarray
+    start_s: float = real(0.0, 1e6, "s")
+    duration_s: float = real(0.0, 1e6, "s", lo_open=True)
+    force_enu_N: np.ndarray = vector(-100.0, 100.0, "N")
 
 
-@dataclass(frozen=True, slots=True)
+@settings
 class PayloadChange:
     """At ``t_s``, set payload ``slot`` to ``mass_kg`` at ``position_flu_m`` (body FLU from
     the geometric centre); ``mass_kg = 0`` removes it."""
 
-    t_s: float
-    mass_kg: float
-    position_flu_m: np.ndarray
-    slot: int = 0
+    t_s: float = real(0.0, 1e6, "s")
+    mass_kg: float = real(0.0, 20.0, "kg")
+    position_flu_m: np.ndarray = vector(-5.0, 5.0, "m")
+    slot: int = integer(0, 1, "payload slot", default=0)
 
 
-@dataclass(frozen=True, slots=True)
+@settings
 class MotorEfficiencyChange:
     """At ``t_s``, set motor ``motor_number`` (1-based) to ``efficiency`` in [0, 1]."""
 
-    t_s: float
-    motor_number: int
-    efficiency: float
+    t_s: float = real(0.0, 1e6, "s")
+    motor_number: int = integer(1, 16, "motor", key="motor")
+    efficiency: float = real(0.0, 1.0, "1")
 
 
-@dataclass(frozen=True, slots=True)
+@settings
 class DisturbanceConfig:
-    steady_wind_enu_m_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    steady_wind_enu_m_s: np.ndarray = vector(-30.0, 30.0, "m/s", default=[0.0, 0.0, 0.0])
     turbulence: GaussMarkov | None = None  # wind, m/s
     force_noise: GaussMarkov | None = None  # force, N
     gusts: tuple[Gust, ...] = ()
@@ -138,73 +155,25 @@ class DisturbanceConfig:
         motor = 2
         efficiency = 0.8
         """
-        wind = s.vector("steady_wind_enu_m_s", -30.0, 30.0, "m/s", default=[0.0, 0.0, 0.0])
         turb = None
         t = s.optional_table("turbulence")
         if t is not None:
-            turb = GaussMarkov(
-                sigma=t.vector("sigma_m_s", 0.0, 10.0, "m/s"),
-                correlation_time_s=t.number("correlation_time_s", 0.0, 100.0, "s", lo_open=True),
-            )
-            t.done()
+            wind = load(_TurbulenceTable, t)
+            turb = GaussMarkov(sigma=wind.sigma_m_s, correlation_time_s=wind.correlation_time_s)
         fn = None
         f = s.optional_table("force_noise")
         if f is not None:
-            fn = GaussMarkov(
-                sigma=f.vector("sigma_N", 0.0, 100.0, "N"),
-                correlation_time_s=f.number("correlation_time_s", 0.0, 100.0, "s", lo_open=True),
-            )
-            f.done()
-        gusts = []
-        for g in s.tables("gusts") if s.has("gusts") else []:
-            gusts.append(
-                Gust(
-                    start_s=g.number("start_s", 0.0, 1e6, "s"),
-                    duration_s=g.number("duration_s", 0.0, 1e3, "s", lo_open=True),
-                    peak_enu_m_s=g.vector("peak_enu_m_s", -30.0, 30.0, "m/s"),
-                )
-            )
-            g.done()
-        pushes = []
-        for p in s.tables("pushes") if s.has("pushes") else []:
-            pushes.append(
-                Push(
-                    start_s=p.number("start_s", 0.0, 1e6, "s"),
-                    duration_s=p.number("duration_s", 0.0, 1e6, "s", lo_open=True),
-                    force_enu_N=p.vector("force_enu_N", -100.0, 100.0, "N"),
-                )
-            )
-            p.done()
-        payloads = []
-        for p in s.tables("payloads") if s.has("payloads") else []:
-            payloads.append(
-                PayloadChange(
-                    t_s=p.number("t_s", 0.0, 1e6, "s"),
-                    mass_kg=p.number("mass_kg", 0.0, 20.0, "kg"),
-                    position_flu_m=p.vector("position_flu_m", -5.0, 5.0, "m"),
-                    slot=p.integer("slot", 0, 1, 0),
-                )
-            )
-            p.done()
-        motors = []
-        for m in s.tables("motor_efficiency") if s.has("motor_efficiency") else []:
-            motors.append(
-                MotorEfficiencyChange(
-                    t_s=m.number("t_s", 0.0, 1e6, "s"),
-                    motor_number=m.integer("motor", 1, 16),
-                    efficiency=m.number("efficiency", 0.0, 1.0, "1"),
-                )
-            )
-            m.done()
-        s.done()
-        return cls(
-            steady_wind_enu_m_s=wind,
+            force = load(_ForceNoiseTable, f)
+            fn = GaussMarkov(sigma=force.sigma_N, correlation_time_s=force.correlation_time_s)
+        return load(
+            cls,
+            s,
             turbulence=turb,
             force_noise=fn,
-            gusts=tuple(gusts),
-            pushes=tuple(pushes),
-            payload_changes=tuple(payloads),
-            motor_changes=tuple(motors),
+            gusts=load_each(Gust, s, "gusts"),
+            pushes=load_each(Push, s, "pushes"),
+            payload_changes=load_each(PayloadChange, s, "payloads"),
+            motor_changes=load_each(MotorEfficiencyChange, s, "motor_efficiency"),
         )
 
 

@@ -21,36 +21,42 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from companion.config import Section
 from companion.frames import exp_so3, log_so3, matrix_to_quat
+from companion.params import check_fields, load, load_each, real, settings, vector
 from companion.types import MocapSample, VehicleState
 
 
-@dataclass(frozen=True, slots=True)
+@settings
+class _DropoutWindow:
+    """A ``[[dropouts]]`` table: every sample measured in ``[start_s, end_s)`` is lost."""
+
+    start_s: float = real(0.0, 1e6, "s")
+    end_s: float = real(0.0, 1e6, "s")
+
+
+@settings
 class MocapConfig:
-    rate_hz: float = 120.0
-    position_noise_m: float = 0.001
-    attitude_noise_deg: float = 0.3
-    latency_s: float = 0.008
-    latency_jitter_s: float = 0.0
-    dropout_probability: float = 0.0
+    rate_hz: float = real(1.0, 2000.0, "Hz", default=120.0)
+    position_noise_m: float = real(0.0, 1.0, "m", default=0.001, doc="1-sigma per axis")
+    attitude_noise_deg: float = real(0.0, 45.0, "deg", default=0.3, doc="1-sigma per body axis")
+    latency_s: float = real(0.0, 1.0, "s", default=0.008)
+    latency_jitter_s: float = real(0.0, 1.0, "s", default=0.0, doc="std of a Gaussian jitter")
+    dropout_probability: float = real(0.0, 1.0, "1", default=0.0)
+    #: ``(start_s, end_s)`` of the ``[[dropouts]]`` tables
     dropout_windows_s: tuple[tuple[float, float], ...] = ()
-    body_point_flu_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    phase_s: float = 0.0  # first measurement time offset within a period
+    body_point_flu_m: np.ndarray = vector(
+        -2.0, 2.0, "m", default=[0.0, 0.0, 0.0], doc="measured point, from the CG"
+    )
+    phase_s: float = real(
+        0.0, 1.0, "s", default=0.0, doc="first measurement time offset within a period"
+    )
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 2000.0):
-            raise ValueError(f"mocap rate_hz = {self.rate_hz} must be in [1, 2000] Hz")
-        for name in ("position_noise_m", "attitude_noise_deg", "latency_s", "latency_jitter_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"mocap {name} = {v} must be finite and >= 0")
-        if not 0.0 <= self.dropout_probability <= 1.0:
-            raise ValueError(f"dropout_probability = {self.dropout_probability} not in [0, 1]")
+        check_fields(self)
         for start, end in self.dropout_windows_s:
             if not end > start:
                 raise ValueError(f"dropout window ({start}, {end}) must end after it starts")
@@ -59,30 +65,8 @@ class MocapConfig:
     def from_section(cls, s: Section) -> MocapConfig:
         """Read a ``[mocap]`` table (all keys optional; defaults are the paper's setup:
         120 Hz, 1 mm, 0.3 deg, 8 ms)."""
-        d = cls()
-        windows = []
-        for w in s.tables("dropouts") if s.has("dropouts") else []:
-            start = w.number("start_s", 0.0, 1e6, "s")
-            end = w.number("end_s", 0.0, 1e6, "s")
-            w.done()
-            windows.append((start, end))
-        cfg = cls(
-            rate_hz=s.number("rate_hz", 1.0, 2000.0, "Hz", d.rate_hz),
-            position_noise_m=s.number("position_noise_m", 0.0, 1.0, "m", d.position_noise_m),
-            attitude_noise_deg=s.number(
-                "attitude_noise_deg", 0.0, 45.0, "deg", d.attitude_noise_deg
-            ),
-            latency_s=s.number("latency_s", 0.0, 1.0, "s", d.latency_s),
-            latency_jitter_s=s.number("latency_jitter_s", 0.0, 1.0, "s", d.latency_jitter_s),
-            dropout_probability=s.number(
-                "dropout_probability", 0.0, 1.0, "1", d.dropout_probability
-            ),
-            dropout_windows_s=tuple(windows),
-            body_point_flu_m=s.vector("body_point_flu_m", -2.0, 2.0, "m", default=[0.0, 0.0, 0.0]),
-            phase_s=s.number("phase_s", 0.0, 1.0, "s", 0.0),
-        )
-        s.done()
-        return cfg
+        windows = tuple((w.start_s, w.end_s) for w in load_each(_DropoutWindow, s, "dropouts"))
+        return load(cls, s, dropout_windows_s=windows)
 
 
 class MocapModel:

@@ -5,43 +5,51 @@ controller that flies them.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from companion.config import CONFIG_DIR, ConfigError, Section, VehicleParams
+from companion.params import degrees, integer, load, read_field, real, settings, string, vector
 from companion.planning.references import FigureEight, Hover, ReferenceSource
 from sim.disturbances import DisturbanceConfig
 from sim.mocap_model import MocapConfig
 from sim.vehicle import TrueVehicle
 
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
+REFERENCE_KINDS = ("hover", "figure8")
 
 
-@dataclass(frozen=True, slots=True)
+@settings
 class ImuConditions:
-    rate_hz: float
-    gyro_noise_rad_s: float
-    accel_noise_m_s2: float
+    """``[imu]``: the flight controller's IMU as the estimator sees it."""
+
+    rate_hz: float = real(10.0, 2000.0, "Hz")
+    gyro_noise_rad_s: float = real(0.0, 1.0, "rad/s")
+    accel_noise_m_s2: float = real(0.0, 10.0, "m/s^2")
 
 
-@dataclass(frozen=True, slots=True)
+@settings
 class Conditions:
-    """What the simulator flies, the same for every controller."""
+    """What the simulator flies, the same for every controller.
 
-    name: str
-    seed: int
-    mass_kg: float
-    inertia_scale: float
-    cg_offset_flu_m: tuple[float, float, float]
-    motor_time_constant_s: float
-    rotor_drag_N_s_m: float
-    body_drag_N_s_m: tuple[float, float, float]
-    mocap: MocapConfig
-    imu: ImuConditions
-    disturbances: DisturbanceConfig
+    The declared fields are the ``[vehicle]`` table's (the true vehicle), except ``seed``,
+    a top-level key.
+    """
+
+    name: str  # the file's stem
+    seed: int = integer(0, 2**31 - 1, "1")
+    mass_kg: float = real(0.05, 50.0, "kg", lo_open=True)
+    inertia_scale: float = real(0.2, 5.0, "1")
+    cg_offset_flu_m: tuple[float, float, float] = vector(-0.2, 0.2, "m", as_tuple=True)
+    motor_time_constant_s: float = real(0.0, 1.0, "s")
+    rotor_drag_N_s_m: float = real(0.0, 10.0, "N s/m")
+    body_drag_N_s_m: tuple[float, float, float] = vector(0.0, 10.0, "N s/m", as_tuple=True)
+    mocap: MocapConfig  # [mocap]
+    imu: ImuConditions  # [imu]
+    disturbances: DisturbanceConfig  # [disturbances]
 
     def true_vehicle(self, nominal: VehicleParams) -> TrueVehicle:
         return TrueVehicle.from_nominal(
@@ -60,42 +68,66 @@ def load_conditions(path_or_name: str | Path) -> Conditions:
     if p.suffix != ".toml":
         p = SCENARIO_DIR / "conditions" / f"{path_or_name}.toml"
     s = Section.from_file(p)
-    seed = s.integer("seed", 0, 2**31 - 1)
-    v = s.table("vehicle")
-    i = s.table("imu")
-    cond = Conditions(
+    cond = load(
+        Conditions,
+        s.table("vehicle"),
         name=p.stem,
-        seed=seed,
-        mass_kg=v.number("mass_kg", 0.05, 50.0, "kg", lo_open=True),
-        inertia_scale=v.number("inertia_scale", 0.2, 5.0, "1"),
-        cg_offset_flu_m=tuple(v.vector("cg_offset_flu_m", -0.2, 0.2, "m").tolist()),  # type: ignore[arg-type]
-        motor_time_constant_s=v.number("motor_time_constant_s", 0.0, 1.0, "s"),
-        rotor_drag_N_s_m=v.number("rotor_drag_N_s_m", 0.0, 10.0, "N s/m"),
-        body_drag_N_s_m=tuple(v.vector("body_drag_N_s_m", 0.0, 10.0, "N s/m").tolist()),  # type: ignore[arg-type]
+        seed=read_field(Conditions, s, "seed"),
         mocap=MocapConfig.from_section(s.table("mocap")),
-        imu=ImuConditions(
-            rate_hz=i.number("rate_hz", 10.0, 2000.0, "Hz"),
-            gyro_noise_rad_s=i.number("gyro_noise_rad_s", 0.0, 1.0, "rad/s"),
-            accel_noise_m_s2=i.number("accel_noise_m_s2", 0.0, 10.0, "m/s^2"),
-        ),
+        imu=load(ImuConditions, s.table("imu")),
         disturbances=DisturbanceConfig.from_section(s.table("disturbances")),
     )
-    for sec in (v, i, s):
-        sec.done()
+    s.done()
     return cond
 
 
-@dataclass(frozen=True, slots=True)
+def _yaw_enu_deg() -> Any:
+    """``yaw_enu_deg`` of ``[start]`` and ``[reference]``: degrees in the file, radians held."""
+    return degrees(-360.0, 360.0, key="yaw_enu_deg", default=0.0)
+
+
+@settings
+class _Start:
+    """``[start]``: where the vehicle is at t = 0."""
+
+    p_enu_m: np.ndarray = vector(-1e3, 1e3, "m", doc="in the air: z > 0")
+    yaw_enu_rad: float = _yaw_enu_deg()
+
+
+@settings
+class _HoverReference:
+    """``[reference]`` with ``kind = "hover"``."""
+
+    p_enu_m: np.ndarray = vector(-1e3, 1e3, "m")
+    yaw_enu_rad: float = _yaw_enu_deg()
+
+
+@settings
+class _FigureEightReference:
+    """``[reference]`` with ``kind = "figure8"``."""
+
+    speed_m_s: float = real(0.0, 10.0, "m/s", lo_open=True)
+    center_enu_m: np.ndarray = vector(-1e3, 1e3, "m")
+    start_s: float = real(0.0, 3600.0, "s", doc="at most the scenario's duration_s")
+    duration_s: float = real(0.0, 3600.0, "s")
+    yaw_enu_rad: float = _yaw_enu_deg()
+
+
+@settings
 class Scenario:
-    name: str
-    conditions: Conditions
-    duration_s: float
-    score_from_s: float
-    score_until_s: float
-    start_p_enu_m: np.ndarray
+    name: str = string()
+    conditions: Conditions = string(
+        convert=load_conditions, doc="file name: config/scenarios/conditions/<name>.toml"
+    )
+    duration_s: float = real(0.1, 3600.0, "s")
+    score_from_s: float = real(0.0, 3600.0, "s", doc="at most duration_s")
+    score_until_s: float = real(
+        0.0, 3600.0, "s", doc="from score_from_s to duration_s; default duration_s"
+    )
+    start_p_enu_m: np.ndarray  # [start]
     start_yaw_enu_rad: float
-    reference: ReferenceSource
-    reference_kind: str  # "hover" or "figure8"
+    reference: ReferenceSource  # [reference]
+    reference_kind: str = string(choices=REFERENCE_KINDS, key="kind", doc="[reference] kind")
 
     def with_duration(self, duration_s: float) -> Scenario:
         """A shortened copy (tests): the scoring window is clipped to the new end."""
@@ -113,44 +145,43 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
     if p.suffix != ".toml":
         p = SCENARIO_DIR / f"{path_or_name}.toml"
     s = Section.from_file(p)
-    name = s.string("name")
-    conditions = load_conditions(s.string("conditions"))
-    duration = s.number("duration_s", 0.1, 3600.0, "s")
-    score_from = s.number("score_from_s", 0.0, duration, "s")
-    score_until = s.number("score_until_s", score_from, duration, "s", default=duration)
-    st = s.table("start")
-    start_p = st.vector("p_enu_m", -1e3, 1e3, "m")
-    start_yaw = math.radians(st.number("yaw_enu_deg", -360.0, 360.0, "deg", 0.0))
-    st.done()
+    # the scoring window's bounds depend on the duration
+    duration = read_field(Scenario, s, "duration_s")
+    score_from = read_field(Scenario, s, "score_from_s", hi=duration)
+    score_until = read_field(
+        Scenario, s, "score_until_s", lo=score_from, hi=duration, default=duration
+    )
+    start = load(_Start, s.table("start"))
     r = s.table("reference")
-    kind = r.string("kind", ("hover", "figure8"))
-    yaw = math.radians(r.number("yaw_enu_deg", -360.0, 360.0, "deg", 0.0))
+    kind = read_field(Scenario, r, "reference_kind")
     reference: ReferenceSource
     if kind == "hover":
-        reference = Hover(r.vector("p_enu_m", -1e3, 1e3, "m"), yaw_enu_rad=yaw)
+        hover = load(_HoverReference, r)
+        reference = Hover(hover.p_enu_m, yaw_enu_rad=hover.yaw_enu_rad)
     else:
+        start_s = read_field(_FigureEightReference, r, "start_s", hi=duration)
+        eight = load(_FigureEightReference, r, start_s=start_s)
         reference = FigureEight(
-            r.number("speed_m_s", 0.0, 10.0, "m/s", lo_open=True),
-            r.vector("center_enu_m", -1e3, 1e3, "m"),
-            start_time_s=r.number("start_s", 0.0, duration, "s"),
-            duration_s=r.number("duration_s", 0.0, 3600.0, "s"),
-            yaw_enu_rad=yaw,
+            eight.speed_m_s,
+            eight.center_enu_m,
+            start_time_s=eight.start_s,
+            duration_s=eight.duration_s,
+            yaw_enu_rad=eight.yaw_enu_rad,
         )
-    r.done()
-    s.done()
-    if start_p[2] <= 0.0:
-        raise ConfigError(str(p), "start.p_enu_m", "scenarios start in the air (z > 0)")
-    return Scenario(
-        name=name,
-        conditions=conditions,
+    scenario = load(
+        Scenario,
+        s,
         duration_s=duration,
         score_from_s=score_from,
         score_until_s=score_until,
-        start_p_enu_m=start_p,
-        start_yaw_enu_rad=start_yaw,
+        start_p_enu_m=start.p_enu_m,
+        start_yaw_enu_rad=start.yaw_enu_rad,
         reference=reference,
         reference_kind=kind,
     )
+    if start.p_enu_m[2] <= 0.0:
+        raise ConfigError(str(p), "start.p_enu_m", "scenarios start in the air (z > 0)")
+    return scenario
 
 
 def scenario_names() -> list[str]:

@@ -53,7 +53,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import enum
 import logging
 import math
 import threading
@@ -66,135 +65,19 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from companion.config import ConfigError, Section
-from companion.frames import MocapFrame, mocap_pose_to_enu_flu
-from companion.io.cdr import (
-    DEFAULT_MAX_FRAME_ID_BYTES,
-    DEFAULT_MAX_PAYLOAD_BYTES,
-    CdrError,
-    PoseStampedMsg,
-    decode_pose_stamped,
-)
+from companion.frames import mocap_pose_to_enu_flu
+from companion.io.cdr import CdrError, PoseStampedMsg, decode_pose_stamped
+
+# the settings live in a pure module (the service's settings import them without Zenoh);
+# re-exported here, where the ingest's users have always found them
+from companion.mocap_config import DEFAULT_BODY as DEFAULT_BODY
+from companion.mocap_config import Handoff as Handoff
+from companion.mocap_config import MocapIngestConfig as MocapIngestConfig
+from companion.mocap_config import StampMode as StampMode
+from companion.mocap_config import default_key as default_key
 from companion.types import MocapSample
 
 log = logging.getLogger(__name__)
-
-DEFAULT_BODY = "quad"
-
-
-def default_key(body: str = DEFAULT_BODY) -> str:
-    """Default Zenoh key of a rigid body's pose: ``mocap/<body>/pose``."""
-    return f"mocap/{body}/pose"
-
-
-# --- configuration -----------------------------------------------------------------------
-
-
-class StampMode(enum.StrEnum):
-    """How header stamps are mapped to the receiver's monotonic clock (module docstring)."""
-
-    REALTIME = "realtime"
-    ESTIMATE = "estimate"
-
-
-class Handoff(enum.StrEnum):
-    """How samples cross from the Zenoh thread to the asyncio loop (module docstring)."""
-
-    CALLBACK = "callback"
-    RING = "ring"
-
-
-@dataclass(frozen=True, slots=True)
-class MocapIngestConfig:
-    """Settings of :class:`MocapIngest` (TOML table ``[mocap]``, see :meth:`from_section`)."""
-
-    key: str = default_key()
-    frame: MocapFrame = MocapFrame.ENU
-    expected_frame_id: str | None = None  # None: accept any header.frame_id
-    stamp_mode: StampMode = StampMode.REALTIME
-    min_latency_s: float = 0.0  # estimate mode: known minimum latency
-    offset_window_s: float = 2.0  # estimate mode: min-filter bucket length
-    max_latency_s: float = 0.5  # older samples are rejected (stamp_too_old)
-    max_future_s: float = 0.02  # samples stamped further ahead are rejected
-    max_payload_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES
-    max_frame_id_bytes: int = DEFAULT_MAX_FRAME_ID_BYTES
-    quat_norm_tolerance: float = 1e-3  # reject | |q| - 1 | above this
-    max_abs_position_m: float = 1000.0  # reject any |coordinate| above this
-    handoff: Handoff = Handoff.CALLBACK
-    ring_poll_period_s: float = 0.001
-    queue_depth: int = 32  # samples buffered between the Zenoh thread and the loop
-
-    def __post_init__(self) -> None:
-        checks = [
-            (0.0 <= self.min_latency_s <= 1.0, "min_latency_s", "0..1 s"),
-            (0.05 <= self.offset_window_s <= 600.0, "offset_window_s", "0.05..600 s"),
-            (0.0 < self.max_latency_s <= 10.0, "max_latency_s", "0 < x <= 10 s"),
-            (0.0 <= self.max_future_s <= 10.0, "max_future_s", "0..10 s"),
-            (100 <= self.max_payload_bytes <= 1 << 20, "max_payload_bytes", "100..1048576"),
-            (1 <= self.max_frame_id_bytes <= 4096, "max_frame_id_bytes", "1..4096"),
-            (0.0 < self.quat_norm_tolerance <= 0.5, "quat_norm_tolerance", "0 < x <= 0.5"),
-            (0.0 < self.max_abs_position_m <= 1e6, "max_abs_position_m", "0 < x <= 1e6 m"),
-            (1e-4 <= self.ring_poll_period_s <= 0.1, "ring_poll_period_s", "1e-4..0.1 s"),
-            (1 <= self.queue_depth <= 10_000, "queue_depth", "1..10000"),
-        ]
-        for ok, name, allowed in checks:
-            if not ok:
-                raise ValueError(f"MocapIngestConfig.{name} = {getattr(self, name)!r}; {allowed}")
-        try:
-            zenoh.KeyExpr(self.key)
-        except Exception as exc:  # zenoh.ZError; drop the Rust source location
-            why = str(exc).split(" at /")[0]
-            raise ValueError(
-                f"MocapIngestConfig.key = {self.key!r} is not a Zenoh key: {why}"
-            ) from None
-
-    @classmethod
-    def from_section(cls, s: Section) -> MocapIngestConfig:
-        """Read a ``[mocap]`` table; unknown keys are rejected (:meth:`Section.done`).
-
-        Keys: ``body`` (default ``quad``), ``key`` (default ``mocap/<body>/pose``),
-        ``frame`` (enu|ned|yup), ``frame_id`` ("" = any), ``stamp_mode``
-        (realtime|estimate), ``min_latency_s``, ``offset_window_s``, ``max_latency_s``,
-        ``max_future_s``, ``max_payload_bytes``, ``quat_norm_tolerance``,
-        ``max_abs_position_m``, ``handoff`` (callback|ring), ``ring_poll_period_s``,
-        ``queue_depth``.
-        """
-        d = cls()
-        body = s.string("body", default=DEFAULT_BODY)
-        key = s.string("key", default=default_key(body))
-        frame_id = s.string("frame_id", default="")
-        try:
-            zenoh.KeyExpr(key)
-        except Exception as exc:  # zenoh.ZError
-            why = str(exc).split(" at /")[0]
-            raise ConfigError(
-                s.source, s.key("key"), f"{s.key('key')} = {key!r} is not a Zenoh key: {why}"
-            ) from None
-        cfg = cls(
-            key=key,
-            frame=MocapFrame(s.string("frame", tuple(m.value for m in MocapFrame), "enu")),
-            expected_frame_id=frame_id or None,
-            stamp_mode=StampMode(
-                s.string("stamp_mode", tuple(m.value for m in StampMode), "realtime")
-            ),
-            min_latency_s=s.number("min_latency_s", 0.0, 1.0, "s", d.min_latency_s),
-            offset_window_s=s.number("offset_window_s", 0.05, 600.0, "s", d.offset_window_s),
-            max_latency_s=s.number("max_latency_s", 0.0, 10.0, "s", d.max_latency_s, lo_open=True),
-            max_future_s=s.number("max_future_s", 0.0, 10.0, "s", d.max_future_s),
-            max_payload_bytes=s.integer("max_payload_bytes", 100, 1 << 20, d.max_payload_bytes),
-            quat_norm_tolerance=s.number(
-                "quat_norm_tolerance", 0.0, 0.5, "1", d.quat_norm_tolerance, lo_open=True
-            ),
-            max_abs_position_m=s.number(
-                "max_abs_position_m", 0.0, 1e6, "m", d.max_abs_position_m, lo_open=True
-            ),
-            handoff=Handoff(s.string("handoff", tuple(m.value for m in Handoff), "callback")),
-            ring_poll_period_s=s.number("ring_poll_period_s", 1e-4, 0.1, "s", d.ring_poll_period_s),
-            queue_depth=s.integer("queue_depth", 1, 10_000, d.queue_depth),
-        )
-        s.done()
-        return cfg
-
 
 # --- pure pipeline: bytes -> MocapSample -------------------------------------------------
 

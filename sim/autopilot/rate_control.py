@@ -30,8 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from companion.config import CONFIG_DIR, ConfigError, Section, VehicleParams
+from companion.config import CONFIG_DIR, Section, VehicleParams
 from companion.frames import Quat, Vec3
+from companion.params import load, real, settings, vector
 from companion.types import RotorCommand
 from sim.autopilot.mixer import EscMap, Mixer, MixResult
 from sim.vehicle import TrueVehicle
@@ -46,7 +47,7 @@ DT_MAX_S = 0.02
 # --- parameters --------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True)
+@settings
 class AxisRateGains:
     """One axis of PX4's rate controller: ``MC_ROLLRATE_K``, ``_P``, ``_I``, ``_D``, ``_FF``
     and ``MC_RR_INT_LIM`` (pitch: ``MC_PITCHRATE_*``, ``MC_PR_INT_LIM``; yaw:
@@ -54,61 +55,61 @@ class AxisRateGains:
     per rad of integrated error (I), per rad/s^2 (D), per rad/s of setpoint (FF). PX4
     multiplies P, I and D (not FF) by K."""
 
-    k: float
-    p: float
-    i: float
-    d: float
-    ff: float
-    int_lim: float
+    k: float = real(0.0, 20.0, "1 (PX4 MC_*RATE_K)", lo_open=True)
+    p: float = real(0.0, 5.0, "1/(rad/s)")
+    i: float = real(0.0, 5.0, "1/rad")
+    d: float = real(0.0, 1.0, "1/(rad/s^2)")
+    ff: float = real(0.0, 5.0, "1/(rad/s)")
+    int_lim: float = real(0.0, 1.0, "normalised torque")
 
 
-@dataclass(frozen=True, slots=True)
+@settings
 class RateControlParams:
+    """``[rate_control]``, with one sub-table per axis."""
+
     roll: AxisRateGains
     pitch: AxisRateGains
     yaw: AxisRateGains
-    dgyro_cutoff_hz: float  # PX4 IMU_DGYRO_CUTOFF; 0 disables the filter
+    dgyro_cutoff_hz: float = real(
+        0.0, 1000.0, "Hz (0: no filter)", doc="PX4 IMU_DGYRO_CUTOFF; 0 disables the filter"
+    )
 
     def axes(self) -> tuple[AxisRateGains, AxisRateGains, AxisRateGains]:
         return (self.roll, self.pitch, self.yaw)
 
 
-@dataclass(frozen=True, slots=True)
+@settings
 class AttitudeControlParams:
     """PX4 ``MC_ROLL_P``, ``MC_PITCH_P``, ``MC_YAW_P`` (1/s), ``MC_YAW_WEIGHT`` and
     ``MC_ROLLRATE_MAX``, ``MC_PITCHRATE_MAX``, ``MC_YAWRATE_MAX`` (here in rad/s, FRD)."""
 
-    roll_p: float
-    pitch_p: float
-    yaw_p: float
-    yaw_weight: float
-    rate_max_frd_rad_s: tuple[float, float, float]
+    roll_p: float = real(0.0, 20.0, "1/s")
+    pitch_p: float = real(0.0, 20.0, "1/s")
+    yaw_p: float = real(0.0, 20.0, "1/s")
+    yaw_weight: float = real(0.0, 1.0, "1")
+    rate_max_frd_rad_s: tuple[float, float, float] = vector(
+        0.0,
+        2000.0,
+        "deg/s",
+        key="rate_max_deg_s",
+        lo_open=True,
+        convert=math.radians,
+        field_unit="rad/s",
+        as_tuple=True,
+    )
 
 
-@dataclass(frozen=True, slots=True)
+@settings
 class InnerLoopParams:
     """Everything :class:`AttitudeController` and :class:`RateController` need.
 
     ``loop_rate_hz`` is the rate the MAVLink shim and the lockstep loop should run them at.
     """
 
-    loop_rate_hz: float
-    rate: RateControlParams
-    attitude: AttitudeControlParams
-    source: str = ""
-
-
-def _axis(s: Section) -> AxisRateGains:
-    g = AxisRateGains(
-        k=s.number("k", 0.0, 20.0, "1 (PX4 MC_*RATE_K)", lo_open=True),
-        p=s.number("p", 0.0, 5.0, "1/(rad/s)"),
-        i=s.number("i", 0.0, 5.0, "1/rad"),
-        d=s.number("d", 0.0, 1.0, "1/(rad/s^2)"),
-        ff=s.number("ff", 0.0, 5.0, "1/(rad/s)"),
-        int_lim=s.number("int_lim", 0.0, 1.0, "normalised torque"),
-    )
-    s.done()
-    return g
+    loop_rate_hz: float = real(250.0, 2000.0, "Hz")
+    rate: RateControlParams  # [rate_control]
+    attitude: AttitudeControlParams  # [attitude_control]
+    source: str = ""  # the file it was loaded from
 
 
 def load_rate_control_params(path_or_name: str | Path = "rate_control") -> InnerLoopParams:
@@ -116,38 +117,23 @@ def load_rate_control_params(path_or_name: str | Path = "rate_control") -> Inner
     p = Path(path_or_name)
     path = p if (p.suffix == ".toml" or p.exists()) else CONFIG_DIR / "sim" / f"{p}.toml"
     s = Section.from_file(path)
-    loop_rate = s.number("loop_rate_hz", 250.0, 2000.0, "Hz")
     r = s.table("rate_control")
-    rate = RateControlParams(
-        roll=_axis(r.table("roll")),
-        pitch=_axis(r.table("pitch")),
-        yaw=_axis(r.table("yaw")),
-        dgyro_cutoff_hz=r.number("dgyro_cutoff_hz", 0.0, 1000.0, "Hz (0: no filter)"),
+    rate = load(
+        RateControlParams,
+        r,
+        roll=load(AxisRateGains, r.table("roll")),
+        pitch=load(AxisRateGains, r.table("pitch")),
+        yaw=load(AxisRateGains, r.table("yaw")),
     )
-    r.done()
-    a = s.table("attitude_control")
-    rate_max = a.vector("rate_max_deg_s", 0.0, 2000.0, "deg/s", lo_open=True)
-    attitude = AttitudeControlParams(
-        roll_p=a.number("roll_p", 0.0, 20.0, "1/s"),
-        pitch_p=a.number("pitch_p", 0.0, 20.0, "1/s"),
-        yaw_p=a.number("yaw_p", 0.0, 20.0, "1/s"),
-        yaw_weight=a.number("yaw_weight", 0.0, 1.0, "1"),
-        rate_max_frd_rad_s=(
-            math.radians(rate_max[0]),
-            math.radians(rate_max[1]),
-            math.radians(rate_max[2]),
-        ),
-    )
-    a.done()
-    s.done()
-    if rate.dgyro_cutoff_hz >= 0.5 * loop_rate:
-        raise ConfigError(
-            s.source,
-            "rate_control.dgyro_cutoff_hz",
+    attitude = load(AttitudeControlParams, s.table("attitude_control"))
+    params = load(InnerLoopParams, s, rate=rate, attitude=attitude, source=str(path))
+    if rate.dgyro_cutoff_hz >= 0.5 * params.loop_rate_hz:
+        raise r.error(
+            "dgyro_cutoff_hz",
             f"rate_control.dgyro_cutoff_hz = {rate.dgyro_cutoff_hz} must be below half of "
-            f"loop_rate_hz = {loop_rate} (Nyquist)",
+            f"loop_rate_hz = {params.loop_rate_hz} (Nyquist)",
         )
-    return InnerLoopParams(loop_rate_hz=loop_rate, rate=rate, attitude=attitude, source=s.source)
+    return params
 
 
 # PX4 parameter names of the inner loop, for the shim's PARAM protocol.

@@ -1,4 +1,5 @@
-"""The control core imports no I/O library (ARCHITECTURE.md, habit 1)."""
+"""The control core imports no I/O library (ARCHITECTURE.md, habit 1), and neither do the
+service's settings and its safety supervisor, which say they are pure."""
 
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ CORE = [
     ROOT / "frames.py",
     ROOT / "types.py",
     ROOT / "config.py",
+    ROOT / "params.py",
+    ROOT / "keyexpr.py",
     ROOT / "pipeline.py",
     *sorted((ROOT / "control").glob("*.py")),
     *sorted((ROOT / "planning").glob("*.py")),
@@ -22,20 +25,62 @@ CORE = [
 FORBIDDEN = {"asyncio", "mavsdk", "zenoh", "socket", "threading", "pymavlink", "subprocess"}
 
 
+#: pure modules outside the core: they may use pure modules of companion.io (the CDR
+#: codec's limits, PX4 setpoint types) but must not reach an I/O library through any of
+#: the project's modules they import
+SETTINGS = [
+    ROOT / "mocap_config.py",
+    ROOT / "service" / "config.py",
+    ROOT / "service" / "safety.py",
+]
+
+
+def _imports(path: Path) -> list[str]:
+    """Modules ``path`` imports (``from a import b`` gives ``a`` and ``a.b``)."""
+    modules: list[str] = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            modules += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            modules += [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+    return modules
+
+
+def _source(module: str) -> Path | None:
+    """The project file of ``module``, if it is one of the project's modules."""
+    base = ROOT.parent / module.replace(".", "/")
+    for path in (base.with_suffix(".py"), base / "__init__.py"):
+        if path.is_file():
+            return path
+    return None
+
+
 @pytest.mark.parametrize("path", CORE, ids=lambda p: str(p.relative_to(ROOT)))
 def test_core_module_does_no_io(path: Path) -> None:
-    tree = ast.parse(path.read_text())
-    imported = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            modules = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            modules = [node.module]
-        else:
-            continue
-        imported |= {m.split(".")[0] for m in modules}
-        assert not any(m.startswith("companion.io") for m in modules), (path.name, modules)
+    modules = _imports(path)
+    assert not any(m.startswith("companion.io") for m in modules), (path.name, modules)
+    imported = {m.split(".")[0] for m in modules}
     assert not imported & FORBIDDEN, f"{path.name} imports {imported & FORBIDDEN}"
+
+
+@pytest.mark.parametrize("path", SETTINGS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_settings_and_safety_reach_no_io_library(path: Path) -> None:
+    """Follows the project's own imports transitively (a settings module that imports
+    ``companion.io.mocap`` would pull in Zenoh)."""
+    seen: set[Path] = set()
+    todo = [path]
+    while todo:
+        current = todo.pop()
+        if current in seen:
+            continue
+        seen.add(current)
+        for module in _imports(current):
+            top = module.split(".")[0]
+            assert top not in FORBIDDEN, f"{path.name} reaches {module} through {current.name}"
+            source = _source(module)
+            if source is not None:
+                todo.append(source)
+    assert len(seen) > 3  # it did follow the imports
 
 
 def test_core_list_is_not_empty() -> None:
