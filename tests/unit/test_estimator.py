@@ -1,4 +1,4 @@
-"""State estimator (companion/estimation/estimator.py) against an analytic flight.
+"""State estimator (companion/estimation/) against an analytic flight.
 
 Truth: a figure-eight (up to 1.7 m/s, 1.9 m/s^2) with yaw turning and roll/pitch swinging by
 up to 14 deg; exact specific force ``R^T (a + g e3)`` and body rate from the analytic Euler
@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from companion.config import GRAVITY_M_S2, ConfigError, EstimatorParams, load_estimator
+from companion.estimation import _math
 from companion.estimation import estimator as est_mod
 from companion.estimation.estimator import EstimatorNotReady, StateEstimator
 from companion.frames import (
@@ -89,6 +90,7 @@ def specific_force(R: np.ndarray, a: np.ndarray) -> np.ndarray:
 # --- a flight through the estimator -------------------------------------------------------
 
 MocapMod = Callable[[float, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray] | None]
+MocapFeed = Callable[[StateEstimator, float, tuple[float, ...]], object]
 
 
 @dataclass
@@ -130,6 +132,7 @@ def fly(
     stall: tuple[float, float] | None = None,
     imu_latency_s: float = 0.001,
     imu_gap: tuple[float, float] | None = None,
+    feed_mocap: MocapFeed | None = None,
     seed: int = 1,
 ) -> Flight:
     """Feed the estimator in arrival order and query it at 100 Hz.
@@ -141,7 +144,8 @@ def fly(
     receiving process is stopped over this window: no control ticks, and everything that
     arrived meanwhile is delivered at its end, all the mocap before all the IMU (a Zenoh
     backlog handled before MAVSDK's). ``imu_latency_s``: IMU delivery delay; ``imu_gap``:
-    no IMU samples with stamps inside it.
+    no IMU samples with stamps inside it. ``feed_mocap(est, arrival_s, args)`` replaces
+    ``est.add_mocap_values(*args)``.
     """
     rng = np.random.default_rng(seed)
     est = StateEstimator(params)
@@ -187,9 +191,11 @@ def fly(
     times: list[float] = []
     states: list[VehicleState] = []
     flight = Flight(np.empty(0), states, est)
-    for _, kind, args in events:
+    for arrival, kind, args in events:
         if kind == 0:
             est.add_imu_values(*args)
+        elif kind == 1 and feed_mocap is not None:
+            feed_mocap(est, arrival, args)
         elif kind == 1:
             est.add_mocap_values(*args)
         elif est.initialised:
@@ -198,6 +204,26 @@ def fly(
             flight.health.append(est.health(args[0]))
     flight.t = np.array(times)
     return flight
+
+
+class ResetProbe:
+    """Feeds mocap and, around each reset, measures what ``estimate(arrival)`` showed before
+    and after it (what the service did before the estimator reported the jump itself)."""
+
+    def __init__(self) -> None:
+        self.jumps_before: list[float] = []  # last_reset_jump_m just before each reset
+        self.moved_m: list[float] = []  # |estimate(arrival) after - before| at each reset
+
+    def __call__(self, est: StateEstimator, arrival: float, args: tuple[float, ...]) -> None:
+        before = est.estimate(arrival) if est.initialised else None
+        resets, jump = est.resets, est.last_reset_jump_m
+        est.add_mocap_values(*args)
+        if est.resets != resets:
+            assert before is not None
+            self.jumps_before.append(jump)
+            self.moved_m.append(
+                float(np.linalg.norm(est.estimate(arrival).p_enu_m - before.p_enu_m))
+            )
 
 
 @pytest.fixture(scope="module")
@@ -237,13 +263,11 @@ def test_float_quaternion_helpers_match_frames() -> None:
         qb = matrix_to_quat(exp_so3(rng.normal(0, 1.5, 3)))
         r = rng.normal(0, 1.0, 3)
         v = rng.normal(0, 2.0, 3)
-        np.testing.assert_allclose(est_mod._qmul(*qa, *qb), quat_multiply(qa, qb), atol=1e-12)
-        np.testing.assert_allclose(
-            quat_to_matrix(np.array(est_mod._qexp(*r))), exp_so3(r), atol=1e-12
-        )
-        np.testing.assert_allclose(est_mod._qlog(*qa), log_so3(quat_to_matrix(qa)), atol=1e-9)
-        np.testing.assert_allclose(est_mod._qrot(*qa, *v), quat_to_matrix(qa) @ v, atol=1e-12)
-        np.testing.assert_allclose(est_mod._R_from_q(*qa), quat_to_matrix(qa), atol=1e-12)
+        np.testing.assert_allclose(_math.qmul(*qa, *qb), quat_multiply(qa, qb), atol=1e-12)
+        np.testing.assert_allclose(quat_to_matrix(np.array(_math.qexp(*r))), exp_so3(r), atol=1e-12)
+        np.testing.assert_allclose(_math.qlog(*qa), log_so3(quat_to_matrix(qa)), atol=1e-9)
+        np.testing.assert_allclose(_math.qrot(*qa, *v), quat_to_matrix(qa) @ v, atol=1e-12)
+        np.testing.assert_allclose(_math.R_from_q(*qa), quat_to_matrix(qa), atol=1e-12)
 
 
 # --- accuracy ------------------------------------------------------------------------------
@@ -293,7 +317,7 @@ def test_biases_are_learned(nominal: Flight) -> None:
 
 def test_estimate_inside_the_imu_buffer_matches_the_past(params: EstimatorParams) -> None:
     est = fly(params, duration_s=4.0).est
-    t_new = est._hist[est._head][0]
+    t_new = est._ins.newest().t_s
     ts = t_new - np.array([0.005, 0.02, 0.1, 0.3])
     p, v, _, R, _ = truth(ts)
     for i, t in enumerate(ts):
@@ -393,10 +417,14 @@ def test_sustained_offset_resets_to_the_new_pose(params: EstimatorParams) -> Non
             return z, q
         return R_off @ z + dp, matrix_to_quat(R_off @ quat_to_matrix(q))
 
-    f = fly(params, mocap_mod=moved)
+    probe = ResetProbe()
+    f = fly(params, mocap_mod=moved, feed_mocap=probe)
     s = f.est.stats
     n = params.reset_after_rejections
-    assert s.mocap_resets == 1
+    assert s.mocap_resets == f.est.resets == 1
+    # the jump of the newest state; estimate(arrival) adds the turned velocity over ~5 ms
+    assert f.est.last_reset_jump_m == pytest.approx(probe.moved_m[0], abs=0.01)
+    assert f.est.last_reset_jump_m > 1.0
     assert s.mocap_rejected_gated == n - 1
     p, _, _, R, _ = truth(f.t)
     later = f.t > t_jump + 0.5
@@ -427,9 +455,34 @@ def test_random_outliers_in_a_row_do_not_reset(params: EstimatorParams) -> None:
 
     f = fly(params, mocap_mod=garbage)
     assert f.est.stats.mocap_rejected_gated == n_bad
-    assert f.est.stats.mocap_resets == 0
+    assert f.est.stats.mocap_resets == f.est.resets == 0
+    assert math.isnan(f.est.last_reset_jump_m)
     e = np.linalg.norm(f.errors()["p"], axis=1)
     assert e[f.t > 4.0].max() < 4e-3
+
+
+@pytest.mark.parametrize("imu", [True, False], ids=["inertial", "mocap_only"])
+def test_a_reset_reports_how_far_the_estimate_jumped(params: EstimatorParams, imu: bool) -> None:
+    """The mocap frame shifts 0.5 m after the filter converged: one reset, and the estimator
+    reports the 0.5 m itself (``estimate()`` before and after agrees)."""
+    t_jump = 5.0
+    dp = np.array([0.5, 0.0, 0.0])
+
+    def shifted(t: float, z: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return (z + dp, q) if t >= t_jump else (z, q)
+
+    probe = ResetProbe()
+    f = fly(params, imu=imu, mocap_mod=shifted, feed_mocap=probe)
+    est = f.est
+    assert est.mode == ("inertial" if imu else "mocap_only")
+    assert est.resets == est.stats.mocap_resets == 1
+    assert len(probe.moved_m) == 1 and math.isnan(probe.jumps_before[0])
+    jump, moved = est.last_reset_jump_m, probe.moved_m[0]
+    print(f"reset jump {jump * 1e3:.2f} mm, estimate moved {moved * 1e3:.2f} mm")
+    assert jump == pytest.approx(0.5, abs=5e-3)
+    assert jump == pytest.approx(moved, abs=2e-3)
+    est.reset()  # a reset() is no reset to a mocap pose: both are kept
+    assert est.resets == 1 and est.last_reset_jump_m == pytest.approx(0.5, abs=5e-3)
 
 
 # --- modes --------------------------------------------------------------------------------
