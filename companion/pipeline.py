@@ -107,6 +107,11 @@ class ControlPipeline:
         self.analytic_reference = None
         self._plan = self.planner.step(state.t_s)
 
+    def stop_planner(self) -> None:
+        """Forget the plan (a new flight): :attr:`plan` is ``None`` until :meth:`start_planner`."""
+        self._plan = None
+        self.analytic_reference = None
+
     def set_waypoint(self, p_enu_m: np.ndarray, yaw_enu_rad: float) -> None:
         self.analytic_reference = None
         self.planner.set_waypoint(p_enu_m, yaw_enu_rad)
@@ -117,6 +122,7 @@ class ControlPipeline:
 
     @property
     def plan(self) -> Plan | None:
+        """The newest plan; ``None`` before :meth:`start_planner` or after :meth:`stop_planner`."""
         return self._plan
 
     # --- steps ---------------------------------------------------------------------------

@@ -158,6 +158,15 @@ def attitude_deg(sp: Setpoint) -> tuple[float, float, float, float]:
 # --- incoming ----------------------------------------------------------------------------
 
 
+@dataclass(frozen=True, slots=True)
+class Px4Attitude:
+    """PX4's attitude estimate in the paper's frames: ``q_enu_flu`` (w, x, y, z); ``t_s``
+    its arrival (receiver monotonic)."""
+
+    t_s: float
+    q_enu_flu: Quat
+
+
 def q_enu_flu_from_px4(q_ned_frd: Quat) -> Quat:
     """PX4's attitude (ATTITUDE_QUATERNION, NED / FRD, (w, x, y, z)) in the paper's frames."""
     return frames.quat_enu_flu_from_quat_ned_frd(q_ned_frd)

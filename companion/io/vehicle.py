@@ -48,13 +48,12 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from companion.io import px4
-from companion.io.px4 import Setpoint, SetpointKind
+from companion.io.px4 import Px4Attitude, Setpoint, SetpointKind
 from companion.types import ImuSample, MocapSample
 
 log = logging.getLogger(__name__)
@@ -79,15 +78,6 @@ def route_mavsdk_logs() -> None:
         return True
 
     log_subscribe(handler)
-
-
-@dataclass(frozen=True, slots=True)
-class Px4Attitude:
-    """PX4's attitude estimate, converted: ``q_enu_flu`` (w, x, y, z); ``t_s`` arrival
-    (receiver monotonic)."""
-
-    t_s: float
-    q_enu_flu: np.ndarray
 
 
 def _median(values: deque[float], lock: threading.Lock) -> float:

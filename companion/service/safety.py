@@ -163,7 +163,6 @@ class FrozenMocapDetector:
 
     def __init__(self, s: SafetySettings) -> None:
         self.s = s
-        self._last: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self._identical_since: float | None = None
         self._last_motion_t = -math.inf
         self.frozen = False
@@ -178,13 +177,12 @@ class FrozenMocapDetector:
         ):
             self._last_motion_t = imu.t_s
 
-    def on_sample(self, sample: MocapSample, airborne: bool) -> bool:
-        """Update with a new sample; returns False when the sample is a frozen repeat (do
-        not feed it to the estimator)."""
-        key = (tuple(map(float, sample.p_enu_m)), tuple(map(float, sample.q_enu_flu)))
+    def on_sample(self, sample: MocapSample, previous: MocapSample | None, airborne: bool) -> bool:
+        """Update with a new sample (``previous``: the sample received before it, used or
+        not); returns False when the sample is a frozen repeat (do not feed it to the
+        estimator)."""
         t = sample.t_s
-        if key != self._last:
-            self._last = key
+        if not _same_pose(sample, previous):
             self._identical_since = t
             self.frozen = False
             self.frozen_since_s = None
@@ -198,6 +196,15 @@ class FrozenMocapDetector:
                 self.frozen_since_s = t
             return False
         return not self.frozen
+
+
+def _same_pose(a: MocapSample, b: MocapSample | None) -> bool:
+    """Bit-identical position and attitude (a stuck tracker repeats its last pose exactly)."""
+    return (
+        b is not None
+        and a.p_enu_m.tobytes() == b.p_enu_m.tobytes()
+        and a.q_enu_flu.tobytes() == b.q_enu_flu.tobytes()
+    )
 
 
 # --- outputs ---------------------------------------------------------------------------------

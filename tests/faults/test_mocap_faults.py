@@ -42,7 +42,7 @@ from companion.io.cdr import PoseStampedMsg, encode_pose_stamped, stamp_from_sec
 from companion.io.mocap import default_key
 from companion.io.zenoh_session import peer_config, tcp_endpoint
 from companion.service.config import load_service_config
-from companion.service.runtime import PATH_LEAD_S
+from companion.service.flight import PATH_LEAD_S
 
 SAFETY = load_service_config().safety
 MOCAP_KEY = default_key("quad")

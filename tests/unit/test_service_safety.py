@@ -164,40 +164,52 @@ def _imu(t: float, moving: bool) -> ImuSample:
     return ImuSample(t, np.array([0.2, 0, 0]) if moving else np.zeros(3), np.array([0, 0, 9.80665]))
 
 
+class _Feed:
+    """Feeds a detector as the service's inputs do: each sample with the one before it."""
+
+    def __init__(self) -> None:
+        self.det = FrozenMocapDetector(S)
+        self.prev: MocapSample | None = None
+
+    def __call__(self, t: float, p: list[float], airborne: bool) -> bool:
+        s = MocapSample(t, np.array(p), q_of(0, 0, 0))
+        used = self.det.on_sample(s, self.prev, airborne=airborne)
+        self.prev = s
+        return used
+
+
 def test_frozen_is_detected_after_the_window_when_airborne() -> None:
-    det = FrozenMocapDetector(S)
-    q = q_of(0, 0, 0)
+    feed = _Feed()
     t = 0.0
-    assert det.on_sample(MocapSample(t, np.array([0.0, 0.0, 1.0]), q), airborne=True)
+    assert feed(t, [0.0, 0.0, 1.0], airborne=True)
     t_detect = None
     while t < 1.0:
         t += 1 / 120
-        used = det.on_sample(MocapSample(t, np.array([0.0, 0.0, 1.0]), q), airborne=True)
+        used = feed(t, [0.0, 0.0, 1.0], airborne=True)
         if not used and t_detect is None:
             t_detect = t
     assert (
         t_detect is not None and S.mocap_frozen_after_s <= t_detect <= S.mocap_frozen_after_s + 0.01
     )
-    assert det.frozen and det.detections == 1
+    assert feed.det.frozen and feed.det.detections == 1
     # a new pose ends it
-    assert det.on_sample(MocapSample(t + 0.01, np.array([0.0, 0.001, 1.0]), q), airborne=True)
-    assert not det.frozen
+    assert feed(t + 0.01, [0.0, 0.001, 1.0], airborne=True)
+    assert not feed.det.frozen
 
 
 def test_identical_poses_of_a_vehicle_at_rest_are_not_frozen() -> None:
-    det = FrozenMocapDetector(S)
-    q = q_of(0, 0, 0)
+    feed = _Feed()
     for k in range(240):  # 2 s of noise-free mocap on the ground, IMU still
         t = k / 120
-        det.on_imu(_imu(t, moving=False))
-        assert det.on_sample(MocapSample(t, np.zeros(3), q), airborne=False)
-    assert not det.frozen
+        feed.det.on_imu(_imu(t, moving=False))
+        assert feed(t, [0.0, 0.0, 0.0], airborne=False)
+    assert not feed.det.frozen
     # ... but if the IMU says the vehicle moves, they are
     for k in range(240, 300):
         t = k / 120
-        det.on_imu(_imu(t, moving=True))
-        det.on_sample(MocapSample(t, np.zeros(3), q), airborne=False)
-    assert det.frozen
+        feed.det.on_imu(_imu(t, moving=True))
+        feed(t, [0.0, 0.0, 0.0], airborne=False)
+    assert feed.det.frozen
 
 
 # --- outputs -------------------------------------------------------------------------------------

@@ -1,0 +1,248 @@
+"""The service's telemetry and status messages (pure): what the parts know, as JSON-able dicts.
+
+``<ns>/telemetry`` (20 Hz, :meth:`StatusBuilder.telemetry`, schema
+``companion.telemetry/1``): ``state``, ``state_age_s``, ``task``, ``px4`` (connected,
+armed, mode, landed, attitude/IMU ages, IMU rate, link delay, slow link), ``pose`` (the
+estimate), ``reference``, ``error``, ``command`` (the last setpoint sent), ``timing``
+(control, planner: :class:`companion.service.timing.LoopTimer`), ``safety`` (level, flags,
+last safety event, watchdog trips), ``mocap`` (age, frozen, ingest counts, latency),
+``estimator`` (mode, health, position 1-sigma), ``planner``.
+
+``<ns>/status`` (a query, :meth:`StatusBuilder.status`) adds ``estimator_stats``,
+``mocap_ingest``, ``counters``, ``watchdog``, ``prearm`` (the failing pre-arm checks on
+the ground, ``[]`` when ready), ``events`` (the last 20, newest last: ``{"t_s", "kind",
+"text"}``) and ``config`` (controller, command path, rates, log file).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from companion import frames
+from companion.service.events import SAFETY_KINDS
+from companion.service.flight import FlightDirector
+from companion.service.lifecycle import STREAMING
+from companion.service.timing import LoopTimer
+
+SCHEMA = "companion.telemetry/1"
+STATUS_EVENTS = 20
+MOCAP_STATS_EVERY_S = 1.0  # the ingest's percentiles are recomputed at most this often
+
+
+class LinkCounters(Protocol):
+    """The vehicle link's counters (:class:`companion.io.vehicle.VehicleLink`)."""
+
+    setpoints_sent: int
+    setpoint_errors: int
+    mocap_sent: int
+    imu_received: int
+
+
+class WatchdogFigures(Protocol):
+    """The setpoint watchdog's figures (:class:`companion.service.watchdog.SetpointWatchdog`)."""
+
+    trips: int
+    bound_s: float
+    last_trip_silence_s: float
+    last_trip_result: str
+    host_stalls: int
+    last_host_stall_s: float
+
+
+class MocapStats(Protocol):
+    """The mocap ingest's statistics (:class:`companion.io.mocap.MocapIngestStats`)."""
+
+    @property
+    def received(self) -> int: ...
+    @property
+    def accepted(self) -> int: ...
+    @property
+    def rejected(self) -> dict[str, int]: ...
+    @property
+    def rejected_total(self) -> int: ...
+    @property
+    def queue_dropped(self) -> int: ...
+    @property
+    def loop_latency_p50_s(self) -> float: ...
+    @property
+    def loop_latency_p99_s(self) -> float: ...
+
+
+@dataclass
+class LinkFigures:
+    """What the runtime's link tasks measured (IMU rate, round trip) and counted."""
+
+    imu_rate_hz: float = math.nan  # PX4 IMU samples received per second (last 2 s)
+    delay_s: float = math.nan  # TIMESYNC round trip (or 2 x IMU lateness)
+    mocap_forwarded: int = 0
+    task_restarts: dict[str, int] = field(default_factory=dict)
+
+
+class StatusBuilder:
+    """Assembles telemetry and status from the service's parts (module docstring)."""
+
+    def __init__(
+        self,
+        director: FlightDirector,
+        *,
+        link: LinkCounters,
+        figures: LinkFigures,
+        control_timer: LoopTimer,
+        planner_timer: LoopTimer,
+        watchdog: WatchdogFigures,
+        mocap_stats: Callable[[], MocapStats | None],
+        log_file: Callable[[], Path | None],
+    ) -> None:
+        self.d = director
+        self.link = link
+        self.figures = figures
+        self.control_timer = control_timer
+        self.planner_timer = planner_timer
+        self.watchdog = watchdog
+        self._mocap_stats = mocap_stats
+        self._log_file = log_file
+        self._mocap_cache: tuple[float, MocapStats | None] | None = None
+
+    def mocap_stats(self, now: float) -> MocapStats | None:
+        """The ingest's statistics, recomputed at most once a second (percentiles)."""
+        if self._mocap_cache is None or now - self._mocap_cache[0] > MOCAP_STATS_EVERY_S:
+            self._mocap_cache = (now, self._mocap_stats())
+        return self._mocap_cache[1]
+
+    def _px4(self, now: float) -> dict[str, Any]:
+        d = self.d
+        v = d.vehicle
+        _, att_age, imu_age = d.inputs.ages(now)
+        return {
+            "connected": v.connected,
+            "armed": v.armed,
+            "mode": v.flight_mode,
+            "landed": v.landed_state,
+            "attitude_age_s": att_age,
+            "imu_age_s": imu_age,
+            "imu_rate_hz": self.figures.imu_rate_hz,
+            "link_delay_s": self.figures.delay_s,  # TIMESYNC round trip (or 2 x IMU lateness)
+            "slow_link": d.slow_link.slow,  # rates path on attitude setpoints
+        }
+
+    def telemetry(self, now: float) -> dict[str, Any]:
+        d = self.d
+        est = d.last_estimate
+        step = d.stream.last_step
+        sp = d.stream.last_setpoint
+        pose = ref = err = None
+        if est is not None:
+            pose = {
+                "p_enu_m": est.p_enu_m,
+                "v_enu_m_s": est.v_enu_m_s,
+                "q_enu_flu": frames.matrix_to_quat(est.R_enu_flu),
+                "rpy_deg": np.degrees(frames.euler_zyx_from_R(est.R_enu_flu)),
+            }
+        if step is not None and d.state in STREAMING:
+            r = step.reference
+            ref = {"p_enu_m": r.p_enu_m, "v_enu_m_s": r.v_enu_m_s, "yaw_enu_rad": r.yaw_enu_rad}
+            if est is not None:
+                e = est.p_enu_m - r.p_enu_m
+                err = {"p_enu_m": e, "norm_m": float(np.linalg.norm(e))}
+        health = d.inputs.health(now)
+        ms = self.mocap_stats(now)
+        return {
+            "schema": SCHEMA,
+            "ns": d.cfg.namespace,
+            "t_s": now,
+            "state": d.state.value,
+            "state_age_s": d.lifecycle.time_in_state(now),
+            "task": d.task.telemetry(now),
+            "px4": self._px4(now),
+            "pose": pose,
+            "reference": ref,
+            "error": err,
+            "command": None
+            if sp is None
+            else {
+                "path": d.cfg.control.command_path,
+                "omega_sp_frd_rad_s": sp.omega_frd_rad_s,
+                "thrust_norm": sp.thrust_norm,
+                "motor_norm": sp.motor_norm,
+            },
+            "timing": {
+                "control": self.control_timer.summary(),
+                "planner": self.planner_timer.summary(),
+            },
+            "safety": {
+                "level": d.decision.level,
+                "flags": list(d.decision.flags),
+                "last_event": d.events.last_text(SAFETY_KINDS),
+                "watchdog_trips": self.watchdog.trips,
+            },
+            "mocap": {
+                "age_s": d.pipeline.estimator.age_of_last_mocap_s(now),
+                "frozen": d.inputs.frozen.frozen,
+                "accepted": None if ms is None else ms.accepted,
+                "rejected": None if ms is None else ms.rejected_total,
+                "latency_p50_ms": None if ms is None else ms.loop_latency_p50_s * 1e3,
+            },
+            "estimator": {
+                "mode": health.mode,
+                "healthy": health.ok,
+                "position_std_m": health.position_std_m,
+            },
+            "planner": d.pipeline.planner.telemetry(),
+        }
+
+    def status(self, now: float) -> dict[str, Any]:
+        d = self.d
+        msg = self.telemetry(now)
+        st = d.pipeline.estimator.stats
+        ms = self.mocap_stats(now)
+        wd = self.watchdog
+        log_file = self._log_file()
+        msg.update(
+            estimator_stats={k: getattr(st, k) for k in st.__dataclass_fields__},
+            mocap_ingest=None
+            if ms is None
+            else {
+                "received": ms.received,
+                "accepted": ms.accepted,
+                "rejected": ms.rejected,
+                "queue_dropped": ms.queue_dropped,
+                "loop_latency_p99_ms": ms.loop_latency_p99_s * 1e3,
+            },
+            counters={
+                **d.counters,
+                "mocap_frozen_dropped": d.inputs.frozen_dropped,
+                "mocap_forwarded": self.figures.mocap_forwarded,
+                "setpoints_sent": self.link.setpoints_sent,
+                "setpoint_errors": self.link.setpoint_errors,
+                "mocap_sent": self.link.mocap_sent,
+                "imu_received": self.link.imu_received,
+                "outputs_clamped": d.stream.guard.clamped_total,
+                "frozen_detections": d.inputs.frozen.detections,
+                "task_restarts": dict(self.figures.task_restarts),
+            },
+            watchdog={
+                "trips": wd.trips,
+                "bound_s": wd.bound_s,
+                "last_trip_silence_s": wd.last_trip_silence_s,
+                "last_trip_result": wd.last_trip_result,
+                "host_stalls": wd.host_stalls,
+                "last_host_stall_s": wd.last_host_stall_s,
+            },
+            prearm=d.prearm(now) if not d.lifecycle.armed else [],
+            events=d.events.last(STATUS_EVENTS),
+            config={
+                "source": d.cfg.source,
+                "controller": d.cfg.control.controller,
+                "command_path": d.cfg.control.command_path,
+                "control_rate_hz": d.cfg.control.control_rate_hz,
+                "planner_rate_hz": d.cfg.control.planner_rate_hz,
+                "log_file": str(log_file) if log_file else None,
+            },
+        )
+        return msg
