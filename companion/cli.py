@@ -90,7 +90,7 @@ def _wait_for_peer(session: Any, timeout_s: float) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from companion.config import ConfigError
+    from companion.section import ConfigError
     from companion.service.config import load_service_config
 
     logging.basicConfig(
@@ -121,7 +121,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_cmd(args: argparse.Namespace) -> int:
-    from companion.io.commands import CommandError, parse_command, send_command
+    from companion.io.commands import send_command
+    from companion.io.grammar import CommandError, parse_command
 
     line = " ".join(args.words)
     try:

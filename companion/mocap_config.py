@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import enum
 
-from companion.config import Section
 from companion.frames import MocapFrame
 from companion.io.cdr import DEFAULT_MAX_FRAME_ID_BYTES, DEFAULT_MAX_PAYLOAD_BYTES
 from companion.keyexpr import key_expr_error
 from companion.params import check_fields, integer, load, read_field, real, settings, string
+from companion.section import Section
 
 DEFAULT_BODY = "quad"
 

@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Any, Literal, TypeVar, dataclass_transform
 import numpy as np
 
 if TYPE_CHECKING:
-    from companion.config import Section
+    from companion.section import Section
 
 
 class _Required:

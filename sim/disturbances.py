@@ -33,9 +33,9 @@ from typing import Protocol
 
 import numpy as np
 
-from companion.config import Section
 from companion.frames import Vec3
 from companion.params import integer, load, load_each, real, settings, vector
+from companion.section import Section
 
 _STREAM_WIND = 1
 _STREAM_FORCE = 2

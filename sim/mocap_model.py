@@ -24,9 +24,9 @@ from collections import deque
 
 import numpy as np
 
-from companion.config import Section
 from companion.frames import exp_so3, log_so3, matrix_to_quat
 from companion.params import check_fields, load, load_each, real, settings, vector
+from companion.section import Section
 from companion.types import MocapSample, VehicleState
 
 

@@ -11,9 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from companion.config import CONFIG_DIR, ConfigError, Section, VehicleParams
+from companion.config import CONFIG_DIR, VehicleParams
 from companion.params import degrees, integer, load, read_field, real, settings, string, vector
 from companion.planning.references import FigureEight, Hover, ReferenceSource
+from companion.section import ConfigError, Section
 from sim.disturbances import DisturbanceConfig
 from sim.mocap_model import MocapConfig
 from sim.vehicle import TrueVehicle

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.io.commands import Command, CommandError, CommandReply, parse_command
+from companion.io.grammar import Command, CommandError, CommandReply, parse_command
 from companion.planning.references import FigureEight
 from companion.service.flight import FlightDirector
 from companion.service.lifecycle import State, accepts

@@ -26,11 +26,9 @@ import numpy as np
 
 from companion.config import (
     CONFIG_DIR,
-    ConfigError,
     EstimatorParams,
     GainSet,
     PlannerParams,
-    Section,
     VehicleParams,
     load_estimator,
     load_gains,
@@ -53,6 +51,7 @@ from companion.params import (
     vector,
 )
 from companion.pipeline import COMMAND_PATHS, CONTROLLER_NAMES
+from companion.section import ConfigError, Section
 
 DEFAULT_CONFIG = CONFIG_DIR / "companion.toml"
 MOCAP_FORWARD_MODES = ("vision_position_estimate", "odometry", "off")

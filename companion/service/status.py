@@ -28,7 +28,6 @@ from companion import frames
 from companion.service.events import SAFETY_KINDS
 from companion.service.flight import FlightDirector
 from companion.service.lifecycle import STREAMING
-from companion.service.timing import LoopTimer
 
 SCHEMA = "companion.telemetry/1"
 STATUS_EVENTS = 20
@@ -42,6 +41,12 @@ class LinkCounters(Protocol):
     setpoint_errors: int
     mocap_sent: int
     imu_received: int
+
+
+class TimerSummary(Protocol):
+    """A periodic task's timing (:class:`companion.service.timing.LoopTimer`)."""
+
+    def summary(self, now_s: float | None = None) -> dict[str, Any]: ...
 
 
 class WatchdogFigures(Protocol):
@@ -93,8 +98,8 @@ class StatusBuilder:
         *,
         link: LinkCounters,
         figures: LinkFigures,
-        control_timer: LoopTimer,
-        planner_timer: LoopTimer,
+        control_timer: TimerSummary,
+        planner_timer: TimerSummary,
         watchdog: WatchdogFigures,
         mocap_stats: Callable[[], MocapStats | None],
         log_file: Callable[[], Path | None],

@@ -30,9 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from companion.config import CONFIG_DIR, Section, VehicleParams
+from companion.config import CONFIG_DIR, VehicleParams
 from companion.frames import Quat, Vec3
 from companion.params import load, real, settings, vector
+from companion.section import Section
 from companion.types import RotorCommand
 from sim.autopilot.mixer import EscMap, Mixer, MixResult
 from sim.vehicle import TrueVehicle

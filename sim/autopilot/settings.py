@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import field, replace
 from pathlib import Path
 
-from companion.config import CONFIG_DIR, Section
+from companion.config import CONFIG_DIR
 from companion.params import (
     boolean,
     check_fields,
@@ -24,6 +24,7 @@ from companion.params import (
     string,
     vector,
 )
+from companion.section import Section
 
 MODELS = ("auto", "ideal", "jsbsim")
 
@@ -60,9 +61,6 @@ class AutopilotConfig:
     )
     rate_control: str = string(default="rate_control", doc="inner-loop gain file under config/sim/")
     seed: int = integer(0, 2**31 - 1, "1", default=0)
-    control_port: int = integer(
-        0, 65535, "UDP port", default=0, doc="UDP JSON control channel on 127.0.0.1 (0 = off)"
-    )
     initial_position_enu_m: tuple[float, float, float] = vector(
         -1e4, 1e4, "m", as_tuple=True, default=[0.0, 0.0, 0.0]
     )

@@ -8,7 +8,8 @@ import tomllib
 import numpy as np
 import pytest
 
-from companion.config import GRAVITY_M_S2, Section, load_vehicle
+from companion.config import GRAVITY_M_S2, load_vehicle
+from companion.section import Section
 from companion.types import RotorCommand, VehicleState
 from sim.disturbances import (
     DisturbanceConfig,

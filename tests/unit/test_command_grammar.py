@@ -1,4 +1,4 @@
-"""The command grammar (companion.io.commands); the service's decisions on commands are
+"""The command grammar (companion.io.grammar); the service's decisions on commands are
 tested in test_flight_director.py."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from companion.io.commands import CommandError, parse_command
+from companion.io.grammar import CommandError, parse_command
 
 pytestmark = pytest.mark.unit
 

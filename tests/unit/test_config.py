@@ -10,12 +10,12 @@ import pytest
 
 from companion.config import (
     CONFIG_DIR,
-    ConfigError,
     load_gains,
     load_planner,
     load_vehicle,
     matched_geometric_gains,
 )
+from companion.section import ConfigError
 
 pytestmark = pytest.mark.unit
 

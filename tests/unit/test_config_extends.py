@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.config import CONFIG_DIR, ConfigError, Section
+from companion.config import CONFIG_DIR
+from companion.section import ConfigError, Section
 from companion.service.config import load_service_config
 
 pytestmark = pytest.mark.unit

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.config import CONFIG_DIR, ConfigError, GainSet, VehicleParams, load_gains
+from companion.config import CONFIG_DIR, GainSet, VehicleParams, load_gains
 from companion.control._derivative import FilteredDerivative
 from companion.control.geometric import GeometricController
 from companion.control.paper import (
@@ -23,6 +23,7 @@ from companion.control.paper import (
     so3_attitude_control,
 )
 from companion.frames import R_from_euler_zyx
+from companion.section import ConfigError
 from companion.types import Reference, VehicleState
 
 pytestmark = pytest.mark.unit

@@ -1,5 +1,6 @@
 """The control core imports no I/O library (ARCHITECTURE.md, habit 1), and neither do the
-service's settings and its safety supervisor, which say they are pure."""
+service's pure parts: its settings, the flight director and what it is built from, and the
+PX4 boundary."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ CORE = [
     ROOT / "frames.py",
     ROOT / "types.py",
     ROOT / "config.py",
+    ROOT / "section.py",
     ROOT / "params.py",
     ROOT / "keyexpr.py",
     ROOT / "pipeline.py",
@@ -26,12 +28,27 @@ FORBIDDEN = {"asyncio", "mavsdk", "zenoh", "socket", "threading", "pymavlink", "
 
 
 #: pure modules outside the core: they may use pure modules of companion.io (the CDR
-#: codec's limits, PX4 setpoint types) but must not reach an I/O library through any of
-#: the project's modules they import
+#: codec's limits, the command grammar, the PX4 boundary) but must not reach an I/O library
+#: through any of the project's modules they import
 SETTINGS = [
     ROOT / "mocap_config.py",
-    ROOT / "service" / "config.py",
-    ROOT / "service" / "safety.py",
+    ROOT / "io" / "px4.py",
+    ROOT / "io" / "grammar.py",
+    *(
+        ROOT / "service" / f"{name}.py"
+        for name in (
+            "config",
+            "safety",
+            "lifecycle",
+            "mission",
+            "events",
+            "inputs",
+            "stream",
+            "flight",
+            "commands",
+            "status",
+        )
+    ),
 ]
 
 
@@ -63,10 +80,9 @@ def test_core_module_does_no_io(path: Path) -> None:
     assert not imported & FORBIDDEN, f"{path.name} imports {imported & FORBIDDEN}"
 
 
-@pytest.mark.parametrize("path", SETTINGS, ids=lambda p: str(p.relative_to(ROOT)))
-def test_settings_and_safety_reach_no_io_library(path: Path) -> None:
-    """Follows the project's own imports transitively (a settings module that imports
-    ``companion.io.mocap`` would pull in Zenoh)."""
+def _reach(path: Path) -> set[Path]:
+    """``path`` and every project module it imports, transitively; asserts that none of
+    them imports an I/O library."""
     seen: set[Path] = set()
     todo = [path]
     while todo:
@@ -80,7 +96,19 @@ def test_settings_and_safety_reach_no_io_library(path: Path) -> None:
             source = _source(module)
             if source is not None:
                 todo.append(source)
-    assert len(seen) > 3  # it did follow the imports
+    return seen
+
+
+@pytest.mark.parametrize("path", SETTINGS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_pure_parts_of_the_service_reach_no_io_library(path: Path) -> None:
+    """Follows the project's own imports transitively (a settings module that imports
+    ``companion.io.mocap`` would pull in Zenoh)."""
+    _reach(path)
+
+
+def test_the_walk_follows_the_projects_imports() -> None:
+    reached = _reach(ROOT / "service" / "flight.py")
+    assert ROOT / "estimation" / "inertial.py" in reached and len(reached) > 20
 
 
 def test_core_list_is_not_empty() -> None:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.config import GRAVITY_M_S2, ConfigError, EstimatorParams, load_estimator
+from companion.config import GRAVITY_M_S2, EstimatorParams, load_estimator
 from companion.estimation import _math
 from companion.estimation import estimator as est_mod
 from companion.estimation.estimator import EstimatorNotReady, StateEstimator
@@ -35,6 +35,7 @@ from companion.frames import (
     rotation_angle_between,
     vee,
 )
+from companion.section import ConfigError
 from companion.types import ImuSample, MocapSample, VehicleState
 
 pytestmark = pytest.mark.unit

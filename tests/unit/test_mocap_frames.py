@@ -10,7 +10,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion import frames
-from companion.config import ConfigError, Section
 from companion.frames import MocapFrame, enu_flu_pose_to_mocap, mocap_pose_to_enu_flu
 from companion.io.cdr import PoseStampedMsg, encode_pose_stamped, stamp_from_seconds
 from companion.io.mocap import (
@@ -20,6 +19,7 @@ from companion.io.mocap import (
     StampMapper,
     StampMode,
 )
+from companion.section import ConfigError, Section
 
 pytestmark = pytest.mark.unit
 

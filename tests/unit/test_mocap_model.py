@@ -9,8 +9,8 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from companion.config import Section
 from companion.frames import R_from_euler_zyx, exp_so3, log_so3, quat_to_matrix
+from companion.section import Section
 from companion.types import MocapSample, VehicleState
 from sim.mocap_model import MocapConfig, MocapModel
 

@@ -22,7 +22,7 @@ import sim.autopilot.settings
 import sim.disturbances
 import sim.mocap_model
 import sim.scenario
-from companion.config import CONFIG_DIR, ConfigError, Section, load_gains
+from companion.config import CONFIG_DIR, load_gains
 from companion.frames import MocapFrame
 from companion.keyexpr import key_expr_error
 from companion.mocap_config import MocapIngestConfig
@@ -39,6 +39,7 @@ from companion.params import (
     string,
     vector,
 )
+from companion.section import ConfigError, Section
 from companion.service.config import SafetySettings, TelemetrySettings, load_service_config
 from sim.autopilot.settings import AutopilotConfig
 from sim.mocap_model import MocapConfig

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.config import ConfigError, PlannerParams, load_planner
+from companion.config import PlannerParams, load_planner
 from companion.planning.mpc import (
     MpcPlanner,
     Plan,
@@ -20,6 +20,7 @@ from companion.planning.mpc import (
     stop_plan,
 )
 from companion.planning.references import FigureEight, SampledPath
+from companion.section import ConfigError
 
 pytestmark = pytest.mark.unit
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.config import GRAVITY_M_S2, ConfigError, ThrustCurve, VehicleParams
+from companion.config import GRAVITY_M_S2, ThrustCurve, VehicleParams
 from companion.frames import (
     R_from_euler_zyx,
     R_ned_frd_from_R_enu_flu,
@@ -19,6 +19,7 @@ from companion.frames import (
     matrix_to_quat,
     quat_multiply,
 )
+from companion.section import ConfigError
 from companion.types import VehicleState
 from sim.autopilot.mixer import EscMap, Mixer, effectiveness_matrix
 from sim.autopilot.rate_control import (

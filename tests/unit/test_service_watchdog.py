@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.config import ConfigError
+from companion.section import ConfigError
 from companion.service.config import load_service_config
 from companion.service.mission import LandingRamp
 from companion.service.timing import LoopTimer, Trigger, run_periodic, run_triggered
