@@ -430,14 +430,22 @@ class FlightDirector:
         if est is None:
             self.px4_land("no estimate to land on", now)
             return
+        # where the plan has the vehicle now, not the estimate: a controller without
+        # integral action flies a steady offset from its reference (the Lee controller's is
+        # ~5 cm), and a landing hold at the estimate made the path-mode planner jump there
+        # at full jerk (40 m/s^3), which tipped the actuators path over in some landings
+        here = self.pipeline.reference(now).p_enu_m if self.pipeline.plan is not None else None
+        start = est.p_enu_m if here is None else here
         self.landing.start()
-        self._fly(Task("landing", now, est.p_enu_m.copy(), self.task.yaw_enu_rad))
+        self._fly(Task("landing", now, np.array(start, dtype=float), self.task.yaw_enu_rad))
         self._go(State.LANDING, now, reason)
 
     def _landing_step(self, now: float, est: VehicleState) -> None:
         lc = self.lifecycle
+        task = self.task
+        assert task.p_enu_m is not None  # the landing task holds its start point
         ramp = self.landing.descent(
-            est, now, lc.time_in_state(now), self.ground_z_m, self.task.yaw_enu_rad
+            est, task.p_enu_m, now, lc.time_in_state(now), self.ground_z_m, task.yaw_enu_rad
         )
         if ramp is not None:
             self.pipeline.set_path(ramp)

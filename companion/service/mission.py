@@ -126,12 +126,14 @@ class Landing:
     def descent(
         self,
         est: VehicleState,
+        start_enu_m: Vec3,
         now_s: float,
         settling_for_s: float,
         ground_z_m: float | None,
         yaw_enu_rad: float,
     ) -> LandingRamp | None:
-        """The descent to start now (once: ``None`` while settling and after it started)."""
+        """The descent from ``start_enu_m`` (the landing's hold point) to start now (once:
+        ``None`` while settling and after it started)."""
         if self.ramp is not None:
             return None
         slow = float(np.linalg.norm(est.v_enu_m_s)) < self.m.arrival_speed_m_s
@@ -139,7 +141,7 @@ class Landing:
             return None
         floor = ground_z_m if ground_z_m is not None else float(est.p_enu_m[2]) - 5.0
         self.ramp = LandingRamp(
-            est.p_enu_m,
+            start_enu_m,
             now_s,
             self.m.land_speed_m_s,
             floor - LANDING_FLOOR_BELOW_GROUND_M,

@@ -81,6 +81,7 @@ class World:
         self.p = np.zeros(3)
         self.q = np.array([1.0, 0.0, 0.0, 0.0])
         self.mocap_on = True
+        self.offset_enu_m = np.zeros(3)  # a controller's steady tracking offset
         self.k = 0
         self._rng = np.random.default_rng(1)
 
@@ -94,7 +95,7 @@ class World:
         d = self.d
         step = d.stream.last_step
         if step is not None and d.state in CONTROLLING:
-            self.p = step.reference.p_enu_m.copy()  # perfect tracking
+            self.p = step.reference.p_enu_m + self.offset_enu_m  # tracks (with an offset)
         if self.mocap_on:  # with 0.1 mm of noise: identical poses in flight are frozen mocap
             p = self.p + self._rng.normal(0.0, 1e-4, 3)
             d.inputs.on_mocap(MocapSample(self.t, p, self.q), airborne=d.airborne())
@@ -185,6 +186,23 @@ def test_takeoff_goto_land_touchdown_and_disarm(path: str) -> None:
     w.vehicle.armed = False
     w.d.on_vehicle_change("armed", False, w.t)
     assert w.d.state is State.WAITING and w.d.task.kind == "idle"
+
+
+def test_landing_starts_from_the_plan_not_the_offset_estimate() -> None:
+    """A controller without integral action hovers a few centimetres off its reference (the
+    Lee controller, ~5 cm): the landing holds and descends from the plan's position, so the
+    planner does not jump to the estimate at full jerk."""
+    w = World()
+    w.fly_up()
+    w.offset_enu_m = np.array([0.05, 0.05, -0.02])
+    w.run(1.0)
+    n = len(w.log)
+    assert w.ask("land")["accepted"]
+    w.run(1.0)
+    jerk = [
+        float(np.max(np.abs(p["j_enu_m_s3"]))) for topic, _, p in w.log[n:] if topic == "/reference"
+    ]
+    assert jerk and max(jerk) < 10.0, max(jerk)  # 40 m/s^3 (the bound) from the estimate
 
 
 def test_prestream_lasts_its_time_then_offboard_is_asked_once() -> None:
