@@ -37,20 +37,9 @@ import numpy as np
 import psutil
 
 from companion.flightlog import read_flight_log
-from companion.io.commands import get_status, send_command
-from sim.autopilot.control import send_control_request
-from sim.demo import service_config_for_sim, simulated_stack, takeoff, wait_until
-
-NS = "quad1"
-AUTOPILOT_CONTROL_PORT = 14590  # config/sim/run.toml
-MOCAP_CONTROL_PORT = 14591
-
-
-def _ctl(port: int, op: str, **kw: Any) -> Any:
-    reply = send_control_request(port, {"op": op, **kw}, timeout_s=10.0)
-    if not reply.get("ok"):
-        raise RuntimeError(f"{op}: {reply.get('error')}")
-    return reply["result"]
+from companion.io.commands import get_status, send_command, takeoff_when_ready
+from sim.demo import wait_until
+from sim.harness import shipped_stack, write_service_config
 
 
 def _cpu_s(proc: psutil.Process) -> tuple[float, float]:
@@ -128,20 +117,20 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     work = Path(tempfile.mkdtemp(prefix="companion-latency-"))
-    cfg = service_config_for_sim(work)
-    text = cfg.read_text()
-    assert 'trigger = "clock"' in text
-    cfg.write_text(text.replace('trigger = "clock"', f'trigger = "{args.trigger}"', 1))
+    # the shipped simulator config, with the trigger asked for
+    cfg = write_service_config(work / "companion.toml", {"control": {"trigger": args.trigger}})
     result: dict[str, Any] = {}
 
     def say(msg: str) -> None:
         print(f"latency: {msg}", file=sys.stderr)
 
-    with simulated_stack(work, cfg, say) as stack:
-        session, state, svc = stack.session, stack.state, stack.service
+    with shipped_stack(work, cfg, say) as stack:
+        session, state, svc, ns = stack.session, stack.state, stack.service, stack.namespace
 
         wait_until(lambda: state() == "ready", 90.0, "the service to be ready")
-        takeoff(session, 1.0)
+        reply = takeoff_when_ready(session, ns, 1.0, 20.0)
+        if not reply or not reply.get("accepted"):
+            raise RuntimeError(f"takeoff was not accepted: {reply}")
         wait_until(lambda: state() == "flying", 30.0, "take-off")
         time.sleep(2.0)
         proc = psutil.Process(svc.pid)
@@ -151,14 +140,10 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(args.seconds)
         c1 = _cpu_s(proc)
         t1 = time.monotonic()
-        status = get_status(session, NS, 2.0) or {}
-        publish_log: list[list[float]] = []
-        setpoints: list[list[Any]] = []
-        for a in np.arange(t0 - 1.0, t1, 1.0):  # 1 s per request: a UDP datagram each
-            b = float(a) + 1.0
-            publish_log += _ctl(MOCAP_CONTROL_PORT, "mocap_publish_log", since_s=a, until_s=b)
-            setpoints += _ctl(AUTOPILOT_CONTROL_PORT, "setpoint_log", since_s=a, until_s=b)
-        send_command(session, NS, "land", 5.0)
+        status = get_status(session, ns, 2.0) or {}
+        publish_log = stack.control.call("mocap_publish_log", since_s=t0 - 1.0, until_s=t1)
+        setpoints = stack.control.call("setpoint_log", since_s=t0 - 1.0, until_s=t1)
+        send_command(session, ns, "land", 5.0)
         with contextlib.suppress(TimeoutError):
             wait_until(lambda: state() in ("ready", "waiting"), 40.0, "landing")
         wall = t1 - t0

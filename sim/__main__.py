@@ -1,55 +1,54 @@
-"""``python -m sim``: the hardware-free vehicle, in the foreground.
+"""``python -m sim``: the hardware-free vehicle, in the foreground; the one simulator launcher.
 
-    python -m sim run [--vehicle quadro_xl] [--config config/sim/run.toml]
-    python -m sim fault --port PORT OP [KEY=VALUE ...]
+    python -m sim run [--config config/sim/run.toml] [--vehicle quadro_xl] [options]
+    python -m sim fault [--port 14590] OP [KEY=VALUE ...]
 
 ``run`` starts the JSBSim model, the PX4-like autopilot (``sim.autopilot``: MAVLink on UDP,
 as PX4 SITL's offboard link) and the mocap publisher (``sim.mocap``: ROS 2 PoseStamped CDR
-over Zenoh, through the mocap model's noise and latency), prints a one-line status each
-second, and stops cleanly on Ctrl-C or SIGTERM (exit code 0).
+over Zenoh, through the mocap model's noise and latency), serves the control channel
+(:mod:`sim.control`: JSON lines over TCP on 127.0.0.1, ``control_port``), prints a one-line
+status each second, and stops cleanly on Ctrl-C or SIGTERM (exit code 0). Settings come from
+``config/sim/run.toml``; the options override them for one run (each test runs its own
+simulator on its own ports):
 
-Fault hooks from the command line: the autopilot's faults go to its control port
-(``[autopilot] control_port``; ops ``drop_link``, ``delay_link``, ``set_packet_loss``,
-``set_jitter``, ``stop_heartbeats``, ``restart``, ``fail_motor``, ``gust``, ``push``, ...);
-the mocap publisher's to ``[mocap] control_port`` (ops ``mocap_gap duration_s=``,
-``mocap_freeze duration_s=``, ``mocap_jump offset_enu_m=x,y,z``,
-``mocap_non_finite duration_s=``, ``mocap_latency latency_s=``, ``mocap_wrong_frame frame=``,
-``mocap_clear``). ``python -m sim fault --port P status`` prints the vehicle's status.
+    --mav-port P --mav-local-port P   MAVSDK's udpin port; the port the vehicle binds (0: any)
+    --control-port P                  the control channel (0: none)
+    --zenoh-listen L --zenoh-connect L --zenoh-config FILE   the mocap publisher's session
+    --mocap-key K --mocap-frame F --mocap-latency S          what it publishes
+    --no-mocap                        the autopilot alone
+    --model M --yaw-deg D --param NAME=VALUE --no-ev-required --fifo-priority N --seed N
+
+``fault`` sends one control request (the autopilot's faults ``drop_link duration_s=0.5``,
+``set_packet_loss probability=0.2``, ``restart``, ``fail_motor``, ``gust``, ``push``, ...;
+the mocap publisher's ``mocap_gap duration_s=1``, ``mocap_freeze``, ``mocap_jump
+offset_enu_m=5,0,0``, ``mocap_latency latency_s=0.2``, ``mocap_wrong_frame frame=ned``,
+``mocap_clear``; ``status``; ``ops`` lists them all) and prints the reply.
 
 Exit codes: 0 clean stop; 1 failure at run time; 78 configuration error (the key named);
-for ``fault``: 0 done, 1 refused, 2 no reply.
+for ``fault``: 0 done, 1 refused, 2 no reply, 64 usage.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import math
 import signal
-import socket
 import sys
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import field
+from dataclasses import field, replace
 from pathlib import Path
 from typing import Any
 
-from companion.config import CONFIG_DIR, ConfigError, Section
+from companion.config import CONFIG_DIR
 from companion.params import integer, load, settings, string
+from companion.section import ConfigError, Section
 from sim.autopilot.settings import AutopilotConfig, load_autopilot_config
 from sim.mocap_model import MocapConfig
 
 EXIT_CONFIG = 78
-
-MOCAP_OPS = {
-    "mocap_gap": ("inject_gap", ("duration_s",)),
-    "mocap_freeze": ("inject_freeze", ("duration_s",)),
-    "mocap_non_finite": ("inject_non_finite", ("duration_s",)),
-    "mocap_latency": ("set_extra_latency", ("latency_s",)),
-    "mocap_wrong_frame": ("set_wrong_frame", ("frame",)),
-    "mocap_clear": ("clear_faults", ()),
-    "mocap_publish_log": ("publish_log", ("since_s", "until_s")),
-}
 
 
 @settings
@@ -71,7 +70,6 @@ class RunMocap:
 
     key: str = string(default="mocap/quad1/pose", doc="Zenoh key of the published poses")
     frame: str = string(choices=("enu", "ned", "yup"), default="enu", doc="published frame")
-    control_port: int = integer(0, 65535, "UDP port", default=0, doc="fault hooks, 0 = off")
     seed: int = integer(0, 2**31 - 1, "1", default=1)
     model: MocapConfig = field(default_factory=MocapConfig)  # [mocap.model]
 
@@ -83,82 +81,122 @@ class RunConfig:
     autopilot: str = string(
         default="autopilot", doc="config/sim/<name>.toml or a .toml path: the autopilot"
     )
-    autopilot_control_port: int = integer(
-        0, 65535, "UDP port", default=0, doc="the autopilot's fault hooks; 0: its own setting"
+    control_port: int = integer(
+        0, 65535, "TCP port", default=0, doc="the control channel (sim.control); 0: none"
     )
     fifo_priority: int = integer(0, 99, "SCHED_FIFO priority", default=0, doc="0 = normal")
     zenoh: RunZenoh = field(default_factory=RunZenoh)  # [zenoh]
     mocap: RunMocap = field(default_factory=RunMocap)  # [mocap]
 
 
-def _load_run_config(path: Path, vehicle: str | None) -> tuple[AutopilotConfig, RunConfig]:
+def _load_run_config(path: Path) -> tuple[AutopilotConfig, RunConfig]:
     """``config/sim/run.toml``: the autopilot config file, Zenoh and the mocap publisher."""
     s = Section.from_file(path)
     m = s.table("mocap")
     mocap = load(RunMocap, m, model=MocapConfig.from_section(m.table("model")))
     run = load(RunConfig, s, zenoh=load(RunZenoh, s.table("zenoh")), mocap=mocap)
-    if run.zenoh.config_file and not Path(run.zenoh.config_file).is_file():
-        raise ValueError(f"{path}: [zenoh] config_file {run.zenoh.config_file!r} is not a file")
     ap_name = run.autopilot
     ap_path = Path(ap_name) if ap_name.endswith(".toml") else CONFIG_DIR / "sim" / f"{ap_name}.toml"
-    ap_cfg = load_autopilot_config(ap_path)
-    if run.autopilot_control_port:
-        ap_cfg = ap_cfg.with_changes(control_port=run.autopilot_control_port)
-    if vehicle is not None:
-        ap_cfg = ap_cfg.with_changes(vehicle=vehicle)
-    return ap_cfg, run
+    return load_autopilot_config(ap_path), run
 
 
-def _mocap_control_handler(publisher: Any) -> Callable[[bytes], dict[str, Any]]:
-    """Answer ``{"op": "mocap_gap", "duration_s": 1.0}`` with the publisher's fault hooks."""
+def _with_options(
+    ap_cfg: AutopilotConfig, run: RunConfig, args: argparse.Namespace
+) -> tuple[AutopilotConfig, RunConfig]:
+    """The run's settings with the command line's overrides applied."""
+    ap: dict[str, Any] = {}
+    for opt, key in (
+        ("mav_port", "remote_port"),
+        ("mav_local_port", "local_port"),
+        ("model", "model"),
+        ("vehicle", "vehicle"),
+        ("seed", "seed"),
+    ):
+        if getattr(args, opt) is not None:
+            ap[key] = getattr(args, opt)
+    if args.yaw_deg is not None:
+        ap["initial_yaw_enu_rad"] = math.radians(args.yaw_deg)
+    if args.no_ev_required:
+        ap["ev_required"] = False
+    if args.param:
+        ap["params"] = {**ap_cfg.params, **dict(args.param)}
+    mocap: dict[str, Any] = {}
+    if args.mocap_key is not None:
+        mocap["key"] = args.mocap_key
+    if args.mocap_frame is not None:
+        mocap["frame"] = args.mocap_frame
+    if args.mocap_latency is not None:
+        mocap["model"] = replace(run.mocap.model, latency_s=args.mocap_latency)
+    zen: dict[str, Any] = {}
+    if args.zenoh_listen is not None:
+        zen["listen"] = args.zenoh_listen
+    if args.zenoh_config is not None:
+        zen["config_file"] = args.zenoh_config
+    top: dict[str, Any] = {}
+    if args.control_port is not None:
+        top["control_port"] = args.control_port
+    if args.fifo_priority is not None:
+        top["fifo_priority"] = args.fifo_priority
+    run = replace(run, mocap=replace(run.mocap, **mocap), zenoh=replace(run.zenoh, **zen), **top)
+    return ap_cfg.with_changes(**ap), run
 
-    def handle(data: bytes) -> dict[str, Any]:
-        try:
-            req = json.loads(data.decode())
-            op = req.pop("op")
-            if op == "mocap_jump":
-                off = req.get("offset_enu_m", [0.0, 0.0, 0.0])
-                publisher.inject_jump(
-                    tuple(float(v) for v in off), duration_s=req.get("duration_s")
-                )
-                return {"ok": True, "result": None}
-            if op not in MOCAP_OPS:
-                return {"ok": False, "error": f"unknown op {op!r}; known: {sorted(MOCAP_OPS)}"}
-            method, names = MOCAP_OPS[op]
-            return {"ok": True, "result": getattr(publisher, method)(*[req[n] for n in names])}
-        except Exception as exc:
-            return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
 
-    return handle
+def _mocap_session(run: RunConfig, connect: list[str]) -> Any:
+    """The mocap publisher's Zenoh config: peer mode on ``listen``, or the JSON5 file with
+    ``listen`` (and ``--zenoh-connect``) on top of it."""
+    import zenoh
+
+    from companion.io.zenoh_session import peer_config
+
+    listen = [run.zenoh.listen]
+    if not run.zenoh.config_file:
+        return peer_config(listen=listen, connect=connect)
+    conf = zenoh.Config.from_file(run.zenoh.config_file)
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    return conf
+
+
+def _status(autopilot: Any, publisher: Any) -> dict[str, Any]:
+    """The control channel's ``status``: the autopilot's status, the true state and the
+    monotonic time it belongs to, the publisher's counters."""
+    from sim.autopilot.runner import status_dict
+
+    out = status_dict(autopilot.status())
+    t, t_mono = autopilot.stamped_true_state()
+    out["t_mono_s"] = t_mono
+    out["p_enu_m"] = t.p_enu_m.tolist()
+    out["v_enu_m_s"] = t.v_enu_m_s.tolist()
+    out["R_enu_flu"] = t.R_enu_flu.tolist()
+    out["mocap"] = None if publisher is None else dataclasses.asdict(publisher.stats())
+    return out
 
 
 def _status_line(ap: Any, pub: Any) -> str:
     st = ap.status()
-    t = ap.true_state()
-    p = t.p_enu_m
-    ms = pub.stats()
+    p = ap.true_state().p_enu_m
+    mocap = "" if pub is None else f"mocap_pub={pub.stats().published} "
     return (
         f"t={st.time_boot_s:7.1f}s {'ARMED' if st.armed else 'disarmed':8s} "
         f"mode={st.mode.name:9s} landed={'yes' if st.landed else 'no ':3s} "
         f"p_enu=({p[0]:+6.2f},{p[1]:+6.2f},{p[2]:+6.2f}) m "
-        f"vision={'on' if st.fusing_vision else 'off'} mocap_pub={ms.published} "
+        f"vision={'on' if st.fusing_vision else 'off'} {mocap}"
         f"late_p99={st.tick_lateness_p99_ms:.1f}ms"
         + (f" FAILSAFE:{st.failsafe}" if st.failsafe else "")
     )
 
 
 def _run(args: argparse.Namespace) -> int:
-    import zenoh
-
     from companion.frames import MocapFrame
-    from companion.io.zenoh_session import peer_config
     from sim.autopilot import Autopilot
-    from sim.autopilot.runner import ControlChannel, request_realtime
+    from sim.autopilot.runner import request_realtime
+    from sim.control import ControlServer, parts
     from sim.mocap import MocapPublisher
     from sim.mocap_model import MocapModel
 
     try:
-        ap_cfg, run = _load_run_config(Path(args.config), args.vehicle)
+        ap_cfg, run = _with_options(*_load_run_config(Path(args.config)), args)
     except (ConfigError, ValueError) as exc:
         print(f"python -m sim run: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -172,31 +210,32 @@ def _run(args: argparse.Namespace) -> int:
     control = None
     try:
         autopilot.start()
-        listen = [run.zenoh.listen]
-        if not run.zenoh.config_file:
-            zconf = peer_config(listen=listen)
-        else:
-            zconf = zenoh.Config.from_file(run.zenoh.config_file)
-            zconf.insert_json5("listen/endpoints", json.dumps(listen))
-        publisher = MocapPublisher(
-            zconf,
-            autopilot,  # its physics' true state, stamped with the tick it belongs to
-            key=run.mocap.key,
-            rate_hz=run.mocap.model.rate_hz,
-            model=MocapModel(run.mocap.model, seed=run.mocap.seed),
-            frame=MocapFrame(run.mocap.frame),
-        )
-        publisher.start()
-        if run.mocap.control_port:
-            control = ControlChannel(
-                _mocap_control_handler(publisher), run.mocap.control_port, "sim.mocap.ctl"
+        if not args.no_mocap:
+            publisher = MocapPublisher(
+                _mocap_session(run, args.zenoh_connect),
+                autopilot,  # its physics' true state, stamped with the tick it belongs to
+                key=run.mocap.key,
+                rate_hz=run.mocap.model.rate_hz,
+                model=MocapModel(run.mocap.model, seed=run.mocap.seed),
+                frame=MocapFrame(run.mocap.frame),
             )
-            control.start()
+            publisher.start()
+        if run.control_port:
+            pub = publisher
+            control = ControlServer(
+                parts(autopilot, pub, lambda: _status(autopilot, pub)), run.control_port
+            ).start()
+        mocap = (
+            "no mocap"
+            if publisher is None
+            else f"mocap on Zenoh key {run.mocap.key} at {run.zenoh.listen}"
+        )
         print(
             f"sim: vehicle {ap_cfg.vehicle} ({autopilot.model_name}) sending MAVLink to "
             f"{ap_cfg.remote_host}:{ap_cfg.remote_port} "
-            f"(MAVSDK: udpin://0.0.0.0:{ap_cfg.remote_port}); "
-            f"mocap on Zenoh key {run.mocap.key} at {run.zenoh.listen}; Ctrl-C stops",
+            f"(MAVSDK: udpin://0.0.0.0:{ap_cfg.remote_port}); {mocap}; "
+            + (f"control on 127.0.0.1:{control.port}; " if control is not None else "")
+            + "Ctrl-C stops",
             flush=True,
         )
         next_status = time.monotonic()
@@ -230,6 +269,8 @@ def _parse_value(text: str) -> Any:
 
 
 def _fault(args: argparse.Namespace) -> int:
+    from sim.control import ControlClient, ControlError
+
     req: dict[str, Any] = {"op": args.op}
     for kv in args.kv:
         key, sep, value = kv.partition("=")
@@ -238,35 +279,65 @@ def _fault(args: argparse.Namespace) -> int:
             return 64
         req[key] = _parse_value(value)
     try:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            sock.settimeout(args.timeout)
-            sock.sendto(json.dumps(req).encode(), ("127.0.0.1", args.port))
-            data, _ = sock.recvfrom(65535)
-    except TimeoutError:
-        print(f"no reply on 127.0.0.1:{args.port}", file=sys.stderr)
+        with ControlClient(args.port, args.timeout) as client:
+            reply = client.request(req)
+    except ControlError as exc:
+        print(str(exc), file=sys.stderr)
         return 2
-    reply = json.loads(data.decode())
     print(json.dumps(reply, indent=1))
     return 0 if reply.get("ok") else 1
 
 
-def main(argv: list[str] | None = None) -> int:
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=VALUE")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: {value!r} is not a number") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="python -m sim", description=__doc__, formatter_class=argparse.RawTextHelpFormatter
     )
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run the simulated vehicle in the foreground")
-    r.add_argument(
-        "--vehicle", help="config/vehicles/<name>.toml (default: the autopilot config's)"
-    )
     r.add_argument("--config", default=str(CONFIG_DIR / "sim" / "run.toml"), help="run config")
+    r.add_argument("--vehicle", help="config/vehicles/<name>.toml (default: the autopilot's)")
     r.add_argument("--quiet", action="store_true", help="no status line")
-    f = sub.add_parser("fault", help="send a fault/control request to a running sim")
-    f.add_argument("--port", type=int, required=True, help="autopilot or mocap control port")
-    f.add_argument("--timeout", type=float, default=3.0)
-    f.add_argument("op", help="operation, e.g. drop_link, mocap_gap, status")
+    r.add_argument("--mav-port", type=int, help="MAVSDK's udpin port (the vehicle sends there)")
+    r.add_argument("--mav-local-port", type=int, help="the port the vehicle binds (0: any)")
+    r.add_argument("--control-port", type=int, help="the control channel's TCP port (0: none)")
+    r.add_argument("--zenoh-listen", help="the mocap publisher's Zenoh listen locator")
+    r.add_argument(
+        "--zenoh-connect", action="append", default=[], help="connect to it too (repeatable)"
+    )
+    r.add_argument("--zenoh-config", help="Zenoh JSON5 file for the mocap session (auth, TLS)")
+    r.add_argument("--mocap-key", help="Zenoh key of the published poses")
+    r.add_argument("--mocap-frame", choices=("enu", "ned", "yup"), help="published frame")
+    r.add_argument("--mocap-latency", type=float, help="the mocap model's latency, s")
+    r.add_argument("--no-mocap", action="store_true", help="the autopilot alone")
+    r.add_argument("--model", choices=("auto", "jsbsim", "ideal"), help="physics model")
+    r.add_argument("--yaw-deg", type=float, help="initial heading, ENU (deg)")
+    r.add_argument("--seed", type=int, help="the autopilot's packet-loss and jitter draws")
+    r.add_argument(
+        "--param", action="append", type=_param, default=[], metavar="NAME=VALUE",
+        help="a PX4 parameter (repeatable)",
+    )  # fmt: skip
+    r.add_argument("--no-ev-required", action="store_true", help="arm before vision arrives")
+    r.add_argument("--fifo-priority", type=int, help="SCHED_FIFO priority (0: normal)")
+    f = sub.add_parser("fault", help="send one control request to a running simulator")
+    f.add_argument("--port", type=int, default=14590, help="its control port (run.toml)")
+    f.add_argument("--timeout", type=float, default=5.0)
+    f.add_argument("op", help="operation, e.g. drop_link, mocap_gap, status, ops")
     f.add_argument("kv", nargs="*", metavar="KEY=VALUE")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     return _run(args) if args.cmd == "run" else _fault(args)
 
 

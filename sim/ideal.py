@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from companion.config import GRAVITY_M_S2
-from companion.frames import matrix_to_quat, quat_to_matrix
+from companion.frames import R_from_euler_zyx, matrix_to_quat, quat_to_matrix
 from companion.types import ImuSample, RotorCommand, VehicleState
 from sim.vehicle import TrueVehicle
 
@@ -104,6 +104,23 @@ class IdealModel:
 
     def set_external_force_enu_N(self, force_enu_N: np.ndarray) -> None:
         self.external_force_enu_N = np.asarray(force_enu_N, dtype=float)
+
+    @property
+    def mass_kg(self) -> float:
+        """The flown mass, payload included (kg)."""
+        return float(self.vehicle.mass_kg)
+
+    def resting_state(
+        self, x_m: float = 0.0, y_m: float = 0.0, yaw_enu_rad: float = 0.0, t_s: float = 0.0
+    ) -> VehicleState:
+        """Level, at rest on the ground (CG at height 0) at ``(x_m, y_m)``."""
+        return VehicleState(
+            t_s=t_s,
+            p_enu_m=np.array([x_m, y_m, 0.0]),
+            v_enu_m_s=np.zeros(3),
+            R_enu_flu=R_from_euler_zyx(0.0, 0.0, yaw_enu_rad),
+            omega_flu_rad_s=np.zeros(3),
+        )
 
     def set_payload(self, mass_kg: float, position_flu_m: np.ndarray, *, slot: int = 0) -> None:
         """A point mass (kg) at a body position (FLU, m, from the geometric centre).

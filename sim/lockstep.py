@@ -44,7 +44,7 @@ from companion.pipeline import ControlPipeline
 from companion.report import FlightTrace
 from companion.types import ImuSample, Reference, RotorCommand, TorqueThrustCommand, VehicleState
 from sim.scenario import Scenario
-from sim.vehicle import PhysicsModel, TrueVehicle
+from sim.vehicle import TrueVehicle, make_physics
 
 PHYSICS_HZ = 400
 INNER_HZ = 400
@@ -63,18 +63,6 @@ class FlightSetup:
     physics: str = "jsbsim"  # or "ideal"
     vehicle: str = "quadro_xl"
     gains: str = "default"
-
-
-def make_physics(kind: str, true_vehicle: TrueVehicle, state: VehicleState) -> PhysicsModel:
-    if kind == "ideal":
-        from sim.ideal import IdealModel
-
-        return IdealModel(true_vehicle, state, physics_dt_s=1.0 / PHYSICS_HZ)
-    if kind == "jsbsim":
-        from sim.fdm import JsbsimModel
-
-        return JsbsimModel(true_vehicle, state, physics_dt_s=1.0 / PHYSICS_HZ)
-    raise ValueError(f"unknown physics model {kind!r}; choose 'jsbsim' or 'ideal'")
 
 
 def hover_rotor_speed_rad_s(true_vehicle: TrueVehicle) -> float:
@@ -142,7 +130,7 @@ def fly(
     p0 = scenario.start_p_enu_m
     yaw0 = scenario.start_yaw_enu_rad
     start = VehicleState(t0, p0.copy(), np.zeros(3), R_from_euler_zyx(0.0, 0.0, yaw0), np.zeros(3))
-    model = make_physics(setup.physics, true_vehicle, start)
+    model = make_physics(setup.physics, true_vehicle, 1.0 / PHYSICS_HZ, start)
     w_hover = hover_rotor_speed_rad_s(true_vehicle)
     model.reset(start, np.full(len(nominal.motors), w_hover))
     disturbances = Disturbances(cond.disturbances, seed=cond.seed + 1)

@@ -71,12 +71,22 @@ class TrueVehicle:
 
 
 class PhysicsModel(Protocol):
-    """``step(command, dt) -> state``: shared by the ideal model and the JSBSim model."""
+    """What every physics model offers (:class:`sim.ideal.IdealModel`,
+    :class:`sim.fdm.JsbsimModel`): ``step(command, dt) -> state``, the IMU, and the setters
+    the fault hooks and disturbances use (wind, an external force, a payload, a weak motor)."""
 
     @property
     def state(self) -> VehicleState: ...
 
-    def reset(self, state: VehicleState) -> None: ...
+    def reset(self, state: VehicleState, rotor_speeds_rad_s: np.ndarray | None = None) -> None:
+        """Start from ``state`` with the rotors at ``rotor_speeds_rad_s`` (default: stopped)."""
+        ...
+
+    def resting_state(
+        self, x_m: float = 0.0, y_m: float = 0.0, yaw_enu_rad: float = 0.0, t_s: float = 0.0
+    ) -> VehicleState:
+        """Level, at rest on the ground at ``(x_m, y_m)``, heading ``yaw_enu_rad``."""
+        ...
 
     def step(self, command: RotorCommand, dt_s: float) -> VehicleState:
         """Advance ``dt_s`` with the rotor speed *commands* held (motor lag applies)."""
@@ -90,3 +100,72 @@ class PhysicsModel(Protocol):
     def rotor_speeds_rad_s(self) -> np.ndarray:
         """Actual (lagged) rotor speeds."""
         ...
+
+    @property
+    def mass_kg(self) -> float:
+        """The flown mass, payload included (kg)."""
+        ...
+
+    @property
+    def wind_enu_m_s(self) -> np.ndarray:
+        """The steady wind (world ENU, m/s) acting through the model's drag."""
+        ...
+
+    def set_wind_enu_m_s(self, wind_enu_m_s: np.ndarray) -> None: ...
+
+    @property
+    def external_force_enu_N(self) -> np.ndarray:
+        """An external force at the centre of gravity (world ENU, N)."""
+        ...
+
+    def set_external_force_enu_N(self, force_enu_N: np.ndarray) -> None: ...
+
+    def set_payload(self, mass_kg: float, position_flu_m: np.ndarray, *, slot: int = 0) -> None:
+        """A point mass (kg) at a body FLU position (m); 0 removes it."""
+        ...
+
+    def set_motor_efficiency(self, motor_number: int, efficiency: float) -> None:
+        """Motor ``motor_number`` (1-based) delivers ``efficiency`` of its thrust (0: failed)."""
+        ...
+
+
+PHYSICS_MODELS = ("auto", "jsbsim", "ideal")
+
+
+def make_physics(
+    kind: str,
+    true_vehicle: TrueVehicle,
+    physics_dt_s: float,
+    state: VehicleState | None = None,
+    *,
+    rest_at: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> PhysicsModel:
+    """The physics model ``kind`` (``jsbsim``, ``ideal``, or ``auto``: JSBSim when it can be
+    imported), starting from ``state``, or at rest on the ground at ``rest_at``
+    (``x_m, y_m, yaw_enu_rad``). The one factory of the simulator: the real-time autopilot
+    and the lockstep loop both use it."""
+    if kind not in PHYSICS_MODELS:
+        raise ValueError(f"unknown physics model {kind!r}; choose one of {PHYSICS_MODELS}")
+    model: PhysicsModel
+    if kind in ("auto", "jsbsim"):
+        try:
+            from sim.fdm import JsbsimModel
+        except ImportError:
+            if kind == "jsbsim":
+                raise
+        else:
+            model = JsbsimModel(true_vehicle, state, physics_dt_s=physics_dt_s)
+            if state is None:
+                model.reset(model.resting_state(*rest_at))
+            return model
+    from sim.ideal import IdealModel
+
+    model = IdealModel(true_vehicle, state, physics_dt_s=physics_dt_s)
+    if state is None:
+        model.reset(model.resting_state(*rest_at))
+    return model
+
+
+def physics_name(model: PhysicsModel) -> str:
+    """``"jsbsim"`` or ``"ideal"``: which model ``make_physics`` gave."""
+    return "jsbsim" if type(model).__name__ == "JsbsimModel" else "ideal"

@@ -14,33 +14,28 @@ everything else is posted to the loop and runs between two ticks.
 
 from __future__ import annotations
 
-import contextlib
-import json
 import math
 import os
 import queue
-import socket
 import sys
 import threading
 import time
 import traceback
 from collections import deque
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
 
 from companion.config import VehicleParams, load_vehicle
-from companion.frames import R_from_euler_zyx
 from companion.types import VehicleState
-from sim.autopilot.control import CONTROL_OPS
 from sim.autopilot.faults import LinkFaults
 from sim.autopilot.link import MavlinkLink
 from sim.autopilot.modes import FlightMode
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.vehicle import AutopilotStatus, PX4Vehicle
-from sim.vehicle import PhysicsModel, TrueVehicle
+from sim.vehicle import PhysicsModel, TrueVehicle, make_physics, physics_name
 
 T = TypeVar("T")
 
@@ -51,6 +46,12 @@ T = TypeVar("T")
 #: Past 50 ms the bench's time jumps ahead instead, and the service's freshness limits
 #: (0.1 s) see a short gap, as they would see one from a real vehicle.
 RESYNC_LATENESS_S = 0.05
+#: the status snapshot (what ``status()`` returns) is taken every this many ticks (100 Hz at
+#: 400 Hz physics: mode and arming changes show within 10 ms) ...
+STATUS_EVERY_TICKS = 4
+#: ... and its timing percentiles (over the last 4000 ticks) recomputed this rarely (they
+#: cost 17 % of a core at 100 Hz, measured with py-spy)
+STATS_EVERY_TICKS = 200
 
 
 def request_realtime(priority: int) -> str:
@@ -96,7 +97,6 @@ class Autopilot:
         self._thread: threading.Thread | None = None
         self._link: MavlinkLink | None = None
         self._vehicle: PX4Vehicle | None = None
-        self._control: ControlChannel | None = None
         self._status: AutopilotStatus | None = None
         self._truth: VehicleState | None = None
         #: (true state after the last tick, the monotonic time that state belongs to)
@@ -132,13 +132,6 @@ class Autopilot:
             self._thread.start()
             if not self._ready.wait(timeout_s) or self.error is not None:
                 raise RuntimeError(f"autopilot loop did not start: {self.error!r}")
-            if self.config.control_port:
-                self._control = ControlChannel(
-                    lambda data: handle_control_request(self, data),
-                    self.config.control_port,
-                    "sim.autopilot.ctl",
-                )
-                self._control.start()
         except BaseException:
             self.stop()
             raise
@@ -147,9 +140,6 @@ class Autopilot:
     def stop(self, timeout_s: float = 5.0) -> None:
         """Stop the loop and close every socket (idempotent, safe after a failed start)."""
         self._stop.set()
-        if self._control is not None:
-            self._control.stop()
-            self._control = None
         if self._thread is not None:
             self._thread.join(timeout_s)
             if self._thread.is_alive():
@@ -183,32 +173,16 @@ class Autopilot:
         return self._physics
 
     def _make_physics(self) -> PhysicsModel:
-        dt = 1.0 / self.config.physics_rate_hz
-        x, y, z = self.config.initial_position_enu_m
-        yaw = self.config.initial_yaw_enu_rad
-        model = self.config.model
-        if model in ("auto", "jsbsim"):
-            try:
-                from sim.fdm import JsbsimModel
-            except ImportError:
-                if model == "jsbsim":
-                    raise
-            else:
-                m = JsbsimModel(self.true_vehicle, physics_dt_s=dt)
-                m.reset(m.resting_state(x, y, yaw))  # on its skids (z of the config ignored)
-                self.model_name = "jsbsim"
-                return m
-        from sim.ideal import IdealModel
-
-        state = VehicleState(
-            t_s=0.0,
-            p_enu_m=np.array([x, y, max(0.0, z)]),
-            v_enu_m_s=np.zeros(3),
-            R_enu_flu=R_from_euler_zyx(0.0, 0.0, yaw),
-            omega_flu_rad_s=np.zeros(3),
+        cfg = self.config
+        x, y, _ = cfg.initial_position_enu_m  # on the ground: the config's z is not used
+        model = make_physics(
+            cfg.model,
+            self.true_vehicle,
+            1.0 / cfg.physics_rate_hz,
+            rest_at=(x, y, cfg.initial_yaw_enu_rad),
         )
-        self.model_name = "ideal"
-        return IdealModel(self.true_vehicle, state, physics_dt_s=dt)
+        self.model_name = physics_name(model)
+        return model
 
     # --- the loop -------------------------------------------------------------------------------
 
@@ -224,6 +198,7 @@ class Autopilot:
         t0 = time.monotonic()
         t_start = t0
         phys0 = v.physics.state.t_s
+        stats = _TickStats(0.0, 0.0, 0.0, 0.0)
         k = 0
         try:
             while not self._stop.is_set():
@@ -251,16 +226,20 @@ class Autopilot:
                 self._truth = v.physics.state
                 self._truth_stamped = (self._truth, deadline + period)
                 cpu.append(time.perf_counter() - c0)
-                if k % 4 == 0:
-                    self._status = _snapshot(v, k, overruns, lateness, cpu)
-                    self._status = replace(
-                        self._status,
+                if k % STATS_EVERY_TICKS == 0:  # percentiles of 4000 ticks: not every tick
+                    stats = _tick_stats(lateness, cpu)
+                    v.cpu_load = stats.cpu_mean_s / period
+                if k % STATUS_EVERY_TICKS == 0:
+                    self._status = _snapshot(
+                        v,
+                        k,
+                        overruns,
+                        stats,
                         physics_time_s=self._truth.t_s - phys0,
                         loop_time_s=time.monotonic() - t_start,
                         resyncs=resyncs,
                         resync_lost_s=resync_lost_s,
                     )
-                    v.cpu_load = float(np.mean(cpu)) / period if cpu else 0.0
                 if k == 0:
                     self._ready.set()
                 k += 1
@@ -444,26 +423,24 @@ class Autopilot:
             raise ValueError(f"motor_number {motor_number} not in 1..4")
         if not (math.isfinite(efficiency) and 0.0 <= efficiency <= 1.0):
             raise ValueError(f"efficiency {efficiency!r} must be in 0..1")
-        self.call(lambda: _set_motor_efficiency(self._v(), motor_number, efficiency))
+        self.call(lambda: self._v().physics.set_motor_efficiency(motor_number, efficiency))
 
     def restore_motors(self) -> None:
         def restore() -> None:
             for i in range(1, 5):
-                _set_motor_efficiency(self._v(), i, 1.0)
+                self._v().physics.set_motor_efficiency(i, 1.0)
 
         self.call(restore)
 
     def set_payload(
         self, mass_kg: float, position_flu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     ) -> float:
-        """Attach a point mass (kg, body FLU position) to the JSBSim model (mass, CG and
+        """Attach a point mass (kg, body FLU position) to the physics model (mass, CG and
         inertia change at once; 0 removes it); returns the new total mass (kg)."""
         p = _finite3(position_flu_m, "position_flu_m")
 
         def attach() -> float:
-            phys: Any = self._v().physics
-            if not hasattr(phys, "set_payload"):
-                raise RuntimeError(f"the {self.model_name} model has no payload")
+            phys = self._v().physics
             phys.set_payload(float(mass_kg), p)
             return float(phys.mass_kg)
 
@@ -472,7 +449,7 @@ class Autopilot:
     def set_wind(self, wind_enu_m_s: tuple[float, float, float]) -> None:
         """Steady wind (world ENU, m/s) through the physics model's drag."""
         w = _finite3(wind_enu_m_s, "wind_enu_m_s")
-        self.call(lambda: _set_wind(self._v().physics, w))
+        self.call(lambda: self._v().physics.set_wind_enu_m_s(w))
 
     def gust(self, wind_enu_m_s: tuple[float, float, float], duration_s: float) -> None:
         """A wind gust: ``wind_enu_m_s`` on top of the current wind for ``duration_s``."""
@@ -482,9 +459,9 @@ class Autopilot:
 
         def start() -> None:
             phys = self._v().physics
-            base = _get_wind(phys)
-            _set_wind(phys, base + w)
-            self._later(duration_s, lambda: _set_wind(phys, base))
+            base = np.asarray(phys.wind_enu_m_s, dtype=float).copy()
+            phys.set_wind_enu_m_s(base + w)
+            self._later(duration_s, lambda: phys.set_wind_enu_m_s(base))
 
         self.call(start)
 
@@ -496,23 +473,23 @@ class Autopilot:
 
         def start() -> None:
             phys = self._v().physics
-            _set_force(phys, f)
-            self._later(duration_s, lambda: _set_force(phys, np.zeros(3)))
+            phys.set_external_force_enu_N(f)
+            self._later(duration_s, lambda: phys.set_external_force_enu_N(np.zeros(3)))
 
         self.call(start)
 
     def _clear_physical_faults(self) -> None:
         v = self._v()
         v.refuse_mode_requests.clear()
+        phys = v.physics
         for i in range(1, 5):
-            _set_motor_efficiency(v, i, 1.0)
-        _set_wind(v.physics, np.zeros(3))
-        _set_force(v.physics, np.zeros(3))
-        if hasattr(v.physics, "set_payload"):
-            v.physics.set_payload(0.0, np.zeros(3))
+            phys.set_motor_efficiency(i, 1.0)
+        phys.set_wind_enu_m_s(np.zeros(3))
+        phys.set_external_force_enu_N(np.zeros(3))
+        phys.set_payload(0.0, np.zeros(3))
 
 
-# --- physics-model adapters (the ideal and the JSBSim model differ slightly) -------------------
+# --- checks ----------------------------------------------------------------------------------
 
 
 def _finite3(v: tuple[float, float, float], name: str) -> np.ndarray:
@@ -522,51 +499,35 @@ def _finite3(v: tuple[float, float, float], name: str) -> np.ndarray:
     return a
 
 
-def _get_wind(phys: Any) -> np.ndarray:
-    w = getattr(phys, "wind_enu_m_s", None)
-    if w is None:
-        raise NotImplementedError(f"{type(phys).__name__} has no wind")
-    return np.asarray(w, dtype=float).copy()
-
-
-def _set_wind(phys: Any, w: np.ndarray) -> None:
-    if hasattr(phys, "set_wind_enu_m_s"):
-        phys.set_wind_enu_m_s(w)
-    elif hasattr(phys, "wind_enu_m_s"):
-        phys.wind_enu_m_s = np.asarray(w, dtype=float).copy()
-    else:
-        raise NotImplementedError(f"{type(phys).__name__} has no wind")
-
-
-def _set_force(phys: Any, f: np.ndarray) -> None:
-    if hasattr(phys, "set_external_force_enu_N"):
-        phys.set_external_force_enu_N(f)
-    elif hasattr(phys, "external_force_enu_N"):
-        phys.external_force_enu_N = np.asarray(f, dtype=float).copy()
-    else:
-        raise NotImplementedError(f"{type(phys).__name__} has no external force")
-
-
-def _set_motor_efficiency(v: PX4Vehicle, number: int, efficiency: float) -> None:
-    phys: Any = v.physics
-    if hasattr(phys, "set_motor_efficiency"):
-        phys.set_motor_efficiency(number, efficiency)
-    elif hasattr(phys, "set_vehicle") and hasattr(phys, "vehicle"):
-        eff = np.asarray(phys.vehicle.motor_efficiency, dtype=float).copy()
-        eff[number - 1] = efficiency
-        phys.set_vehicle(phys.vehicle.with_changes(motor_efficiency=eff))
-    else:  # command side: the rotor spins slower (thrust ~ w^2)
-        v.motor_scale[number - 1] = math.sqrt(efficiency)
-
-
 # --- status snapshot ------------------------------------------------------------------------------
 
 
-def _snapshot(
-    v: PX4Vehicle, ticks: int, overruns: int, lateness: deque[float], cpu: deque[float]
-) -> AutopilotStatus:
+@dataclass(frozen=True, slots=True)
+class _TickStats:
+    lateness_p50_s: float
+    lateness_p99_s: float
+    cpu_p50_s: float
+    cpu_mean_s: float
+
+
+def _tick_stats(lateness: deque[float], cpu: deque[float]) -> _TickStats:
     lat = np.asarray(lateness) if lateness else np.zeros(1)
     c = np.asarray(cpu) if cpu else np.zeros(1)
+    p50, p99 = np.percentile(lat, (50, 99))
+    return _TickStats(float(p50), float(p99), float(np.percentile(c, 50)), float(np.mean(c)))
+
+
+def _snapshot(
+    v: PX4Vehicle,
+    ticks: int,
+    overruns: int,
+    stats: _TickStats,
+    *,
+    physics_time_s: float,
+    loop_time_s: float,
+    resyncs: int,
+    resync_lost_s: float,
+) -> AutopilotStatus:
     now = time.monotonic()
     est = v.estimate
     return AutopilotStatus(
@@ -585,9 +546,9 @@ def _snapshot(
         boot_count=v.boot_count,
         ticks=ticks,
         overruns=overruns,
-        tick_lateness_p50_ms=float(np.percentile(lat, 50)) * 1e3,
-        tick_lateness_p99_ms=float(np.percentile(lat, 99)) * 1e3,
-        tick_cpu_p50_ms=float(np.percentile(c, 50)) * 1e3,
+        tick_lateness_p50_ms=stats.lateness_p50_s * 1e3,
+        tick_lateness_p99_ms=stats.lateness_p99_s * 1e3,
+        tick_cpu_p50_ms=stats.cpu_p50_s * 1e3,
         rx_messages=v.link.counters.rx_messages,
         tx_messages=v.link.counters.tx_messages,
         vision_accepted=v.estimator.accepted,
@@ -595,6 +556,10 @@ def _snapshot(
         rejected_setpoints=v.rejected_setpoints,
         max_touchdown_speed_m_s=v.max_touchdown_speed_m_s,
         statustexts=tuple(v.statustexts),
+        physics_time_s=physics_time_s,
+        loop_time_s=loop_time_s,
+        resyncs=resyncs,
+        resync_lost_s=resync_lost_s,
     )
 
 
@@ -620,77 +585,10 @@ class _Reply:
         return self._value
 
 
-# --- control channel: JSON over UDP on 127.0.0.1 ----------------------------------------------
+# --- status as JSON ------------------------------------------------------------------------
 
 
-class ControlChannel:
-    """JSON requests over UDP on 127.0.0.1, answered by ``handler`` (request bytes -> reply).
-
-    The autopilot's channel answers with :func:`handle_control_request`
-    (``{"op": "drop_link", "duration_s": 1.0}`` in, ``{"ok": true, ...}`` out); ``python -m
-    sim run`` serves the mocap publisher's fault hooks with the same class.
-    """
-
-    def __init__(
-        self, handler: Callable[[bytes], dict[str, Any]], port: int, name: str = "sim.ctl"
-    ) -> None:
-        self._handler = handler
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self._sock.bind(("127.0.0.1", port))
-            self._sock.settimeout(0.2)
-        except OSError:
-            self._sock.close()
-            raise
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name=name, daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(2.0)
-        self._sock.close()
-
-    def _serve(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, addr = self._sock.recvfrom(65535)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            reply = self._handler(data)
-            with contextlib.suppress(OSError):
-                self._sock.sendto(json.dumps(reply, default=str).encode(), addr)
-
-
-def handle_control_request(ap: Autopilot, data: bytes) -> dict[str, Any]:
-    try:
-        req = json.loads(data.decode())
-        if not isinstance(req, dict):
-            raise ValueError("request must be a JSON object")
-        op = req.pop("op", None)
-        if op not in CONTROL_OPS:
-            raise ValueError(f"unknown op {op!r}; ops: {sorted(CONTROL_OPS)}")
-        unknown = set(req) - set(CONTROL_OPS[op])
-        if unknown:
-            raise ValueError(f"{op}: unknown arguments {sorted(unknown)}")
-        if op == "status":
-            s = ap.status()
-            return {"ok": True, "result": _status_dict(s)}
-        for key in ("wind_enu_m_s", "force_enu_N", "position_flu_m"):
-            if key in req:
-                req[key] = tuple(float(x) for x in req[key])
-        result = getattr(ap, op)(**req)
-        return {"ok": True, "result": result}
-    except Exception as exc:
-        return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
-
-
-def _status_dict(s: AutopilotStatus) -> dict[str, Any]:
+def status_dict(s: AutopilotStatus) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name in s.__dataclass_fields__:
         value = getattr(s, name)

@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -25,9 +24,7 @@ from typing import Any
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integration"))
-
-from service_harness import Flight, FlightStack, fly_up
+from sim.harness import Flight, FlightStack, fly_up
 
 RESULTS_ENV = "FAULTS_RESULTS"
 
@@ -125,16 +122,6 @@ def pytest_terminal_summary(terminalreporter: Any) -> None:
 # --- stacks ------------------------------------------------------------------------------
 
 
-@pytest.fixture
-def stack(tmp_path: Path) -> Iterator[FlightStack]:
-    """A fresh stack builder for one test; everything it started ends with the test."""
-    st = FlightStack(tmp_path)
-    try:
-        yield st
-    finally:
-        st.close()
-
-
 class SharedFlight:
     """One flying stack shared by a module's fly-through rows; rebuilt when a row left
     the vehicle anywhere but hovering in offboard."""
@@ -197,7 +184,7 @@ def airborne(shared_flight: SharedFlight) -> Iterator[Flight]:
         yield f
     finally:
         try:
-            f.sim.call("mocap.clear_faults")
-            f.sim.call("ap.clear_faults")
+            f.sim.call("mocap_clear")
+            f.sim.call("clear_faults")
         except Exception:
             shared_flight.close()

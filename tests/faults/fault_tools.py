@@ -10,9 +10,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from service_harness import Flight
 
 from companion.service.lifecycle import STREAMING
+from sim.harness import Flight
 
 #: service states in which it streams setpoints (and owns offboard once airborne)
 STREAMING_STATES = frozenset(s.value for s in STREAMING)
@@ -153,7 +153,7 @@ def first(rows: list[tuple[float, str, str, bool]], *, state: str = "", mode: st
 
 def modes_since(f: Flight, t_s: float) -> list[tuple[float, str, bool]]:
     """The shim's mode log (monotonic s, mode, armed) since ``t_s``."""
-    return [(float(t), str(m), bool(a)) for t, m, a in f.sim.call("ap.mode_log", t_s)]
+    return [(float(t), str(m), bool(a)) for t, m, a in f.sim.call("mode_log", since_s=t_s)]
 
 
 class HostSteal:

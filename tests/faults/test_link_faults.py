@@ -13,10 +13,17 @@ from typing import Any
 
 import numpy as np
 import pytest
-from fault_tools import COM_OF_LOSS_T_S, STREAMING_STATES, Recorder, first, modes_since, timeline
-from service_harness import Flight, FlightStack, fly_up, wait_for
 
 from companion.service.config import load_service_config
+from sim.harness import Flight, FlightStack, fly_up, wait_for
+from tests.faults.fault_tools import (
+    COM_OF_LOSS_T_S,
+    STREAMING_STATES,
+    Recorder,
+    first,
+    modes_since,
+    timeline,
+)
 
 pytestmark = [pytest.mark.timeout(150)]
 
@@ -25,7 +32,7 @@ SAFETY = load_service_config().safety
 
 def _setpoint_rates_hz(f: Flight, t0: float, t1: float, window_s: float = 0.5) -> np.ndarray:
     """Setpoints the shim received per second in consecutive ``window_s`` windows."""
-    ts = np.array([float(e[0]) for e in f.sim.call("ap.setpoint_log", t0) if e[0] <= t1])
+    ts = np.array([float(e[0]) for e in f.sim.call("setpoint_log", since_s=t0) if e[0] <= t1])
     edges = np.arange(t0, t1 - window_s + 1e-9, window_s)
     return np.array([np.count_nonzero((ts >= a) & (ts < a + window_s)) / window_s for a in edges])
 
@@ -39,7 +46,8 @@ def test_link_loss_half_a_second_flies_through(airborne: Flight, row: Any) -> No
     with Recorder(f) as rec:
         time.sleep(0.5)
         t0 = time.monotonic()
-        f.sim.call("ap.drop_link", 0.5)  # both directions: no setpoints in, no telemetry out
+        # both directions: no setpoints in, no telemetry out
+        f.sim.call("drop_link", duration_s=0.5)
         time.sleep(2.5)
         t1 = time.monotonic()
     err = rec.tracking_errors(t0, t1)
@@ -72,12 +80,12 @@ def test_packet_loss_and_jitter_keep_flying(airborne: Flight, row: Any) -> None:
     fault_s = 6.0
     with Recorder(f) as rec:
         time.sleep(0.3)
-        f.sim.call("ap.set_packet_loss", 0.2)  # both directions
-        f.sim.call("ap.set_jitter", 0.05)
+        f.sim.call("set_packet_loss", probability=0.2)  # both directions
+        f.sim.call("set_jitter", max_s=0.05)
         t0 = time.monotonic()
         time.sleep(fault_s)
         t1 = time.monotonic()
-        f.sim.call("ap.clear_faults")
+        f.sim.call("clear_faults")
         time.sleep(0.3)
     rates = _setpoint_rates_hz(f, t0, t1)
     err = rec.tracking_errors(t0, t1)
@@ -124,7 +132,7 @@ def test_link_loss_three_seconds_failsafe_lands_no_reengagement(
     assert st0 is not None
     starts0 = st0["counters"]["offboard_starts"]
     t0 = time.monotonic()
-    f.sim.call("ap.drop_link", 3.0)
+    f.sim.call("drop_link", duration_s=3.0)
     rows = timeline(f, t0, 15.0)  # until disarmed on the ground, at most 15 s
     modes = modes_since(f, t0)
     t_fail = next((t - t0 for t, m, _ in modes if m != "Offboard"), None)
@@ -172,7 +180,7 @@ def test_autopilot_restart_detected_and_resynced(stack: FlightStack, row: Any) -
     n_events0 = len(f.events())
     downtime_s = 2.0
     t0 = time.monotonic()
-    f.sim.call("ap.restart", downtime_s)
+    f.sim.call("restart", downtime_s=downtime_s)
     # poll the service's state (telemetry) until it is ready again after leaving ready
     states: list[tuple[float, str]] = []
     t_ready = None

@@ -33,16 +33,16 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from fault_tools import Recorder, first
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from service_harness import Flight, FlightStack, fly_up, wait_for
 
 from companion.io.cdr import PoseStampedMsg, encode_pose_stamped, stamp_from_seconds
 from companion.io.mocap import default_key
 from companion.io.zenoh_session import peer_config, tcp_endpoint
 from companion.service.config import load_service_config
 from companion.service.flight import PATH_LEAD_S
+from sim.harness import Flight, FlightStack, fly_up, wait_for
+from tests.faults.fault_tools import Recorder, first
 
 SAFETY = load_service_config().safety
 MOCAP_KEY = default_key("quad")
@@ -80,10 +80,10 @@ def states4(rows: list[tuple[float, str, str, bool, bool]]) -> list[tuple[float,
     return [(t, s, m, a) for t, s, m, a, _ in rows]
 
 
-def call_at(f: Flight, op: str, *args: Any, **kwargs: Any) -> float:
+def call_at(f: Flight, op: str, **kwargs: Any) -> float:
     """Call a simulator hook; the monotonic time it took effect (mid-point of the call)."""
     t0 = time.monotonic()
-    f.sim.call(op, *args, **kwargs)
+    f.sim.call(op, **kwargs)
     return 0.5 * (t0 + time.monotonic())
 
 
@@ -166,7 +166,7 @@ def test_row01_gap_0_3s_on_the_eight_flies_through(airborne: Flight, row: Any) -
     with Recorder(f) as rec:
         assert wait_for(lambda: task_kind(f) == "path", 15.0, 0.05), f.log_tail()
         time.sleep(PATH_LEAD_S + 2.0)  # well onto the eight
-        t_gap = call_at(f, "mocap.inject_gap", 0.3)
+        t_gap = call_at(f, "mocap_gap", duration_s=0.3)
         rows = watch(f, t_gap, 1.5)
         time.sleep(0.3)
     track = rec.tracking_errors(t_gap, t_gap + 1.0)
@@ -205,7 +205,7 @@ def test_row02_gap_1s_holds_on_the_estimate_then_resumes(airborne: Flight, row: 
     f = airborne
     with Recorder(f) as rec:
         time.sleep(0.3)
-        t0 = call_at(f, "mocap.inject_gap", 1.0)
+        t0 = call_at(f, "mocap_gap", duration_s=1.0)
         rows = watch(f, t0, 2.2)
     t_back = 1.0  # mocap publishes again (s after t0)
     t_hold = first(states4(rows), state="suspended")
@@ -239,7 +239,7 @@ def test_row04_frozen_mocap_detected_hold_then_land(stack: FlightStack, row: Any
     assert f.client.cmd("goto 1 0 1")["accepted"]
     assert wait_for(lambda: np.linalg.norm(f.sim.status()["v_enu_m_s"]) > 0.3, 3.0, 0.02)
     speed = float(np.linalg.norm(f.sim.status()["v_enu_m_s"]))
-    t0 = call_at(f, "mocap.inject_freeze", 60.0)  # a stuck tracker, for good
+    t0 = call_at(f, "mocap_freeze", duration_s=60.0)  # a stuck tracker, for good
     rows = watch(f, t0, 25.0)
     t_det = next(t for t, *_, frozen in rows if frozen)
     s4 = states4(rows)
@@ -267,20 +267,20 @@ def test_row05_non_finite_and_bad_quaternion_rejected_nothing_forwarded(
     f = airborne
     burst_s = 0.2  # flown through; longer bursts take the stale-mocap path (row 2/3)
     s0 = fresh_status(f)
-    nf0 = dict(f.sim.call("ap.nonfinite_rx"))
+    nf0 = dict(f.sim.call("nonfinite_rx"))
     m0 = dict(f.sim.status()["mocap"])
     t0 = time.monotonic()
     rows: list[tuple[float, str, str, bool, bool]] = []
-    for op, args in (
-        ("mocap.inject_non_finite", [burst_s]),
-        ("mocap.inject_infinite", [burst_s]),
-        ("mocap.inject_bad_quaternion", [burst_s, 2.0]),
-        ("mocap.inject_bad_quaternion", [burst_s, 0.0]),
+    for op, kwargs in (
+        ("mocap_non_finite", {}),
+        ("mocap_infinite", {}),
+        ("mocap_bad_quaternion", {"scale": 2.0}),
+        ("mocap_bad_quaternion", {"scale": 0.0}),
     ):
-        t = call_at(f, op, *args)
+        t = call_at(f, op, duration_s=burst_s, **kwargs)
         rows += [(t - t0 + dt, *rest) for dt, *rest in watch(f, t, burst_s + 0.5)]
     s1 = fresh_status(f)
-    nf1 = dict(f.sim.call("ap.nonfinite_rx"))
+    nf1 = dict(f.sim.call("nonfinite_rx"))
     m1 = dict(f.sim.status()["mocap"])
     rej = delta(rejected(s0), rejected(s1))
     leaked = sum(nf1.values()) - sum(nf0.values())
@@ -333,10 +333,10 @@ def test_row06_short_5m_jump_is_gated_no_setpoint_step(airborne: Flight, row: An
     p0 = np.array(f.sim.status()["p_enu_m"])
     t_start = time.monotonic()
     time.sleep(1.5)  # baseline
-    t_j = call_at(f, "mocap.inject_jump", (5.0, 0.0, 0.0), duration_s=0.08)
+    t_j = call_at(f, "mocap_jump", offset_enu_m=(5.0, 0.0, 0.0), duration_s=0.08)
     rows = watch(f, t_j, 1.5)
     p1 = np.array(f.sim.status()["p_enu_m"])
-    log = f.sim.call("ap.setpoint_log", t_start - 0.1)
+    log = f.sim.call("setpoint_log", since_s=t_start - 0.1)
     s1 = status(f)
     base_w, base_thr, _ = _setpoint_steps(log, t_start, t_j - 0.05)
     jump_w, jump_thr, t_w = _setpoint_steps(log, t_j - 0.05, t_j + 1.5)
@@ -374,7 +374,7 @@ def test_row07_wrong_frame_in_flight_divergence_detected_lands(
     fly_up(f)
     time.sleep(0.5)
     p0 = np.array(f.sim.status()["p_enu_m"])
-    t0 = call_at(f, "mocap.set_wrong_frame", "ned")
+    t0 = call_at(f, "mocap_wrong_frame", frame="ned")
     rows = watch(f, t0, 25.0)
     s4 = states4(rows)
     t_det = next(t for t, s, *_ in rows if s != "flying")
@@ -537,9 +537,9 @@ def test_row09_reordered_duplicate_late_samples(airborne: Flight, row: Any) -> N
         t0 = time.monotonic()
         time.sleep(2.0)
         stop.set()
-        t_late = call_at(f, "mocap.set_extra_latency", 0.2)
+        t_late = call_at(f, "mocap_latency", latency_s=0.2)
         time.sleep(2.0)
-        call_at(f, "mocap.set_extra_latency", 0.0)
+        call_at(f, "mocap_latency", latency_s=0.0)
         time.sleep(0.5)
         t1 = time.monotonic()
         sub.undeclare()

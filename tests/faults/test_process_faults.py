@@ -15,8 +15,9 @@ from typing import Any
 
 import psutil
 import pytest
-from fault_tools import COM_OF_LOSS_T_S, STREAMING_STATES, modes_since
-from service_harness import Client, FlightStack, fly_up, wait_for
+
+from sim.harness import Client, FlightStack, fly_up, wait_for
+from tests.faults.fault_tools import COM_OF_LOSS_T_S, STREAMING_STATES, modes_since
 
 pytestmark = [pytest.mark.timeout(150)]
 
@@ -84,7 +85,7 @@ def test_sigkill_in_flight_lands_restart_does_not_take_over(stack: FlightStack, 
                 break  # a moment on the ground: it must not arm again by itself
             time.sleep(0.05)
         modes = modes_since(f, t_kill)
-        setpoints2 = f.sim.call("ap.setpoint_log", t_start2)
+        setpoints2 = f.sim.call("setpoint_log", since_s=t_start2)
         t_fail = next((t - t_kill for t, m, _ in modes if m != "Offboard"), None)
         first_seen = next((t for t, s in states2 if s not in ("?", "None")), None)
         row.figure(

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fault_tools import HostSteal, Recorder, first, timeline
-from service_harness import PY, ROOT, Flight, FlightStack, fly_up, wait_for
 
 from companion.service.config import load_service_config
+from sim.harness import PY, ROOT, Flight, FlightStack, fly_up, wait_for
+from tests.faults.fault_tools import HostSteal, Recorder, first, timeline
 
 pytestmark = [pytest.mark.timeout(180)]
 
@@ -83,10 +83,10 @@ def test_row17_planner_failures_fly_the_last_feasible_plan(airborne: Flight, row
 @pytest.mark.fault_row(18, "rotor failure or +40 % mass", unit="m")
 def test_row18_forty_percent_more_mass_is_carried(airborne: Flight, row) -> None:
     f = airborne
-    base_kg = f.sim.call("ap.set_payload", 0.0)  # the simulated vehicle's own mass
+    base_kg = f.sim.call("set_payload", mass_kg=0.0)  # the simulated vehicle's own mass
     t0 = time.monotonic()
     with Recorder(f) as rec:
-        total = f.sim.call("ap.set_payload", 0.4 * base_kg)
+        total = f.sim.call("set_payload", mass_kg=0.4 * base_kg)
         time.sleep(4.0)
         msgs = rec.telemetry()
     assert total == pytest.approx(1.4 * base_kg)
@@ -101,7 +101,7 @@ def test_row18_forty_percent_more_mass_is_carried(airborne: Flight, row) -> None
         saturated_messages=saturated,
         hover_thrust_norm=float(np.mean(thrust)),
     )
-    f.sim.call("ap.set_payload", 0.0)
+    f.sim.call("set_payload", mass_kg=0.0)
     assert lost < 0.15, lost
     assert abs(z_end - z_ref) < 0.05  # the disturbance observer took the new weight
     assert saturated == 0
@@ -117,8 +117,8 @@ def test_row18_sustained_saturation_lands_level(stack: FlightStack, row) -> None
     time.sleep(1.0)
     with Recorder(f) as rec:
         t0 = time.monotonic()
-        base_kg = f.sim.call("ap.set_payload", 0.0)
-        f.sim.call("ap.set_payload", 1.8 * base_kg)
+        base_kg = f.sim.call("set_payload", mass_kg=0.0)
+        f.sim.call("set_payload", mass_kg=1.8 * base_kg)
         rows = timeline(f, t0, 25.0)
     t_land = first(rows, state="px4_land")
     before_land = [s for s in rec.truth if t0 <= s.t_s <= t0 + t_land]

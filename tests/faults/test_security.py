@@ -22,13 +22,13 @@ from typing import Any
 
 import pytest
 import zenoh
-import zenoh_security as zs
-from conftest import Row
-from service_harness import PY, ROOT, Flight, FlightStack
 
 from companion.io.cdr import PoseStampedMsg, encode_pose_stamped, stamp_from_seconds
 from companion.io.commands import send_command
 from companion.io.zenoh_session import tcp_endpoint
+from sim.harness import PY, ROOT, Flight, FlightStack
+from tests.faults.conftest import Row
+from tests.integration import zenoh_security as zs
 
 pytestmark = [pytest.mark.timeout(240)]
 
@@ -102,7 +102,7 @@ def attack(f: Flight, rogues: list[tuple[str, zenoh.Config, bool, bool]]) -> lis
         # every rogue's burst of poses
         gap_s = 2 * STATS_CACHE_S + 0.6 + 0.5 * sum(po for _, _, _, po in rogues)
         t_gap = time.monotonic()
-        f.sim.call("mocap.inject_gap", gap_s)
+        f.sim.call("mocap_gap", duration_s=gap_s)
         time.sleep(0.1)  # the simulator's in-flight samples arrive
         pub0 = f.sim.status()["mocap"]["published"]
         time.sleep(STATS_CACHE_S)  # the ingest's count is now one from inside the gap

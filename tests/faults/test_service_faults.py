@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
-from fault_tools import Recorder, first, modes_since, timeline
-from service_harness import FlightStack, fly_up, wait_for
 
 from companion.service.config import load_service_config
+from sim.harness import FlightStack, fly_up, wait_for
+from tests.faults.fault_tools import Recorder, first, modes_since, timeline
 
 pytestmark = [pytest.mark.timeout(150)]
 
@@ -31,7 +31,7 @@ def test_row03_mocap_lost_lands_well_before_px4_reacts(stack: FlightStack, row) 
     time.sleep(1.0)
     with Recorder(f) as rec:
         t0 = time.monotonic()
-        f.sim.call("mocap.inject_gap", 60.0)  # mocap stops for good
+        f.sim.call("mocap_gap", duration_s=60.0)  # mocap stops for good
         rows = timeline(f, t0, 30.0)
     # detection: the first telemetry message that flags the mocap stale
     stale = [

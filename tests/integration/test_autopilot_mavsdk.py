@@ -66,9 +66,10 @@ from companion.frames import (
     vee,
 )
 from sim.autopilot import Autopilot
-from sim.autopilot.control import send_control_request
 from sim.autopilot.modes import FlightMode as ShimMode
 from sim.autopilot.settings import AutopilotConfig
+from sim.control import ControlClient, ControlServer, parts
+from sim.harness import free_udp_port, wait_until_async
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(150)]
 
@@ -80,13 +81,6 @@ MODEL = os.environ.get("SIM_AUTOPILOT_TEST_MODEL", "auto")
 def figure(name: str, value: float, unit: str) -> None:
     """Print a measured figure (visible with ``pytest -s``; the issue note quotes them)."""
     print(f"FIGURE {name} = {value:.4g} {unit}")
-
-
-def free_udp_port() -> int:
-    """A port no one uses right now (the OS picks it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 # --- harness ---------------------------------------------------------------------------------
@@ -202,7 +196,9 @@ async def rig(
         )
         if vision:
             r.spawn(feed_vision(r))
-        await wait_for(lambda: r.tel.p_ned_m is not None and r.tel.q_ned_frd is not None, 5.0)
+        await wait_until_async(
+            lambda: r.tel.p_ned_m is not None and r.tel.q_ned_frd is not None, 5.0
+        )
         yield r
     finally:
         for task in tasks:
@@ -277,16 +273,6 @@ async def feed_odometry(
         await asyncio.sleep(max(0.0, nxt - time.monotonic()))
 
 
-async def wait_for(cond: Callable[[], bool], timeout_s: float, what: str = "") -> float:
-    """Poll ``cond`` every 10 ms; the elapsed time, or AssertionError after ``timeout_s``."""
-    t0 = time.monotonic()
-    while not cond():
-        if time.monotonic() - t0 > timeout_s:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what or cond}")
-        await asyncio.sleep(0.01)
-    return time.monotonic() - t0
-
-
 # --- a simple rate-loop controller (P on position and attitude) ---------------------------------
 
 
@@ -352,11 +338,11 @@ def heading_ned(tel: Telemetry) -> float:
 
 async def arm_and_start_rate_offboard(r: Rig, loop: RateLoop) -> None:
     await r.action.arm()
-    await wait_for(lambda: r.tel.armed is True, 2.0, "armed telemetry")
+    await wait_until_async(lambda: r.tel.armed is True, 2.0, "armed telemetry")
     # proof of life: PX4 needs > 2 Hz of setpoints for about 1 s before offboard
     await loop.run(1.2)
     await r.offboard.start()
-    await wait_for(lambda: r.tel.mode == FlightMode.OFFBOARD, 2.0, "offboard mode")
+    await wait_until_async(lambda: r.tel.mode == FlightMode.OFFBOARD, 2.0, "offboard mode")
 
 
 # --- the tests ---------------------------------------------------------------------------------
@@ -370,12 +356,12 @@ async def test_mavsdk_sees_a_px4_quadrotor_and_reads_its_telemetry() -> None:
     async with rig() as r:
         assert await r.system.autopilot_type() == MavAutopilot.PX4
         assert await r.system.vehicle_type() == MavVehicle.MULTICOPTER
-        await wait_for(lambda: r.tel.landed is not None and r.tel.mode is not None, 3.0)
+        await wait_until_async(lambda: r.tel.landed is not None and r.tel.mode is not None, 3.0)
         assert r.tel.armed is False
         assert r.tel.mode == FlightMode.HOLD
         assert r.tel.landed == LandedState.ON_GROUND
         health = await r.telemetry.health()
-        await wait_for(lambda: r.ap.status().fusing_vision, 3.0, "vision fused")
+        await wait_until_async(lambda: r.ap.status().fusing_vision, 3.0, "vision fused")
         # telemetry is the vision-fused estimate (NED) and the true attitude
         s = r.ap.true_state()
         assert r.tel.p_ned_m is not None and r.tel.q_ned_frd is not None
@@ -416,27 +402,27 @@ async def test_arming_is_refused_until_vision_arrives() -> None:
     async with rig(vision=False, params={"COM_DISARM_PRFLT": -1.0}) as r:
         with pytest.raises(ActionError):
             await r.action.arm()
-        await wait_for(lambda: any("no vision fused" in t for t in r.tel.texts), 2.0)
+        await wait_until_async(lambda: any("no vision fused" in t for t in r.tel.texts), 2.0)
         assert r.ap.status().armed is False
         # ODOMETRY in MAVSDK's MOCAP_NED frame is what EKF2 does not fuse (PX4 >= 1.14)
         mocap = r.spawn(feed_odometry(r, Odometry.MavFrame.MOCAP_NED))
-        await wait_for(lambda: r.ap.status().vision_rejected > 10, 2.0, "odometry refused")
+        await wait_until_async(lambda: r.ap.status().vision_rejected > 10, 2.0, "odometry refused")
         assert not r.ap.status().position_valid
         assert any("ODOMETRY frame 14 not supported" in t for t in r.tel.texts)
         mocap.cancel()
         # ODOMETRY in LOCAL_FRD from a vision estimator is fused
         r.spawn(feed_odometry(r))
-        await wait_for(lambda: r.ap.status().position_valid, 2.0, "odometry fused")
+        await wait_until_async(lambda: r.ap.status().position_valid, 2.0, "odometry fused")
         await r.action.arm()
-        await wait_for(lambda: r.tel.armed is True, 2.0)
+        await wait_until_async(lambda: r.tel.armed is True, 2.0)
         await r.action.disarm()
-        await wait_for(lambda: r.tel.armed is False, 2.0)
+        await wait_until_async(lambda: r.tel.armed is False, 2.0)
 
 
 @asyncio_test
 async def test_offboard_is_refused_without_a_prior_setpoint_stream() -> None:
     async with rig() as r:
-        await wait_for(lambda: r.ap.status().position_valid, 3.0)
+        await wait_until_async(lambda: r.ap.status().position_valid, 3.0)
         # MAVSDK itself refuses without any setpoint
         with pytest.raises(OffboardError) as err:
             await r.offboard.start()
@@ -447,17 +433,17 @@ async def test_offboard_is_refused_without_a_prior_setpoint_stream() -> None:
         with pytest.raises(OffboardError):
             await r.offboard.start()
         assert r.ap.status().mode is ShimMode.HOLD
-        await wait_for(lambda: any("no setpoint stream" in t for t in r.tel.texts), 2.0)
+        await wait_until_async(lambda: any("no setpoint stream" in t for t in r.tel.texts), 2.0)
         # after more than a second of stream it is accepted
         await asyncio.sleep(1.0)
         await r.offboard.start()
-        await wait_for(lambda: r.tel.mode == FlightMode.OFFBOARD, 2.0)
+        await wait_until_async(lambda: r.tel.mode == FlightMode.OFFBOARD, 2.0)
 
 
 @asyncio_test
 async def test_rate_offboard_hover_then_land_and_disarm() -> None:
     async with rig() as r:
-        await wait_for(lambda: r.ap.status().position_valid, 3.0)
+        await wait_until_async(lambda: r.ap.status().position_valid, 3.0)
         hover = await r.param.get_param_float("MPC_THR_HOVER")
         p0 = r.tel.p_ned_m.copy()
         target = p0 + np.array([0.0, 0.0, -1.5])
@@ -480,14 +466,14 @@ async def test_rate_offboard_hover_then_land_and_disarm() -> None:
         assert r.ap.status().failsafe == ""
         # stop offboard (MAVSDK switches to Hold), land, auto-disarm on the ground
         await r.offboard.stop()
-        await wait_for(lambda: r.tel.mode == FlightMode.HOLD, 2.0, "hold")
+        await wait_until_async(lambda: r.tel.mode == FlightMode.HOLD, 2.0, "hold")
         await asyncio.sleep(1.0)
         held = r.ap.true_state().p_enu_m
         assert float(np.linalg.norm(held - ned_to_enu(target))) < 0.3
         await r.action.land()
-        await wait_for(lambda: r.tel.mode == FlightMode.LAND, 2.0, "land mode")
-        await wait_for(lambda: r.tel.landed == LandedState.ON_GROUND, 15.0, "touchdown")
-        await wait_for(lambda: r.tel.armed is False, 5.0, "auto disarm")
+        await wait_until_async(lambda: r.tel.mode == FlightMode.LAND, 2.0, "land mode")
+        await wait_until_async(lambda: r.tel.landed == LandedState.ON_GROUND, 15.0, "touchdown")
+        await wait_until_async(lambda: r.tel.armed is False, 5.0, "auto disarm")
         assert r.ap.true_state().p_enu_m[2] < 0.3
         assert r.ap.status().max_touchdown_speed_m_s < 1.0
         assert any("Disarmed by auto disarm on land" in t for t in r.tel.texts)
@@ -497,7 +483,7 @@ async def test_rate_offboard_hover_then_land_and_disarm() -> None:
 async def test_attitude_setpoints_go_through_the_attitude_controller() -> None:
     """SET_ATTITUDE_TARGET with a quaternion and thrust (MAVSDK ``set_attitude``)."""
     async with rig() as r:
-        await wait_for(lambda: r.ap.status().position_valid, 3.0)
+        await wait_until_async(lambda: r.ap.status().position_valid, 3.0)
         yaw = math.degrees(heading_ned(r.tel))
         hover = await r.param.get_param_float("MPC_THR_HOVER")
         await r.action.arm()
@@ -521,7 +507,7 @@ async def test_attitude_setpoints_go_through_the_attitude_controller() -> None:
 @asyncio_test
 async def test_disarm_is_refused_in_the_air_but_kill_stops_the_motors() -> None:
     async with rig(params={"COM_FAIL_ACT_T": 0.0}) as r:
-        await wait_for(lambda: r.ap.status().position_valid, 3.0)
+        await wait_until_async(lambda: r.ap.status().position_valid, 3.0)
         hover = await r.param.get_param_float("MPC_THR_HOVER")
         target = r.tel.p_ned_m + np.array([0.0, 0.0, -1.0])
         loop = RateLoop(r, target, heading_ned(r.tel), hover)
@@ -531,7 +517,7 @@ async def test_disarm_is_refused_in_the_air_but_kill_stops_the_motors() -> None:
             await r.action.disarm()
         assert r.tel.armed is True, err.value
         await r.action.kill()
-        await wait_for(lambda: r.ap.status().armed is False, 1.0, "kill")
+        await wait_until_async(lambda: r.ap.status().armed is False, 1.0, "kill")
         await asyncio.sleep(0.3)
         assert float(np.max(r.ap.physics.rotor_speeds_rad_s)) < 200.0  # spinning down
 
@@ -539,22 +525,22 @@ async def test_disarm_is_refused_in_the_air_but_kill_stops_the_motors() -> None:
 @asyncio_test
 async def test_stopping_the_stream_lands_after_com_of_loss_t() -> None:
     async with rig(params={"COM_FAIL_ACT_T": 1.0}) as r:
-        await wait_for(lambda: r.ap.status().position_valid, 3.0)
+        await wait_until_async(lambda: r.ap.status().position_valid, 3.0)
         p0 = r.tel.p_ned_m.copy()
         sp = PositionNedYaw(float(p0[0]), float(p0[1]), float(p0[2]) - 1.0, 90.0)
         await r.action.arm()
         await r.offboard.set_position_ned(sp)
         await asyncio.sleep(1.2)
         await r.offboard.start()
-        await wait_for(lambda: r.tel.mode == FlightMode.OFFBOARD, 2.0)
+        await wait_until_async(lambda: r.tel.mode == FlightMode.OFFBOARD, 2.0)
         await asyncio.sleep(5.0)
         assert r.ap.true_state().p_enu_m[2] > 0.8
         # the companion dies: MAVSDK's offboard plugin stops re-sending setpoints
         r.offboard.destroy()
         t_stop = time.monotonic()
-        await wait_for(lambda: r.ap.status().mode is ShimMode.HOLD, 3.0, "failsafe hold")
+        await wait_until_async(lambda: r.ap.status().mode is ShimMode.HOLD, 3.0, "failsafe hold")
         t_hold = time.monotonic() - t_stop
-        await wait_for(lambda: r.ap.status().mode is ShimMode.LAND, 3.0, "failsafe land")
+        await wait_until_async(lambda: r.ap.status().mode is ShimMode.LAND, 3.0, "failsafe land")
         t_land = time.monotonic() - t_stop
         # COM_OF_LOSS_T = 1.0 s (the last setpoint left up to 50 ms before t_stop), then
         # COM_FAIL_ACT_T = 1.0 s of Hold before the Land action
@@ -563,15 +549,15 @@ async def test_stopping_the_stream_lands_after_com_of_loss_t() -> None:
         assert 0.9 <= t_hold <= 1.25, t_hold
         assert 1.9 <= t_land - 0.0 <= 2.3, t_land
         assert r.ap.status().failsafe == "offboard control lost"
-        await wait_for(lambda: r.tel.mode == FlightMode.LAND, 1.0)
-        await wait_for(lambda: r.ap.status().armed is False, 12.0, "landed and disarmed")
+        await wait_until_async(lambda: r.tel.mode == FlightMode.LAND, 1.0)
+        await wait_until_async(lambda: r.ap.status().armed is False, 12.0, "landed and disarmed")
         assert r.ap.true_state().p_enu_m[2] < 0.3
 
 
 @asyncio_test
 async def test_position_setpoints_hold_a_hover_within_10_cm() -> None:
     async with rig() as r:
-        await wait_for(lambda: r.ap.status().position_valid, 3.0)
+        await wait_until_async(lambda: r.ap.status().position_valid, 3.0)
         p0 = r.tel.p_ned_m.copy()
         target = p0 + np.array([0.3, -0.2, -1.2])
         await r.action.arm()
@@ -611,7 +597,7 @@ async def test_actuator_setpoints_fly_a_hover() -> None:
     does not send at once, only on its 20 Hz re-send timer, which every call restarts (see
     the next test), so it cannot carry a 50 Hz actuator loop."""
     async with rig() as r:
-        await wait_for(lambda: r.ap.status().position_valid, 3.0)
+        await wait_until_async(lambda: r.ap.status().position_valid, 3.0)
         md = MavlinkDirectAsync(r.system)
         told = r.ap.told
         f_max = told.c_T_N_s2 * told.rotor_speed_max_rad_s**2
@@ -694,7 +680,7 @@ async def test_actuator_setpoints_fly_a_hover() -> None:
         figure("actuator hover max error (telemetry)", max(errors) * 100, "cm")
         assert max(errors) < 0.3, max(errors)
         await r.offboard.stop()  # Hold (MAVSDK sends the mode command)
-        await wait_for(lambda: r.tel.mode == FlightMode.HOLD, 2.0)
+        await wait_until_async(lambda: r.tel.mode == FlightMode.HOLD, 2.0)
 
 
 @asyncio_test
@@ -767,27 +753,23 @@ def _of(msgs: list[tuple[float, Any]], mtype: str) -> list[tuple[float, Any]]:
 def test_link_fault_hooks_have_their_effect() -> None:
     port = free_udp_port()
     peer = RawPeer(port)
-    ctl_port = free_udp_port()
     ap = Autopilot(
-        AutopilotConfig(
-            remote_port=port,
-            local_port=0,
-            ev_required=False,
-            seed=3,
-            model=MODEL,
-            control_port=ctl_port,
-        )
+        AutopilotConfig(remote_port=port, local_port=0, ev_required=False, seed=3, model=MODEL)
     )
+    server = None
     try:
         ap.start()
+        # the simulator's control channel (sim.control), served for this autopilot
+        server = ControlServer(parts(ap, None, dict), 0).start()
         base = peer.collect(1.0)
         n_att = len(_of(base, "ATTITUDE_QUATERNION"))
         assert 40 <= n_att <= 60  # 50 Hz
-        # drop tx for 0.5 s (asked through the JSON control channel): nothing arrives
-        reply = send_control_request(
-            ctl_port, {"op": "drop_link", "duration_s": 0.5, "direction": "tx"}
-        )
-        assert reply == {"ok": True, "result": None}
+        # drop tx for 0.5 s (asked through the control channel): nothing arrives
+        with ControlClient(server.port) as ctl:
+            reply = ctl.request({"op": "drop_link", "duration_s": 0.5, "direction": "tx"})
+            assert reply == {"ok": True, "result": None}
+            bad = ctl.request({"op": "mocap_gap", "duration_s": 1.0})
+            assert not bad["ok"] and "runs no mocap" in bad["error"]
         peer.collect(0.03)  # what was already on its way
         assert peer.collect(0.4) == []
         assert len(_of(peer.collect(0.5), "ATTITUDE_QUATERNION")) >= 18
@@ -862,6 +844,8 @@ def test_link_fault_hooks_have_their_effect() -> None:
         assert ap.status().boot_count == 2
         assert ap.error is None
     finally:
+        if server is not None:
+            server.stop()
         ap.stop()
         peer.close()
 
@@ -943,17 +927,17 @@ async def test_vision_loss_follows_ekf2_timing_then_lands() -> None:
     """Mocap stops in Hold: fusion stops after 0.4 s, the position is invalid after 5 s
     (EKF2_NOAID_TOUT) and the vehicle lands (PX4: position loss -> Land / descend)."""
     async with rig() as r:
-        await wait_for(lambda: r.ap.status().position_valid, 3.0)
+        await wait_until_async(lambda: r.ap.status().position_valid, 3.0)
         await r.action.arm()
         await r.action.takeoff()
-        await wait_for(lambda: r.tel.mode == FlightMode.HOLD, 8.0, "hold after takeoff")
+        await wait_until_async(lambda: r.tel.mode == FlightMode.HOLD, 8.0, "hold after takeoff")
         feeder = r.tasks[-1]  # feed_vision is the last task the rig spawned
         feeder.cancel()
         t_stop = time.monotonic()
-        t_fuse = await wait_for(lambda: not r.ap.status().fusing_vision, 2.0, "fusion stop")
+        t_fuse = await wait_until_async(lambda: not r.ap.status().fusing_vision, 2.0, "fusion stop")
         health = await r.telemetry.health()
         assert health.is_local_position_ok  # dead reckoning: still valid
-        await wait_for(lambda: not r.ap.status().position_valid, 7.0, "position invalid")
+        await wait_until_async(lambda: not r.ap.status().position_valid, 7.0, "position invalid")
         t_invalid = time.monotonic() - t_stop
         figure("vision loss -> fusion stops", t_fuse, "s")
         figure("vision loss -> local position invalid", t_invalid, "s")
@@ -964,21 +948,21 @@ async def test_vision_loss_follows_ekf2_timing_then_lands() -> None:
         while (await r.telemetry.health()).is_local_position_ok:
             assert time.monotonic() - t0 < 2.0, "MAVSDK health still says position ok"
             await asyncio.sleep(0.05)
-        await wait_for(lambda: r.tel.mode == FlightMode.LAND, 1.0, "failsafe land")
+        await wait_until_async(lambda: r.tel.mode == FlightMode.LAND, 1.0, "failsafe land")
         assert r.ap.status().failsafe == "position loss"
-        await wait_for(lambda: r.ap.status().armed is False, 15.0, "landed and disarmed")
+        await wait_until_async(lambda: r.ap.status().armed is False, 15.0, "landed and disarmed")
 
 
 @asyncio_test
 async def test_physical_faults_gust_and_motor_failure() -> None:
     async with rig() as r:
-        await wait_for(lambda: r.ap.status().position_valid, 3.0)
+        await wait_until_async(lambda: r.ap.status().position_valid, 3.0)
         # AUTO.TAKEOFF to MIS_TAKEOFF_ALT (2.5 m), then PX4 switches to Hold
         z0 = r.ap.true_state().p_enu_m[2]
         await r.action.arm()
         await r.action.takeoff()
-        await wait_for(lambda: r.tel.mode == FlightMode.TAKEOFF, 2.0, "takeoff mode")
-        await wait_for(lambda: r.tel.mode == FlightMode.HOLD, 8.0, "hold after takeoff")
+        await wait_until_async(lambda: r.tel.mode == FlightMode.TAKEOFF, 2.0, "takeoff mode")
+        await wait_until_async(lambda: r.tel.mode == FlightMode.HOLD, 8.0, "hold after takeoff")
         await asyncio.sleep(2.0)
         climb = r.ap.true_state().p_enu_m[2] - z0
         figure("takeoff climb (MIS_TAKEOFF_ALT 2.5 m)", climb, "m")
@@ -1017,27 +1001,30 @@ async def test_physical_faults_gust_and_motor_failure() -> None:
         await r.action.kill()
 
 
-def test_command_line_runs_the_shim_and_takes_faults() -> None:
-    """``python -m sim.autopilot`` in its own process: status lines, a fault over the
-    control channel from ``python -m sim.autopilot fault``, clean stop on SIGTERM."""
+def test_command_line_runs_the_autopilot_alone_and_takes_faults() -> None:
+    """``python -m sim run --no-mocap`` in its own process: the autopilot alone, a fault
+    over the control channel from ``python -m sim fault``, clean stop on SIGTERM."""
     import signal
     import subprocess
     import sys
 
-    port, ctl = free_udp_port(), free_udp_port()
+    from companion.io.zenoh_session import free_tcp_port
+
+    port, ctl = free_udp_port(), free_tcp_port()
     peer = RawPeer(port)
-    args = ["--local-port", "0", "--remote-port", str(port), "--control-port", str(ctl)]
+    args = ["--mav-port", str(port), "--mav-local-port", "0", "--control-port", str(ctl)]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim.autopilot", *args, "--no-ev-required", "--model", MODEL],
+        [sys.executable, "-m", "sim", "run", "--no-mocap", "--no-ev-required", "--model",
+         MODEL, "--fifo-priority", "0", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-    )
+    )  # fmt: skip
     try:
-        assert _of(peer.collect(3.0), "HEARTBEAT"), "no heartbeat from the shim process"
+        assert _of(peer.collect(5.0), "HEARTBEAT"), "no heartbeat from the simulator process"
         fault = subprocess.run(
-            [sys.executable, "-m", "sim.autopilot", "fault", "--control-port", str(ctl),
-             "drop_link", "duration_s=3.0", "direction=\"tx\""],
+            [sys.executable, "-m", "sim", "fault", "--port", str(ctl),
+             "drop_link", "duration_s=3.0", "direction=tx"],
             capture_output=True, text=True, timeout=20,
         )  # fmt: skip
         assert fault.returncode == 0, fault.stdout + fault.stderr
@@ -1046,16 +1033,23 @@ def test_command_line_runs_the_shim_and_takes_faults() -> None:
         # start-up and exit take part of the 3 s window)
         assert _of(peer.collect(2.5), "ATTITUDE_QUATERNION")
         status = subprocess.run(
-            [sys.executable, "-m", "sim.autopilot", "fault", "--control-port", str(ctl), "status"],
+            [sys.executable, "-m", "sim", "fault", "--port", str(ctl), "status"],
             capture_output=True, text=True, timeout=20,
         )  # fmt: skip
         reply = json.loads(status.stdout)
         assert reply["ok"] and reply["result"]["mode"] == "Hold"
-        assert reply["result"]["armed"] is False
+        assert reply["result"]["armed"] is False and reply["result"]["mocap"] is None
+        refused = subprocess.run(
+            [sys.executable, "-m", "sim", "fault", "--port", str(ctl), "mocap_gap",
+             "duration_s=1"],
+            capture_output=True, text=True, timeout=20,
+        )  # fmt: skip
+        assert refused.returncode == 1 and "runs no mocap" in refused.stdout
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=10)
         assert proc.returncode == 0, out
-        assert "sim.autopilot: system 1 on 127.0.0.1:" in out and " Hold " in out
+        assert f"sending MAVLink to 127.0.0.1:{port}" in out and "no mocap" in out
+        assert "sim: stopped" in out
     finally:
         if proc.poll() is None:
             proc.kill()

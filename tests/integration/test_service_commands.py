@@ -6,26 +6,15 @@ from __future__ import annotations
 import math
 import subprocess
 import time
-from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
-from service_harness import PY, ROOT, Flight, FlightStack, fly_up, wait_for
 
 from companion.io.commands import takeoff_when_ready
 from companion.io.zenoh_session import tcp_endpoint
+from sim.harness import PY, ROOT, Flight, FlightStack, fly_up, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
-
-
-@pytest.fixture
-def stack(tmp_path: Path) -> Iterator[FlightStack]:
-    st = FlightStack(tmp_path)
-    try:
-        yield st
-    finally:
-        st.close()
 
 
 def cli(f: Flight, *args: str, timeout_s: float = 3.0) -> subprocess.CompletedProcess[str]:
@@ -137,7 +126,7 @@ def test_takeoff_when_ready_asks_again_once_a_failing_pre_arm_check_clears(
     f = stack.make()
     c = f.client
     assert c.wait_state("ready", 30.0) == "ready", f.log_tail()
-    f.sim.call("mocap.inject_gap", 1.0)  # mocap stale for 1 s: pre-arm fails meanwhile
+    f.sim.call("mocap_gap", duration_s=1.0)  # mocap stale for 1 s: pre-arm fails meanwhile
     assert wait_for(lambda: (c.status() or {}).get("prearm"), 0.8), "pre-arm never failed"
     refused(f, "takeoff 1", "pre-arm: ")  # what the helper meets first (mocap too old)
     t0 = time.monotonic()
@@ -161,7 +150,7 @@ def test_a_refused_offboard_start_is_asked_again_then_aborted(
     companion was stalled, say). The service keeps streaming and asks again after 0.5 s,
     three times in all; then it aborts (Hold, Land, disarm) instead of waiting forever."""
     f = stack.make()
-    f.sim.call("ap.refuse_mode", "Offboard", refusals)
+    f.sim.call("refuse_mode", mode="Offboard", count=refusals)
     c = f.client
     assert c.wait_state("ready", 30.0) == "ready", f.log_tail()
     r = takeoff_when_ready(c.session, c.ns, 1.0, 20.0)

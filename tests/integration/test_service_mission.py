@@ -9,16 +9,14 @@ from __future__ import annotations
 import json
 import subprocess
 import time
-from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from service_harness import PY, ROOT, Flight, FlightStack, fly_up, wait_for
 
 from companion.flightlog import read_flight_log, traces_from_log
 from companion.io.zenoh_session import tcp_endpoint
+from sim.harness import PY, ROOT, Flight, FlightStack, fly_up, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(150)]
 
@@ -28,15 +26,6 @@ EIGHT_S = 6.0
 #: controller at 200 Hz (half the zero-order-hold delay): see PAPER_ACTUATORS_MARGIN
 SPEED_M_S = {"rates": 1.2, "actuators": 0.5}
 CONTROL = {"rates": {}, "actuators": {"control_rate_hz": 200.0}}
-
-
-@pytest.fixture
-def stack(tmp_path: Path) -> Iterator[FlightStack]:
-    st = FlightStack(tmp_path)
-    try:
-        yield st
-    finally:
-        st.close()
 
 
 def _fly_mission(f: Flight, speed_m_s: float = 1.2) -> dict[str, Any]:

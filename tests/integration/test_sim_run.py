@@ -14,18 +14,11 @@ import pytest
 
 from companion.io.cdr import decode_pose_stamped
 from companion.io.zenoh_session import free_tcp_port, open_session, peer_config
+from sim.harness import free_udp_port
 
 pytestmark = pytest.mark.integration
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _may_use_fifo() -> bool:
@@ -42,31 +35,17 @@ def _may_use_fifo() -> bool:
 
 
 def test_sim_run_streams_mocap_takes_faults_and_stops_cleanly(tmp_path: Path) -> None:
-    zport, mav, local, ctl, mctl = free_tcp_port(), *(_free_udp_port() for _ in range(4))
-    ap = tmp_path / "ap.toml"
-    ap.write_text(
-        (ROOT / "config/sim/autopilot.toml")
-        .read_text()
-        .replace("remote_port = 14540", f"remote_port = {mav}")
-        .replace("local_port = 14580", f"local_port = {local}")
-    )
-    run = tmp_path / "run.toml"
-    run.write_text(
-        (ROOT / "config/sim/run.toml")
-        .read_text()
-        .replace('autopilot = "autopilot"', f'autopilot = "{ap}"')
-        .replace("tcp/127.0.0.1:7448", f"tcp/127.0.0.1:{zport}")
-        .replace("control_port = 14591", f"control_port = {mctl}")
-        .replace("autopilot_control_port = 14590", f"autopilot_control_port = {ctl}")
-    )
+    zport, ctl, mav = free_tcp_port(), free_tcp_port(), free_udp_port()
+    # the shipped run config, on this test's own ports (the options override it)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim", "run", "--config", str(run)],
+        [sys.executable, "-m", "sim", "run", "--mav-port", str(mav), "--mav-local-port", "0",
+         "--control-port", str(ctl), "--zenoh-listen", f"tcp/127.0.0.1:{zport}"],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
+    )  # fmt: skip
     try:
         sched = proc.stdout.readline()  # type: ignore[union-attr]
         # run.toml's fifo_priority = 45: the bench keeps its time when the machine is busy
@@ -77,6 +56,7 @@ def test_sim_run_streams_mocap_takes_faults_and_stops_cleanly(tmp_path: Path) ->
             assert sched.startswith("sim: normal scheduling (SCHED_FIFO 45 refused"), sched
         banner = proc.stdout.readline()  # type: ignore[union-attr]
         assert "mocap on Zenoh key mocap/quad/pose" in banner, banner
+        assert f"control on 127.0.0.1:{ctl}" in banner, banner
         received: list[float] = []
         with open_session(peer_config(connect=[f"tcp/127.0.0.1:{zport}"])) as session:
             sub = session.declare_subscriber(
@@ -93,7 +73,7 @@ def test_sim_run_streams_mocap_takes_faults_and_stops_cleanly(tmp_path: Path) ->
                     "sim",
                     "fault",
                     "--port",
-                    str(mctl),
+                    str(ctl),
                     "mocap_gap",
                     "duration_s=1.0",
                 ],
@@ -114,7 +94,9 @@ def test_sim_run_streams_mocap_takes_faults_and_stops_cleanly(tmp_path: Path) ->
                 timeout=30,
             )
             assert status.returncode == 0
-            assert json.loads(status.stdout)["result"]["armed"] is False
+            result = json.loads(status.stdout)["result"]
+            assert result["armed"] is False and result["mocap"]["dropped_by_gap"] > 50
+            assert abs(result["p_enu_m"][2]) < 0.2  # the true pose: on the ground
             sub.undeclare()
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=20)

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 import zenoh
-import zenoh_security as zs
 
 from companion.io.zenoh_session import free_tcp_port, tcp_endpoint
+from tests.integration import zenoh_security as zs
 
 FILES = sorted(zs.ZENOH_DIR.glob("*.json5"))
 

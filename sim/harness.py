@@ -1,0 +1,555 @@
+"""The test bench's harness: the simulator, the service and a ground client as processes.
+
+Used by the integration tests and the fault matrix (``tests/conftest.py``'s ``stack``
+fixture), ``make demo`` (:mod:`sim.demo`) and the full-stack benchmarks. One place for
+
+* **processes**: :func:`managed_process` starts a child in its own process group and ends
+  it (SIGTERM, then SIGKILL, the whole group) when the context exits, also on failure;
+* **ports**: :func:`free_udp_port`, :func:`free_tcp_port`, :class:`Ports` (unique per
+  stack, so stacks can run side by side; :meth:`Ports.shipped` are the README's);
+* **waiting**: :func:`wait_for`;
+* **the simulator**: :func:`sim_process` runs ``python -m sim run`` (the one launcher) with
+  the stack's ports and drives it through its control channel (:mod:`sim.control`);
+* **the service's config**: :func:`write_service_config` writes a file that extends the
+  shipped simulator config (``config/companion-sim.toml``) with typed overrides per
+  table, and loads it with the service's own loader before returning, so a wrong key or
+  value fails here, naming it;
+* **the service and a client**: :func:`service_process` (``companion run``), :class:`Client`
+  (a Zenoh peer: commands, status, telemetry), :class:`FlightStack` (all three on their own
+  ports) and :func:`fly_up`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+import zenoh
+
+from companion.io.commands import get_status, send_command, takeoff_when_ready
+from companion.io.telemetry import TelemetryListener
+from companion.io.zenoh_session import free_tcp_port, peer_config, tcp_endpoint
+from companion.service.config import load_service_config
+from sim.autopilot.runner import request_realtime
+from sim.control import ControlClient, ControlError
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+COMPANION_SIM = ROOT / "config" / "companion-sim.toml"
+RUN_TOML = ROOT / "config" / "sim" / "run.toml"
+
+#: a TOML value of a service config override
+TomlValue = str | int | float | bool | list[Any]
+
+__all__ = [
+    "PY",
+    "ROOT",
+    "Client",
+    "Flight",
+    "FlightStack",
+    "Ports",
+    "SimProcess",
+    "fly_up",
+    "free_tcp_port",
+    "free_udp_port",
+    "managed_process",
+    "service_process",
+    "shipped_stack",
+    "sim_process",
+    "wait_for",
+    "wait_until_async",
+    "write_service_config",
+]
+
+
+# --- processes, ports, waiting -----------------------------------------------------------
+
+
+def free_udp_port() -> int:
+    """A UDP port the OS reports free right now (bind to 0, read it, release it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for(pred: Callable[[], Any], timeout_s: float, interval_s: float = 0.1) -> Any:
+    """Poll ``pred`` until it returns something truthy; that value, or ``None`` on timeout."""
+    t_end = time.monotonic() + timeout_s
+    while True:
+        v = pred()
+        if v:
+            return v
+        if time.monotonic() >= t_end:
+            return None
+        time.sleep(interval_s)
+
+
+async def wait_until_async(pred: Callable[[], Any], timeout_s: float, what: str = "") -> float:
+    """:func:`wait_for` in a coroutine (polls every 10 ms, yielding to the loop): the time it
+    took; ``AssertionError`` naming ``what`` after ``timeout_s``."""
+    t0 = time.monotonic()
+    while not pred():
+        if time.monotonic() - t0 > timeout_s:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what or pred}")
+        await asyncio.sleep(0.01)
+    return time.monotonic() - t0
+
+
+def fifo_preexec(priority: int | None) -> Callable[[], None] | None:
+    """A ``preexec_fn`` putting the child on SCHED_FIFO ``priority`` (as the systemd unit
+    does for the service) with :func:`sim.autopilot.runner.request_realtime`; without the
+    privilege the child keeps the normal policy."""
+    if priority is None:
+        return None
+
+    def apply() -> None:
+        request_realtime(priority)
+
+    return apply
+
+
+@contextlib.contextmanager
+def managed_process(
+    args: list[str],
+    log: Path | None,
+    cwd: Path = ROOT,
+    *,
+    env: Mapping[str, str] | None = None,
+    fifo_priority: int | None = None,
+    grace_s: float = 8.0,
+) -> Iterator[subprocess.Popen[bytes]]:
+    """``args`` as a child in its own process group (stdout and stderr appended to ``log``);
+    when the context exits it gets SIGTERM, and after ``grace_s`` SIGKILL, with everything
+    it started."""
+    out = log.open("ab") if log is not None else None
+    proc = subprocess.Popen(
+        args,
+        cwd=cwd,
+        stdout=out if out is not None else subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+        start_new_session=True,
+        preexec_fn=fifo_preexec(fifo_priority),
+    )
+    try:
+        yield proc
+    finally:
+        _end(proc, grace_s)
+        if out is not None:
+            out.close()
+
+
+def _end(proc: subprocess.Popen[Any], grace_s: float) -> None:
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(grace_s)
+    with contextlib.suppress(ProcessLookupError):  # and whatever is left of its group
+        os.killpg(proc.pid, signal.SIGKILL)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(5.0)
+
+
+@dataclass
+class Ports:
+    """One stack's ports: MAVLink (MAVSDK's udpin), the simulator's control channel, the
+    simulator's and the service's Zenoh listeners."""
+
+    mav: int = field(default_factory=free_udp_port)
+    control: int = field(default_factory=free_tcp_port)
+    zenoh_sim: int = field(default_factory=free_tcp_port)
+    zenoh_service: int = field(default_factory=free_tcp_port)
+    #: scheme of the service's Zenoh listener ("tls" with config/zenoh/vehicle-tls.json5)
+    zenoh_scheme: str = "tcp"
+
+    @classmethod
+    def shipped(cls) -> Ports:
+        """The shipped configs' ports (config/sim/run.toml, config/companion-sim.toml): what
+        ``python -m sim run`` and ``companion run --config config/companion-sim.toml`` use
+        without options."""
+        run = tomllib.loads(RUN_TOML.read_text())
+        svc = load_service_config(COMPANION_SIM)
+        return cls(
+            mav=14540,
+            control=int(run["control_port"]),
+            zenoh_sim=int(run["zenoh"]["listen"].rsplit(":", 1)[1]),
+            zenoh_service=int(svc.zenoh.listen[0].rsplit(":", 1)[1]),
+        )
+
+    def service_endpoint(self) -> str:
+        """The service's Zenoh listen locator, e.g. ``tcp/127.0.0.1:<zenoh_service>``."""
+        return tcp_endpoint(self.zenoh_service).replace("tcp/", f"{self.zenoh_scheme}/", 1)
+
+
+# --- the simulator -----------------------------------------------------------------------
+
+
+class SimProcess:
+    """A running ``python -m sim run``, driven through its control channel."""
+
+    def __init__(self, proc: subprocess.Popen[bytes], control: ControlClient) -> None:
+        self.proc = proc
+        self.control = control
+
+    def call(self, op: str, **kwargs: Any) -> Any:
+        """One control operation (:data:`sim.control.OPS`), e.g. ``call("drop_link",
+        duration_s=0.5)`` or ``call("mocap_gap", duration_s=1.0)``."""
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"the simulator process ended (rc {self.proc.returncode})")
+        return self.control.call(op, **kwargs)
+
+    def status(self) -> dict[str, Any]:
+        """The autopilot's status, the true state (and its monotonic time) and the mocap
+        publisher's counters."""
+        return dict(self.call("status"))
+
+
+@contextlib.contextmanager
+def sim_process(
+    ports: Ports,
+    *,
+    params: Mapping[str, float] | None = None,
+    frame: str = "enu",
+    yaw_deg: float = 0.0,
+    mocap_latency_s: float | None = None,
+    zenoh_config: Path | None = None,
+    fifo_priority: int | None = None,
+    log: Path | None = None,
+    args: list[str] | None = None,
+) -> Iterator[SimProcess]:
+    """``python -m sim run`` on ``ports`` (all other settings: config/sim/run.toml), ready
+    when its control channel answers. With ``zenoh_config`` (a Zenoh JSON5 file, e.g. the
+    ``mocap`` user's credentials) its mocap publisher opens that session and connects to
+    the service. ``fifo_priority`` overrides run.toml's (the bench keeps its time when the
+    machine is busy)."""
+    cmd = [
+        PY, "-m", "sim", "run", "--quiet",
+        "--mav-port", str(ports.mav), "--mav-local-port", "0",
+        "--control-port", str(ports.control),
+        "--zenoh-listen", tcp_endpoint(ports.zenoh_sim),
+        "--mocap-frame", frame, "--yaw-deg", str(yaw_deg), "--model", "jsbsim",
+    ]  # fmt: skip
+    for k, v in (params or {}).items():
+        cmd += ["--param", f"{k}={v}"]
+    if mocap_latency_s is not None:
+        cmd += ["--mocap-latency", str(mocap_latency_s)]
+    if zenoh_config is not None:
+        cmd += ["--zenoh-config", str(zenoh_config), "--zenoh-connect", ports.service_endpoint()]
+    if fifo_priority is not None:
+        cmd += ["--fifo-priority", str(fifo_priority)]
+    cmd += args or []
+    with managed_process(cmd, log) as proc, ControlClient(ports.control) as control:
+        sim = SimProcess(proc, control)
+        if not wait_for(lambda: proc.poll() is not None or _answers(sim), 30.0, 0.1):
+            raise RuntimeError("the simulator's control channel did not answer in 30 s")
+        if proc.poll() is not None:
+            raise RuntimeError(f"the simulator exited with code {proc.returncode} at start")
+        yield sim
+
+
+def _answers(sim: SimProcess) -> bool:
+    try:
+        sim.call("ops")
+    except (ControlError, OSError):
+        return False
+    return True
+
+
+# --- the service -------------------------------------------------------------------------
+
+
+def write_service_config(
+    path: Path,
+    tables: Mapping[str, Mapping[str, TomlValue]],
+    *,
+    base: Path = COMPANION_SIM,
+) -> Path:
+    """Write a service config that extends ``base`` (default: the shipped simulator config)
+    with ``tables`` (``{"safety": {"mocap_stale_s": 0.2}, ...}``) to ``path``, check it with
+    the service's loader (:class:`companion.section.ConfigError` names a wrong key or
+    value) and return ``path``."""
+    doc: dict[str, Any] = {"extends": str(base.resolve())}
+    doc.update({name: dict(keys) for name, keys in tables.items() if keys})
+    path.write_text(tomli_w.dumps(doc))
+    load_service_config(path)
+    return path
+
+
+@contextlib.contextmanager
+def service_process(
+    config: Path,
+    log: Path,
+    *,
+    env: Mapping[str, str] | None = None,
+    fifo_priority: int | None = None,
+) -> Iterator[subprocess.Popen[bytes]]:
+    """``companion run --config CONFIG`` (working directory: the config's folder)."""
+    cmd = [PY, "-m", "companion.cli", "run", "--config", str(config), "--log-level", "info"]
+    with managed_process(cmd, log, config.parent, env=env, fifo_priority=fifo_priority) as proc:
+        yield proc
+
+
+class Client:
+    """A Zenoh peer connected to the service: commands, status, telemetry."""
+
+    def __init__(self, ports: Ports, namespace: str = "itest", config: Path | None = None) -> None:
+        self.ns = namespace
+        endpoint = ports.service_endpoint()
+        if config is None:
+            conf = peer_config(connect=[endpoint])
+        else:  # a Zenoh JSON5 file (credentials, TLS); connects to the service's listener
+            conf = zenoh.Config.from_file(str(config))
+            conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        self.session = zenoh.open(conf)
+        self.telemetry: list[dict[str, Any]] = []
+        self._lock = threading.Lock()
+        self._last_rx = -1e9
+        self._listener = TelemetryListener(self.session, [namespace], self._on_tm)
+
+    def _on_tm(self, ns: str, msg: dict[str, Any]) -> None:
+        with self._lock:
+            self.telemetry.append(msg)
+            self._last_rx = time.monotonic()
+
+    @property
+    def last_rx(self) -> float:
+        """Monotonic time the last telemetry message arrived."""
+        return self._last_rx
+
+    def last(self) -> dict[str, Any] | None:
+        with self._lock:
+            return self.telemetry[-1] if self.telemetry else None
+
+    def cmd(self, line: str, timeout_s: float = 5.0) -> dict[str, Any]:
+        reply = send_command(self.session, self.ns, line, timeout_s)
+        assert reply is not None, f"no reply to {line!r}"
+        return reply
+
+    def status(self, timeout_s: float = 3.0) -> dict[str, Any] | None:
+        return get_status(self.session, self.ns, timeout_s)
+
+    def state(self) -> str | None:
+        """The service's state from its telemetry (20 Hz), else from a status query."""
+        with self._lock:
+            last = self.telemetry[-1] if self.telemetry else None
+            rx = self._last_rx
+        if last is not None and time.monotonic() - rx < 0.5:
+            return str(last.get("state"))
+        s = self.status()
+        return None if s is None else str(s.get("state"))
+
+    def wait_state(self, states: str | tuple[str, ...], timeout_s: float) -> str | None:
+        want = (states,) if isinstance(states, str) else states
+        return wait_for(lambda: st if (st := self.state()) in want else None, timeout_s, 0.1)
+
+    def takeoff(self, altitude_m: float = 1.0, timeout_s: float = 20.0) -> dict[str, Any] | None:
+        """``takeoff``, asked again while a pre-arm check fails for a moment
+        (:func:`companion.io.commands.takeoff_when_ready`)."""
+        return takeoff_when_ready(self.session, self.ns, altitude_m, timeout_s)
+
+    def close(self) -> None:
+        self._listener.close()
+        self.session.close()
+
+
+@contextlib.contextmanager
+def client(ports: Ports, namespace: str = "itest", config: Path | None = None) -> Iterator[Client]:
+    c = Client(ports, namespace, config)
+    try:
+        yield c
+    finally:
+        c.close()
+
+
+# --- a whole stack -------------------------------------------------------------------------
+
+
+@dataclass
+class Flight:
+    """One simulator + one service + one client, all on their own ports."""
+
+    ports: Ports
+    sim: SimProcess
+    svc: subprocess.Popen[bytes]
+    client: Client
+    dir: Path
+    config: Path
+
+    def log_tail(self, n: int = 40) -> str:
+        text = (self.dir / "service.log").read_text(errors="replace").splitlines()
+        return "\n".join(text[-n:])
+
+    def events(self) -> list[str]:
+        st = self.client.status()
+        return [] if st is None else [e["text"] for e in st["events"]]
+
+
+#: the integration tests' mocap latency (the shipped simulator's is 8 ms: config/sim/run.toml)
+TEST_MOCAP_LATENCY_S = 0.005
+#: the tests' PX4 failsafe delay (PX4's default COM_FAIL_ACT_T is 5 s)
+TEST_PARAMS = {"COM_FAIL_ACT_T": 1.0}
+
+
+class FlightStack:
+    """Builds :class:`Flight` stacks for a test and closes everything they opened."""
+
+    def __init__(self, directory: Path) -> None:
+        self.dir = directory
+        self._stack = contextlib.ExitStack()
+
+    def make(
+        self,
+        controller: str = "paper",
+        command_path: str = "rates",
+        *,
+        sim_params: Mapping[str, float] | None = None,
+        frame: str = "enu",
+        yaw_deg: float = 0.0,
+        env: Mapping[str, str] | None = None,
+        sim_zenoh_config: Path | None = None,
+        client_zenoh_config: Path | None = None,
+        zenoh_scheme: str = "tcp",
+        service_fifo_priority: int | None = None,
+        sim_fifo_priority: int | None = None,
+        namespace: str = "itest",
+        debug: bool = True,
+        gains: Path | None = None,
+        mocap_frame: str = "enu",
+        zenoh_config: Path | None = None,
+        control: Mapping[str, TomlValue] | None = None,
+        mission: Mapping[str, TomlValue] | None = None,
+        safety: Mapping[str, TomlValue] | None = None,
+    ) -> Flight:
+        """A stack: the simulator (``frame``: what its mocap publishes in, ``yaw_deg``: the
+        initial heading), the service (``controller``, ``command_path``, the ``control``,
+        ``mission`` and ``safety`` overrides; ``mocap_frame``: what it expects; with
+        ``zenoh_config`` it only listens and the simulator connects to it) and a client."""
+        ports = Ports(zenoh_scheme=zenoh_scheme)
+        zen: dict[str, TomlValue] = {"listen": [ports.service_endpoint()]}
+        if zenoh_config is None:
+            zen["connect"] = [tcp_endpoint(ports.zenoh_sim)]
+        else:
+            zen.update(connect=[], config_file=str(zenoh_config))
+        vehicle: dict[str, TomlValue] = {"namespace": namespace}
+        if gains is not None:
+            vehicle["gains"] = str(gains)
+        config = write_service_config(
+            self.dir / "companion.toml",
+            {
+                "vehicle": vehicle,
+                "control": {
+                    "controller": controller, "command_path": command_path, **(control or {})
+                },
+                "mavlink": {"url": f"udpin://0.0.0.0:{ports.mav}", "connect_timeout_s": 20.0},
+                "mocap": {"frame": mocap_frame},
+                "zenoh": zen,
+                "mission": {"prestream_s": 1.1, **(mission or {})},
+                "safety": dict(safety or {}),
+                "log": {"dir": str(self.dir / "logs")},
+                "debug": {
+                    "enable_stall_command": debug,
+                    "enable_raise_command": debug,
+                    "enable_planner_fault_command": debug,
+                },
+            },
+        )  # fmt: skip
+        sim = self._stack.enter_context(
+            sim_process(
+                ports,
+                params={**TEST_PARAMS, **(sim_params or {})},
+                frame=frame,
+                yaw_deg=yaw_deg,
+                mocap_latency_s=TEST_MOCAP_LATENCY_S,
+                zenoh_config=sim_zenoh_config,
+                fifo_priority=sim_fifo_priority,
+                log=self.dir / "sim.log",
+            )
+        )
+        svc = self._stack.enter_context(
+            service_process(
+                config, self.dir / "service.log", env=env, fifo_priority=service_fifo_priority
+            )
+        )
+        cl = self._stack.enter_context(client(ports, namespace, client_zenoh_config))
+        return Flight(ports, sim, svc, cl, self.dir, config)
+
+    def service(self, f: Flight) -> subprocess.Popen[bytes]:
+        """Start another service process on ``f``'s config (after the first was killed)."""
+        return self._stack.enter_context(service_process(f.config, self.dir / "service2.log"))
+
+    def close(self) -> None:
+        self._stack.close()
+
+
+@dataclass
+class ShippedStack:
+    """``python -m sim run`` and ``companion run`` on the shipped ports (:func:`shipped_stack`)."""
+
+    sim: subprocess.Popen[bytes]
+    service: subprocess.Popen[bytes]
+    session: Any  # a Zenoh session connected to the service
+    control: ControlClient  # the simulator's control channel
+    namespace: str
+
+    def state(self) -> str:
+        """The service's state from a status query ("" without a reply); raises when
+        either process has exited."""
+        for proc, name in ((self.sim, "simulator"), (self.service, "service")):
+            if proc.poll() is not None:
+                raise RuntimeError(f"the {name} exited with code {proc.returncode}")
+        st = get_status(self.session, self.namespace, 1.0)
+        return str(st.get("state", "")) if st else ""
+
+
+@contextlib.contextmanager
+def shipped_stack(
+    work: Path, config: Path = COMPANION_SIM, say: Callable[[str], None] = lambda _: None
+) -> Iterator[ShippedStack]:
+    """The README's manual path: ``python -m sim run`` (no options: config/sim/run.toml) and
+    ``companion run --config CONFIG`` (working directory ``work``: its flight logs go to
+    ``work/logs``), and a Zenoh session to the service; everything ends with the context.
+    Uses the shipped (fixed) ports: one such stack at a time."""
+    ports = Ports.shipped()
+    with contextlib.ExitStack() as stack:
+        say("starting the simulator (python -m sim run) ...")
+        sim = stack.enter_context(
+            managed_process([PY, "-m", "sim", "run", "--quiet"], work / "sim.log")
+        )
+        say(f"starting the service (companion run --config {config}) ...")
+        svc = stack.enter_context(
+            managed_process(
+                [PY, "-m", "companion", "run", "--config", str(config.resolve())],
+                work / "service.log",
+                work,
+            )
+        )
+        session = stack.enter_context(
+            contextlib.closing(zenoh.open(peer_config(connect=[ports.service_endpoint()])))
+        )
+        control = stack.enter_context(ControlClient(ports.control))
+        ns = load_service_config(config).namespace
+        yield ShippedStack(sim, svc, session, control, ns)
+
+
+def fly_up(f: Flight, altitude_m: float = 1.0) -> None:
+    """Wait for READY, take off, wait for FLYING (asserting with the service log)."""
+    c = f.client
+    assert c.wait_state("ready", 30.0) == "ready", f.log_tail()
+    r = c.takeoff(altitude_m)
+    assert r is not None and r["accepted"], (r, f.sim.status(), f.log_tail())
+    assert c.wait_state("flying", 20.0) == "flying", f.log_tail()
