@@ -16,8 +16,8 @@ Sources (checked against PX4-Autopilot ``src/modules/commander`` and the PX4 use
   ``COM_OF_LOSS_T`` (default 1.0 s) the ``COM_OBL_RC_ACT`` failsafe runs.
 * ``failsafe/framework.cpp``: with ``COM_FAIL_ACT_T`` > 0 (PX4 default 5 s) a failsafe first
   holds for that long, then runs its action (not for Disarm/Terminate).
-* ``MulticopterLandDetector``: landed when vertical speed, horizontal speed and body rates are
-  small and the thrust is low, held for ``LNDMC_TRIG_TIME`` (1 s).
+* ``land_detector/MulticopterLandDetector.cpp``: three stages (ground contact, maybe
+  landed, landed), each held for a third of ``LNDMC_TRIG_TIME`` (1 s); see :class:`LandDetector`.
 """
 
 from __future__ import annotations
@@ -237,35 +237,101 @@ class LandedState(enum.IntEnum):
 
 @dataclass(frozen=True, slots=True)
 class LandDetectorParams:
-    """PX4 ``LNDMC_*`` defaults (v1.14)."""
+    """PX4's ``LNDMC_*`` defaults (``src/modules/land_detector/land_detector_params*.yaml``)."""
 
-    z_vel_max_m_s: float = 0.5  # LNDMC_Z_VEL_MAX
+    z_vel_max_m_s: float = 0.25  # LNDMC_Z_VEL_MAX
     xy_vel_max_m_s: float = 1.5  # LNDMC_XY_VEL_MAX
-    rot_max_rad_s: float = math.radians(20.0)  # LNDMC_ROT_MAX
-    trigger_time_s: float = 1.0  # LNDMC_TRIG_TIME
-    low_thrust_ratio: float = 0.3  # LNDMC_LOW_T_THR: "low" = below this fraction of hover
+    rot_max_rad_s: float = math.radians(20.0)  # LNDMC_ROT_MAX (roll and pitch)
+    #: LNDMC_TRIG_TIME: "total time it takes to go through all three land detection stages"
+    #: (ground contact, maybe landed, landed): each stage holds a third of it
+    trigger_time_s: float = 1.0
+
+
+#: a commanded descent faster than this (m/s, NED down) is "in descend" (the land detector's
+#: ground contact needs one in the climb-rate-controlled modes; the shim's threshold)
+IN_DESCEND_VZ_M_S = 0.3
+FREEFALL_SPECIFIC_FORCE_M_S2 = 2.0  # MulticopterLandDetector::_get_freefall_state
+FREEFALL_TRIGGER_S = 0.3  # FREEFALL_TRIGGER_TIME_US
+LOW_THRUST_OF_RANGE = 0.3  # ground contact: thrust within 30 % of [MPC_THR_MIN, hover]
+MIN_THRUST_OF_RANGE = 0.1  # maybe landed: within 10 % (climb-rate-controlled modes)
+MAYBE_LANDED_WIDENING = 2.5  # thresholds widened while maybe landed (propellers throttling)
+
+
+class _Hysteresis:
+    """PX4's ``systemlib::Hysteresis`` as the land detector sets it: false -> true only after
+    the input was true for ``rise_s``; true -> false at once."""
+
+    def __init__(self, rise_s: float) -> None:
+        self.rise_s = rise_s
+        self.state = False
+        self._since: float | None = None
+
+    def update(self, value: bool, t_s: float) -> bool:
+        if not value:
+            self.state, self._since = False, None
+        elif not self.state:
+            if self._since is None:
+                self._since = t_s
+            self.state = t_s - self._since >= self.rise_s
+        return self.state
+
+    def force(self, value: bool) -> None:
+        self.state, self._since = value, None
 
 
 class LandDetector:
-    """Landed / in air, from velocity, body rate and the commanded collective thrust.
+    """PX4's multicopter land detector, its three stages (PX4
+    ``src/modules/land_detector/MulticopterLandDetector.cpp``, ``LandDetector.cpp``):
 
-    ``ground_contact`` is the physics model's contact flag when it has one (the shim's
-    simplification: PX4 infers contact from thrust and vertical motion alone). Landed needs
-    the conditions for ``trigger_time_s``; the in-air flag rises at once when they fail.
+    * **ground contact**: low thrust (within 30 % of the range ``[MPC_THR_MIN, hover]``), no
+      vertical movement (``LNDMC_Z_VEL_MAX``) and no horizontal movement
+      (``LNDMC_XY_VEL_MAX``); in the climb-rate-controlled modes (Hold, Land, Position,
+      position offboard setpoints) also a commanded descent, until maybe landed;
+    * **maybe landed**: ground contact, minimal thrust (within 10 % of the range, or
+      ``MPC_MANTHR_MIN`` + 0.01 without climb-rate control), not rotating (roll and pitch
+      rate below ``LNDMC_ROT_MAX``), not in free fall;
+    * **landed**: maybe landed.
+
+    Each stage must hold for a third of ``LNDMC_TRIG_TIME``; any stage clears at once. While
+    maybe landed the movement thresholds are 2.5 x wider. PX4's position controller acts on
+    the stages (:func:`sim.autopilot.position_control.limit_thrust_during_landing`): no
+    horizontal thrust on ground contact, no thrust at all when maybe landed, which is what
+    lets a landing settle. Disarmed: all stages true.
     """
 
     def __init__(self, params: LandDetectorParams | None = None) -> None:
         self.params = params or LandDetectorParams()
-        self._landed = True
-        self._candidate_since_s: float | None = None
+        stage = self.params.trigger_time_s / 3.0
+        self._freefall = _Hysteresis(FREEFALL_TRIGGER_S)
+        self._contact = _Hysteresis(stage)
+        self._maybe = _Hysteresis(stage)
+        self._landed = _Hysteresis(stage)
+        self.reset(True)
 
     @property
     def landed(self) -> bool:
-        return self._landed
+        return self._landed.state
+
+    @property
+    def maybe_landed(self) -> bool:
+        return self._maybe.state
+
+    @property
+    def ground_contact(self) -> bool:
+        return self._contact.state
+
+    def set_trigger_time(self, trigger_time_s: float) -> None:
+        """``LNDMC_TRIG_TIME`` changed."""
+        from dataclasses import replace
+
+        self.params = replace(self.params, trigger_time_s=trigger_time_s)
+        for h in (self._contact, self._maybe, self._landed):
+            h.rise_s = trigger_time_s / 3.0
 
     def reset(self, landed: bool = True) -> None:
-        self._landed = landed
-        self._candidate_since_s = None
+        for h in (self._contact, self._maybe, self._landed):
+            h.force(landed)
+        self._freefall.force(False)
 
     def update(
         self,
@@ -275,27 +341,43 @@ class LandDetector:
         thrust_norm: float,
         hover_thrust_norm: float,
         *,
-        ground_contact: bool | None = None,
+        min_thrust_norm: float = 0.12,
+        manual_min_thrust_norm: float = 0.08,
+        climb_rate_control: bool = False,
+        in_descend: bool = False,
+        specific_force_m_s2: float = 9.81,
         armed: bool = True,
     ) -> bool:
+        """One update (the shim's tick); returns :attr:`landed`. ``thrust_norm``: the
+        collective thrust commanded (0..1); ``hover_thrust_norm``: ``MPC_THR_HOVER``."""
         p = self.params
         vx, vy, vz = v_ned_m_s
-        rate = math.sqrt(sum(w * w for w in omega_frd_rad_s))
-        still = abs(vz) < p.z_vel_max_m_s and math.hypot(vx, vy) < p.xy_vel_max_m_s
-        still = still and rate < p.rot_max_rad_s
-        low_thrust = thrust_norm <= p.low_thrust_ratio * hover_thrust_norm
-        if ground_contact is not None and not ground_contact and not low_thrust:
-            candidate = False
-        else:
-            candidate = still and (low_thrust or bool(ground_contact))
+        wide = MAYBE_LANDED_WIDENING if self._maybe.state else 1.0
+        self._freefall.update(specific_force_m_s2 < FREEFALL_SPECIFIC_FORCE_M_S2, t_s)
+        # in PX4's order (LandDetector::Run): each stage reads the one before, just updated
         if not armed:
-            candidate = candidate or bool(ground_contact)
-        if candidate:
-            if self._candidate_since_s is None:
-                self._candidate_since_s = t_s
-            if t_s - self._candidate_since_s >= p.trigger_time_s:
-                self._landed = True
-        else:
-            self._candidate_since_s = None
-            self._landed = False
-        return self._landed
+            for h in (self._contact, self._maybe, self._landed):
+                h.update(True, t_s)
+            return self._landed.state
+        span = hover_thrust_norm - min_thrust_norm
+        vertical = abs(vz) > p.z_vel_max_m_s * wide
+        horizontal = math.hypot(vx, vy) > p.xy_vel_max_m_s
+        contact = thrust_norm <= min_thrust_norm + span * LOW_THRUST_OF_RANGE
+        if climb_rate_control and not self._maybe.state and not self._landed.state:
+            contact = contact and in_descend
+        self._contact.update(contact and not horizontal and not vertical, t_s)
+        floor = (
+            min_thrust_norm + span * MIN_THRUST_OF_RANGE
+            if climb_rate_control
+            else manual_min_thrust_norm + 0.01
+        )
+        rotating = math.hypot(omega_frd_rad_s[0], omega_frd_rad_s[1]) > p.rot_max_rad_s * wide
+        self._maybe.update(
+            thrust_norm <= floor
+            and not self._freefall.state
+            and not rotating
+            and self._contact.state,
+            t_s,
+        )
+        self._landed.update(self._maybe.state, t_s)
+        return self._landed.state

@@ -50,6 +50,7 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("EKF2_NOAID_TOUT", 5_000_000, 500_000, 50_000_000, is_int=True, unit="us"),
     ParamSpec("MPC_THR_HOVER", 0.5, 0.1, 0.8, unit="norm", doc="hover thrust"),
     ParamSpec("MPC_THR_MIN", 0.12, 0.05, 1.0, unit="norm"),
+    ParamSpec("MPC_MANTHR_MIN", 0.08, 0.0, 1.0, unit="norm", doc="land detector, manual"),
     ParamSpec("MPC_THR_MAX", 1.0, 0.0, 1.0, unit="norm"),
     ParamSpec("MPC_THR_XY_MARG", 0.3, 0.0, 0.5, unit="norm"),
     ParamSpec("MPC_XY_P", 0.95, 0.0, 2.0, unit="1/s"),

@@ -224,3 +224,22 @@ class PositionController:
             yawspeed_ff_rad_s=yawspeed,
             thrust_ned=thr_sp.copy(),
         )
+
+    def limit_thrust_during_landing(
+        self, out: AttitudeThrust, ground_contact: bool, maybe_landed: bool, yaw_rad: float
+    ) -> AttitudeThrust:
+        """PX4 ``MulticopterPositionControl::limit_thrust_during_landing``: on ground
+        contact no horizontal thrust (and the horizontal integral reset: the controller
+        does not know about the overwrite); maybe landed, no thrust at all (all integrals
+        reset), "this will help to decide if we are actually landed or not"."""
+        thr = out.thrust_ned.copy()
+        if ground_contact:
+            thr[:2] = 0.0
+            self.vel_int_ned[:2] = 0.0
+        if maybe_landed:
+            thr[:] = 0.0
+            self.vel_int_ned[:] = 0.0
+        self.thr_sp_ned = thr
+        # a zero thrust vector holds the attitude level (ControlMath::bodyzToAttitude)
+        q = bodyz_to_attitude(-thr if np.any(thr) else np.array([0.0, 0.0, 1.0]), yaw_rad)
+        return AttitudeThrust(q, float(np.linalg.norm(thr)), out.yawspeed_ff_rad_s, thr)

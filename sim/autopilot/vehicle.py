@@ -67,7 +67,7 @@ import numpy as np
 
 os.environ["MAVLINK20"] = "1"
 
-from companion.config import VehicleParams
+from companion.config import GRAVITY_M_S2, VehicleParams
 from companion.frames import (
     R_ned_frd_from_R_enu_flu,
     enu_to_ned,
@@ -252,7 +252,9 @@ class PX4Vehicle:
         self.params.on_change = self._on_param_change
         self.pos_ctrl = PositionController(self._mpc_params())
         self.estimator = ekf.VisionEstimator(self._estimator_params(), not config.ev_required)
-        self.land_detector = modes.LandDetector()
+        self.land_detector = modes.LandDetector(
+            modes.LandDetectorParams(trigger_time_s=self.params.get("LNDMC_TRIG_TIME"))
+        )
         self.offboard = modes.OffboardSignal(self.params.get("COM_OF_LOSS_T"))
         self.statustexts: deque[str] = deque(maxlen=50)
         #: fault hook: refuse this many more requests for a mode (as PX4 refuses one)
@@ -269,7 +271,6 @@ class PX4Vehicle:
         self.mode_log: deque[tuple[float, str, bool]] = deque(maxlen=500)
         self._vision_warned: set[str] = set()
         self.max_touchdown_speed_m_s = 0.0
-        self.motor_scale = np.ones(4)  # command-side motor failure (models without one)
         self.cpu_load = 0.0  # fraction of the period the loop computes (SYS_STATUS.load)
         self.esc = EscMap(told)
         self._reboot_requested = False
@@ -370,7 +371,7 @@ class PX4Vehicle:
         elif name == "COM_OF_LOSS_T":
             self.offboard.loss_timeout_s = value
         elif name == "LNDMC_TRIG_TIME":
-            self.land_detector.params = replace(self.land_detector.params, trigger_time_s=value)
+            self.land_detector.set_trigger_time(value)
         elif name.startswith("MC_"):
             from sim.autopilot import rate_control as rc
 
@@ -868,16 +869,23 @@ class PX4Vehicle:
         a_ned = enu_to_ned(s.a_enu_m_s2)
         self._estimate = self.estimator.update(now_s, dt_s, p_ned, v_ned, a_ned)
         R, q, omega_frd = self._attitude()
-        ground = getattr(self.physics, "on_ground", None)
         was_landed = self.land_detector.landed
         v_for_ld = self._estimate.v_ned_m_s if self._estimate.valid else v_ned
+        climb_rate, descend = self._climb_rate_control()
+        params = self.params
         landed = self.land_detector.update(
             now_s,
             (float(v_for_ld[0]), float(v_for_ld[1]), float(v_for_ld[2])),
             (float(omega_frd[0]), float(omega_frd[1]), float(omega_frd[2])),
             self.thrust_cmd if self.armed else 0.0,
-            self.params.get("MPC_THR_HOVER"),
-            ground_contact=None if ground is None else bool(ground),
+            params.get("MPC_THR_HOVER"),
+            min_thrust_norm=params.get("MPC_THR_MIN"),
+            manual_min_thrust_norm=params.get("MPC_MANTHR_MIN"),
+            climb_rate_control=climb_rate,
+            in_descend=descend,
+            specific_force_m_s2=math.hypot(
+                float(a_ned[0]), float(a_ned[1]), float(a_ned[2]) - GRAVITY_M_S2
+            ),
             armed=self.armed,
         )
         if landed != was_landed:
@@ -891,8 +899,25 @@ class PX4Vehicle:
         self._telemetry(now_s)
         self._tick_count += 1
 
+    def _climb_rate_control(self) -> tuple[bool, bool]:
+        """(PX4's ``flag_control_climb_rate_enabled``, a descent commanded): the modes that
+        control the climb rate (Hold, Land, Takeoff, Position, and position setpoints in
+        offboard), and whether their setpoint descends (the land detector's ground-contact
+        condition in those modes)."""
+        mode, sp = self.mode, self.sp
+        if mode is FlightMode.OFFBOARD:
+            if sp is None or sp.kind != "position" or sp.position is None:
+                return False, False
+            vz = sp.position.v_ned_m_s[2]
+        elif mode in (FlightMode.HOLD, FlightMode.LAND, FlightMode.TAKEOFF, FlightMode.POSCTL):
+            hsp = self.hold_sp
+            vz = math.nan if hsp is None else hsp.v_ned_m_s[2]
+        else:
+            return False, False
+        return True, math.isfinite(vz) and vz > modes.IN_DESCEND_VZ_M_S
+
     def _step_physics(self, omega_cmd: np.ndarray, dt_s: float) -> None:
-        self.physics.step(RotorCommand(np.asarray(omega_cmd * self.motor_scale, float)), dt_s)
+        self.physics.step(RotorCommand(np.asarray(omega_cmd, dtype=float)), dt_s)
 
     def _on_landed_change(self, landed: bool, now_s: float, speed_m_s: float) -> None:
         if landed:
@@ -1086,6 +1111,16 @@ class PX4Vehicle:
                 enu_to_ned(s.a_enu_m_s2),
                 yaw,
                 dt_s * self._mpc_every,
+            )
+        ld = self.land_detector
+        # PX4 mc_pos_control lets a landing settle: ground contact, no horizontal thrust;
+        # maybe landed, no thrust. Only while descending: PX4's takeoff handling
+        # (TakeoffHandling, "smooth takeoff") lifts these limits when a climb is asked for,
+        # which the shim does not model otherwise
+        if (ld.ground_contact or ld.maybe_landed) and self._climb_rate_control()[1]:
+            yaw = math.atan2(float(R[1, 0]), float(R[0, 0]))
+            self._last_att = self.pos_ctrl.limit_thrust_during_landing(
+                self._last_att, ld.ground_contact, ld.maybe_landed, yaw
             )
         out = self._last_att
         yawspeed = out.yawspeed_ff_rad_s if out.yawspeed_ff_rad_s != 0.0 else math.nan

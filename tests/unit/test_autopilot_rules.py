@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.config import ConfigError, load_vehicle
+from companion.config import load_vehicle
 from companion.frames import quat_to_matrix, rotation_angle_between
+from companion.section import ConfigError
 from sim.autopilot import ekf, modes
 from sim.autopilot.faults import LinkFaults
 from sim.autopilot.modes import FailsafeAction, FlightMode, LandDetector, OffboardSignal
@@ -125,25 +126,47 @@ def test_offboard_loss_action_mapping() -> None:
 
 
 @pytest.mark.unit
-def test_land_detector_needs_trigger_time_and_clears_at_once() -> None:
+def test_land_detector_goes_through_its_three_stages_and_clears_at_once() -> None:
+    """PX4 MulticopterLandDetector: ground contact, maybe landed, landed, a third of
+    LNDMC_TRIG_TIME each; the thrust taking off clears every stage at once."""
     ld = LandDetector()
     ld.reset(landed=False)
     still, zero = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-    assert not ld.update(0.0, still, zero, 0.05, 0.36, ground_contact=True)
-    assert not ld.update(0.99, still, zero, 0.05, 0.36, ground_contact=True)
-    assert ld.update(1.0, still, zero, 0.05, 0.36, ground_contact=True)
-    # lift-off: no contact, thrust above hover -> in the air immediately
-    assert not ld.update(1.01, (0.0, 0.0, -0.3), zero, 0.5, 0.36, ground_contact=False)
+    stages = []
+    for k in range(121):  # 1.2 s at 100 Hz, thrust at idle (no climb-rate control)
+        ld.update(k * 0.01, still, zero, 0.05, 0.4)
+        stages.append((ld.ground_contact, ld.maybe_landed, ld.landed))
+    first = [next(k for k, st in enumerate(stages) if st[i]) * 0.01 for i in range(3)]
+    assert first == pytest.approx([1 / 3, 2 / 3, 1.0], abs=0.03)  # 10 ms steps, 3 stages
+    # lift-off: thrust above the low-thrust band -> in the air immediately
+    assert not ld.update(1.21, (0.0, 0.0, -0.3), zero, 0.5, 0.4)
+    assert not ld.ground_contact and not ld.maybe_landed
 
 
 @pytest.mark.unit
-def test_land_detector_ignores_low_thrust_while_falling_or_rotating() -> None:
-    ld = LandDetector()
-    ld.reset(landed=False)
-    for k in range(300):
+def test_land_detector_never_lands_a_falling_or_rotating_vehicle() -> None:
+    for v, w in (((0.0, 0.0, 2.0), (0.0, 0.0, 0.0)), ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))):
+        ld = LandDetector()
+        ld.reset(landed=False)
+        for k in range(300):
+            assert not ld.update(k * 0.01, v, w, 0.0, 0.4)
+
+
+@pytest.mark.unit
+def test_land_detector_needs_a_commanded_descent_in_climb_rate_modes() -> None:
+    """In Hold (no descent commanded) low thrust on its own is no ground contact; in Land
+    (MPC_LAND_SPEED down) it is."""
+    hold, land = LandDetector(), LandDetector()
+    for ld in (hold, land):
+        ld.reset(landed=False)
+    for k in range(200):
         t = k * 0.01
-        assert not ld.update(t, (0.0, 0.0, 2.0), (0.0, 0.0, 0.0), 0.0, 0.36)  # falling
-        assert not ld.update(t, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.0, 0.36)  # rotating
+        hold.update(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.1, 0.4, climb_rate_control=True)
+        land.update(
+            t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.1, 0.4, climb_rate_control=True, in_descend=True
+        )
+    assert not hold.ground_contact and not hold.landed
+    assert land.landed
 
 
 # --- EKF2 vision timing -------------------------------------------------------------------------
