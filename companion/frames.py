@@ -162,14 +162,36 @@ def quat_multiply(a: Quat, b: Quat) -> Quat:
     )
 
 
+_S = math.sqrt(0.5)
+
+
+def _swap_ned_frd(q: Quat) -> Quat:
+    """``q1 ⊗ q ⊗ q2`` for ``R_a_b = T_NED_ENU R T_FRD_FLU``, normalised, ``w >= 0``.
+
+    Both changes of basis are half-turns: ``T_NED_ENU`` about ``(1, 1, 0)/sqrt(2)``
+    (``q1 = (0, s, s, 0)``, ``s = sqrt(1/2)``), ``T_FRD_FLU`` about x (``q2 = (0, 1, 0, 0)``).
+    Multiplied out, ``q ⊗ q2 = (-x, w, z, -y)`` and ``q1 ⊗ (a, b, c, d) = s (-(b + c),
+    a + d, a - d, c - b)``, i.e. ``-s (w + z, x + y, x - y, w - z)``: its own inverse, as
+    both bases changes are. A few float operations instead of two 3x3 products.
+    """
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-9:
+        raise ValueError(f"quaternion {q!r} has no direction")
+    k = _S / n if w + z >= 0.0 else -_S / n  # the sign that makes the result's w >= 0
+    return np.array([k * (w + z), k * (x + y), k * (x - y), k * (w - z)])
+
+
 def quat_ned_frd_from_quat_enu_flu(q_enu_flu: Quat) -> Quat:
-    """PX4 attitude quaternion (NED world, FRD body) from the paper-frame quaternion."""
-    return matrix_to_quat(R_ned_frd_from_R_enu_flu(quat_to_matrix(q_enu_flu)))
+    """PX4 attitude quaternion (NED world, FRD body) from the paper-frame quaternion
+    (the rotation of :func:`R_ned_frd_from_R_enu_flu`; unit, ``w >= 0``)."""
+    return _swap_ned_frd(q_enu_flu)
 
 
 def quat_enu_flu_from_quat_ned_frd(q_ned_frd: Quat) -> Quat:
-    """Paper-frame quaternion (ENU world, FLU body) from a PX4 attitude quaternion."""
-    return matrix_to_quat(R_enu_flu_from_R_ned_frd(quat_to_matrix(q_ned_frd)))
+    """Paper-frame quaternion (ENU world, FLU body) from a PX4 attitude quaternion (the
+    rotation of :func:`R_enu_flu_from_R_ned_frd`; unit, ``w >= 0``)."""
+    return _swap_ned_frd(q_ned_frd)
 
 
 def quat_xyzw_to_wxyz(q_xyzw: Quat) -> Quat:
@@ -261,6 +283,16 @@ def euler_zyx_from_R(R: Mat3) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
+def euler_zyx_from_quat(q: Quat) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in rad of a unit quaternion (w, x, y, z): the angles of
+    :func:`euler_zyx_from_R` without building the matrix."""
+    w, x, y, z = (float(v) for v in q)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - x * z))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
 def tilt_angle(R_enu_flu: Mat3) -> float:
     """Angle (rad) between the body z axis and world up."""
     return math.acos(max(-1.0, min(1.0, float(R_enu_flu[2, 2]))))
@@ -330,8 +362,9 @@ class MocapFrame(enum.StrEnum):
 
 
 def _unit(q: Quat) -> Quat:
-    q = np.asarray(q, dtype=float)
-    return np.asarray(q / np.linalg.norm(q), dtype=float)
+    w, x, y, z = (float(v) for v in q)
+    k = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    return np.array([k * w, k * x, k * y, k * z])
 
 
 def mocap_pose_to_enu_flu(frame: MocapFrame, p_m: Vec3, q_m_wxyz: Quat) -> tuple[Vec3, Quat]:

@@ -68,12 +68,15 @@ class Setpoint:
     motor_norm: np.ndarray  # per-motor outputs 0..1, motor numbering (ACTUATORS)
 
     def is_finite(self) -> bool:
-        return bool(
-            math.isfinite(self.thrust_norm)
-            and np.all(np.isfinite(self.omega_frd_rad_s))
-            and np.all(np.isfinite(self.q_ned_frd))
-            and np.all(np.isfinite(self.motor_norm))
+        # a NaN or an infinity anywhere makes the sum non-finite (cheaper than np.isfinite
+        # per array; the values here are bounded far below 1e308)
+        total = (
+            self.thrust_norm
+            + float(self.omega_frd_rad_s.sum())
+            + float(self.q_ned_frd.sum())
+            + float(self.motor_norm.sum())
         )
+        return math.isfinite(total)
 
     def replace_values(
         self, omega_frd_rad_s: Vec3, thrust_norm: float, motor_norm: np.ndarray
@@ -151,7 +154,7 @@ def attitude_rate_deg(sp: Setpoint) -> tuple[float, float, float, float]:
 def attitude_deg(sp: Setpoint) -> tuple[float, float, float, float]:
     """``(roll, pitch, yaw)`` in deg (z-y-x Euler angles of ``q_ned_frd``) and the thrust
     of an ATTITUDE setpoint, in the order of MAVSDK's ``Attitude``."""
-    roll, pitch, yaw = frames.euler_zyx_from_R(frames.quat_to_matrix(sp.q_ned_frd))
+    roll, pitch, yaw = frames.euler_zyx_from_quat(sp.q_ned_frd)
     return math.degrees(roll), math.degrees(pitch), math.degrees(yaw), float(sp.thrust_norm)
 
 
@@ -183,8 +186,8 @@ def imu_from_px4(t_s: float, gyro_frd_rad_s: Vec3, accel_frd_m_s2: Vec3) -> ImuS
 def vision_pose_ned(sample: MocapSample) -> tuple[Vec3, tuple[float, float, float]]:
     """VISION_POSITION_ESTIMATE's content: position NED (m) and the body's FRD attitude as
     z-y-x Euler angles ``(roll, pitch, yaw)`` (rad)."""
-    R_ned_frd = frames.R_ned_frd_from_R_enu_flu(frames.quat_to_matrix(sample.q_enu_flu))
-    return frames.enu_to_ned(sample.p_enu_m), frames.euler_zyx_from_R(R_ned_frd)
+    q_ned_frd = frames.quat_ned_frd_from_quat_enu_flu(sample.q_enu_flu)
+    return frames.enu_to_ned(sample.p_enu_m), frames.euler_zyx_from_quat(q_ned_frd)
 
 
 def odometry_pose_ned(sample: MocapSample) -> tuple[Vec3, Quat]:

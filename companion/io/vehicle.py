@@ -44,6 +44,7 @@ import contextlib
 import json
 import logging
 import math
+import statistics
 import threading
 import time
 from collections import deque
@@ -84,7 +85,7 @@ def _median(values: deque[float], lock: threading.Lock) -> float:
     """Median of a deque a MAVSDK thread appends to (NaN when empty)."""
     with lock:
         v = list(values)
-    return float(np.median(v)) if v else math.nan
+    return statistics.median(v) if v else math.nan
 
 
 class BootClockMapper:
@@ -401,9 +402,11 @@ class VehicleLink:
 
     def _on_attitude(self, q: Any, _ud: Any) -> None:  # MAVSDK thread
         try:
-            q_ned_frd = np.array([q.w, q.x, q.y, q.z], dtype=float)
-            if not np.all(np.isfinite(q_ned_frd)) or np.linalg.norm(q_ned_frd) < 0.5:
+            w, x, y, z = float(q.w), float(q.x), float(q.y), float(q.z)
+            n2 = w * w + x * x + y * y + z * z
+            if not math.isfinite(n2) or n2 < 0.25:  # checked here, where it enters
                 return
+            q_ned_frd = np.array([w, x, y, z])
             self.attitude = Px4Attitude(time.monotonic(), px4.q_enu_flu_from_px4(q_ned_frd))
         except Exception:  # never raise into MAVSDK
             log.exception("attitude callback")

@@ -170,9 +170,10 @@ class FrozenMocapDetector:
         self.frozen_since_s: float | None = None
 
     def on_imu(self, imu: ImuSample) -> None:
-        g = float(np.linalg.norm(imu.f_flu_m_s2))
+        # on floats: this runs for every IMU sample (np.linalg.norm costs 3 us a call)
+        g = math.hypot(*imu.f_flu_m_s2.tolist())
         if (
-            float(np.linalg.norm(imu.omega_flu_rad_s)) > self.s.frozen_gyro_rad_s
+            math.hypot(*imu.omega_flu_rad_s.tolist()) > self.s.frozen_gyro_rad_s
             or abs(g - GRAVITY_M_S2) > self.s.frozen_accel_m_s2
         ):
             self._last_motion_t = imu.t_s

@@ -144,3 +144,28 @@ def test_zero_quaternion_is_rejected() -> None:
 
 def test_tilt_angle() -> None:
     assert math.isclose(fr.tilt_angle(fr.R_from_euler_zyx(0.3, 0.0, 1.0)), 0.3, abs_tol=1e-12)
+
+
+quats = st.tuples(*(st.floats(-1.0, 1.0) for _ in range(4))).filter(
+    lambda q: sum(x * x for x in q) > 0.01
+)
+
+
+@given(quats)
+@settings(max_examples=300)
+def test_closed_form_ned_frd_quaternion_is_the_matrix_conversion(q4: tuple[float, ...]) -> None:
+    q = np.array(q4) / np.linalg.norm(q4)
+    fast = fr.quat_ned_frd_from_quat_enu_flu(q)
+    R = fr.R_ned_frd_from_R_enu_flu(fr.quat_to_matrix(q))
+    assert fast[0] >= 0.0 and abs(np.linalg.norm(fast) - 1.0) < 1e-12
+    assert fr.rotation_angle_between(fr.quat_to_matrix(fast), R) < 1e-9
+    back = fr.quat_enu_flu_from_quat_ned_frd(fast)
+    assert fr.rotation_angle_between(fr.quat_to_matrix(back), fr.quat_to_matrix(q)) < 1e-9
+
+
+@given(st.floats(-3.1, 3.1), st.floats(-1.5, 1.5), st.floats(-3.1, 3.1))
+def test_euler_from_quaternion_is_euler_from_matrix(roll: float, pitch: float, yaw: float) -> None:
+    R = fr.R_from_euler_zyx(roll, pitch, yaw)
+    assert fr.euler_zyx_from_quat(fr.matrix_to_quat(R)) == pytest.approx(
+        (roll, pitch, yaw), abs=1e-7
+    )
