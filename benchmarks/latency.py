@@ -1,23 +1,29 @@
 """End-to-end latency and CPU of the service, flown with the full stack.
 
-    .venv/bin/python -m benchmarks.latency [--seconds 20] [--trigger clock|mocap] [--json-out FILE]
+    .venv/bin/python -m benchmarks.latency [--seconds 20] [--trigger mocap|clock]
+                                          [--service-fifo 40] [--json-out FILE]
 
-Starts ``python -m sim run`` and ``companion run`` (the shipped config, as ``make demo``
-does), takes off, hovers, and measures for ``--seconds``:
+Starts ``python -m sim run`` and ``companion run --config config/companion-sim.toml`` (the
+README's manual path) with the service on SCHED_FIFO 40 as the shipped systemd unit runs
+it (``--service-fifo 0``: normal scheduling), takes off, hovers, and measures for
+``--seconds``:
 
-* per control cycle, **mocap sample published -> the setpoint computed from it arriving
-  at the shim**: the publisher logs when it put each sample on Zenoh, the service's flight
-  log says which samples it fused and when each control tick ran, the shim logs when each
-  SET_ATTITUDE_TARGET arrived; all three share CLOCK_MONOTONIC. The newest sample fused
-  before a tick is the one its setpoint is computed from; the tick's setpoint is the first
-  to arrive after the tick. The chain is split into Zenoh (publish -> service), the wait
-  for the next tick (the 100 Hz loop runs on its own deadlines, the mocap at 120 Hz), and
-  the tick -> shim part (estimate, planner sample, controller, MAVSDK, UDP);
-* the service's CPU use (its process and its ``mavsdk_server`` child, percent of one core);
-* the control loop's period jitter (lateness of the wake-up against its deadline).
+* per control tick, **mocap sample published -> the setpoint computed from it arriving at
+  the shim**. The publisher logs when it put each sample on Zenoh; the service's flight
+  log says which samples it fused and when, and what each control tick sent (``/command``);
+  the shim logs each SET_ATTITUDE_TARGET it received with its values. All share
+  CLOCK_MONOTONIC. A tick's setpoint is found at the shim **by its values** (body rates and
+  thrust), the first arrival after the tick: one that arrives after the next tick is
+  counted with its latency, never dropped; one that never arrives is counted as lost. The
+  newest sample fused before the tick is the one the setpoint was computed from. The chain
+  is split into Zenoh (publish -> the service's loop), the wait for the tick, and tick ->
+  shim (estimate, planner sample, controller, MAVSDK, UDP);
+* the service's CPU use (percent of one core);
+* the control loop's lateness against its trigger or deadline.
 
-Prints as its last line ``{"benchmark": "latency", "p50_ms", "p99_ms", "samples",
-"cpu_percent", "loop_jitter_p99_ms", ...}``. Goals (issue 5): p50 <= 2 ms, CPU <= 30 %.
+Prints as its last line ``{"benchmark": "latency", "p50_ms", "p99_ms", "samples", "lost",
+"cpu_percent", "loop_jitter_p99_ms", ...}``. Goals (issue 10): p50 <= 2 ms and p99 <= 5 ms
+on the default trigger, service CPU <= 15 %.
 """
 
 from __future__ import annotations
@@ -39,7 +45,16 @@ import psutil
 from companion.flightlog import read_flight_log
 from companion.io.commands import get_status, send_command, takeoff_when_ready
 from sim.demo import wait_until
-from sim.harness import shipped_stack, write_service_config
+from sim.harness import ROOT, shipped_stack, write_service_config
+
+#: the shipped systemd unit's real-time priority for the service (CPUSchedulingPriority)
+UNIT_FIFO_PRIORITY = int(
+    next(
+        ln.split("=", 1)[1]
+        for ln in (ROOT / "systemd" / "companion.service").read_text().splitlines()
+        if ln.startswith("CPUSchedulingPriority=")
+    )
+)
 
 
 def _cpu_s(proc: psutil.Process) -> tuple[float, float]:
@@ -54,18 +69,25 @@ def _cpu_s(proc: psutil.Process) -> tuple[float, float]:
     return own, kids
 
 
+#: a setpoint at the shim matches a tick's when its values agree this well (MAVLink floats)
+MATCH_TOLERANCE = 1e-4
+#: a tick whose setpoint has not arrived this long after it is counted as lost
+LOST_AFTER_S = 0.5
+
+
 def chain(
     publish_log: list[list[float]],
     mocap_log: list[dict[str, Any]],
-    tick_times: list[float],
-    arrivals: list[float],
-) -> dict[str, np.ndarray]:
-    """Per control tick: publish -> arrival at the shim, and its three parts (s).
+    commands: list[dict[str, Any]],
+    setpoints: list[list[Any]],
+) -> tuple[dict[str, np.ndarray], int]:
+    """Per control tick: publish -> arrival at the shim, and its three parts (s); and the
+    number of ticks whose setpoint never arrived.
 
     ``publish_log``: [measurement, publish] times of the published samples; ``mocap_log``:
     the service's /mocap records (``t_s`` = measurement time, ``t_arrival_s``, ``used``);
-    ``tick_times``: the control ticks' wake-up times; ``arrivals``: setpoint arrival times
-    at the shim. All on CLOCK_MONOTONIC.
+    ``commands``: its /command records (``t_s`` = the tick, the values sent, ``sent``);
+    ``setpoints``: the shim's [arrival, type, values] log. All on CLOCK_MONOTONIC.
     """
     pub_meas = np.array([p[0] for p in publish_log])
     pub_t = np.array([p[1] for p in publish_log])
@@ -73,10 +95,18 @@ def chain(
     pub_meas, pub_t = pub_meas[order], pub_t[order]
     used = sorted((m["t_arrival_s"], m["t_s"]) for m in mocap_log if m.get("used"))
     used_arrival = [u[0] for u in used]
-    arr = sorted(arrivals)
+    rates = sorted(
+        (float(t), np.array(v[:4], dtype=float))
+        for t, kind, v in setpoints
+        if kind == "SET_ATTITUDE_TARGET" and len(v) >= 4
+    )
+    arrival_t = [r[0] for r in rates]
     out: dict[str, list[float]] = {"total": [], "zenoh": [], "wait": [], "tick_to_shim": []}
-    ticks = sorted(tick_times)
-    for k, t_tick in enumerate(ticks):
+    lost = 0
+    for c in commands:
+        if not c.get("sent"):
+            continue
+        t_tick = float(c["t_s"])
         i = bisect.bisect_right(used_arrival, t_tick) - 1
         if i < 0:
             continue
@@ -88,16 +118,23 @@ def chain(
         jj = min(cands, key=lambda x: abs(pub_meas[x] - t_meas))
         if abs(pub_meas[jj] - t_meas) > 1e-3:  # not this publisher's sample
             continue
-        t_next = ticks[k + 1] if k + 1 < len(ticks) else np.inf
-        a = bisect.bisect_left(arr, t_tick)
-        if a >= len(arr) or arr[a] >= t_next:
-            continue  # the tick sent nothing (or it was lost)
+        want = np.array([*c["omega_sp_frd_rad_s"], c["thrust_norm"]], dtype=float)
+        k = bisect.bisect_left(arrival_t, t_tick)
+        hit = None
+        while k < len(rates) and rates[k][0] - t_tick < LOST_AFTER_S:
+            if np.max(np.abs(rates[k][1] - want)) < MATCH_TOLERANCE:
+                hit = rates[k][0]
+                break
+            k += 1
+        if hit is None:
+            lost += 1
+            continue
         t_pub = float(pub_t[jj])
-        out["total"].append(arr[a] - t_pub)
+        out["total"].append(hit - t_pub)
         out["zenoh"].append(t_arr - t_pub)
         out["wait"].append(t_tick - t_arr)
-        out["tick_to_shim"].append(arr[a] - t_tick)
-    return {k: np.array(v) for k, v in out.items()}
+        out["tick_to_shim"].append(hit - t_tick)
+    return {k: np.array(v) for k, v in out.items()}, lost
 
 
 def _pct(x: np.ndarray, q: float) -> float:
@@ -109,9 +146,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="hover measured this long")
     ap.add_argument(
         "--trigger",
-        choices=("clock", "mocap"),
-        default="clock",
-        help="[control] trigger: clock (the default config) or mocap",
+        choices=("mocap", "clock"),
+        default="mocap",
+        help="[control] trigger: mocap (the shipped config's) or clock",
+    )
+    ap.add_argument(
+        "--service-fifo",
+        type=int,
+        default=UNIT_FIFO_PRIORITY,
+        help=f"the service's SCHED_FIFO priority (the systemd unit's: {UNIT_FIFO_PRIORITY}; "
+        "0: normal scheduling)",
     )
     ap.add_argument("--json-out", type=Path)
     args = ap.parse_args(argv)
@@ -124,7 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     def say(msg: str) -> None:
         print(f"latency: {msg}", file=sys.stderr)
 
-    with shipped_stack(work, cfg, say) as stack:
+    fifo = args.service_fifo or None
+    with shipped_stack(work, cfg, say, service_fifo_priority=fifo) as stack:
         session, state, svc, ns = stack.session, stack.state, stack.service, stack.namespace
 
         wait_until(lambda: state() == "ready", 90.0, "the service to be ready")
@@ -160,25 +205,26 @@ def main(argv: list[str] | None = None) -> int:
         print("latency: no flight log", file=sys.stderr)
         return 1
     data = read_flight_log(logs[-1])
-    ticks = [m["t_s"] for m in data.topic("/estimate") if t0 <= m["t_s"] <= t1]
+    commands = [m for m in data.topic("/command") if t0 <= m["t_s"] <= t1 - LOST_AFTER_S]
     mocap = [m for m in data.topic("/mocap") if t0 - 0.1 <= m["t_arrival_s"] <= t1]
-    arrivals = [s[0] for s in setpoints if s[1] == "SET_ATTITUDE_TARGET"]
-    parts = chain(publish_log, mocap, ticks, arrivals)
+    parts, lost = chain(publish_log, mocap, commands, setpoints)
     total = parts["total"]
     summary = {
         "benchmark": "latency",
         "p50_ms": _pct(total, 50),
         "p99_ms": _pct(total, 99),
         "samples": int(total.size),
+        "lost": lost,
         "cpu_percent": result["cpu_percent"],
         "loop_jitter_p99_ms": result["loop_jitter_p99_ms"],
         "cpu_percent_with_mavsdk_server": result["cpu_percent_with_mavsdk_server"],
         "parts_p50_ms": {k: _pct(v, 50) for k, v in parts.items() if k != "total"},
         "parts_p99_ms": {k: _pct(v, 99) for k, v in parts.items() if k != "total"},
-        "control_ticks": len(ticks),
+        "control_ticks": len(commands),
         "loop_compute_p50_ms": result["loop_compute_p50_ms"],
         "seconds": args.seconds,
         "trigger": args.trigger,
+        "service_fifo_priority": args.service_fifo,
     }
     text = json.dumps(summary)
     if args.json_out:

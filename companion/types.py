@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.frames import Mat3, Vec3
+from companion.frames import Mat3, Quat, Vec3, matrix_to_quat
 
 _ZERO3 = np.zeros(3)
 
@@ -40,6 +40,13 @@ class VehicleState:
     R_enu_flu: Mat3
     omega_flu_rad_s: Vec3
     a_enu_m_s2: Vec3 = field(default_factory=lambda: _ZERO3.copy())
+    #: the same attitude as a unit quaternion (w, x, y, z), when the source has it (the
+    #: estimator does): saves a matrix -> quaternion per log record
+    q_enu_flu: Quat | None = None
+
+    def quaternion(self) -> Quat:
+        """The attitude ``q_enu_flu`` (w, x, y, z)."""
+        return self.q_enu_flu if self.q_enu_flu is not None else matrix_to_quat(self.R_enu_flu)
 
     def is_finite(self) -> bool:
         return bool(np.isfinite(self.t_s)) and _finite(

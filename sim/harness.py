@@ -518,12 +518,17 @@ class ShippedStack:
 
 @contextlib.contextmanager
 def shipped_stack(
-    work: Path, config: Path = COMPANION_SIM, say: Callable[[str], None] = lambda _: None
+    work: Path,
+    config: Path = COMPANION_SIM,
+    say: Callable[[str], None] = lambda _: None,
+    *,
+    service_fifo_priority: int | None = None,
 ) -> Iterator[ShippedStack]:
     """The README's manual path: ``python -m sim run`` (no options: config/sim/run.toml) and
     ``companion run --config CONFIG`` (working directory ``work``: its flight logs go to
     ``work/logs``), and a Zenoh session to the service; everything ends with the context.
-    Uses the shipped (fixed) ports: one such stack at a time."""
+    Uses the shipped (fixed) ports: one such stack at a time. ``service_fifo_priority``:
+    the service on SCHED_FIFO, as the systemd unit runs it."""
     ports = Ports.shipped()
     with contextlib.ExitStack() as stack:
         say("starting the simulator (python -m sim run) ...")
@@ -536,6 +541,7 @@ def shipped_stack(
                 [PY, "-m", "companion", "run", "--config", str(config.resolve())],
                 work / "service.log",
                 work,
+                fifo_priority=service_fifo_priority,
             )
         )
         session = stack.enter_context(

@@ -589,13 +589,17 @@ class StateEstimator:
         h = 0.5 * tau * tau
         qw, qx, qy, qz = qmul(qw, qx, qy, qz, *qexp(wx * tau, wy * tau, wz * tau))
         n = 1.0 / _sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        qw, qx, qy, qz = qw * n, qx * n, qy * n, qz * n
+        if qw < 0.0:  # the convention of companion.frames.matrix_to_quat
+            qw, qx, qy, qz = -qw, -qx, -qy, -qz
         return VehicleState(
             t_s=t_s,
             p_enu_m=np.array(
                 (px + vx * tau + ax * h, py + vy * tau + ay * h, pz + vz * tau + az * h)
             ),
             v_enu_m_s=np.array((vx + ax * tau, vy + ay * tau, vz + az * tau)),
-            R_enu_flu=R_from_q(qw * n, qx * n, qy * n, qz * n),
+            R_enu_flu=R_from_q(qw, qx, qy, qz),
             omega_flu_rad_s=np.array((wx, wy, wz)),
             a_enu_m_s2=np.array((ax, ay, az)),
+            q_enu_flu=np.array((qw, qx, qy, qz)),
         )

@@ -88,9 +88,10 @@ class ControlSettings:
     )
     trigger: str = string(
         choices=CONTROL_TRIGGERS,
-        default="clock",
-        doc="clock: control on absolute deadlines at control_rate_hz; mocap: right after "
-        "each fused mocap sample, on the clock while mocap is late (benchmarks.latency)",
+        default="mocap",
+        doc="mocap: the controller runs right after each fused mocap sample, and on the "
+        "clock at control_rate_hz while mocap is late (never less often); clock: on "
+        "absolute deadlines at control_rate_hz alone (benchmarks.latency)",
     )
     slow_link_rtt_s: float = real(
         0.0,

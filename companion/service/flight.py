@@ -217,7 +217,7 @@ class FlightDirector:
                 {
                     "p_enu_m": est.p_enu_m,
                     "v_enu_m_s": est.v_enu_m_s,
-                    "q_enu_flu": frames.matrix_to_quat(est.R_enu_flu),
+                    "q_enu_flu": est.quaternion(),
                     "omega_flu_rad_s": est.omega_flu_rad_s,
                     "a_enu_m_s2": est.a_enu_m_s2,
                 },

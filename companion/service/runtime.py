@@ -15,8 +15,10 @@ threads that never run service logic)::
     Zenoh thread --(call_soon_threadsafe)--> commands, status (answered on the loop)
 
     supervised tasks on the loop:
-      control   100 Hz  director.control: estimate -> controller -> PX4 boundary -> guard ->
-                        MAVSDK setpoint; kicks the setpoint watchdog, pings systemd
+      control   director.control: estimate -> controller -> PX4 boundary -> guard -> MAVSDK
+                setpoint; kicks the setpoint watchdog, pings systemd. trigger = "mocap"
+                (default): run inside each fused mocap sample's delivery (120 Hz), on the
+                100 Hz clock while mocap is late (EventTicker); "clock": 100 Hz deadlines
       planner    50 Hz  director.plan: MPC step (half a control period out of phase)
       safety     50 Hz  director.safety: the supervisor's rules and what they do
       mission    50 Hz  director.mission: the lifecycle's progress, arrival, landing
@@ -66,7 +68,7 @@ from companion.service.flight import FlightDirector, Px4Action
 from companion.service.inputs import Inputs
 from companion.service.lifecycle import STREAMING, Transition
 from companion.service.status import LinkFigures, StatusBuilder
-from companion.service.timing import LoopTimer, Trigger, run_periodic, run_triggered
+from companion.service.timing import EventTicker, LoopTimer, run_periodic
 from companion.service.watchdog import SetpointWatchdog, SystemdNotifier
 from companion.types import ImuSample, MocapSample
 
@@ -80,6 +82,8 @@ SUPERVISOR_RATE_HZ = 50.0
 MISSION_RATE_HZ = 50.0
 TASK_RESTART_DELAY_S = 1.0
 SWITCH_INTERVAL_S = 0.001
+#: trigger = "mocap": two ticks at least this fraction of a control period apart
+MIN_TICK_SPACING_OF_PERIOD = 0.5
 LINK_DELAY_PERIOD_S = 0.05  # TIMESYNC at 20 Hz
 IMU_RATE_WINDOW_S = 2.0  # the IMU rate is measured over this; below half: ask again
 IMU_RATE_REQUEST_EVERY_S = 5.0
@@ -140,7 +144,16 @@ class Service:
         )
         self.commands = CommandHandler(self.director)
         self.control_timer = LoopTimer(1.0 / c.control_rate_hz)
-        self.control_trigger = Trigger()  # [control] trigger = "mocap": fired per sample
+        #: [control] trigger = "mocap": the controller runs inside each fused sample's
+        #: delivery, on the clock while mocap is late (None: on the clock alone)
+        self.ticker: EventTicker | None = None
+        if c.trigger == "mocap":
+            self.ticker = EventTicker(
+                1.0 / c.control_rate_hz,
+                self._control_tick,
+                self.control_timer,
+                min_spacing_s=MIN_TICK_SPACING_OF_PERIOD / c.control_rate_hz,
+            )
         self.planner_timer = LoopTimer(1.0 / c.planner_rate_hz)
         self.figures = LinkFigures()
         self.flightlog: FlightLogWriter | None = None
@@ -247,17 +260,9 @@ class Service:
             await asyncio.wait_for(self.link.armed_known.wait(), 2.0)
         self.director.connected(bool(self.link.armed), time.monotonic())
         c = cfg.control
-        if c.trigger == "mocap":
-            self._spawn(
-                "control",
-                lambda: run_triggered(
-                    1.0 / c.control_rate_hz,
-                    self._control_tick,
-                    self.control_timer,
-                    self.control_trigger,
-                    min_spacing_s=0.5 / c.control_rate_hz,
-                ),
-            )
+        ticker = self.ticker
+        if ticker is not None:
+            self._spawn("control", ticker.run)
         else:
             self._spawn(
                 "control",
@@ -423,9 +428,10 @@ class Service:
             self.link.bump_reset_counter()  # tell PX4 the vision frame jumped
             d.on_estimator_reset(r.reset_jump_m, now)
         if r.fused:
+            if self.ticker is not None:  # the setpoint first, then the pose to PX4
+                self.ticker.fire(now)
             if self.link.send_mocap(sample):
                 self.figures.mocap_forwarded += 1
-            self.control_trigger.fire(time.monotonic())
         self._log(
             "/mocap",
             sample.t_s,

@@ -50,17 +50,29 @@ def attitude_disagreement(q_a_enu_flu: Quat, q_b_enu_flu: Quat) -> tuple[float, 
     Tilt error: angle between the two body z axes. Heading error: difference of the body x
     axes' headings, wrapped to [0, pi] (taken as pi when either body x axis is vertical).
     """
-    Ra = frames.quat_to_matrix(q_a_enu_flu)
-    Rb = frames.quat_to_matrix(q_b_enu_flu)
-    cz = float(np.clip(Ra[:, 2] @ Rb[:, 2], -1.0, 1.0))
-    tilt = math.acos(cz)
-    ha, hb = math.hypot(Ra[0, 0], Ra[1, 0]), math.hypot(Rb[0, 0], Rb[1, 0])
-    if ha < 1e-3 or hb < 1e-3:
+    # the body x and z axes (first and third columns of R) from each quaternion, on floats:
+    # this runs at the supervisor's 50 Hz and for every pre-arm check
+    xa, za = _x_and_z_axes(q_a_enu_flu)
+    xb, zb = _x_and_z_axes(q_b_enu_flu)
+    cz = za[0] * zb[0] + za[1] * zb[1] + za[2] * zb[2]
+    tilt = math.acos(max(-1.0, min(1.0, cz)))
+    if math.hypot(xa[0], xa[1]) < 1e-3 or math.hypot(xb[0], xb[1]) < 1e-3:
         return tilt, math.pi
-    yaw = abs(
-        frames.wrap_angle(frames.yaw_enu_from_R_enu_flu(Ra) - frames.yaw_enu_from_R_enu_flu(Rb))
-    )
+    yaw = abs(frames.wrap_angle(math.atan2(xa[1], xa[0]) - math.atan2(xb[1], xb[0])))
     return tilt, yaw
+
+
+def _x_and_z_axes(q: Quat) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The first and third columns of ``R(q)`` (:func:`companion.frames.quat_to_matrix`)."""
+    w, x, y, z = (float(v) for v in q)
+    n2 = w * w + x * x + y * y + z * z
+    if not (math.isfinite(n2) and n2 > 1e-18):
+        raise ValueError(f"quaternion {q!r} has no direction")
+    k = 2.0 / n2
+    return (
+        (1.0 - k * (y * y + z * z), k * (x * y + w * z), k * (x * z - w * y)),
+        (k * (x * z + w * y), k * (y * z - w * x), 1.0 - k * (x * x + y * y)),
+    )
 
 
 # --- the fence ----------------------------------------------------------------------------
@@ -86,9 +98,16 @@ class Fence:
 
     def outside_by_m(self, p_enu_m: Vec3) -> float:
         """Distance (m) from the box, 0 inside."""
-        p = np.asarray(p_enu_m, dtype=float)
-        d = np.maximum(self.min_enu_m - p, 0.0) + np.maximum(p - self.max_enu_m, 0.0)
-        return float(np.linalg.norm(d))
+        s = 0.0
+        for p, lo, hi in zip(
+            np.asarray(p_enu_m, dtype=float).tolist(),
+            self.min_enu_m.tolist(),
+            self.max_enu_m.tolist(),
+            strict=True,
+        ):
+            d = lo - p if p < lo else (p - hi if p > hi else 0.0)
+            s += d * d
+        return math.sqrt(s)
 
     def all_inside(self, positions_enu_m: np.ndarray) -> bool:
         p = np.asarray(positions_enu_m, dtype=float)
@@ -362,7 +381,7 @@ class SafetySupervisor:
         if est is not None and est.is_finite():
             tilt_t = self._tilt.update(frames.tilt_angle(est.R_enu_flu) > s.max_tilt_rad, now)
             rate_t = self._rate.update(
-                float(np.max(np.abs(est.omega_flu_rad_s))) > s.abort_body_rate_rad_s, now
+                max(map(abs, est.omega_flu_rad_s.tolist())) > s.abort_body_rate_rad_s, now
             )
             fence_t = self._fence.update(
                 self.fence.outside_by_m(est.p_enu_m) > s.fence_margin_m, now

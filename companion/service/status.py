@@ -146,7 +146,7 @@ class StatusBuilder:
             pose = {
                 "p_enu_m": est.p_enu_m,
                 "v_enu_m_s": est.v_enu_m_s,
-                "q_enu_flu": frames.matrix_to_quat(est.R_enu_flu),
+                "q_enu_flu": est.quaternion(),
                 "rpy_deg": np.degrees(frames.euler_zyx_from_R(est.R_enu_flu)),
             }
         if step is not None and d.state in STREAMING:

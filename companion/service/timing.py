@@ -1,4 +1,5 @@
-"""Periodic tasks on absolute deadlines of the monotonic clock, and their timing figures.
+"""Periodic tasks on absolute deadlines of the monotonic clock, event-driven ticks with a
+clock fallback (:class:`EventTicker`), and their timing figures.
 
 :func:`run_periodic` runs ``tick`` at ``t0 + phase + k * period``: the next deadline is the
 previous one plus the period (never "now + period"), so the schedule does not drift. A
@@ -11,7 +12,6 @@ period over a sliding window, for telemetry and the flight log.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -112,63 +112,116 @@ async def run_periodic(
         deadline += period_s
 
 
-class Trigger:
-    """A wake-up for :func:`run_triggered`: :meth:`fire` (on the loop) records when the
-    event happened (a mocap sample fused) and wakes the task."""
+class EventTicker:
+    """Runs ``tick`` right after each event, on the clock when no event comes.
 
-    def __init__(self) -> None:
-        self.event = asyncio.Event()
-        self.t_fired_s = math.nan
+    ``[control] trigger = "mocap"`` (the default): the service calls :meth:`fire` right
+    after it fused a mocap sample, and the controller runs *inside that call*, on the
+    newest estimate, before anything else the loop has queued (no event, no task switch:
+    the setpoint leaves within about a millisecond of the sample's arrival,
+    ``benchmarks.latency``). Events closer together than ``min_spacing_s`` (a burst after a
+    stall) tick once, then once more ``min_spacing_s`` after the last tick. When no event
+    came for ``period_s`` (mocap late or lost) it ticks on absolute deadlines of the
+    clock, ``period_s`` apart, until events come again: the controller never runs less
+    often than ``1 / period_s``.
 
-    def fire(self, t_s: float) -> None:
-        self.t_fired_s = t_s
-        self.event.set()
-
-
-async def run_triggered(
-    period_s: float,
-    tick: Callable[[float, float, int], None],
-    timer: LoopTimer,
-    trigger: Trigger,
-    *,
-    min_spacing_s: float,
-    clock: Callable[[], float] = time.monotonic,
-) -> None:
-    """Call ``tick(reference_s, now_s, missed)`` as soon as ``trigger`` fires (at most once
-    per ``min_spacing_s``), or on the clock when it has not fired for ``period_s``.
-
-    ``[control] trigger = "mocap"``: the controller runs right after each mocap sample is
-    fused instead of waiting for its next 100 Hz deadline (up to one mocap period later),
-    and falls back to the absolute-deadline schedule while mocap is late or lost. The
-    lateness recorded is the wake-up minus the trigger (or the fallback deadline).
+    ``tick(reference_s, now_s, missed)``: ``reference_s`` is the event's time (or the clock
+    deadline); ``missed`` counts whole periods without a tick. :meth:`run` is the task the
+    service supervises: it keeps the clock fallback armed and raises what a tick raised,
+    after which :meth:`fire` does nothing until :meth:`run` is started again.
     """
-    if not (period_s > 0.0 and 0.0 <= min_spacing_s < period_s):
-        raise ValueError(f"need period_s > 0 and 0 <= min_spacing_s < period_s, got "
-                         f"{period_s}, {min_spacing_s}")  # fmt: skip
-    deadline = clock() + period_s
-    last = -math.inf
-    while True:
-        timeout = deadline - clock()
-        if timeout > 0.0 and not trigger.event.is_set():
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(trigger.event.wait(), timeout)
-        else:
-            await asyncio.sleep(0)
-        now = clock()
-        if trigger.event.is_set():
-            if now - last < min_spacing_s:  # a burst of samples: keep the spacing
-                await asyncio.sleep(min_spacing_s - (now - last))
-                now = clock()
-            trigger.event.clear()
-            reference = trigger.t_fired_s if math.isfinite(trigger.t_fired_s) else now
-        else:
-            reference = deadline  # mocap late: the clock's deadline
-        missed = 0
-        lateness = now - reference
-        if now - deadline >= period_s:
-            missed = int((now - deadline) // period_s)
+
+    def __init__(
+        self,
+        period_s: float,
+        tick: Callable[[float, float, int], None],
+        timer: LoopTimer,
+        *,
+        min_spacing_s: float,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not (period_s > 0.0 and 0.0 <= min_spacing_s < period_s):
+            raise ValueError(f"need period_s > 0 and 0 <= min_spacing_s < period_s, got "
+                             f"{period_s}, {min_spacing_s}")  # fmt: skip
+        self.period_s = period_s
+        self.min_spacing_s = min_spacing_s
+        self._tick = tick
+        self.timer = timer
+        self._clock = clock
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._failed: asyncio.Future[None] | None = None
+        self._handle: asyncio.TimerHandle | None = None
+        self._handle_at = math.inf
+        self._last = -math.inf
+        self.events = 0  # ticks run by an event
+        self.clock_ticks = 0  # ticks run by the clock fallback
+
+    async def run(self) -> None:
+        """Keep the clock fallback armed until cancelled; raises what a tick raised."""
+        loop = asyncio.get_running_loop()
+        self._loop = loop
+        self._failed = loop.create_future()
+        self._last = self._clock()
+        self._arm(self._last + self.period_s)
+        try:
+            await self._failed
+        finally:
+            self._failed = None
+            self._disarm()
+
+    def fire(self, t_event_s: float) -> None:
+        """An event happened at ``t_event_s`` (on the loop): tick now, unless the last tick
+        is younger than ``min_spacing_s`` (then tick when it is that old)."""
+        if self._failed is None or self._failed.done():
+            return
+        now = self._clock()
+        if now - self._last < self.min_spacing_s:
+            self._arm(min(self._handle_at, self._last + self.min_spacing_s))
+            return
+        self.events += 1
+        self._run(t_event_s, now, now + self.period_s)
+
+    def _on_clock(self) -> None:
+        self._handle, deadline = None, self._handle_at
+        self._handle_at = math.inf
+        now = self._clock()
+        if now - self._last < self.min_spacing_s:  # an event ticked meanwhile
+            self._arm(self._last + self.min_spacing_s)
+            return
+        self.clock_ticks += 1
+        late = now - deadline
+        nxt = deadline + self.period_s
+        if late >= self.period_s:  # skip the deadlines we slept through
+            nxt += (late // self.period_s) * self.period_s
+        self._run(deadline, now, nxt)
+
+    def _run(self, reference: float, now: float, next_deadline: float) -> None:
+        missed = max(0, int((now - self._last) // self.period_s) - 1)
+        self._last = now
+        self._disarm()
         c0 = time.perf_counter()
-        tick(reference, now, missed)
-        timer.record(now, lateness, time.perf_counter() - c0, missed)
-        last = now
-        deadline = now + period_s
+        try:
+            self._tick(reference, now, missed)
+        except Exception as exc:
+            if self._failed is not None and not self._failed.done():
+                self._failed.set_exception(exc)
+            return
+        self.timer.record(now, now - reference, time.perf_counter() - c0, missed)
+        self._arm(next_deadline)
+
+    def _arm(self, at: float) -> None:
+        if self._loop is None:
+            return
+        if self._handle is not None:
+            if at >= self._handle_at:
+                return
+            self._handle.cancel()
+        # loop.call_at runs on the loop's clock: time.monotonic, as self._clock by default
+        self._handle = self._loop.call_at(at, self._on_clock)
+        self._handle_at = at
+
+    def _disarm(self) -> None:
+        if self._handle is not None:
+            self._handle.cancel()
+        self._handle = None
+        self._handle_at = math.inf

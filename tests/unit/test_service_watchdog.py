@@ -13,7 +13,7 @@ import pytest
 from companion.section import ConfigError
 from companion.service.config import load_service_config
 from companion.service.mission import LandingRamp
-from companion.service.timing import LoopTimer, Trigger, run_periodic, run_triggered
+from companion.service.timing import EventTicker, LoopTimer, run_periodic
 from companion.service.watchdog import SetpointWatchdog, SystemdNotifier
 
 pytestmark = pytest.mark.unit
@@ -189,40 +189,67 @@ def test_run_periodic_keeps_absolute_deadlines_and_skips_missed_ones() -> None:
     assert s["ticks"] == len(seen) and s["compute_ms_max"] >= 30.0
 
 
-def test_run_triggered_follows_the_trigger_and_falls_back_to_the_clock() -> None:
+def test_event_ticker_ticks_inside_each_event_and_falls_back_to_the_clock() -> None:
     import time
 
     ticks: list[tuple[float, float]] = []  # (reference, now)
-    timer = LoopTimer(0.01)
-    trig = Trigger()
+    timer = LoopTimer(0.05)
 
     def tick(reference: float, now: float, missed: int) -> None:
         ticks.append((reference, now))
 
+    # a 20 Hz clock fallback under ~100 Hz events (a slow VM oversleeps by milliseconds)
+    ticker = EventTicker(0.05, tick, timer, min_spacing_s=0.004)
+
     async def go() -> list[float]:
-        task = asyncio.ensure_future(run_triggered(0.01, tick, timer, trig, min_spacing_s=0.004))
+        task = asyncio.ensure_future(ticker.run())
+        await asyncio.sleep(0)
         fired: list[float] = []
-        for _ in range(20):  # a 120 Hz "mocap" for ~0.17 s
-            await asyncio.sleep(1 / 120)
+        for _ in range(20):
+            await asyncio.sleep(0.01)
             t = time.monotonic()
-            trig.fire(t)
+            n = len(ticks)
+            ticker.fire(t)
+            assert len(ticks) == n + 1  # ran inside fire()
             fired.append(t)
-        await asyncio.sleep(0.1)  # mocap lost: ticks on the 100 Hz clock
+        ticker.fire(time.monotonic())  # a burst: too close, deferred to min_spacing_s
+        await asyncio.sleep(0.3)  # events lost: ticks on the 20 Hz clock
         task.cancel()
         return fired
 
     fired = asyncio.run(go())
     refs = [r for r, _ in ticks]
-    on_trigger = [r for r in refs if any(abs(r - f) < 1e-9 for f in fired)]
-    assert len(on_trigger) >= 18  # (nearly) every sample ran the controller
-    lat = [now - ref for ref, now in ticks if ref in on_trigger]
-    assert np.median(lat) < 0.002  # right after the sample, not at the next deadline
-    tail = [now for _, now in ticks if now > fired[-1] + 0.015]
-    assert 6 <= len(tail) <= 11  # ~100 Hz on the clock while nothing fires
+    assert all(f in refs for f in fired)  # every event ran the controller
+    deferred = [now for ref, now in ticks if ref not in fired and now < fired[-1] + 0.02]
+    assert len(deferred) == 1  # the burst's tick, min_spacing_s after the last one
+    tail = [now for _, now in ticks if now > fired[-1] + 0.02]
+    assert 4 <= len(tail) <= 7  # ~20 Hz on the clock while nothing fires
     gaps = np.diff([now for _, now in ticks])
-    assert gaps.min() >= 0.004 - 1e-3  # never closer than min_spacing_s
+    assert gaps.min() >= 0.004 - 1e-4  # never closer than min_spacing_s
+    assert ticker.events == 20 and timer.ticks == len(ticks)
     with pytest.raises(ValueError):
-        asyncio.run(run_triggered(0.01, tick, timer, trig, min_spacing_s=0.02))
+        EventTicker(0.01, tick, timer, min_spacing_s=0.02)
+
+
+def test_event_ticker_raises_what_a_tick_raised_and_then_stays_quiet() -> None:
+    calls: list[float] = []
+
+    def tick(reference: float, now: float, missed: int) -> None:
+        calls.append(now)
+        raise RuntimeError("boom")
+
+    ticker = EventTicker(0.01, tick, LoopTimer(0.01), min_spacing_s=0.004)
+
+    async def go() -> None:
+        task = asyncio.ensure_future(ticker.run())
+        await asyncio.sleep(0)
+        ticker.fire(0.0)
+        with pytest.raises(RuntimeError, match="boom"):
+            await task
+        ticker.fire(0.0)  # the supervisor restarts run(); until then nothing ticks
+
+    asyncio.run(go())
+    assert len(calls) == 1
 
 
 def test_config_errors_name_the_key(tmp_path: Path) -> None:
