@@ -414,14 +414,7 @@ class EstimatorParams:
         0.0, 20.0, "m/s^2", lo_open=True, doc="clamp of each bias component"
     )
     gyro_bias_max_rad_s: float = real(0.0, 2.0, "rad/s", lo_open=True)
-    # input checks and gating
-    quaternion_norm_tolerance: float = real(
-        0.0, 0.1, "1", lo_open=True, doc="| |q| - 1 | above this: reject"
-    )
-    gyro_max_rad_s: float = real(
-        1.0, 100.0, "rad/s", doc="|component| above this: reject the IMU sample"
-    )
-    accel_max_m_s2: float = real(10.0, 2000.0, "m/s^2")
+    # gating (the inputs are checked where they enter: companion.io.mocap, companion.io.px4)
     gate_sigma: float = real(
         1.0,
         100.0,
@@ -477,10 +470,24 @@ class EstimatorParams:
     )
 
 
+# keys the estimator no longer reads: each input is checked once, where it enters
+_ESTIMATOR_KEYS_MOVED = {
+    "quaternion_norm_tolerance": "mocap poses are checked at the ingest, [mocap] "
+    "quat_norm_tolerance in the service config",
+    "gyro_max_rad_s": "IMU samples are checked where they enter, [mavlink] "
+    "imu_gyro_max_rad_s in the service config",
+    "accel_max_m_s2": "IMU samples are checked where they enter, [mavlink] "
+    "imu_accel_max_m_s2 in the service config",
+}
+
+
 def load_estimator(path_or_name: str | Path = "estimator") -> EstimatorParams:
     """Load ``[estimator]`` from ``config/estimator.toml`` (or a path), range-checked."""
     s = Section.from_file(_resolve(path_or_name, ""))
     e = s.table("estimator")
+    for key, where in _ESTIMATOR_KEYS_MOVED.items():
+        if e.has(key):
+            raise e.error(key, f"{e.key(key)} has moved: {where}")
     params = load(EstimatorParams, e)
     for key in ("accel_lpf_hz", "rate_lpf_hz"):
         value = getattr(params, key)

@@ -44,10 +44,14 @@ the IMU buffer is interpolated from the buffered state before it, with raw ``a``
 
 Robustness at the entry
 -----------------------
-Samples are rejected and counted (:class:`EstimatorStats`) when non-finite, when the
-quaternion norm is off by more than ``quaternion_norm_tolerance`` (smaller deviations are
-normalised), for a duplicate or out-of-order stamp, for an IMU value beyond the sensor's
-full scale, for a mocap stamp older than the buffer, and by the innovation gate
+Each input is checked once, where it enters the service: a mocap pose at the ingest
+(:mod:`companion.io.mocap`: finite, unit quaternion within ``quat_norm_tolerance``, in
+range, in order, fresh), an IMU sample at the PX4 boundary
+(:func:`companion.io.px4.imu_from_px4`: finite, within the sensor's full scale). The
+estimator takes those as given (a pose's quaternion is normalised, not judged) and rejects,
+counting (:class:`EstimatorStats`), only what depends on its own state: a stamp that
+duplicates or precedes the stream's last, a mocap stamp older than the IMU buffer, an IMU
+backlog older than the mocap-only state, and the innovation gate
 (:mod:`~companion.estimation.gating`). A gated sample never moves the estimate. When
 ``reset_after_rejections`` consecutive gated samples agree with each other, the offset is
 real (the mocap frame moved, the filter diverged): the last of them resets position and
@@ -84,7 +88,6 @@ __all__ = [
 ]
 
 _sqrt = math.sqrt
-_isfinite = math.isfinite
 
 #: Mode names (``StateEstimator.mode``).
 MODE_NONE = "uninitialised"
@@ -102,15 +105,11 @@ class EstimatorStats:
 
     mocap_accepted: int
     mocap_resets: int  # sustained offset: reset to the mocap pose (not counted as accepted)
-    mocap_rejected_nonfinite: int
-    mocap_rejected_bad_quaternion: int
     mocap_rejected_duplicate: int
     mocap_rejected_out_of_order: int
     mocap_rejected_too_old: int  # older than the IMU buffer
     mocap_rejected_gated: int  # innovation outside the gate
     imu_accepted: int
-    imu_rejected_nonfinite: int
-    imu_rejected_out_of_range: int
     imu_rejected_duplicate: int
     imu_rejected_out_of_order: int
     imu_rejected_too_old: int  # older than the mocap-only state (a late backlog)
@@ -120,9 +119,7 @@ class EstimatorStats:
     @property
     def mocap_rejected(self) -> int:
         return (
-            self.mocap_rejected_nonfinite
-            + self.mocap_rejected_bad_quaternion
-            + self.mocap_rejected_duplicate
+            self.mocap_rejected_duplicate
             + self.mocap_rejected_out_of_order
             + self.mocap_rejected_too_old
             + self.mocap_rejected_gated
@@ -131,11 +128,7 @@ class EstimatorStats:
     @property
     def imu_rejected(self) -> int:
         return (
-            self.imu_rejected_nonfinite
-            + self.imu_rejected_out_of_range
-            + self.imu_rejected_duplicate
-            + self.imu_rejected_out_of_order
-            + self.imu_rejected_too_old
+            self.imu_rejected_duplicate + self.imu_rejected_out_of_order + self.imu_rejected_too_old
         )
 
 
@@ -181,15 +174,11 @@ class StateEstimator:
         # counters (lifetime; reset() keeps them)
         self._n_m_ok = 0
         self._n_m_reset = 0
-        self._n_m_nonfinite = 0
-        self._n_m_badq = 0
         self._n_m_dup = 0
         self._n_m_ooo = 0
         self._n_m_old = 0
         self._n_m_gated = 0
         self._n_i_ok = 0
-        self._n_i_nonfinite = 0
-        self._n_i_range = 0
         self._n_i_dup = 0
         self._n_i_ooo = 0
         self._n_i_old = 0
@@ -280,15 +269,11 @@ class StateEstimator:
         return EstimatorStats(
             mocap_accepted=self._n_m_ok,
             mocap_resets=self._n_m_reset,
-            mocap_rejected_nonfinite=self._n_m_nonfinite,
-            mocap_rejected_bad_quaternion=self._n_m_badq,
             mocap_rejected_duplicate=self._n_m_dup,
             mocap_rejected_out_of_order=self._n_m_ooo,
             mocap_rejected_too_old=self._n_m_old,
             mocap_rejected_gated=self._n_m_gated,
             imu_accepted=self._n_i_ok,
-            imu_rejected_nonfinite=self._n_i_nonfinite,
-            imu_rejected_out_of_range=self._n_i_range,
             imu_rejected_duplicate=self._n_i_dup,
             imu_rejected_out_of_order=self._n_i_ooo,
             imu_rejected_too_old=self._n_i_old,
@@ -345,7 +330,8 @@ class StateEstimator:
     # --- IMU ----------------------------------------------------------------------------
 
     def add_imu(self, sample: ImuSample) -> bool:
-        """Propagate with one IMU sample (body FLU). Returns False if it was rejected."""
+        """Propagate with one IMU sample (body FLU), checked where it entered (finite, within
+        full scale: :func:`companion.io.px4.imu_from_px4`). False if it was rejected."""
         w = _as_list(sample.omega_flu_rad_s)
         f = _as_list(sample.f_flu_m_s2)
         if len(w) != 3 or len(f) != 3:
@@ -370,29 +356,6 @@ class StateEstimator:
         self, t: float, gx: float, gy: float, gz: float, fx: float, fy: float, fz: float
     ) -> bool:
         pr = self._params
-        if not (
-            _isfinite(t)
-            and _isfinite(gx)
-            and _isfinite(gy)
-            and _isfinite(gz)
-            and _isfinite(fx)
-            and _isfinite(fy)
-            and _isfinite(fz)
-        ):
-            self._n_i_nonfinite += 1
-            return False
-        wm = pr.gyro_max_rad_s
-        fm = pr.accel_max_m_s2
-        if (
-            abs(gx) > wm
-            or abs(gy) > wm
-            or abs(gz) > wm
-            or abs(fx) > fm
-            or abs(fy) > fm
-            or abs(fz) > fm
-        ):
-            self._n_i_range += 1
-            return False
         t_prev = self._t_imu
         if t <= t_prev:
             if t == t_prev:
@@ -425,7 +388,8 @@ class StateEstimator:
     # --- mocap ----------------------------------------------------------------------------
 
     def add_mocap(self, sample: MocapSample) -> bool:
-        """Fuse one mocap pose (ENU/FLU, stamped at measurement). True if it was used."""
+        """Fuse one mocap pose (ENU/FLU, stamped at measurement), checked where it entered
+        (finite, ``|q|`` within 1e-3 of 1: :mod:`companion.io.mocap`). True if it was used."""
         p = _as_list(sample.p_enu_m)
         q = _as_list(sample.q_enu_flu)
         if len(p) != 3 or len(q) != 4:
@@ -476,23 +440,7 @@ class StateEstimator:
         zqz: float,
     ) -> bool:
         pr = self._params
-        if not (
-            _isfinite(t)
-            and _isfinite(zx)
-            and _isfinite(zy)
-            and _isfinite(zz)
-            and _isfinite(zqw)
-            and _isfinite(zqx)
-            and _isfinite(zqy)
-            and _isfinite(zqz)
-        ):
-            self._n_m_nonfinite += 1
-            return False
-        nq = _sqrt(zqw * zqw + zqx * zqx + zqy * zqy + zqz * zqz)
-        if abs(nq - 1.0) > pr.quaternion_norm_tolerance:
-            self._n_m_badq += 1
-            return False
-        nq = 1.0 / nq
+        nq = 1.0 / _sqrt(zqw * zqw + zqx * zqx + zqy * zqy + zqz * zqz)  # within 1e-3 of 1
         zqw *= nq
         zqx *= nq
         zqy *= nq

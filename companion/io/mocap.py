@@ -288,8 +288,9 @@ class MocapIngest:
         async with ingest:          # or: tg.create_task(ingest.run())
             sample = await ingest.wait_for_sample(1.0)
 
-    ``on_sample`` runs on the loop for every accepted sample, in arrival order;
-    ``latest`` holds the newest one. The session belongs to the caller.
+    ``on_sample`` runs on the loop for every accepted sample, in arrival order (the
+    consumer keeps what it needs: the service's last sample lives in
+    :class:`companion.service.inputs.Inputs` alone). The session belongs to the caller.
     """
 
     LATENCY_WINDOW = 512
@@ -319,7 +320,6 @@ class MocapIngest:
         self._subscriber: Any = None
         self._poll_task: asyncio.Task[None] | None = None
         self._waiters: list[asyncio.Future[MocapSample]] = []
-        self.latest: MocapSample | None = None
 
     # -- lifecycle --
 
@@ -458,7 +458,6 @@ class MocapIngest:
     def _deliver(self, s: MocapSample) -> None:
         self._loop_latency.append(time.monotonic() - s.t_s)
         self._delivered += 1
-        self.latest = s
         if self._on_sample is not None:
             try:
                 self._on_sample(s)

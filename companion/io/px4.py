@@ -14,7 +14,7 @@ outgoing
     degrees MAVSDK's ``set_attitude_rate`` / ``set_attitude`` take.
 incoming
     :func:`q_enu_flu_from_px4` (ATTITUDE_QUATERNION), :func:`imu_from_px4` (HIGHRES_IMU,
-    FRD -> FLU).
+    FRD -> FLU; the IMU's one input check: finite, within the sensor's full scale).
 mocap to PX4
     :func:`vision_pose_ned` (VISION_POSITION_ESTIMATE: NED position, FRD Euler angles)
     and :func:`odometry_pose_ned` (ODOMETRY: NED position, ``q_ned_frd``).
@@ -45,6 +45,7 @@ from companion.types import (
 )
 
 _ZERO3 = np.zeros(3)
+_isfinite = math.isfinite
 _Q_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
 
@@ -175,9 +176,44 @@ def q_enu_flu_from_px4(q_ned_frd: Quat) -> Quat:
     return frames.quat_enu_flu_from_quat_ned_frd(q_ned_frd)
 
 
-def imu_from_px4(t_s: float, gyro_frd_rad_s: Vec3, accel_frd_m_s2: Vec3) -> ImuSample:
-    """A HIGHRES_IMU sample (FRD gyro and specific force) in body FLU, stamped ``t_s``."""
-    return ImuSample(t_s, frames.frd_to_flu(gyro_frd_rad_s), frames.frd_to_flu(accel_frd_m_s2))
+class ImuReject(ValueError):
+    """An IMU sample that must not reach the estimator; ``reason`` is a counter key
+    (``non_finite``, ``out_of_range``)."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+def imu_from_px4(
+    t_s: float,
+    gyro_frd_rad_s: tuple[float, float, float],
+    accel_frd_m_s2: tuple[float, float, float],
+    gyro_max_rad_s: float = math.inf,
+    accel_max_m_s2: float = math.inf,
+) -> ImuSample:
+    """A HIGHRES_IMU sample (FRD gyro and specific force) in body FLU, stamped ``t_s``
+    (:func:`companion.frames.frd_to_flu`, on the floats MAVSDK gives: 100 times a second).
+
+    The IMU's one check, where it enters: :class:`ImuReject` for a non-finite value or a
+    component beyond the sensor's full scale (``gyro_max_rad_s``, ``accel_max_m_s2``: a
+    saturated or corrupt reading, which the estimator would integrate)."""
+    gx, gy, gz = gyro_frd_rad_s
+    ax, ay, az = accel_frd_m_s2
+    if not (
+        _isfinite(gx)
+        and _isfinite(gy)
+        and _isfinite(gz)
+        and _isfinite(ax)
+        and _isfinite(ay)
+        and _isfinite(az)
+    ):
+        raise ImuReject("non_finite", f"IMU gyro {gyro_frd_rad_s} accel {accel_frd_m_s2}")
+    if max(abs(gx), abs(gy), abs(gz)) > gyro_max_rad_s:
+        raise ImuReject("out_of_range", f"IMU gyro {gyro_frd_rad_s} beyond {gyro_max_rad_s} rad/s")
+    if max(abs(ax), abs(ay), abs(az)) > accel_max_m_s2:
+        raise ImuReject("out_of_range", f"IMU accel {accel_frd_m_s2} beyond {accel_max_m_s2} m/s^2")
+    return ImuSample(t_s, np.array((gx, -gy, -gz)), np.array((ax, -ay, -az)))
 
 
 # --- mocap to PX4 --------------------------------------------------------------------------

@@ -47,7 +47,7 @@ import math
 import statistics
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
 
@@ -181,8 +181,12 @@ class VehicleLink:
         attitude_rate_hz: float = 50.0,
         command_timeout_s: float = 3.0,
         mocap_forward: str = "vision_position_estimate",
+        imu_gyro_max_rad_s: float = 35.0,
+        imu_accel_max_m_s2: float = 160.0,
     ) -> None:
         self.url = url
+        self.imu_gyro_max_rad_s = imu_gyro_max_rad_s
+        self.imu_accel_max_m_s2 = imu_accel_max_m_s2
         self.imu_rate_hz = imu_rate_hz
         self.attitude_rate_hz = attitude_rate_hz
         self.command_timeout_s = command_timeout_s
@@ -219,6 +223,7 @@ class VehicleLink:
         self._imu_last_t = -math.inf
         self.imu_received = 0
         self.imu_dropped = 0
+        self._imu_rejected: Counter[str] = Counter()  # by px4.ImuReject reason
         # link delay (fault row 12): TIMESYNC round trips (under _delay_lock) and the
         # IMU's lateness (under _imu_lock, taken once per sample anyway)
         self._delay_lock = threading.Lock()
@@ -411,6 +416,12 @@ class VehicleLink:
         except Exception:  # never raise into MAVSDK
             log.exception("attitude callback")
 
+    @property
+    def imu_rejected(self) -> dict[str, int]:
+        """IMU samples dropped where they enter (:func:`px4.imu_from_px4`), by reason."""
+        with self._imu_lock:
+            return dict(self._imu_rejected)
+
     def _on_imu(self, imu: Any, _ud: Any) -> None:  # MAVSDK thread
         try:
             t_arrival = time.monotonic()
@@ -425,11 +436,18 @@ class VehicleLink:
             t = min(max(t, self._imu_last_t + 1e-6), t_arrival)  # monotonic, never future
             self._imu_last_t = t
             a, w = imu.acceleration_frd, imu.angular_velocity_frd
-            sample = px4.imu_from_px4(
-                t,
-                np.array([w.forward_rad_s, w.right_rad_s, w.down_rad_s]),
-                np.array([a.forward_m_s2, a.right_m_s2, a.down_m_s2]),
-            )
+            try:
+                sample = px4.imu_from_px4(
+                    t,
+                    (float(w.forward_rad_s), float(w.right_rad_s), float(w.down_rad_s)),
+                    (float(a.forward_m_s2), float(a.right_m_s2), float(a.down_m_s2)),
+                    self.imu_gyro_max_rad_s,
+                    self.imu_accel_max_m_s2,
+                )
+            except px4.ImuReject as exc:
+                with self._imu_lock:
+                    self._imu_rejected[exc.reason] += 1
+                return
             self.last_imu = sample
             with self._imu_lock:
                 self._imu_delays.append(t_arrival - t)

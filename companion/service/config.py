@@ -135,6 +135,20 @@ class MavlinkSettings:
     attitude_rate_hz: float = real(
         5.0, 500.0, "Hz", file_default=50.0, doc="ATTITUDE_QUATERNION rate requested from PX4"
     )
+    imu_gyro_max_rad_s: float = real(
+        1.0,
+        100.0,
+        "rad/s",
+        file_default=35.0,
+        doc="an IMU sample with a gyro component above this (the sensor's full scale) is dropped",
+    )
+    imu_accel_max_m_s2: float = real(
+        10.0,
+        2000.0,
+        "m/s^2",
+        file_default=160.0,
+        doc="an IMU sample with a specific-force component above this is dropped",
+    )
     mocap_forward: str = string(
         choices=MOCAP_FORWARD_MODES, file_default="vision_position_estimate"
     )

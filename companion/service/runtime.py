@@ -123,6 +123,8 @@ class Service:
             attitude_rate_hz=cfg.mavlink.attitude_rate_hz,
             command_timeout_s=cfg.mavlink.command_timeout_s,
             mocap_forward=cfg.mavlink.mocap_forward,
+            imu_gyro_max_rad_s=cfg.mavlink.imu_gyro_max_rad_s,
+            imu_accel_max_m_s2=cfg.mavlink.imu_accel_max_m_s2,
         )
         self.inputs = Inputs(pipeline.estimator, s, self.link)
         self.watchdog = SetpointWatchdog(

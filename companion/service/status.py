@@ -17,7 +17,7 @@ the ground, ``[]`` when ready), ``events`` (the last 20, newest last: ``{"t_s", 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -41,6 +41,9 @@ class LinkCounters(Protocol):
     setpoint_errors: int
     mocap_sent: int
     imu_received: int
+
+    @property
+    def imu_rejected(self) -> Mapping[str, int]: ...  # dropped where they enter, by reason
 
 
 class TimerSummary(Protocol):
@@ -227,6 +230,7 @@ class StatusBuilder:
                 "setpoint_errors": self.link.setpoint_errors,
                 "mocap_sent": self.link.mocap_sent,
                 "imu_received": self.link.imu_received,
+                "imu_rejected": dict(self.link.imu_rejected),
                 "outputs_clamped": d.stream.guard.clamped_total,
                 "frozen_detections": d.inputs.frozen.detections,
                 "task_restarts": dict(self.figures.task_restarts),

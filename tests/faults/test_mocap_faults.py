@@ -285,10 +285,10 @@ def test_row05_non_finite_and_bad_quaternion_rejected_nothing_forwarded(
     rej = delta(rejected(s0), rejected(s1))
     leaked = sum(nf1.values()) - sum(nf0.values())
     published = {k: m1[k] - m0[k] for k in ("non_finite", "infinite", "bad_quaternion")}
+    # checked once, at the ingest: nothing of the bursts reached the estimator's gate
     est_d = {
         k: s1["estimator_stats"][k] - s0["estimator_stats"][k]
-        for k in ("mocap_rejected_nonfinite", "mocap_rejected_bad_quaternion")
-        if k in s1["estimator_stats"]
+        for k in ("mocap_rejected_gated", "mocap_resets")
     }
     row.figure(
         leaked,
@@ -303,7 +303,7 @@ def test_row05_non_finite_and_bad_quaternion_rejected_nothing_forwarded(
     # every bad sample was rejected at the ingest, by reason
     assert rej.get("non_finite", 0) >= published["non_finite"] + published["infinite"] - 2, rej
     assert rej.get("quat_norm", 0) >= published["bad_quaternion"] - 2, rej
-    assert all(v == 0 for v in est_d.values()), est_d  # none reached the estimator
+    assert all(v == 0 for v in est_d.values()), est_d
     assert all(s == "flying" and m == "Offboard" and a for _, s, m, a, _ in rows), rows
 
 

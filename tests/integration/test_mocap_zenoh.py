@@ -280,8 +280,10 @@ def test_ingest_rejects_malformed_payloads_while_the_loop_keeps_ticking() -> Non
     port = free_tcp_port()
     total = sum(N_BAD.values()) + N_GARBAGE + N_VALID_FLOOD + N_VALID_LAST
 
+    delivered: list[MocapSample] = []
+
     async def main(session: zenoh.Session) -> tuple[float, MocapIngest, float]:
-        ingest = MocapIngest(session, MocapIngestConfig(key=KEY))
+        ingest = MocapIngest(session, MocapIngestConfig(key=KEY), on_sample=delivered.append)
         gaps: list[float] = []
         stop = asyncio.Event()
 
@@ -331,7 +333,7 @@ def test_ingest_rejects_malformed_payloads_while_the_loop_keeps_ticking() -> Non
     assert st.rejected["quat_norm"] == N_BAD["quat"]
     assert st.rejected["truncated"] >= N_BAD["truncated"] + N_BAD["string"]
     assert st.rejected_total == total - n_good
-    assert ingest.latest is not None and t_end - ingest.latest.t_s < 2.0  # the last ones
+    assert delivered and t_end - delivered[-1].t_s < 2.0  # the last ones
     assert max_gap_s < 0.1
 
 

@@ -355,16 +355,14 @@ def test_mocap_dropout_is_bridged_with_bounded_drift(params: EstimatorParams) ->
 
 
 def test_bad_samples_are_rejected_counted_and_harmless(params: EstimatorParams) -> None:
+    """What depends on the estimator's own state: an outlier, duplicate and out-of-order
+    stamps. (Non-finite values, a non-unit quaternion and an IMU beyond full scale are
+    rejected where they enter: tests/unit/test_mocap_frames.py, test_px4_boundary.py.)"""
     t0 = 5.0
     p, _, _, R, _ = truth(np.array([t0]))
     q = matrix_to_quat(R[0])
     z = p[0]
-    nan = math.nan
     mocap = [
-        (t0 + 0.0001, (nan, *z[1:], *q)),  # non-finite position
-        (t0 + 0.0002, (*z, math.inf, *q[1:])),  # non-finite quaternion
-        (t0 + 0.0003, (*z, *(q * 1.01))),  # |q| = 1.01
-        (t0 + 0.0004, (*z, 0.0, 0.0, 0.0, 0.0)),  # zero quaternion
         (t0 + 0.0005, (*(z + np.array([3.0, 0.0, 0.0])), *q)),  # a 3 m jump
         (t0 + 0.0006, (*z, *(q * (1.0 + 5e-4)))),  # slightly off: normalised, accepted
         (t0 + 0.0006, (*z, *q)),  # duplicate stamp
@@ -375,25 +373,15 @@ def test_bad_samples_are_rejected_counted_and_harmless(params: EstimatorParams) 
     extra = [(t0 + 0.009 + 1e-5 * i, 1, (ts, *vals)) for i, (ts, vals) in enumerate(mocap)]
     g = (0.0, 0.0, 0.0)
     fz = (0.0, 0.0, GRAVITY_M_S2)
-    imu = [
-        (t0 + 0.0011, (nan, *g[1:], *fz)),
-        (t0 + 0.0012, (*g, *fz[:2], math.inf)),
-        (t0 + 0.0013, (50.0, *g[1:], *fz)),  # beyond the gyro full scale
-        (t0 + 0.0014, (*g, 0.0, 0.0, 400.0)),  # beyond the accel full scale
-        (t0 - 0.01, (*g, *fz)),  # out of order
-    ]
+    imu = [(t0 - 0.01, (*g, *fz))]  # out of order
     extra += [(t0 + 0.0015 + 1e-6 * i, 0, (ts, *vals)) for i, (ts, vals) in enumerate(imu)]
     f = fly(params, extra=extra)
     s = f.est.stats
-    assert s.mocap_rejected_nonfinite == 2
-    assert s.mocap_rejected_bad_quaternion == 2
     assert s.mocap_rejected_gated == 1
     assert s.mocap_rejected_duplicate == 1
     # t0 - 2 ms is older than the regular sample stamped t0 that arrived before
     assert s.mocap_rejected_out_of_order == 1
     assert s.mocap_resets == 0
-    assert s.imu_rejected_nonfinite == 2
-    assert s.imu_rejected_out_of_range == 2
     assert s.imu_rejected_out_of_order == 1
     assert s.imu_rejected_duplicate == 0
     e = np.linalg.norm(f.errors()["p"], axis=1)
@@ -610,6 +598,10 @@ def test_config_loads_and_rejects_bad_values(params: EstimatorParams, tmp_path: 
         load_estimator(bad)
     bad.write_text(text.replace("imu_timeout_s", "imu_timeout_ms"))
     with pytest.raises(ConfigError, match="imu_timeout"):
+        load_estimator(bad)
+    # a key that moved to where its input enters says where it went
+    bad.write_text(text.replace("gate_sigma = 6.0", "gate_sigma = 6.0\ngyro_max_rad_s = 35.0"))
+    with pytest.raises(ConfigError, match=r"gyro_max_rad_s has moved: .*\[mavlink\]"):
         load_estimator(bad)
     changed = dataclasses.replace(params, rate_lpf_hz=10.0)
     assert StateEstimator(changed).params.rate_lpf_hz == 10.0

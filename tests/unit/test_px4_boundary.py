@@ -70,9 +70,29 @@ def test_mocap_goes_to_px4_in_ned_with_frd_angles() -> None:
 
 
 def test_imu_comes_in_flu() -> None:
-    imu = px4.imu_from_px4(1.0, np.array([0.1, 0.2, 0.3]), np.array([0.0, 0.0, -9.8]))
+    imu = px4.imu_from_px4(1.0, (0.1, 0.2, 0.3), (0.0, 0.0, -9.8))
     np.testing.assert_allclose(imu.omega_flu_rad_s, [0.1, -0.2, -0.3])
     np.testing.assert_allclose(imu.f_flu_m_s2, [0.0, 0.0, 9.8])  # at rest: +g up in FLU
+
+
+@pytest.mark.parametrize(
+    ("gyro", "accel", "reason"),
+    [
+        ((math.nan, 0.0, 0.0), (0.0, 0.0, -9.8), "non_finite"),
+        ((0.0, 0.0, 0.0), (0.0, math.inf, -9.8), "non_finite"),
+        ((0.0, -36.0, 0.0), (0.0, 0.0, -9.8), "out_of_range"),  # beyond 2000 deg/s
+        ((0.0, 0.0, 0.0), (0.0, 0.0, -170.0), "out_of_range"),  # beyond 16 g
+    ],
+)
+def test_imu_is_checked_where_it_enters(
+    gyro: tuple[float, float, float], accel: tuple[float, float, float], reason: str
+) -> None:
+    with pytest.raises(px4.ImuReject) as exc:
+        px4.imu_from_px4(1.0, gyro, accel, gyro_max_rad_s=35.0, accel_max_m_s2=160.0)
+    assert exc.value.reason == reason
+    # at the full scale itself the sample passes
+    imu = px4.imu_from_px4(1.0, (35.0, 0.0, 0.0), (0.0, 0.0, -160.0), 35.0, 160.0)
+    assert imu.omega_flu_rad_s[0] == 35.0
 
 
 @pytest.mark.parametrize("path", ["rates", "actuators"])
