@@ -27,7 +27,8 @@ from companion.control.base import Controller
 from companion.control.geometric import GeometricController
 from companion.control.paper import PaperController
 from companion.estimation.estimator import StateEstimator
-from companion.planning.mpc import MpcPlanner, Plan
+from companion.planning.mpc import MpcPlanner
+from companion.planning.plan import Plan
 from companion.planning.references import PositionPath, ReferenceSource
 from companion.types import (
     ControlCommand,

@@ -1,5 +1,8 @@
 """JSBSim flight-dynamics model of the Quadro-XL class quadrotor (issue "Simulator" item 2).
 
+*Just over ~600 lines:* the aircraft XML it generates and the unit and frame conversions
+at its boundary share JSBSim's structural frame and units, which stay inside this module.
+
 :class:`JsbsimModel` implements :class:`sim.vehicle.PhysicsModel`: SI units, world ENU and
 body FLU at its boundary (conversions through :mod:`companion.frames`); JSBSim's feet,
 pounds, slugs, NED and FRD stay inside this module.

@@ -1,5 +1,10 @@
 """The vehicle link: PX4 through MAVSDK-Python 4.1, used from one asyncio loop.
 
+*Longer than the project's ~600 lines on purpose:* one class owns every MAVSDK object and
+every handoff between MAVSDK's thread and the loop (locks, queues, wake-ups); split, the
+thread rules would be spread over several files. Its pure parts live elsewhere: the PX4
+conversions and input checks in :mod:`companion.io.px4`.
+
 Which MAVSDK API, by measurement (``.venv/bin/python -m benchmarks.mavsdk_api``, 100 Hz
 rate setpoints for 10 s to a pymavlink vehicle in another process, 2-core VM):
 

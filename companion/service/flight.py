@@ -1,5 +1,10 @@
 """The flight director (pure): every flight decision of the service, time in, actions out.
 
+*Longer than the project's ~600 lines on purpose:* it is one state machine. Every
+transition, the task it sets and the planner target that goes with it are read together
+here; the parts that are not decisions (commands, status, the setpoint stream, inputs,
+landing ramps) are already their own modules.
+
 The service's runtime (:mod:`companion.service.runtime`) owns the I/O: Zenoh, MAVSDK,
 threads, the clock. It calls the director on the loop with the time of each event, and
 the director decides:

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from companion.config import PlannerParams, load_planner
-from companion.planning.mpc import (
-    MpcPlanner,
+from companion.planning.mpc import MpcPlanner
+from companion.planning.plan import (
     Plan,
-    _recovery_stays_inside,
     discrete_model,
+    recovery_stays_inside,
     recovery_trajectory,
     stop_plan,
 )
@@ -372,7 +372,7 @@ def test_recovery_respects_jerk_and_returns_into_the_box() -> None:
             assert abs(a[0]) == pytest.approx(abs(a0) - j_max * DT)
         inside = bool(np.all(np.abs(v) <= v_max) and np.all(np.abs(a) <= a_max))
         # the cheap test used to skip the simulation is sufficient
-        if _recovery_stays_inside(v0, a0, v_max, a_max, j_max, DT):
+        if recovery_stays_inside(v0, a0, v_max, a_max, j_max, DT):
             assert inside
         # from a continuous-time viable start no knot crosses a bound
         if abs(a0) <= a_max and abs(v0) <= v_max and abs(v0 + a0 * abs(a0) / (2 * j_max)) <= v_max:
