@@ -6,10 +6,8 @@ physics model, the UDP link and the fault hooks.
 
 What it emulates (details in each handler; sources in :mod:`sim.autopilot.modes`):
 
-* identity: HEARTBEAT at 1 Hz from component 1 (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4,
-  ``base_mode`` custom | armed, PX4 ``custom_mode``), and at once after every arm or mode
-  change; AUTOPILOT_VERSION (PX4 v1.14.0); HOME_POSITION (set when the position first
-  becomes valid on the ground and on arming);
+* identity (HEARTBEAT, AUTOPILOT_VERSION, HOME_POSITION) and telemetry at PX4's
+  "onboard" link rates: :mod:`sim.autopilot.telemetry`;
 * commands: COMMAND_ACK for every COMMAND_LONG / COMMAND_INT addressed to it;
   ``MAV_RESULT_UNSUPPORTED`` for commands it does not know; SET_MESSAGE_INTERVAL,
   GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES honoured;
@@ -28,10 +26,7 @@ What it emulates (details in each handler; sources in :mod:`sim.autopilot.modes`
 * external vision: VISION_POSITION_ESTIMATE and ODOMETRY (LOCAL_NED / LOCAL_FRD frames,
   vision estimator types) into :class:`sim.autopilot.ekf.VisionEstimator`, as EKF2 takes
   them (ATT_POS_MOCAP and mocap-typed ODOMETRY are refused as EKF2 ignores them);
-* telemetry at PX4's "onboard" link rates (``mavlink_main.cpp``, MAVLINK_MODE_ONBOARD):
-  ATTITUDE 100 Hz, ATTITUDE_QUATERNION 50, HIGHRES_IMU 50, LOCAL_POSITION_NED 30,
-  ODOMETRY 30, ATTITUDE_TARGET 10, EXTENDED_SYS_STATE 5, SYS_STATUS 5, BATTERY_STATUS 0.5,
-  HOME_POSITION 0.5, HEARTBEAT 1; STATUSTEXT on events; TIMESYNC answered.
+* STATUSTEXT on events; TIMESYNC answered.
 
 What it does not emulate (so tests do not rely on it):
 
@@ -71,7 +66,6 @@ from companion.config import GRAVITY_M_S2, VehicleParams
 from companion.frames import (
     R_ned_frd_from_R_enu_flu,
     enu_to_ned,
-    euler_zyx_from_R,
     flu_to_frd,
     matrix_to_quat,
     wrap_angle,
@@ -89,6 +83,7 @@ from sim.autopilot.position_control import (
     PositionSetpoint,
 )
 from sim.autopilot.settings import AutopilotConfig
+from sim.autopilot.telemetry import DEFAULT_STREAM_RATES_HZ, TelemetryStreams
 from sim.vehicle import PhysicsModel
 
 M = mavlink  # MAVLink constants
@@ -99,28 +94,7 @@ DENIED: int = 2
 UNSUPPORTED: int = 3
 ARM_MAX_TILT_RAD = math.radians(30.0)  # shim rule: PX4 refuses arming on a tilted estimate
 KILL_MAGIC = 21196
-PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255  # v1.14.0, FIRMWARE_VERSION_TYPE_OFFICIAL
 _NAN3 = (math.nan, math.nan, math.nan)
-#: Earth's field for HIGHRES_IMU's magnetometer, NED, gauss (Zurich, as PX4 SITL)
-_MAG_NED_GAUSS = np.array([0.21, 0.015, 0.43])
-
-#: default telemetry rates (Hz) of PX4's onboard link
-DEFAULT_STREAM_RATES_HZ: dict[int, float] = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    M.MAVLINK_MSG_ID_ATTITUDE: 100.0,
-    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
-    M.MAVLINK_MSG_ID_HIGHRES_IMU: 50.0,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
-    M.MAVLINK_MSG_ID_ODOMETRY: 30.0,
-    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
-    M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
-    M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
-    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-}
-#: messages REQUEST_MESSAGE / SET_MESSAGE_INTERVAL can ask for
-STREAMABLE = frozenset(DEFAULT_STREAM_RATES_HZ) | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
-
 
 #: fields PX4 uses from each message the service sends (MAVLink puts NaN in *unused*
 #: fields, e.g. covariances and ignored attitude quaternions, so only these are checked)
@@ -273,8 +247,8 @@ class PX4Vehicle:
         self.max_touchdown_speed_m_s = 0.0
         self.cpu_load = 0.0  # fraction of the period the loop computes (SYS_STATUS.load)
         self.esc = EscMap(told)
+        self.telemetry = TelemetryStreams(self)
         self._reboot_requested = False
-        self._battery_current_a = 0.5
         self._down_until_s: float | None = None
         self._mpc_every = max(1, round(config.physics_rate_hz / config.position_control_rate_hz))
         self._boot(time.monotonic())
@@ -304,9 +278,7 @@ class PX4Vehicle:
         self._tick_count = 0
         self._last_att: AttitudeThrust | None = None
         self.pos_ctrl_needs_reset = False
-        self.battery_used_mah = 0.0
-        self.streams = {mid: 1.0 / hz for mid, hz in DEFAULT_STREAM_RATES_HZ.items()}
-        self.next_due = {mid: now_s for mid in self.streams}
+        self.telemetry.reset(now_s)
         self.link.reset_codec()
         self._estimate = self.estimator.update(now_s, 0.0, np.zeros(3), np.zeros(3), np.zeros(3))
         self._reset_inner_loop()
@@ -429,7 +401,7 @@ class PX4Vehicle:
             return LandedState.TAKEOFF
         return LandedState.IN_AIR
 
-    def _attitude(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def attitude(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(R_ned_frd, q_ned_frd, omega_frd) of the true state (PX4's attitude estimate)."""
         s = self.physics.state
         R = R_ned_frd_from_R_enu_flu(s.R_enu_flu)
@@ -445,7 +417,7 @@ class PX4Vehicle:
             )
         if not self.land_detector.landed:
             out.append("vehicle not landed")
-        R, _, _ = self._attitude()
+        R, _, _ = self.attitude()
         if not np.all(np.isfinite(R)) or math.acos(min(1.0, max(-1.0, float(R[2, 2])))) > (
             ARM_MAX_TILT_RAD
         ):
@@ -474,7 +446,7 @@ class PX4Vehicle:
         self._set_home()
         self.statustext(M.MAV_SEVERITY_INFO, "Armed by external command")
         self._log_mode(now_s)
-        self.send_heartbeat(now_s)
+        self.telemetry.send_heartbeat(now_s)
         return ACCEPTED
 
     def disarm(self, now_s: float, reason: str, *, forced: bool = False) -> int:
@@ -488,7 +460,7 @@ class PX4Vehicle:
         self.pending_failsafe = None
         self.statustext(M.MAV_SEVERITY_INFO, f"Disarmed by {reason}")
         self._log_mode(now_s)
-        self.send_heartbeat(now_s)
+        self.telemetry.send_heartbeat(now_s)
         return ACCEPTED
 
     def can_run(self, mode: FlightMode, now_s: float) -> str:
@@ -514,7 +486,7 @@ class PX4Vehicle:
         self._enter_mode(mode)
         if changed:
             self._log_mode(now_s)
-            self.send_heartbeat(now_s)
+            self.telemetry.send_heartbeat(now_s)
 
     def _log_mode(self, now_s: float) -> None:
         self.mode_log.append((time.monotonic(), self.mode.label, self.armed))
@@ -536,7 +508,7 @@ class PX4Vehicle:
 
     def _enter_mode(self, mode: FlightMode) -> None:
         p = self._estimate.p_ned_m
-        R, _, _ = self._attitude()
+        R, _, _ = self.attitude()
         yaw = math.atan2(float(R[1, 0]), float(R[0, 0]))
         self.pos_ctrl_needs_reset = True
         if mode in (FlightMode.HOLD, FlightMode.POSCTL):
@@ -562,7 +534,7 @@ class PX4Vehicle:
     def _set_home(self) -> None:
         if self._estimate.valid:
             self.home_ned = self._estimate.p_ned_m.copy()
-            self.next_due[M.MAVLINK_MSG_ID_HOME_POSITION] = 0.0
+            self.telemetry.next_due[M.MAVLINK_MSG_ID_HOME_POSITION] = 0.0
 
     def _command(self, msg: Any, now_s: float) -> int:
         c = msg.command
@@ -596,14 +568,14 @@ class PX4Vehicle:
             return self._set_interval(int(p1), p2, now_s)
         if c == M.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(p1)
-            interval = self.streams.get(mid)
+            interval = self.telemetry.streams.get(mid)
             us = -1 if interval is None or interval <= 0 else int(interval * 1e6)
             self.send(self.link.mav.message_interval_encode(mid, us))
             return ACCEPTED
         if c == M.MAV_CMD_REQUEST_MESSAGE:
             return self._request_message(int(p1), now_s)
         if c == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self.send_autopilot_version()
+            self.telemetry.send_autopilot_version()
             return ACCEPTED
         if c == M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
             if p1 == 1.0 and not self.armed:
@@ -615,23 +587,24 @@ class PX4Vehicle:
     def _set_interval(self, mid: int, interval_us: float, now_s: float) -> int:
         if mid not in DEFAULT_STREAM_RATES_HZ:
             return DENIED
+        streams = self.telemetry.streams
         if interval_us == 0:
-            self.streams[mid] = 1.0 / DEFAULT_STREAM_RATES_HZ[mid]
+            streams[mid] = 1.0 / DEFAULT_STREAM_RATES_HZ[mid]
         elif interval_us < 0:
-            self.streams[mid] = -1.0
+            streams[mid] = -1.0
         else:
-            self.streams[mid] = max(interval_us * 1e-6, 0.001)
-        self.next_due[mid] = now_s
+            streams[mid] = max(interval_us * 1e-6, 0.001)
+        self.telemetry.next_due[mid] = now_s
         return ACCEPTED
 
     def _request_message(self, mid: int, now_s: float) -> int:
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self.send_autopilot_version()
+            self.telemetry.send_autopilot_version()
             return ACCEPTED
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION and self.home_ned is None:
             return DENIED  # PX4 has no home yet either
         if mid in DEFAULT_STREAM_RATES_HZ:
-            self._send_stream(mid, now_s)
+            self.telemetry.send_stream(mid, now_s)
             return ACCEPTED
         return UNSUPPORTED
 
@@ -788,7 +761,7 @@ class PX4Vehicle:
         if not all(math.isfinite(v) for v in used):
             self.rejected_setpoints += 1
             return
-        R, _, _ = self._attitude()
+        R, _, _ = self.attitude()
         heading = math.atan2(float(R[1, 0]), float(R[0, 0]))
         p_est = self._estimate.p_ned_m
         if frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
@@ -868,7 +841,7 @@ class PX4Vehicle:
         v_ned = enu_to_ned(s.v_enu_m_s)
         a_ned = enu_to_ned(s.a_enu_m_s2)
         self._estimate = self.estimator.update(now_s, dt_s, p_ned, v_ned, a_ned)
-        R, q, omega_frd = self._attitude()
+        R, q, omega_frd = self.attitude()
         was_landed = self.land_detector.landed
         v_for_ld = self._estimate.v_ned_m_s if self._estimate.valid else v_ned
         climb_rate, descend = self._climb_rate_control()
@@ -895,8 +868,8 @@ class PX4Vehicle:
         self._commander(now_s)
         omega_cmd = self._control(now_s, dt_s, R, q, omega_frd, p_ned, v_ned, a_ned)
         self._step_physics(omega_cmd, dt_s)
-        self._battery(dt_s)
-        self._telemetry(now_s)
+        self.telemetry.update_battery(dt_s)
+        self.telemetry.send_due(now_s)
         self._tick_count += 1
 
     def _climb_rate_control(self) -> tuple[bool, bool]:
@@ -1134,288 +1107,6 @@ class PX4Vehicle:
         self.thrust_cmd = float(np.mean([self.esc.thrust_fraction(float(c)) for c in u]))
         self.att_sp = _AttitudeSetpointOut(None, np.zeros(3), self.thrust_cmd, 0xFF)
         return self.esc.rotor_speed_rad_s(u, armed=True)
-
-    # --- telemetry -------------------------------------------------------------------------------
-
-    def _battery(self, dt_s: float) -> None:
-        if self.armed:
-            # about 18 A at hover for this class of vehicle, 2 A idle, linear in thrust
-            amps = 2.0 + 18.0 * self.thrust_cmd / max(self.params.get("MPC_THR_HOVER"), 0.05)
-            self.battery_used_mah += amps * dt_s / 3.6
-        else:
-            amps = 0.5
-            self.battery_used_mah += amps * dt_s / 3.6
-        self._battery_current_a = amps
-
-    def _telemetry(self, now_s: float) -> None:
-        for mid, interval in self.streams.items():
-            if interval <= 0.0 or now_s < self.next_due[mid]:
-                continue
-            if mid == M.MAVLINK_MSG_ID_HOME_POSITION and self.home_ned is None:
-                continue
-            # absolute schedule; skip missed slots instead of bursting
-            due = self.next_due[mid] + interval
-            self.next_due[mid] = due if due > now_s else now_s + interval
-            self._send_stream(mid, now_s)
-
-    def send_heartbeat(self, now_s: float) -> None:
-        if self.link.faults.heartbeats_stopped(now_s):
-            return
-        if not self.armed:
-            state = M.MAV_STATE_STANDBY
-        elif self.failsafe_cause:
-            state = M.MAV_STATE_CRITICAL
-        else:
-            state = M.MAV_STATE_ACTIVE
-        self.send(
-            self.link.mav.heartbeat_encode(
-                M.MAV_TYPE_QUADROTOR,
-                M.MAV_AUTOPILOT_PX4,
-                modes.base_mode(self.armed),
-                self.mode.custom_mode,
-                state,
-            )
-        )
-
-    def send_autopilot_version(self) -> None:
-        caps = (
-            M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-            | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-            | 1024  # SET_ACTUATOR_TARGET (reserved since PX4 1.14 dropped the message)
-            | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
-            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-        )
-        self.send(
-            self.link.mav.autopilot_version_encode(
-                caps,
-                PX4_VERSION,
-                0,
-                0,
-                0,
-                list(b"simshim\x00"),
-                [0] * 8,
-                [0] * 8,
-                0x26AC,  # PX4's vendor id in SITL
-                0x0011,
-                0x5349_4D00_0000_0000 + self.sysid,
-            )
-        )
-
-    def _send_stream(self, mid: int, now_s: float) -> None:
-        mav = self.link.mav
-        tb = self.time_boot_ms(now_s)
-        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            self.send_heartbeat(now_s)
-            return
-        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self.send_autopilot_version()
-            return
-        if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            self.send(
-                mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, int(self.landed_state()))
-            )
-            return
-        if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
-            self._send_sys_status(now_s)
-            return
-        if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
-            self._send_battery()
-            return
-        if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
-            self._send_home()
-            return
-        if mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
-            a = self.att_sp
-            qt = a.q_ned_frd if a.q_ned_frd is not None else np.array([1.0, 0.0, 0.0, 0.0])
-            w = a.omega_frd_rad_s
-            self.send(
-                mav.attitude_target_encode(
-                    tb,
-                    a.type_mask,
-                    list(map(float, qt)),
-                    float(w[0]),
-                    float(w[1]),
-                    float(w[2]),
-                    float(a.thrust),
-                )
-            )
-            return
-        R, q, omega = self._attitude()
-        if mid == M.MAVLINK_MSG_ID_ATTITUDE:
-            roll, pitch, yaw = euler_zyx_from_R(R)
-            self.send(mav.attitude_encode(tb, roll, pitch, yaw, *map(float, omega)))
-        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            self.send(mav.attitude_quaternion_encode(tb, *map(float, q), *map(float, omega)))
-        elif mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
-            self._send_imu(now_s, R, omega)
-        elif mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            p, v = self._estimate.p_ned_m, self._estimate.v_ned_m_s
-            self.send(mav.local_position_ned_encode(tb, *map(float, p), *map(float, v)))
-        elif mid == M.MAVLINK_MSG_ID_ODOMETRY:
-            self._send_odometry(now_s, R, q, omega)
-
-    def _send_sys_status(self, now_s: float) -> None:
-        S = M
-        present = (
-            S.MAV_SYS_STATUS_SENSOR_3D_GYRO
-            | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | S.MAV_SYS_STATUS_SENSOR_3D_MAG
-            | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-            | S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-            | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-            | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-            | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-            | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-            | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-            | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-            | S.MAV_SYS_STATUS_AHRS
-            | S.MAV_SYS_STATUS_SENSOR_BATTERY
-            | S.MAV_SYS_STATUS_PREARM_CHECK
-        )
-        if not self.config.ev_required:
-            present |= S.MAV_SYS_STATUS_SENSOR_GPS
-        health = present & ~(
-            S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-            | S.MAV_SYS_STATUS_SENSOR_GPS
-            | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-            | S.MAV_SYS_STATUS_PREARM_CHECK
-        )
-        est = self._estimate
-        if est.valid and est.source in ("vision", "dead_reckoning"):
-            # MAVSDK derives is_local_position_ok from this bit on a vision-only vehicle:
-            # healthy while the vision-aided local position is valid (dead reckoning
-            # included, EKF2_NOAID_TOUT); ODOMETRY.quality tells fusing (100) from DR (50)
-            health |= S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-        if est.source == "truth":
-            health |= S.MAV_SYS_STATUS_SENSOR_GPS
-        if est.valid:
-            health |= S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-        if not self.armed and not self.prearm_failures(now_s):
-            health |= S.MAV_SYS_STATUS_PREARM_CHECK
-        volt, remaining = self._battery_voltage()
-        c = self.link.counters
-        self.send(
-            self.link.mav.sys_status_encode(
-                present,
-                present,
-                health,
-                min(1000, int(self.cpu_load * 1000)),
-                int(volt * 1000),
-                int(self._battery_current_a * 100),
-                remaining,
-                0,
-                c.rx_bad,
-                0,
-                0,
-                0,
-                0,
-            )
-        )
-
-    def _battery_voltage(self) -> tuple[float, int]:
-        capacity_mah = 5000.0
-        frac = max(0.0, 1.0 - self.battery_used_mah / capacity_mah)
-        volt = 4.0 * (3.5 + 0.7 * frac) - 0.01 * self._battery_current_a
-        return volt, round(100 * frac)
-
-    def _send_battery(self) -> None:
-        volt, remaining = self._battery_voltage()
-        cell_mv = int(volt / 4.0 * 1000)
-        voltages = [cell_mv] * 4 + [65535] * 6
-        self.send(
-            self.link.mav.battery_status_encode(
-                0,
-                M.MAV_BATTERY_FUNCTION_ALL,
-                M.MAV_BATTERY_TYPE_LIPO,
-                32767,
-                voltages,
-                int(self._battery_current_a * 100),
-                int(self.battery_used_mah),
-                -1,
-                remaining,
-                0,
-                M.MAV_BATTERY_CHARGE_STATE_OK,
-            )
-        )
-
-    def _send_home(self) -> None:
-        if self.home_ned is None:
-            return
-        h = self.home_ned
-        lat0 = math.radians(self.config.home_lat_deg)
-        r_earth = 6378137.0
-        lat = self.config.home_lat_deg + math.degrees(float(h[0]) / r_earth)
-        lon = self.config.home_lon_deg + math.degrees(float(h[1]) / (r_earth * math.cos(lat0)))
-        alt = self.config.home_alt_m - float(h[2])
-        self.send(
-            self.link.mav.home_position_encode(
-                int(lat * 1e7),
-                int(lon * 1e7),
-                int(alt * 1000),
-                float(h[0]),
-                float(h[1]),
-                float(h[2]),
-                [1.0, 0.0, 0.0, 0.0],
-                0.0,
-                0.0,
-                0.0,
-            )
-        )
-
-    def _imu_frd(self) -> tuple[np.ndarray, np.ndarray]:
-        imu = self.physics.imu()
-        return flu_to_frd(imu.f_flu_m_s2), flu_to_frd(imu.omega_flu_rad_s)
-
-    def _send_imu(self, now_s: float, R: np.ndarray, omega: np.ndarray) -> None:
-        acc, gyro = self._imu_frd()
-        mag = R.T @ _MAG_NED_GAUSS
-        alt_m = self.config.home_alt_m - float(self._estimate.p_ned_m[2])
-        pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt_m) ** 5.25588
-        self.send(
-            self.link.mav.highres_imu_encode(
-                int((now_s - self.boot_s) * 1e6),
-                *map(float, acc),
-                *map(float, gyro),
-                *map(float, mag),
-                pressure_hpa,
-                0.0,
-                alt_m,
-                25.0,
-                0x1FFF,
-            )
-        )
-
-    def _send_odometry(self, now_s: float, R: np.ndarray, q: np.ndarray, omega: np.ndarray) -> None:
-        est = self._estimate
-        v_frd = R.T @ est.v_ned_m_s  # PX4 sends the velocity in the body frame
-        var_p = 1e-4 if est.fusing_vision else (0.0 if est.source == "truth" else 1.0)
-        pose_cov = [math.nan] * 21
-        vel_cov = [math.nan] * 21
-        for i in (0, 6, 11):
-            pose_cov[i] = var_p
-            vel_cov[i] = 1e-3
-        for i in (15, 18, 20):
-            pose_cov[i] = 1e-4
-            vel_cov[i] = 1e-4
-        self.send(
-            self.link.mav.odometry_encode(
-                int((now_s - self.boot_s) * 1e6),
-                M.MAV_FRAME_LOCAL_NED,
-                M.MAV_FRAME_BODY_FRD,
-                *map(float, est.p_ned_m),
-                list(map(float, q)),
-                *map(float, v_frd),
-                *map(float, omega),
-                pose_cov,
-                vel_cov,
-                est.reset_counter & 0xFF,
-                M.MAV_ESTIMATOR_TYPE_VISION if est.fusing_vision else M.MAV_ESTIMATOR_TYPE_NAIVE,
-                100 if est.fusing_vision or est.source == "truth" else (50 if est.valid else 0),
-            )
-        )
 
     # --- status ------------------------------------------------------------------------------
 

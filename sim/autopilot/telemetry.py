@@ -1,0 +1,357 @@
+"""The telemetry the shim sends (:class:`TelemetryStreams`, a part of
+:class:`sim.autopilot.vehicle.PX4Vehicle`), and the battery model it reports.
+
+What it emulates:
+
+* identity: HEARTBEAT at 1 Hz from component 1 (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4,
+  ``base_mode`` custom | armed, PX4 ``custom_mode``), and at once after every arm or mode
+  change; AUTOPILOT_VERSION (PX4 v1.14.0); HOME_POSITION (set when the position first
+  becomes valid on the ground and on arming);
+* telemetry at PX4's "onboard" link rates (``mavlink_main.cpp``, MAVLINK_MODE_ONBOARD):
+  ATTITUDE 100 Hz, ATTITUDE_QUATERNION 50, HIGHRES_IMU 50, LOCAL_POSITION_NED 30,
+  ODOMETRY 30, ATTITUDE_TARGET 10, EXTENDED_SYS_STATE 5, SYS_STATUS 5, BATTERY_STATUS 0.5,
+  HOME_POSITION 0.5, HEARTBEAT 1.
+"""
+
+from __future__ import annotations
+
+import math
+import typing
+
+import numpy as np
+
+from companion.frames import euler_zyx_from_R, flu_to_frd
+from sim.autopilot import modes
+from sim.autopilot.link import mavlink
+
+if typing.TYPE_CHECKING:
+    from sim.autopilot.vehicle import PX4Vehicle
+
+M = mavlink  # MAVLink constants
+PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255  # v1.14.0, FIRMWARE_VERSION_TYPE_OFFICIAL
+#: Earth's field for HIGHRES_IMU's magnetometer, NED, gauss (Zurich, as PX4 SITL)
+_MAG_NED_GAUSS = np.array([0.21, 0.015, 0.43])
+
+#: default telemetry rates (Hz) of PX4's onboard link
+DEFAULT_STREAM_RATES_HZ: dict[int, float] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 100.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+    M.MAVLINK_MSG_ID_HIGHRES_IMU: 50.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+    M.MAVLINK_MSG_ID_ODOMETRY: 30.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+}
+#: messages REQUEST_MESSAGE / SET_MESSAGE_INTERVAL can ask for
+STREAMABLE = frozenset(DEFAULT_STREAM_RATES_HZ) | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+
+
+class TelemetryStreams:
+    """The vehicle's outgoing streams: their schedule (``streams``: interval in s per
+    message id, <= 0 when off; ``next_due``), what each message carries, and the battery
+    it reports. Reads the state of the :class:`PX4Vehicle` it belongs to."""
+
+    def __init__(self, vehicle: PX4Vehicle) -> None:
+        self.vehicle = vehicle
+        self._battery_current_a = 0.5
+        self.battery_used_mah = 0.0
+        self.streams: dict[int, float] = {}
+        self.next_due: dict[int, float] = {}
+
+    def reset(self, now_s: float) -> None:
+        """At every boot: a full battery, PX4's default rates, every stream due now."""
+        self.battery_used_mah = 0.0
+        self.streams = {mid: 1.0 / hz for mid, hz in DEFAULT_STREAM_RATES_HZ.items()}
+        self.next_due = {mid: now_s for mid in self.streams}
+
+    def update_battery(self, dt_s: float) -> None:
+        v = self.vehicle
+        if v.armed:
+            # about 18 A at hover for this class of vehicle, 2 A idle, linear in thrust
+            amps = 2.0 + 18.0 * v.thrust_cmd / max(v.params.get("MPC_THR_HOVER"), 0.05)
+            self.battery_used_mah += amps * dt_s / 3.6
+        else:
+            amps = 0.5
+            self.battery_used_mah += amps * dt_s / 3.6
+        self._battery_current_a = amps
+
+    def send_due(self, now_s: float) -> None:
+        v = self.vehicle
+        for mid, interval in self.streams.items():
+            if interval <= 0.0 or now_s < self.next_due[mid]:
+                continue
+            if mid == M.MAVLINK_MSG_ID_HOME_POSITION and v.home_ned is None:
+                continue
+            # absolute schedule; skip missed slots instead of bursting
+            due = self.next_due[mid] + interval
+            self.next_due[mid] = due if due > now_s else now_s + interval
+            self.send_stream(mid, now_s)
+
+    def send_heartbeat(self, now_s: float) -> None:
+        v = self.vehicle
+        if v.link.faults.heartbeats_stopped(now_s):
+            return
+        if not v.armed:
+            state = M.MAV_STATE_STANDBY
+        elif v.failsafe_cause:
+            state = M.MAV_STATE_CRITICAL
+        else:
+            state = M.MAV_STATE_ACTIVE
+        v.send(
+            v.link.mav.heartbeat_encode(
+                M.MAV_TYPE_QUADROTOR,
+                M.MAV_AUTOPILOT_PX4,
+                modes.base_mode(v.armed),
+                v.mode.custom_mode,
+                state,
+            )
+        )
+
+    def send_autopilot_version(self) -> None:
+        v = self.vehicle
+        caps = (
+            M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | 1024  # SET_ACTUATOR_TARGET (reserved since PX4 1.14 dropped the message)
+            | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
+            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        )
+        v.send(
+            v.link.mav.autopilot_version_encode(
+                caps,
+                PX4_VERSION,
+                0,
+                0,
+                0,
+                list(b"simshim\x00"),
+                [0] * 8,
+                [0] * 8,
+                0x26AC,  # PX4's vendor id in SITL
+                0x0011,
+                0x5349_4D00_0000_0000 + v.sysid,
+            )
+        )
+
+    def send_stream(self, mid: int, now_s: float) -> None:
+        v = self.vehicle
+        mav = v.link.mav
+        tb = v.time_boot_ms(now_s)
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            self.send_heartbeat(now_s)
+            return
+        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self.send_autopilot_version()
+            return
+        if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            v.send(mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, int(v.landed_state())))
+            return
+        if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
+            self._send_sys_status(now_s)
+            return
+        if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            self._send_battery()
+            return
+        if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
+            self._send_home()
+            return
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+            a = v.att_sp
+            qt = a.q_ned_frd if a.q_ned_frd is not None else np.array([1.0, 0.0, 0.0, 0.0])
+            w = a.omega_frd_rad_s
+            v.send(
+                mav.attitude_target_encode(
+                    tb,
+                    a.type_mask,
+                    list(map(float, qt)),
+                    float(w[0]),
+                    float(w[1]),
+                    float(w[2]),
+                    float(a.thrust),
+                )
+            )
+            return
+        R, q, omega = v.attitude()
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE:
+            roll, pitch, yaw = euler_zyx_from_R(R)
+            v.send(mav.attitude_encode(tb, roll, pitch, yaw, *map(float, omega)))
+        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            v.send(mav.attitude_quaternion_encode(tb, *map(float, q), *map(float, omega)))
+        elif mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
+            self._send_imu(now_s, R, omega)
+        elif mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            p, v_ned = v.estimate.p_ned_m, v.estimate.v_ned_m_s
+            v.send(mav.local_position_ned_encode(tb, *map(float, p), *map(float, v_ned)))
+        elif mid == M.MAVLINK_MSG_ID_ODOMETRY:
+            self._send_odometry(now_s, R, q, omega)
+
+    def _send_sys_status(self, now_s: float) -> None:
+        v = self.vehicle
+        S = M
+        present = (
+            S.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | S.MAV_SYS_STATUS_SENSOR_3D_MAG
+            | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+            | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+            | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            | S.MAV_SYS_STATUS_AHRS
+            | S.MAV_SYS_STATUS_SENSOR_BATTERY
+            | S.MAV_SYS_STATUS_PREARM_CHECK
+        )
+        if not v.config.ev_required:
+            present |= S.MAV_SYS_STATUS_SENSOR_GPS
+        health = present & ~(
+            S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+            | S.MAV_SYS_STATUS_SENSOR_GPS
+            | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | S.MAV_SYS_STATUS_PREARM_CHECK
+        )
+        est = v.estimate
+        if est.valid and est.source in ("vision", "dead_reckoning"):
+            # MAVSDK derives is_local_position_ok from this bit on a vision-only vehicle:
+            # healthy while the vision-aided local position is valid (dead reckoning
+            # included, EKF2_NOAID_TOUT); ODOMETRY.quality tells fusing (100) from DR (50)
+            health |= S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+        if est.source == "truth":
+            health |= S.MAV_SYS_STATUS_SENSOR_GPS
+        if est.valid:
+            health |= S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+        if not v.armed and not v.prearm_failures(now_s):
+            health |= S.MAV_SYS_STATUS_PREARM_CHECK
+        volt, remaining = self._battery_voltage()
+        c = v.link.counters
+        v.send(
+            v.link.mav.sys_status_encode(
+                present,
+                present,
+                health,
+                min(1000, int(v.cpu_load * 1000)),
+                int(volt * 1000),
+                int(self._battery_current_a * 100),
+                remaining,
+                0,
+                c.rx_bad,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+
+    def _battery_voltage(self) -> tuple[float, int]:
+        capacity_mah = 5000.0
+        frac = max(0.0, 1.0 - self.battery_used_mah / capacity_mah)
+        volt = 4.0 * (3.5 + 0.7 * frac) - 0.01 * self._battery_current_a
+        return volt, round(100 * frac)
+
+    def _send_battery(self) -> None:
+        v = self.vehicle
+        volt, remaining = self._battery_voltage()
+        cell_mv = int(volt / 4.0 * 1000)
+        voltages = [cell_mv] * 4 + [65535] * 6
+        v.send(
+            v.link.mav.battery_status_encode(
+                0,
+                M.MAV_BATTERY_FUNCTION_ALL,
+                M.MAV_BATTERY_TYPE_LIPO,
+                32767,
+                voltages,
+                int(self._battery_current_a * 100),
+                int(self.battery_used_mah),
+                -1,
+                remaining,
+                0,
+                M.MAV_BATTERY_CHARGE_STATE_OK,
+            )
+        )
+
+    def _send_home(self) -> None:
+        v = self.vehicle
+        if v.home_ned is None:
+            return
+        h = v.home_ned
+        lat0 = math.radians(v.config.home_lat_deg)
+        r_earth = 6378137.0
+        lat = v.config.home_lat_deg + math.degrees(float(h[0]) / r_earth)
+        lon = v.config.home_lon_deg + math.degrees(float(h[1]) / (r_earth * math.cos(lat0)))
+        alt = v.config.home_alt_m - float(h[2])
+        v.send(
+            v.link.mav.home_position_encode(
+                int(lat * 1e7),
+                int(lon * 1e7),
+                int(alt * 1000),
+                float(h[0]),
+                float(h[1]),
+                float(h[2]),
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+            )
+        )
+
+    def _imu_frd(self) -> tuple[np.ndarray, np.ndarray]:
+        imu = self.vehicle.physics.imu()
+        return flu_to_frd(imu.f_flu_m_s2), flu_to_frd(imu.omega_flu_rad_s)
+
+    def _send_imu(self, now_s: float, R: np.ndarray, omega: np.ndarray) -> None:
+        v = self.vehicle
+        acc, gyro = self._imu_frd()
+        mag = R.T @ _MAG_NED_GAUSS
+        alt_m = v.config.home_alt_m - float(v.estimate.p_ned_m[2])
+        pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt_m) ** 5.25588
+        v.send(
+            v.link.mav.highres_imu_encode(
+                int((now_s - v.boot_s) * 1e6),
+                *map(float, acc),
+                *map(float, gyro),
+                *map(float, mag),
+                pressure_hpa,
+                0.0,
+                alt_m,
+                25.0,
+                0x1FFF,
+            )
+        )
+
+    def _send_odometry(self, now_s: float, R: np.ndarray, q: np.ndarray, omega: np.ndarray) -> None:
+        v = self.vehicle
+        est = v.estimate
+        v_frd = R.T @ est.v_ned_m_s  # PX4 sends the velocity in the body frame
+        var_p = 1e-4 if est.fusing_vision else (0.0 if est.source == "truth" else 1.0)
+        pose_cov = [math.nan] * 21
+        vel_cov = [math.nan] * 21
+        for i in (0, 6, 11):
+            pose_cov[i] = var_p
+            vel_cov[i] = 1e-3
+        for i in (15, 18, 20):
+            pose_cov[i] = 1e-4
+            vel_cov[i] = 1e-4
+        v.send(
+            v.link.mav.odometry_encode(
+                int((now_s - v.boot_s) * 1e6),
+                M.MAV_FRAME_LOCAL_NED,
+                M.MAV_FRAME_BODY_FRD,
+                *map(float, est.p_ned_m),
+                list(map(float, q)),
+                *map(float, v_frd),
+                *map(float, omega),
+                pose_cov,
+                vel_cov,
+                est.reset_counter & 0xFF,
+                M.MAV_ESTIMATOR_TYPE_VISION if est.fusing_vision else M.MAV_ESTIMATOR_TYPE_NAIVE,
+                100 if est.fusing_vision or est.source == "truth" else (50 if est.valid else 0),
+            )
+        )
