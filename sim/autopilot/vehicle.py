@@ -8,10 +8,9 @@ What it emulates (details in each handler; sources in :mod:`sim.autopilot.modes`
 
 * identity (HEARTBEAT, AUTOPILOT_VERSION, HOME_POSITION) and telemetry at PX4's
   "onboard" link rates: :mod:`sim.autopilot.telemetry`;
-* commands: COMMAND_ACK for every COMMAND_LONG / COMMAND_INT addressed to it;
-  ``MAV_RESULT_UNSUPPORTED`` for commands it does not know; SET_MESSAGE_INTERVAL,
-  GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES honoured;
-* PARAM protocol (REQUEST_LIST / REQUEST_READ / SET -> PARAM_VALUE, INT32 bytewise);
+* commands, the PARAM protocol, setpoints (SET_ATTITUDE_TARGET,
+  SET_ACTUATOR_CONTROL_TARGET, SET_POSITION_TARGET_LOCAL_NED), external vision
+  (VISION_POSITION_ESTIMATE, ODOMETRY) and TIMESYNC: :mod:`sim.autopilot.handlers`;
 * arming with pre-arm checks (valid position estimate, landed, attitude within 30 deg of
   level, offboard signal when arming in offboard) and STATUSTEXT reasons; disarm (refused
   in the air), forced kill (ARM_DISARM param2 = 21196), flight termination; land detector
@@ -19,14 +18,7 @@ What it emulates (details in each handler; sources in :mod:`sim.autopilot.modes`
 * modes Hold, Land, Takeoff, Position (as with centred sticks: there is no RC) and
   Offboard, with PX4's offboard rules and failsafes (``COM_OF_LOSS_T``,
   ``COM_OBL_RC_ACT``, ``COM_FAIL_ACT_T``), position-loss fallback to Land (descend);
-* setpoints: SET_ATTITUDE_TARGET (rates + thrust, or attitude + thrust),
-  SET_ACTUATOR_CONTROL_TARGET (PX4 <= 1.13 only; see :meth:`PX4Vehicle._on_actuators`),
-  SET_POSITION_TARGET_LOCAL_NED (frames LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED,
-  BODY_OFFSET_NED) into :class:`sim.autopilot.position_control.PositionController`;
-* external vision: VISION_POSITION_ESTIMATE and ODOMETRY (LOCAL_NED / LOCAL_FRD frames,
-  vision estimator types) into :class:`sim.autopilot.ekf.VisionEstimator`, as EKF2 takes
-  them (ATT_POS_MOCAP and mocap-typed ODOMETRY are refused as EKF2 ignores them);
-* STATUSTEXT on events; TIMESYNC answered.
+* STATUSTEXT on events.
 
 What it does not emulate (so tests do not rely on it):
 
@@ -52,9 +44,7 @@ from __future__ import annotations
 import math
 import os
 import time
-import typing
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -68,14 +58,14 @@ from companion.frames import (
     enu_to_ned,
     flu_to_frd,
     matrix_to_quat,
-    wrap_angle,
 )
 from companion.types import RotorCommand, VehicleState
 from sim.autopilot import ekf, modes
+from sim.autopilot.handlers import ACCEPTED, TEMPORARILY_REJECTED, MessageHandlers, OffboardSetpoint
 from sim.autopilot.link import MavlinkLink, mavlink
 from sim.autopilot.mixer import EscMap
 from sim.autopilot.modes import FailsafeAction, FlightMode, LandedState
-from sim.autopilot.params import ParamSpec, ParamStore, decode_value, encode_value
+from sim.autopilot.params import ParamSpec, ParamStore
 from sim.autopilot.position_control import (
     AttitudeThrust,
     MpcParams,
@@ -83,44 +73,12 @@ from sim.autopilot.position_control import (
     PositionSetpoint,
 )
 from sim.autopilot.settings import AutopilotConfig
-from sim.autopilot.telemetry import DEFAULT_STREAM_RATES_HZ, TelemetryStreams
+from sim.autopilot.telemetry import TelemetryStreams
 from sim.vehicle import PhysicsModel
 
 M = mavlink  # MAVLink constants
-# MAV_RESULT (typed: pymavlink's constants are untyped)
-ACCEPTED: int = 0
-TEMPORARILY_REJECTED: int = 1
-DENIED: int = 2
-UNSUPPORTED: int = 3
 ARM_MAX_TILT_RAD = math.radians(30.0)  # shim rule: PX4 refuses arming on a tilted estimate
-KILL_MAGIC = 21196
 _NAN3 = (math.nan, math.nan, math.nan)
-
-#: fields PX4 uses from each message the service sends (MAVLink puts NaN in *unused*
-#: fields, e.g. covariances and ignored attitude quaternions, so only these are checked)
-_CHECKED_FIELDS: dict[str, tuple[str, ...]] = {
-    "SET_ATTITUDE_TARGET": ("body_roll_rate", "body_pitch_rate", "body_yaw_rate", "thrust"),
-    "SET_ACTUATOR_CONTROL_TARGET": ("controls",),
-    "SET_POSITION_TARGET_LOCAL_NED": (),
-    "VISION_POSITION_ESTIMATE": ("x", "y", "z", "roll", "pitch", "yaw"),
-    "ODOMETRY": ("x", "y", "z", "q"),
-}
-_SETPOINT_TYPES = frozenset(
-    {"SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET", "SET_POSITION_TARGET_LOCAL_NED"}
-)
-
-
-def _field_values(msg: Any, fields: tuple[str, ...]) -> tuple[float, ...]:
-    out: list[float] = []
-    for name in fields:
-        v = getattr(msg, name, None)
-        if v is None:  # a message without the field (a test's stand-in)
-            continue
-        if isinstance(v, list | tuple):
-            out.extend(float(x) for x in v[:4])
-        else:
-            out.append(float(v))
-    return tuple(out)
 
 
 # --- inner loop (PX4 rate / attitude control, by the "Simulator" issue) ----------------------
@@ -135,19 +93,6 @@ def _make_inner_loop(name: str, told: VehicleParams) -> tuple[Any, Any, Any]:
 
 
 # --- small value types -----------------------------------------------------------------------
-
-
-@dataclass
-class OffboardSetpoint:
-    """The last offboard setpoint (PX4 switches control on the last message type)."""
-
-    kind: str  # "rates", "attitude", "actuators" or "position"
-    t_s: float
-    omega_frd_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    q_ned_frd: np.ndarray | None = None
-    thrust_norm: float = 0.0
-    rotor_u: np.ndarray | None = None
-    position: PositionSetpoint | None = None
 
 
 @dataclass(frozen=True)
@@ -243,12 +188,11 @@ class PX4Vehicle:
         self.setpoint_log: deque[tuple[float, str, tuple[float, ...]]] = deque(maxlen=8000)
         #: (monotonic s, mode label, armed) at every change of mode or arming
         self.mode_log: deque[tuple[float, str, bool]] = deque(maxlen=500)
-        self._vision_warned: set[str] = set()
         self.max_touchdown_speed_m_s = 0.0
         self.cpu_load = 0.0  # fraction of the period the loop computes (SYS_STATUS.load)
         self.esc = EscMap(told)
         self.telemetry = TelemetryStreams(self)
-        self._reboot_requested = False
+        self.handlers = MessageHandlers(self)
         self._down_until_s: float | None = None
         self._mpc_every = max(1, round(config.physics_rate_hz / config.position_control_rate_hz))
         self._boot(time.monotonic())
@@ -379,13 +323,6 @@ class PX4Vehicle:
         chunks = [data[i : i + 50] for i in range(0, len(data), 50)]
         for seq, chunk in enumerate(chunks):
             self.send(self.link.mav.statustext_encode(severity, chunk, msg_id, seq))
-
-    def ack(self, msg: Any, result: int, progress: int = 0) -> None:
-        self.send(
-            self.link.mav.command_ack_encode(
-                msg.command, result, progress, 0, msg.get_srcSystem(), msg.get_srcComponent()
-            )
-        )
 
     # --- state --------------------------------------------------------------------------
 
@@ -536,295 +473,10 @@ class PX4Vehicle:
             self.home_ned = self._estimate.p_ned_m.copy()
             self.telemetry.next_due[M.MAVLINK_MSG_ID_HOME_POSITION] = 0.0
 
-    def _command(self, msg: Any, now_s: float) -> int:
-        c = msg.command
-        p1, p2, p3 = float(msg.param1), float(msg.param2), float(msg.param3)
-        if c == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            forced = round(p2) == KILL_MAGIC if math.isfinite(p2) else False
-            if p1 == 1.0:
-                return self.arm(now_s)  # PX4 runs pre-arm checks for external commands
-            if p1 == 0.0:
-                return self.disarm(now_s, "kill" if forced else "external command", forced=forced)
-            return DENIED
-        if c == M.MAV_CMD_DO_SET_MODE:
-            mode = modes.mode_from_set_mode_command(p1, p2, p3)
-            if mode is None:
-                self.statustext(M.MAV_SEVERITY_CRITICAL, "Mode not emulated by the shim")
-                return TEMPORARILY_REJECTED
-            return self.request_mode(mode, now_s)
-        if c == M.MAV_CMD_NAV_LAND:
-            result = self.request_mode(FlightMode.LAND, now_s)
-            if result == ACCEPTED:
-                self.statustext(M.MAV_SEVERITY_INFO, "Landing at current position")
-            return result
-        if c == M.MAV_CMD_NAV_TAKEOFF:
-            return self.request_mode(FlightMode.TAKEOFF, now_s)
-        if c == M.MAV_CMD_DO_FLIGHTTERMINATION:
-            if p1 > 0.5 and self.armed:
-                self.disarm(now_s, "flight termination", forced=True)
-                return ACCEPTED
-            return DENIED
-        if c == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_interval(int(p1), p2, now_s)
-        if c == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            mid = int(p1)
-            interval = self.telemetry.streams.get(mid)
-            us = -1 if interval is None or interval <= 0 else int(interval * 1e6)
-            self.send(self.link.mav.message_interval_encode(mid, us))
-            return ACCEPTED
-        if c == M.MAV_CMD_REQUEST_MESSAGE:
-            return self._request_message(int(p1), now_s)
-        if c == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self.telemetry.send_autopilot_version()
-            return ACCEPTED
-        if c == M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
-            if p1 == 1.0 and not self.armed:
-                self._reboot_requested = True
-                return ACCEPTED
-            return DENIED
-        return UNSUPPORTED
-
-    def _set_interval(self, mid: int, interval_us: float, now_s: float) -> int:
-        if mid not in DEFAULT_STREAM_RATES_HZ:
-            return DENIED
-        streams = self.telemetry.streams
-        if interval_us == 0:
-            streams[mid] = 1.0 / DEFAULT_STREAM_RATES_HZ[mid]
-        elif interval_us < 0:
-            streams[mid] = -1.0
-        else:
-            streams[mid] = max(interval_us * 1e-6, 0.001)
-        self.telemetry.next_due[mid] = now_s
-        return ACCEPTED
-
-    def _request_message(self, mid: int, now_s: float) -> int:
-        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self.telemetry.send_autopilot_version()
-            return ACCEPTED
-        if mid == M.MAVLINK_MSG_ID_HOME_POSITION and self.home_ned is None:
-            return DENIED  # PX4 has no home yet either
-        if mid in DEFAULT_STREAM_RATES_HZ:
-            self.telemetry.send_stream(mid, now_s)
-            return ACCEPTED
-        return UNSUPPORTED
-
     # --- incoming messages ----------------------------------------------------------------
 
     def handle(self, msg: Any, now_s: float) -> None:
-        if self._down_until_s is not None:
-            return
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if src == (self.sysid, self.compid):
-            return  # our own messages echoed back
-        t = msg.get_type()
-        self.rx_counts[t] = self.rx_counts.get(t, 0) + 1
-        fields = _CHECKED_FIELDS.get(t)
-        if fields is not None:
-            values = _field_values(msg, fields)
-            if not all(math.isfinite(x) for x in values):
-                self.nonfinite_rx[t] = self.nonfinite_rx.get(t, 0) + 1
-            if t in _SETPOINT_TYPES:
-                self.setpoint_log.append((now_s, t, values))
-        handler = self._handlers.get(t)
-        if handler is not None:
-            handler(self, msg, now_s)
-
-    def _for_us(self, msg: Any) -> bool:
-        ts = getattr(msg, "target_system", 0)
-        tc = getattr(msg, "target_component", 0)
-        return ts in (0, self.sysid) and tc in (0, self.compid)
-
-    def _on_command(self, msg: Any, now_s: float) -> None:
-        if not self._for_us(msg):
-            return
-        self._reboot_requested = False
-        result = self._command(msg, now_s)
-        self.ack(msg, result)
-        if self._reboot_requested:
-            self.reboot(now_s, 0.5)
-
-    def _on_param_request_list(self, msg: Any, now_s: float) -> None:
-        if not self._for_us(msg):
-            return
-        for i, name in enumerate(self.params.names()):
-            self._send_param(name, i)
-
-    def _on_param_request_read(self, msg: Any, now_s: float) -> None:
-        if not self._for_us(msg):
-            return
-        name = _param_name(msg.param_id)
-        if msg.param_index >= 0:
-            by_index = self.params.by_index(msg.param_index)
-            if by_index is None:
-                return
-            name = by_index
-        if name in self.params:
-            self._send_param(name)
-
-    def _on_param_set(self, msg: Any, now_s: float) -> None:
-        if not self._for_us(msg):
-            return
-        name = _param_name(msg.param_id)
-        if name not in self.params:
-            return  # PX4 stays silent for unknown names (the client times out)
-        value = decode_value(msg.param_type, msg.param_value)
-        try:
-            self.params.set(name, value)
-        except ValueError as exc:
-            self.statustext(M.MAV_SEVERITY_ERROR, f"param {exc}")
-        self._send_param(name)  # the (possibly unchanged) value confirms or refuses
-
-    def _send_param(self, name: str, index: int | None = None) -> None:
-        spec = self.params.spec(name)
-        self.send(
-            self.link.mav.param_value_encode(
-                name.encode("ascii"),
-                encode_value(spec, self.params.get(name)),
-                spec.mav_type,
-                len(self.params),
-                self.params.index(name) if index is None else index,
-            )
-        )
-
-    def _on_attitude_target(self, msg: Any, now_s: float) -> None:
-        if not self._for_us(msg):
-            return
-        mask = int(msg.type_mask)
-        rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], float)
-        for bit in range(3):
-            if mask & (1 << bit):
-                rates[bit] = 0.0
-        thrust = float(msg.thrust)
-        if mask & 64:  # throttle ignored: keep the last one
-            thrust = self.sp.thrust_norm if self.sp is not None else 0.0
-        if not (np.all(np.isfinite(rates)) and math.isfinite(thrust)):
-            self.rejected_setpoints += 1
-            return
-        thrust = min(1.0, max(0.0, thrust))
-        if mask & 128:  # attitude ignored: body rates + thrust (MAVSDK set_attitude_rate)
-            self.sp = OffboardSetpoint("rates", now_s, rates, None, thrust)
-        else:
-            q = np.array(msg.q, dtype=float)
-            n = float(np.linalg.norm(q))
-            if not (math.isfinite(n) and n > 0.5):
-                self.rejected_setpoints += 1
-                return
-            self.sp = OffboardSetpoint("attitude", now_s, rates, q / n, thrust)
-        self.offboard.on_setpoint(now_s)
-
-    def _on_actuators(self, msg: Any, now_s: float) -> None:
-        """SET_ACTUATOR_CONTROL_TARGET, group 0: ``controls[0..3]`` are the normalised
-        commands (0..1, thrust-linear as PX4's output with ``THR_MDL_FAC``) of motors 1..4
-        in the vehicle config's numbering.
-
-        PX4 1.13 and older accepted this message in offboard; PX4 >= 1.14 removed it
-        (PX4-Autopilot #20837, MAVSDK #2578), so this path only works against the shim and
-        old PX4. (PX4 1.13 fed group 0 into its mixer as roll/pitch/yaw/thrust; the project's
-        actuator path sends per-motor commands, which the shim applies directly.)
-        """
-        if not self._for_us(msg) or msg.group_mlx != 0:
-            return
-        u = np.array(msg.controls[:4], dtype=float)
-        if not np.all(np.isfinite(u)):
-            self.rejected_setpoints += 1
-            return
-        self.sp = OffboardSetpoint("actuators", now_s, rotor_u=np.clip(u, 0.0, 1.0))
-        self.offboard.on_setpoint(now_s)
-
-    def _on_position_target(self, msg: Any, now_s: float) -> None:
-        if not self._for_us(msg):
-            return
-        mask = int(msg.type_mask)
-        frame = int(msg.coordinate_frame)
-        pos = [
-            math.nan if mask & (1 << i) else float(v) for i, v in enumerate((msg.x, msg.y, msg.z))
-        ]
-        vel = [
-            math.nan if mask & (1 << (3 + i)) else float(v)
-            for i, v in enumerate((msg.vx, msg.vy, msg.vz))
-        ]
-        acc = [
-            math.nan if mask & (1 << (6 + i)) else float(v)
-            for i, v in enumerate((msg.afx, msg.afy, msg.afz))
-        ]
-        yaw = math.nan if mask & 1024 else float(msg.yaw)
-        yawspeed = math.nan if mask & 2048 else float(msg.yaw_rate)
-        used = [
-            v
-            for v, ign in zip(pos + vel + acc, [mask & (1 << i) for i in range(9)], strict=True)
-            if not ign
-        ]
-        if not (mask & 1024):
-            used.append(yaw)
-        if not (mask & 2048):
-            used.append(yawspeed)
-        if not all(math.isfinite(v) for v in used):
-            self.rejected_setpoints += 1
-            return
-        R, _, _ = self.attitude()
-        heading = math.atan2(float(R[1, 0]), float(R[0, 0]))
-        p_est = self._estimate.p_ned_m
-        if frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
-            c, s = math.cos(heading), math.sin(heading)
-
-            def rot(v: list[float]) -> list[float]:
-                return [c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]]
-
-            vel, acc = rot(vel), rot(acc)
-            if frame == M.MAV_FRAME_BODY_OFFSET_NED:
-                pos = rot(pos)
-        if frame in (M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_OFFSET_NED):
-            pos = [pos[i] + float(p_est[i]) for i in range(3)]
-            if math.isfinite(yaw):
-                yaw = wrap_angle(yaw + heading)
-        elif frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED):
-            self.rejected_setpoints += 1
-            return
-        sp = PositionSetpoint(
-            p_ned_m=(pos[0], pos[1], pos[2]),
-            v_ned_m_s=(vel[0], vel[1], vel[2]),
-            a_ned_m_s2=(acc[0], acc[1], acc[2]),
-            yaw_rad=yaw,
-            yawspeed_rad_s=yawspeed,
-        )
-        self.sp = OffboardSetpoint("position", now_s, position=sp)
-        self.offboard.on_setpoint(now_s)
-
-    def _on_vision(self, msg: Any, now_s: float) -> None:
-        """External vision, as PX4 >= 1.14 maps it (PX4 guide "Using Vision or Motion
-        Capture Systems", ``MavlinkReceiver::handle_message_odometry``): EKF2 fuses
-        VISION_POSITION_ESTIMATE and ODOMETRY with ``frame_id`` LOCAL_NED or LOCAL_FRD and
-        estimator type VISION, VIO or UNKNOWN. ODOMETRY with estimator MOCAP, another frame
-        (MAVSDK's ``MavFrame.MOCAP_NED`` is frame 14) and ATT_POS_MOCAP go to PX4's mocap
-        topic, which EKF2 does not read: counted as rejected, with one STATUSTEXT warning
-        (a shim courtesy; PX4 only logs it on its console)."""
-        t = msg.get_type()
-        reason = ""
-        if t == "ATT_POS_MOCAP":
-            reason = "ATT_POS_MOCAP is not fused by EKF2 (send VISION_POSITION_ESTIMATE)"
-        elif t == "ODOMETRY":
-            if msg.frame_id not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_FRD):
-                reason = f"ODOMETRY frame {msg.frame_id} not supported (LOCAL_NED or LOCAL_FRD)"
-            elif msg.estimator_type not in (
-                M.MAV_ESTIMATOR_TYPE_UNKNOWN,
-                M.MAV_ESTIMATOR_TYPE_VISION,
-                M.MAV_ESTIMATOR_TYPE_VIO,
-            ):
-                reason = f"ODOMETRY estimator {msg.estimator_type} is not fused by EKF2"
-        if reason:
-            self.estimator.rejected += 1
-            if reason not in self._vision_warned:
-                self._vision_warned.add(reason)
-                self.statustext(M.MAV_SEVERITY_WARNING, reason)
-            return
-        self.estimator.on_vision(now_s, np.array([msg.x, msg.y, msg.z], dtype=float))
-
-    def _on_timesync(self, msg: Any, now_s: float) -> None:
-        if msg.tc1 == 0:
-            now_ns = int((now_s - self.boot_s) * 1e9)
-            self.send(self.link.mav.timesync_encode(now_ns, msg.ts1))
-
-    _handlers: typing.ClassVar[dict[str, Callable[[PX4Vehicle, Any, float], None]]] = {}
+        self.handlers.handle(msg, now_s)
 
     # --- the periodic part -------------------------------------------------------------------
 
@@ -1123,25 +775,3 @@ class _AttitudeSetpointOut:
     omega_frd_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
     thrust: float = 0.0
     type_mask: int = 0
-
-
-def _param_name(raw: Any) -> str:
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", "replace")
-    return str(raw).split("\x00", 1)[0]
-
-
-PX4Vehicle._handlers = {
-    "COMMAND_LONG": PX4Vehicle._on_command,
-    "COMMAND_INT": PX4Vehicle._on_command,
-    "PARAM_REQUEST_LIST": PX4Vehicle._on_param_request_list,
-    "PARAM_REQUEST_READ": PX4Vehicle._on_param_request_read,
-    "PARAM_SET": PX4Vehicle._on_param_set,
-    "SET_ATTITUDE_TARGET": PX4Vehicle._on_attitude_target,
-    "SET_ACTUATOR_CONTROL_TARGET": PX4Vehicle._on_actuators,
-    "SET_POSITION_TARGET_LOCAL_NED": PX4Vehicle._on_position_target,
-    "VISION_POSITION_ESTIMATE": PX4Vehicle._on_vision,
-    "ODOMETRY": PX4Vehicle._on_vision,
-    "ATT_POS_MOCAP": PX4Vehicle._on_vision,
-    "TIMESYNC": PX4Vehicle._on_timesync,
-}

@@ -450,15 +450,15 @@ def test_commander_offboard_loss_holds_then_lands_with_com_fail_act_t() -> None:
             v.handle(_rates_sp(0.42), t0 + t)
             last_sp = t
         if not armed and t > 0.2:
-            assert v._command(_cmd(400, 1.0), t0 + t) == 0  # MAV_RESULT_ACCEPTED
+            assert v.handlers.command(_cmd(400, 1.0), t0 + t) == 0  # MAV_RESULT_ACCEPTED
             armed = True
         if not entered and t >= 0.5:
             # a 0.5 s old stream is refused (TEMPORARILY_REJECTED = 1) ...
-            assert v._command(_cmd(176, 1.0, 6.0, 0.0), t0 + t) == 1
+            assert v.handlers.command(_cmd(176, 1.0, 6.0, 0.0), t0 + t) == 1
             entered = True
         if entered and v.mode is not FlightMode.OFFBOARD and t >= 1.2:
             # ... a 1.2 s old one accepted
-            assert v._command(_cmd(176, 1.0, 6.0, 0.0), t0 + t) == 0
+            assert v.handlers.command(_cmd(176, 1.0, 6.0, 0.0), t0 + t) == 0
         v.tick(t0 + t, dt)
         t += dt
     assert v.mode is FlightMode.OFFBOARD and not v.land_detector.landed
@@ -486,10 +486,10 @@ def test_commander_refuses_to_arm_without_position_and_says_why() -> None:
     v = PX4Vehicle(cfg, IdealModel(TrueVehicle.paper(told)), told, _Recorder().link)
     t0 = v.boot_s
     v.tick(t0 + 0.01, 0.0025)
-    assert v._command(_cmd(400, 1.0), t0 + 0.02) == 1  # TEMPORARILY_REJECTED
+    assert v.handlers.command(_cmd(400, 1.0), t0 + 0.02) == 1  # TEMPORARILY_REJECTED
     assert any("no vision fused" in s for s in v.statustexts)
     v.handle(_Msg("VISION_POSITION_ESTIMATE", x=0.0, y=0.0, z=0.0), t0 + 0.03)
     v.tick(t0 + 0.04, 0.0025)
-    assert v._command(_cmd(400, 1.0), t0 + 0.05) == 0
+    assert v.handlers.command(_cmd(400, 1.0), t0 + 0.05) == 0
     # disarm refused in the air is tested over MAVSDK; a kill is always accepted
-    assert v._command(_cmd(400, 0.0, 21196.0), t0 + 0.06) == 0 and not v.armed
+    assert v.handlers.command(_cmd(400, 0.0, 21196.0), t0 + 0.06) == 0 and not v.armed
