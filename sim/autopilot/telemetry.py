@@ -72,7 +72,7 @@ class TelemetryStreams:
         v = self.vehicle
         if v.armed:
             # about 18 A at hover for this class of vehicle, 2 A idle, linear in thrust
-            amps = 2.0 + 18.0 * v.thrust_cmd / max(v.params.get("MPC_THR_HOVER"), 0.05)
+            amps = 2.0 + 18.0 * v.control.thrust_cmd / max(v.params.get("MPC_THR_HOVER"), 0.05)
             self.battery_used_mah += amps * dt_s / 3.6
         else:
             amps = 0.5
@@ -162,7 +162,7 @@ class TelemetryStreams:
             self._send_home()
             return
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
-            a = v.att_sp
+            a = v.control.att_sp
             qt = a.q_ned_frd if a.q_ned_frd is not None else np.array([1.0, 0.0, 0.0, 0.0])
             w = a.omega_frd_rad_s
             v.send(

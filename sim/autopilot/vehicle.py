@@ -2,15 +2,25 @@
 
 :class:`PX4Vehicle` is the autopilot's logic (commander, estimator, controllers,
 telemetry); :class:`Autopilot` runs it in real time in a background thread, with the
-physics model, the UDP link and the fault hooks.
+physics model, the UDP link and the fault hooks. The vehicle holds its parts, each with a
+reference back to it: :class:`~sim.autopilot.handlers.MessageHandlers` (incoming MAVLink),
+:class:`~sim.autopilot.telemetry.TelemetryStreams` (outgoing MAVLink) and
+:class:`~sim.autopilot.cascade.ControlCascade` (the controllers).
 
-What it emulates (details in each handler; sources in :mod:`sim.autopilot.modes`):
+What it emulates (details in each handler; sources in :mod:`sim.autopilot.modes`). The
+vehicle's parts each list theirs:
 
-* identity (HEARTBEAT, AUTOPILOT_VERSION, HOME_POSITION) and telemetry at PX4's
-  "onboard" link rates: :mod:`sim.autopilot.telemetry`;
-* commands, the PARAM protocol, setpoints (SET_ATTITUDE_TARGET,
-  SET_ACTUATOR_CONTROL_TARGET, SET_POSITION_TARGET_LOCAL_NED), external vision
-  (VISION_POSITION_ESTIMATE, ODOMETRY) and TIMESYNC: :mod:`sim.autopilot.handlers`;
+* :mod:`sim.autopilot.handlers`: what it receives: commands, the PARAM protocol,
+  setpoints (SET_ATTITUDE_TARGET, SET_ACTUATOR_CONTROL_TARGET,
+  SET_POSITION_TARGET_LOCAL_NED), external vision (VISION_POSITION_ESTIMATE, ODOMETRY),
+  TIMESYNC;
+* :mod:`sim.autopilot.telemetry`: what it sends: identity (HEARTBEAT, AUTOPILOT_VERSION,
+  HOME_POSITION) and telemetry at PX4's "onboard" link rates;
+* :mod:`sim.autopilot.cascade`: how it flies: PX4's position / attitude / rate cascade,
+  per offboard setpoint kind and per mode;
+
+and the commander, here:
+
 * arming with pre-arm checks (valid position estimate, landed, attitude within 30 deg of
   level, offboard signal when arming in offboard) and STATUSTEXT reasons; disarm (refused
   in the air), forced kill (ARM_DISARM param2 = 21196), flight termination; land detector
@@ -45,7 +55,7 @@ import math
 import os
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -61,17 +71,12 @@ from companion.frames import (
 )
 from companion.types import RotorCommand, VehicleState
 from sim.autopilot import ekf, modes
+from sim.autopilot.cascade import ControlCascade, make_inner_loop, register_inner_loop_params
 from sim.autopilot.handlers import ACCEPTED, TEMPORARILY_REJECTED, MessageHandlers, OffboardSetpoint
 from sim.autopilot.link import MavlinkLink, mavlink
-from sim.autopilot.mixer import EscMap
 from sim.autopilot.modes import FailsafeAction, FlightMode, LandedState
-from sim.autopilot.params import ParamSpec, ParamStore
-from sim.autopilot.position_control import (
-    AttitudeThrust,
-    MpcParams,
-    PositionController,
-    PositionSetpoint,
-)
+from sim.autopilot.params import ParamStore
+from sim.autopilot.position_control import PositionSetpoint
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.telemetry import TelemetryStreams
 from sim.vehicle import PhysicsModel
@@ -79,17 +84,6 @@ from sim.vehicle import PhysicsModel
 M = mavlink  # MAVLink constants
 ARM_MAX_TILT_RAD = math.radians(30.0)  # shim rule: PX4 refuses arming on a tilted estimate
 _NAN3 = (math.nan, math.nan, math.nan)
-
-
-# --- inner loop (PX4 rate / attitude control, by the "Simulator" issue) ----------------------
-
-
-def _make_inner_loop(name: str, told: VehicleParams) -> tuple[Any, Any, Any]:
-    """(params, AttitudeController, RateController) from ``sim.autopilot.rate_control``."""
-    from sim.autopilot import rate_control as rc
-
-    params = rc.load_rate_control_params(name)
-    return params, rc.AttitudeController(params), rc.RateController(params, told)
 
 
 # --- small value types -----------------------------------------------------------------------
@@ -158,10 +152,9 @@ class PX4Vehicle:
         self.link = link
         self.sysid = config.system_id
         self.compid = config.component_id
-        self._inner = inner_loop or _make_inner_loop(config.rate_control, told)
-        self.rc_params, self.att_ctrl, self.rate_ctrl = self._inner
+        inner = inner_loop or make_inner_loop(config.rate_control, told)
         self.params = ParamStore()
-        self._register_inner_loop_params()
+        register_inner_loop_params(self.params, inner[0])
         hover = told.thrust_curve.normalised_from_newtons(told.weight_N)
         self.params.set_default("MPC_THR_HOVER", round(hover, 3))
         for name, value in config.params.items():
@@ -169,7 +162,7 @@ class PX4Vehicle:
                 raise ValueError(f"unknown PX4 parameter {name!r} in the shim config")
             self.params.set(name, value, force=True)
         self.params.on_change = self._on_param_change
-        self.pos_ctrl = PositionController(self._mpc_params())
+        self.control = ControlCascade(self, inner)
         self.estimator = ekf.VisionEstimator(self._estimator_params(), not config.ev_required)
         self.land_detector = modes.LandDetector(
             modes.LandDetectorParams(trigger_time_s=self.params.get("LNDMC_TRIG_TIME"))
@@ -190,11 +183,9 @@ class PX4Vehicle:
         self.mode_log: deque[tuple[float, str, bool]] = deque(maxlen=500)
         self.max_touchdown_speed_m_s = 0.0
         self.cpu_load = 0.0  # fraction of the period the loop computes (SYS_STATUS.load)
-        self.esc = EscMap(told)
         self.telemetry = TelemetryStreams(self)
         self.handlers = MessageHandlers(self)
         self._down_until_s: float | None = None
-        self._mpc_every = max(1, round(config.physics_rate_hz / config.position_control_rate_hz))
         self._boot(time.monotonic())
 
     # --- boot / reboot ------------------------------------------------------------------
@@ -216,16 +207,10 @@ class PX4Vehicle:
         self.offboard.reset()
         self.estimator.reset()
         self.land_detector.reset(True)
-        self.pos_ctrl.reset()
-        self.att_sp = _AttitudeSetpointOut()
-        self.thrust_cmd = 0.0
-        self._tick_count = 0
-        self._last_att: AttitudeThrust | None = None
-        self.pos_ctrl_needs_reset = False
+        self.control.reset()
         self.telemetry.reset(now_s)
         self.link.reset_codec()
         self._estimate = self.estimator.update(now_s, 0.0, np.zeros(3), np.zeros(3), np.zeros(3))
-        self._reset_inner_loop()
         self.statustext(M.MAV_SEVERITY_INFO, "[sim.autopilot] PX4-like shim ready")
 
     def reboot(self, now_s: float, downtime_s: float) -> None:
@@ -244,35 +229,6 @@ class PX4Vehicle:
 
     # --- parameters -------------------------------------------------------------------
 
-    def _register_inner_loop_params(self) -> None:
-        """PX4's MC_* names for the inner-loop gains (PARAM protocol), current values as
-        defaults (rate limits in deg/s, as PX4 has them)."""
-        from sim.autopilot import rate_control as rc
-
-        for name, default, lo, hi in rc.px4_param_specs(self.rc_params):
-            self.params.register(ParamSpec(name, default, lo, hi, unit="PX4 MC_*"))
-
-    def _mpc_params(self) -> MpcParams:
-        p = self.params.get
-        return MpcParams(
-            xy_p=p("MPC_XY_P"),
-            z_p=p("MPC_Z_P"),
-            xy_vel_p=p("MPC_XY_VEL_P_ACC"),
-            xy_vel_i=p("MPC_XY_VEL_I_ACC"),
-            xy_vel_d=p("MPC_XY_VEL_D_ACC"),
-            z_vel_p=p("MPC_Z_VEL_P_ACC"),
-            z_vel_i=p("MPC_Z_VEL_I_ACC"),
-            z_vel_d=p("MPC_Z_VEL_D_ACC"),
-            xy_vel_max_m_s=p("MPC_XY_VEL_MAX"),
-            z_vel_max_up_m_s=p("MPC_Z_VEL_MAX_UP"),
-            z_vel_max_dn_m_s=p("MPC_Z_VEL_MAX_DN"),
-            tilt_max_rad=math.radians(p("MPC_TILTMAX_AIR")),
-            thr_min=p("MPC_THR_MIN"),
-            thr_max=p("MPC_THR_MAX"),
-            thr_xy_margin=p("MPC_THR_XY_MARG"),
-            thr_hover=p("MPC_THR_HOVER"),
-        )
-
     def _estimator_params(self) -> ekf.EstimatorParams:
         return ekf.EstimatorParams(
             ev_ctrl=int(self.params.get("EKF2_EV_CTRL")),
@@ -281,7 +237,7 @@ class PX4Vehicle:
 
     def _on_param_change(self, name: str, value: float) -> None:
         if name.startswith("MPC_"):
-            self.pos_ctrl.set_params(self._mpc_params())
+            self.control.set_mpc_params()
         elif name.startswith("EKF2_"):
             self.estimator.set_params(self._estimator_params())
         elif name == "COM_OF_LOSS_T":
@@ -289,22 +245,7 @@ class PX4Vehicle:
         elif name == "LNDMC_TRIG_TIME":
             self.land_detector.set_trigger_time(value)
         elif name.startswith("MC_"):
-            from sim.autopilot import rate_control as rc
-
-            # new gains: new controllers (the integrator restarts, as after a PX4 reboot)
-            self.rc_params = rc.apply_px4_param(self.rc_params, name, value)
-            self.att_ctrl, self.rate_ctrl = self._rebuild_inner_loop()
-
-    def _rebuild_inner_loop(self) -> tuple[Any, Any]:
-        from sim.autopilot import rate_control as rc
-
-        return rc.AttitudeController(self.rc_params), rc.RateController(self.rc_params, self.told)
-
-    def _reset_inner_loop(self) -> None:
-        for ctrl in (self.att_ctrl, self.rate_ctrl):
-            reset = getattr(ctrl, "reset", None)
-            if reset is not None:
-                reset()
+            self.control.set_inner_loop_param(name, value)
 
     # --- output helpers ---------------------------------------------------------------
 
@@ -378,8 +319,8 @@ class PX4Vehicle:
         self.taken_off = False
         self.failsafe_cause = ""
         self.pending_failsafe = None
-        self.pos_ctrl.reset()
-        self._reset_inner_loop()
+        self.control.pos_ctrl.reset()
+        self.control.reset_inner_loop()
         self._set_home()
         self.statustext(M.MAV_SEVERITY_INFO, "Armed by external command")
         self._log_mode(now_s)
@@ -420,7 +361,7 @@ class PX4Vehicle:
         self.failsafe_cause = failsafe
         if not failsafe:
             self.pending_failsafe = None
-        self._enter_mode(mode)
+        self.enter_mode(mode)
         if changed:
             self._log_mode(now_s)
             self.telemetry.send_heartbeat(now_s)
@@ -443,11 +384,11 @@ class PX4Vehicle:
         self.set_mode(mode, now_s)
         return ACCEPTED
 
-    def _enter_mode(self, mode: FlightMode) -> None:
+    def enter_mode(self, mode: FlightMode) -> None:
         p = self._estimate.p_ned_m
         R, _, _ = self.attitude()
         yaw = math.atan2(float(R[1, 0]), float(R[0, 0]))
-        self.pos_ctrl_needs_reset = True
+        self.control.pos_ctrl_needs_reset = True
         if mode in (FlightMode.HOLD, FlightMode.POSCTL):
             self.hold_sp = PositionSetpoint(
                 p_ned_m=(float(p[0]), float(p[1]), float(p[2])),
@@ -496,13 +437,13 @@ class PX4Vehicle:
         R, q, omega_frd = self.attitude()
         was_landed = self.land_detector.landed
         v_for_ld = self._estimate.v_ned_m_s if self._estimate.valid else v_ned
-        climb_rate, descend = self._climb_rate_control()
+        climb_rate, descend = self.climb_rate_control()
         params = self.params
         landed = self.land_detector.update(
             now_s,
             (float(v_for_ld[0]), float(v_for_ld[1]), float(v_for_ld[2])),
             (float(omega_frd[0]), float(omega_frd[1]), float(omega_frd[2])),
-            self.thrust_cmd if self.armed else 0.0,
+            self.control.thrust_cmd if self.armed else 0.0,
             params.get("MPC_THR_HOVER"),
             min_thrust_norm=params.get("MPC_THR_MIN"),
             manual_min_thrust_norm=params.get("MPC_MANTHR_MIN"),
@@ -518,13 +459,12 @@ class PX4Vehicle:
         if self.home_ned is None and self._estimate.valid and landed and not self.armed:
             self._set_home()
         self._commander(now_s)
-        omega_cmd = self._control(now_s, dt_s, R, q, omega_frd, p_ned, v_ned, a_ned)
+        omega_cmd = self.control.rotor_speeds(now_s, dt_s, R, q, omega_frd, p_ned, v_ned, a_ned)
         self._step_physics(omega_cmd, dt_s)
         self.telemetry.update_battery(dt_s)
         self.telemetry.send_due(now_s)
-        self._tick_count += 1
 
-    def _climb_rate_control(self) -> tuple[bool, bool]:
+    def climb_rate_control(self) -> tuple[bool, bool]:
         """(PX4's ``flag_control_climb_rate_enabled``, a descent commanded): the modes that
         control the climb rate (Hold, Land, Takeoff, Position, and position setpoints in
         offboard), and whether their setpoint descends (the land detector's ground-contact
@@ -623,155 +563,8 @@ class PX4Vehicle:
         elif action in (FailsafeAction.DISARM, FailsafeAction.TERMINATE):
             self.disarm(now_s, f"failsafe ({cause})", forced=True)
 
-    # --- control ---------------------------------------------------------------------------
-
-    def _control(
-        self,
-        now_s: float,
-        dt_s: float,
-        R: np.ndarray,
-        q: np.ndarray,
-        omega_frd: np.ndarray,
-        p_ned: np.ndarray,
-        v_ned: np.ndarray,
-        a_ned: np.ndarray,
-    ) -> np.ndarray:
-        """Rotor speed commands (rad/s) for this period."""
-        if not self.armed:
-            self.thrust_cmd = 0.0
-            return np.zeros(4)
-        landed = self.land_detector.landed
-        sp = self.sp
-        if self.mode is FlightMode.OFFBOARD and sp is not None:
-            if sp.kind == "actuators" and sp.rotor_u is not None:
-                return self._actuator_speeds(sp.rotor_u)
-            if sp.kind == "rates":
-                self.att_sp = _AttitudeSetpointOut(None, sp.omega_frd_rad_s, sp.thrust_norm, 128)
-                return self._rates(sp.omega_frd_rad_s, sp.thrust_norm, omega_frd, dt_s, landed)
-            if sp.kind == "attitude" and sp.q_ned_frd is not None:
-                return self._attitude_ctrl(
-                    sp.q_ned_frd, sp.thrust_norm, q, omega_frd, dt_s, landed, sp.omega_frd_rad_s
-                )
-            if sp.kind == "position" and sp.position is not None:
-                return self._position(sp.position, R, q, omega_frd, dt_s, landed)
-        # Hold / Position / Land / Takeoff
-        if landed and self.mode is not FlightMode.TAKEOFF:
-            self.pos_ctrl.reset()
-            return self._rates(np.zeros(3), 0.0, omega_frd, dt_s, True)
-        hsp = self.hold_sp
-        if hsp is None:
-            self._enter_mode(self.mode)
-            hsp = self.hold_sp
-        assert hsp is not None
-        if self.mode is FlightMode.TAKEOFF:
-            # climb at MPC_TKO_SPEED, then hold the takeoff altitude
-            dz = self.takeoff_target_z_ned - float(self._estimate.p_ned_m[2])
-            if dz > -0.5:
-                hsp = replace(
-                    hsp, p_ned_m=(hsp.p_ned_m[0], hsp.p_ned_m[1], self.takeoff_target_z_ned)
-                )
-        if self.mode is FlightMode.LAND and not self._estimate.valid:
-            # PX4 "Descend": no horizontal position, level attitude, vertical speed from the
-            # height estimate (EKF2 keeps height aided by the barometer: the true vertical
-            # velocity here, where the horizontal estimate has drifted away)
-            hsp = PositionSetpoint(
-                v_ned_m_s=(math.nan, math.nan, self.params.get("MPC_LAND_SPEED")),
-                a_ned_m_s2=(0.0, 0.0, math.nan),
-                yaw_rad=hsp.yaw_rad,
-            )
-            v_descend = np.array([0.0, 0.0, float(v_ned[2])])
-            return self._position(hsp, R, q, omega_frd, dt_s, landed, v_descend)
-        return self._position(hsp, R, q, omega_frd, dt_s, landed)
-
-    def _rates(
-        self, omega_sp: np.ndarray, thrust: float, omega_frd: np.ndarray, dt_s: float, landed: bool
-    ) -> np.ndarray:
-        self.thrust_cmd = thrust
-        cmd = self.rate_ctrl.update(omega_sp, thrust, omega_frd, dt_s, landed=landed)
-        return np.asarray(cmd.omega_rad_s, dtype=float)
-
-    def _attitude_ctrl(
-        self,
-        q_sp: np.ndarray,
-        thrust: float,
-        q: np.ndarray,
-        omega_frd: np.ndarray,
-        dt_s: float,
-        landed: bool,
-        body_rate_ff_frd: np.ndarray | None = None,
-        yawspeed_ff_rad_s: float = math.nan,
-    ) -> np.ndarray:
-        """AttitudeController (PX4 mc_att_control) then the rate loop. ``body_rate_ff_frd``:
-        the non-ignored body rates of SET_ATTITUDE_TARGET; ``yawspeed_ff_rad_s``: a yaw rate
-        about world down (position control's yaw-rate setpoint)."""
-        omega_sp = np.asarray(
-            self.att_ctrl.update(q_sp, q, yawspeed_sp_rad_s=yawspeed_ff_rad_s), dtype=float
-        )
-        if body_rate_ff_frd is not None:
-            omega_sp = omega_sp + body_rate_ff_frd
-        self.att_sp = _AttitudeSetpointOut(q_sp, omega_sp, thrust, 0)
-        return self._rates(omega_sp, thrust, omega_frd, dt_s, landed)
-
-    def _position(
-        self,
-        sp: PositionSetpoint,
-        R: np.ndarray,
-        q: np.ndarray,
-        omega_frd: np.ndarray,
-        dt_s: float,
-        landed: bool,
-        v_ned_override: np.ndarray | None = None,
-    ) -> np.ndarray:
-        if self.pos_ctrl_needs_reset:
-            self.pos_ctrl_needs_reset = False
-            self._last_att = None
-        if self._last_att is None or self._tick_count % self._mpc_every == 0:
-            est = self._estimate
-            s = self.physics.state
-            yaw = math.atan2(float(R[1, 0]), float(R[0, 0]))
-            self._last_att = self.pos_ctrl.update(
-                sp,
-                est.p_ned_m,
-                est.v_ned_m_s if v_ned_override is None else v_ned_override,
-                enu_to_ned(s.a_enu_m_s2),
-                yaw,
-                dt_s * self._mpc_every,
-            )
-        ld = self.land_detector
-        # PX4 mc_pos_control lets a landing settle: ground contact, no horizontal thrust;
-        # maybe landed, no thrust. Only while descending: PX4's takeoff handling
-        # (TakeoffHandling, "smooth takeoff") lifts these limits when a climb is asked for,
-        # which the shim does not model otherwise
-        if (ld.ground_contact or ld.maybe_landed) and self._climb_rate_control()[1]:
-            yaw = math.atan2(float(R[1, 0]), float(R[0, 0]))
-            self._last_att = self.pos_ctrl.limit_thrust_during_landing(
-                self._last_att, ld.ground_contact, ld.maybe_landed, yaw
-            )
-        out = self._last_att
-        yawspeed = out.yawspeed_ff_rad_s if out.yawspeed_ff_rad_s != 0.0 else math.nan
-        return self._attitude_ctrl(
-            out.q_ned_frd, out.thrust_norm, q, omega_frd, dt_s, landed, None, yawspeed
-        )
-
-    def _actuator_speeds(self, u: np.ndarray) -> np.ndarray:
-        """Normalised motor commands to rotor speeds: thrust-linear outputs (PX4's
-        ``THR_MDL_FAC`` curve), idle speed as the floor while armed."""
-        self.thrust_cmd = float(np.mean([self.esc.thrust_fraction(float(c)) for c in u]))
-        self.att_sp = _AttitudeSetpointOut(None, np.zeros(3), self.thrust_cmd, 0xFF)
-        return self.esc.rotor_speed_rad_s(u, armed=True)
-
     # --- status ------------------------------------------------------------------------------
 
     @property
     def estimate(self) -> ekf.PositionEstimate:
         return self._estimate
-
-
-@dataclass
-class _AttitudeSetpointOut:
-    """What ATTITUDE_TARGET reports (the inner loop's current setpoint)."""
-
-    q_ned_frd: np.ndarray | None = None
-    omega_frd_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    thrust: float = 0.0
-    type_mask: int = 0
