@@ -63,12 +63,7 @@ import numpy as np
 os.environ["MAVLINK20"] = "1"
 
 from companion.config import GRAVITY_M_S2, VehicleParams
-from companion.frames import (
-    R_ned_frd_from_R_enu_flu,
-    enu_to_ned,
-    flu_to_frd,
-    matrix_to_quat,
-)
+from companion.frames import R_ned_frd_from_R_enu_flu, enu_to_ned, flu_to_frd, matrix_to_quat
 from companion.types import RotorCommand, VehicleState
 from sim.autopilot import ekf, modes
 from sim.autopilot.cascade import ControlCascade, make_inner_loop, register_inner_loop_params
