@@ -580,7 +580,7 @@ class VehicleLink:
 
         MAVSDK 4.1's ``offboard.set_actuator_control`` does not send at once: it only
         (re)starts its 20 Hz re-send timer, so at 100 Hz nothing would ever leave
-        (measured in tests/integration/test_autopilot_mavsdk.py). Each setpoint therefore
+        (measured in tests/integration/test_autopilot_flight.py). Each setpoint therefore
         goes out at once through the MavlinkDirect plugin, *and* is handed to the offboard
         plugin, so that ``offboard.start`` finds a setpoint and MAVSDK's re-sending (the
         behaviour the setpoint watchdog guards against) carries the latest value.

@@ -1,14 +1,13 @@
 """The PX4 parameters the shim emulates, and their MAVLink PARAM protocol encoding.
 
-(Owned by the MAVLink-shim helper; restored after an accidental overwrite on the day.)
-
 Names, types, defaults and ranges follow PX4 v1.14's parameter metadata. ``REAL32``
 parameters travel as floats; ``INT32`` ones are *bytewise* encoded in PARAM_VALUE's float
 field (the bits of the int32 reinterpreted as a float), as PX4 does and as MAVSDK expects
 from an autopilot that announces ``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``.
 
-The inner-loop gains (``MC_*``) are registered by :mod:`sim.autopilot.vehicle` from the rate
-controller's defaults; the position-controller gains (``MPC_*``) are PX4's defaults, except
+The inner-loop gains (``MC_*``) are registered by
+:func:`sim.autopilot.cascade.register_inner_loop_params` from the rate controller's
+defaults; the position-controller gains (``MPC_*``) are PX4's defaults, except
 ``MPC_THR_HOVER``, which the vehicle sets from the model it is *told* (PX4's hover thrust
 estimator would converge to the true value; the velocity integrator absorbs the rest).
 """

@@ -158,6 +158,9 @@ class PX4Vehicle:
             self.params.set(name, value, force=True)
         self.params.on_change = self._on_param_change
         self.control = ControlCascade(self, inner)
+        for name in config.params:  # set before the hook existed: the gains take them now
+            if name.startswith("MC_"):
+                self.control.set_inner_loop_param(name, self.params.get(name))
         self.estimator = ekf.VisionEstimator(self._estimator_params(), not config.ev_required)
         self.land_detector = modes.LandDetector(
             modes.LandDetectorParams(trigger_time_s=self.params.get("LNDMC_TRIG_TIME"))

@@ -493,3 +493,13 @@ def test_commander_refuses_to_arm_without_position_and_says_why() -> None:
     assert v.handlers.command(_cmd(400, 1.0), t0 + 0.05) == 0
     # disarm refused in the air is tested over MAVSDK; a kill is always accepted
     assert v.handlers.command(_cmd(400, 0.0, 21196.0), t0 + 0.06) == 0 and not v.armed
+
+
+def test_an_inner_loop_gain_in_the_shim_config_reaches_the_controller() -> None:
+    """``[params]`` MC_* overrides were stored (and read back over PARAM) but the rate
+    controller kept its file gains: they were applied before the change hook existed."""
+    default = _vehicle()
+    v = _vehicle(MC_ROLLRATE_P=0.31)
+    assert v.params.get("MC_ROLLRATE_P") == pytest.approx(0.31)
+    assert v.control.rc_params.rate.roll.p == pytest.approx(0.31)
+    assert default.control.rc_params.rate.roll.p != pytest.approx(0.31)
