@@ -249,16 +249,21 @@ class OutputGuard:
             return None
         self.nonfinite_streak = 0
         w, thrust, u = sp.omega_frd_rad_s, sp.thrust_norm, sp.motor_norm
-        self.saturated = in_flight and (thrust >= self.s.thrust_max or bool(np.any(u >= 1.0)))
-        lim = self.s.max_body_rate_rad_s
-        lo = self.s.thrust_min if in_flight else 0.0
-        w_c = np.clip(w, -lim, lim)
-        t_c = min(self.s.thrust_max, max(lo, float(thrust)))
-        u_c = np.clip(u, 0.0, 1.0)
-        if t_c == thrust and np.array_equal(w_c, w) and np.array_equal(u_c, u):
+        s = self.s
+        # the checks on Python floats (numpy's clip and compare cost ~10 us each on three
+        # or four values, 120 times a second); arrays only when something is clamped
+        wl, ul = w.tolist(), u.tolist()
+        u_max = max(ul) if ul else 0.0
+        self.saturated = in_flight and (thrust >= s.thrust_max or u_max >= 1.0)
+        lim = s.max_body_rate_rad_s
+        lo = s.thrust_min if in_flight else 0.0
+        t_c = min(s.thrust_max, max(lo, float(thrust)))
+        w_inside = not wl or (max(wl) <= lim and min(wl) >= -lim)
+        u_inside = not ul or (u_max <= 1.0 and min(ul) >= 0.0)
+        if t_c == thrust and w_inside and u_inside:
             return sp
         self.clamped_total += 1
-        return sp.replace_values(w_c, t_c, u_c)
+        return sp.replace_values(np.clip(w, -lim, lim), t_c, np.clip(u, 0.0, 1.0))
 
 
 # --- the in-flight supervisor ----------------------------------------------------------------
@@ -288,19 +293,24 @@ class _Duty:
         self.duty = duty
         self.since: float | None = None
         self._hist: deque[tuple[float, bool]] = deque()
+        self._n_true = 0  # of the entries in _hist (kept as they come and go)
 
     def update(self, cond: bool, now_s: float, window_s: float) -> float:
-        self._hist.append((now_s, cond))
-        while self._hist and self._hist[0][0] < now_s - max(window_s, 1e-3):
-            self._hist.popleft()
-        frac = sum(c for _, c in self._hist) / len(self._hist)
+        hist = self._hist
+        hist.append((now_s, cond))
+        self._n_true += cond
+        oldest = now_s - max(window_s, 1e-3)
+        while hist and hist[0][0] < oldest:
+            self._n_true -= hist.popleft()[1]
+        frac = self._n_true / len(hist)
         if self.since is None:
             if not cond:
                 return 0.0
             self.since = now_s
         elif frac < self.duty:
             self.since = None
-            self._hist.clear()
+            hist.clear()
+            self._n_true = 0
             return 0.0
         return now_s - self.since
 
