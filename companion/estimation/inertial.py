@@ -207,15 +207,7 @@ class InertialFilter:
         rx = ((gx0 + gx) - 2.0 * bgx) * hdt
         ry = ((gy0 + gy) - 2.0 * bgy) * hdt
         rz = ((gz0 + gz) - 2.0 * bgz) * hdt
-        th2 = rx * rx + ry * ry + rz * rz
-        if th2 < 1e-12:
-            dw = 1.0 - th2 / 8.0
-            s = 0.5 - th2 / 48.0
-        else:
-            th = _sqrt(th2)
-            dw = math.cos(0.5 * th)
-            s = math.sin(0.5 * th) / th
-        dx, dy, dz = s * rx, s * ry, s * rz
+        dw, dx, dy, dz = qexp(rx, ry, rz)
         nw = qw * dw - qx * dx - qy * dy - qz * dz
         nx = qw * dx + qx * dw + qy * dz - qz * dy
         ny = qw * dy - qx * dz + qy * dw + qz * dx
