@@ -45,7 +45,14 @@ from companion.frames import (
 from companion.io.px4 import Px4Boundary
 from companion.pipeline import ControlPipeline
 from companion.report import FlightTrace
-from companion.types import ImuSample, Reference, RotorCommand, TorqueThrustCommand, VehicleState
+from companion.types import (
+    ImuSample,
+    MocapSample,
+    Reference,
+    RotorCommand,
+    TorqueThrustCommand,
+    VehicleState,
+)
 from sim.scenario import Scenario
 from sim.vehicle import TrueVehicle, make_physics
 
@@ -57,6 +64,19 @@ PREROLL_S = 1.0
 
 CONTROLLERS = ("paper", "geometric", "px4")
 PATHS = ("rates", "actuators")
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerStall:
+    """The whole companion stopped for ``duration_s`` from ``t_s`` (vCPU steal, an SMI:
+    fault row 15): no control step, PX4 flies the last setpoint (here ``omega_frd_rad_s``,
+    the worst case chosen by the caller, with the last thrust), and the estimator's
+    samples of the stall arrive together when it resumes, mocap first, IMU second (the
+    order the full stack's backlog reaches it)."""
+
+    t_s: float
+    duration_s: float
+    omega_frd_rad_s: tuple[float, float, float]
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,12 +134,14 @@ def fly(
     setup: FlightSetup,
     *,
     progress: Callable[[float], None] | None = None,
+    stall: ControllerStall | None = None,
 ) -> FlightTrace:
     """Fly ``scenario`` with ``setup``; return the trace at the control rate.
 
     The flown position is the true position of the mocap body point (where the markers
     define the body origin), as the paper measured its errors with mocap.
     ``progress`` is called with the fraction done (0..1) about 20 times per flight.
+    ``stall``: one :class:`ControllerStall` in the flight (rates path).
     """
     from sim.autopilot.rate_control import RateController, load_rate_control_params
     from sim.disturbances import Disturbances
@@ -186,8 +208,17 @@ def fly(
     n = 0
     state = model.state
     next_progress = 0.0
+    backlog_mocap: list[MocapSample] = []
+    backlog_imu: list[ImuSample] = []
     for k in range(n_ticks):
         t = t0 + k * dt
+        stalled = stall is not None and stall.t_s <= t < stall.t_s + stall.duration_s
+        if not stalled and (backlog_mocap or backlog_imu):
+            for m in backlog_mocap:
+                pipeline.add_mocap(m)
+            for s in backlog_imu:
+                pipeline.add_imu(s)
+            backlog_mocap, backlog_imu = [], []
         if not started and t >= 0.0:
             started = True
             if scenario.reference_kind == "hover":
@@ -201,22 +232,30 @@ def fly(
             # [imu]'s white noise per sample and [imu_errors]'s biases (the same sensor's)
             imu = model.imu()
             imu_errors.advance(t)
-            pipeline.add_imu(
-                ImuSample(
-                    t,
-                    imu.omega_flu_rad_s
-                    + frd_to_flu(imu_errors.gyro_bias)
-                    + rng.normal(0.0, gyro_sigma, 3),
-                    imu.f_flu_m_s2
-                    + frd_to_flu(imu_errors.accel_bias)
-                    + rng.normal(0.0, accel_sigma, 3),
-                )
+            imu_sample = ImuSample(
+                t,
+                imu.omega_flu_rad_s
+                + frd_to_flu(imu_errors.gyro_bias)
+                + rng.normal(0.0, gyro_sigma, 3),
+                imu.f_flu_m_s2
+                + frd_to_flu(imu_errors.accel_bias)
+                + rng.normal(0.0, accel_sigma, 3),
             )
+            if stalled:
+                backlog_imu.append(imu_sample)
+            else:
+                pipeline.add_imu(imu_sample)
         for sample in mocap.update(t, state):
-            pipeline.add_mocap(sample)
-        if k % div_plan == 0:
+            if stalled:
+                backlog_mocap.append(sample)
+            else:
+                pipeline.add_mocap(sample)
+        if k % div_plan == 0 and not stalled:
             pipeline.plan_step(t)
-        if k % div_ctrl == 0:
+        if stalled and k % div_ctrl == 0:
+            assert stall is not None
+            omega_sp_frd = np.asarray(stall.omega_frd_rad_s, dtype=float)
+        elif k % div_ctrl == 0:
             # the estimate once the first mocap pose arrived (8 ms into the pre-roll, before
             # any scored sample); the truth only for those first few milliseconds
             est = pipeline.estimator.estimate(t) if pipeline.estimator.initialised else state

@@ -173,12 +173,6 @@ def _stop_process_tree(pid: int, seconds: float) -> None:
             p.resume()
 
 
-@pytest.mark.xfail(
-    reason="open (issue 'Stock PX4'): on PX4's autotuned, filtered inner loop about 1 flight "
-    "in 4 aborts on tilt 0.25 s after a stall (a 6 rad/s rate command on resuming); "
-    "3 of 3 flew on the old loop",
-    strict=False,
-)
 @pytest.mark.fault_row(15, "event loop blocked 2 s", unit="Hold commands")
 def test_row15_whole_process_stall_is_not_a_loop_stall(stack: FlightStack, row) -> None:
     """The other side of row 15: the whole companion stopped for longer than the watchdog
@@ -187,7 +181,11 @@ def test_row15_whole_process_stall_is_not_a_loop_stall(stack: FlightStack, row) 
     so the vehicle flies on in Offboard instead of being put into Hold. Measured here with
     the grace off (``setpoint_watchdog_stall_grace_s = 0``): held in 3 of 3 flights. The
     backlog after each stall also reaches the estimator mocap first, IMU second; before
-    the estimator handled that order, 1 flight in 3 jumped 0.6 m and aborted."""
+    the estimator handled that order, 1 flight in 3 jumped 0.6 m and aborted. PX4 flies the
+    last rate setpoint through the stall, so the vehicle resumes tilted by up to a few
+    degrees; with k_rot = 8 on PX4's autotuned loop the recovery saturated the motors and
+    aborted on tilt in 4 flights of 8 (k_rot = 4: 8 of 8 flew; the lockstep version is
+    tests/sim/test_lockstep.py)."""
     f = stack.make()
     fly_up(f)
     time.sleep(1.0)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from companion.config import GRAVITY_M_S2, load_gains
-from sim.lockstep import FlightSetup, fly
+from sim.lockstep import ControllerStall, FlightSetup, fly
 from sim.scenario import load_scenario
 
 pytestmark = pytest.mark.sim
@@ -65,3 +65,24 @@ def test_ideal_and_jsbsim_physics_fly_the_same_hover_closely() -> None:
     j = fly(sc, FlightSetup("paper", "rates", physics="jsbsim"))
     i = fly(sc, FlightSetup("paper", "rates", physics="ideal"))
     assert np.max(np.linalg.norm(j.p_enu_m - i.p_enu_m, axis=1)) < 0.05
+
+
+def test_a_whole_companion_stall_at_a_rate_setpoint_is_recovered() -> None:
+    """Fault row 15's whole-process stall, in lockstep: for 0.35 s PX4 flies the last rate
+    setpoint (0.3 rad/s of roll, what the hover's wobble can leave: the full stack's hover
+    rates have a std of about 0.06 rad/s), so the vehicle resumes 6 deg tilted and drifting,
+    with the stall's samples arriving at once. The attitude loop's gain (about kv + k_rot on
+    the rates path) must leave room for PX4's loop at the authority a hover leaves it: with
+    k_rot = 8 the same stall tilted the vehicle past 60 deg (the service's tilt abort),
+    with k_rot = 4 it peaks at 13 deg and is back within 6 cm."""
+    sc = load_scenario("hover").with_duration(9.0)
+    stall = ControllerStall(6.0, 0.35, (0.3, 0.0, 0.0))
+    tr = fly(sc, FlightSetup("paper", "rates"), stall=stall)
+    after = tr.t_s >= stall.t_s
+    tilt = tr.extra["tilt_deg"]
+    resumed = int(np.searchsorted(tr.t_s, stall.t_s + stall.duration_s))
+    assert tilt[resumed] > 4.0, tilt[resumed]  # the stall did tilt it
+    assert tilt[after].max() < 20.0, tilt[after].max()
+    err = np.linalg.norm(tr.p_enu_m - tr.p_ref_enu_m, axis=1)
+    assert err[after].max() < 0.1, err[after].max()
+    assert err[-1] < 0.01, err[-1]  # back on the reference 2.6 s later

@@ -95,9 +95,9 @@ def test_missing_file_and_bad_toml(tmp_path: Path) -> None:
 
 
 def test_gain_out_of_range(tmp_path: Path) -> None:
-    path = _write(tmp_path, GAINS.replace("k_rot = 8.0", "k_rot = -8.0", 1), "g.toml")
+    path = _write(tmp_path, GAINS.replace("k_rot = 4.0", "k_rot = -4.0", 1), "g.toml")
     with pytest.raises(
-        ConfigError, match=r"paper\.k_rot = -8\.0 is out of range; allowed 0\.0 < k_rot <= 200"
+        ConfigError, match=r"paper\.k_rot = -4\.0 is out of range; allowed 0\.0 < k_rot <= 200"
     ):
         load_gains(path)
 

@@ -221,9 +221,16 @@ def test_converges_from_random_states_with_large_attitude_errors(
     ref = Reference(np.array([0.0, 0.0, 20.0]))
     V_att: list[float] = []
     V_pos: list[float] = []
+    limited: list[bool] = []
+    cos_max_tilt = math.cos(gains.paper.max_tilt_rad)
 
     def record(s_now: VehicleState, out) -> None:
         s = s_now
+        # the commanded force at its tilt or thrust limit: the loop is open there
+        limited.append(
+            out.R_ref_enu_flu[2, 2] <= cos_max_tilt + 1e-9
+            or out.thrust_N <= gains.paper.min_thrust_N + 1e-9
+        )
         V_att.append(
             lyapunov_attitude(
                 s.R_enu_flu, out.R_ref_enu_flu, s.omega_flu_rad_s, out.omega_d_flu_rad_s
@@ -242,10 +249,13 @@ def test_converges_from_random_states_with_large_attitude_errors(
     assert np.linalg.norm(final.p_enu_m - ref.p_enu_m) < 0.01
     assert rotation_angle_between(final.R_enu_flu, np.eye(3)) < math.radians(1.0)
     # sampled along the trajectory: both Lyapunov functions fall by orders of magnitude,
-    # and V_att never grows by more than integration noise once the flip is done
+    # and V_pos never grows by more than integration noise once the flip is done and the
+    # command has left its limits for good (the proof holds only off the limits: seed 1
+    # climbs at minimum thrust and the 50 deg tilt limit for seconds after its flip)
     assert V_att[-1] < 1e-3 * max(V_att[:50])
     assert V_pos[-1] < 1e-3 * max(V_pos)
-    settled = next(i for i, v in enumerate(V_att) if v < 1e-3)
+    last_limited = max((i for i, lim in enumerate(limited) if lim), default=-1)
+    settled = next(i for i, v in enumerate(V_att) if v < 1e-3 and i > last_limited)
     assert all(
         b <= a + 1e-6
         for a, b in zip(V_pos[settled + 500 :: 50], V_pos[settled + 550 :: 50], strict=False)
