@@ -60,10 +60,9 @@ class ImuErrors:
     )
 
     highres_noise: bool = boolean(
-        default=False,
-        doc="HIGHRES_IMU (what the service's estimator reads) carries the white noise too "
-        "(off by default while fault row 15's stall recovery is open, sim/autopilot/"
-        "FIDELITY.md); the bias residual is always there",
+        default=True,
+        doc="HIGHRES_IMU (what the service's estimator reads) carries the white noise too, "
+        "as PX4's does (off: only the bias residual, for error budgets)",
     )
 
     def __post_init__(self) -> None:

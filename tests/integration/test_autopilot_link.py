@@ -360,7 +360,13 @@ def test_command_line_runs_the_autopilot_alone_and_takes_faults() -> None:
         peer.collect(0.05)
         assert peer.collect(1.0) == []  # the drop is in effect (the fault process's
         # start-up and exit take part of the 3 s window)
-        assert _of(peer.collect(2.5), "ATTITUDE_QUATERNION")
+        msgs = peer.collect(2.5)
+        assert _of(msgs, "ATTITUDE_QUATERNION")
+        # HIGHRES_IMU at rest: the gyro's white noise, the 400 Hz sample's 0.03 rad/s
+        # averaged over PX4's 5 ms integration (0.021 rad/s), around the bias residual
+        gyro = np.array([[m.xgyro, m.ygyro, m.zgyro] for _, m in _of(msgs, "HIGHRES_IMU")])
+        assert len(gyro) > 20, len(gyro)  # the drop takes part of the window
+        assert np.all((gyro.std(axis=0) > 0.015) & (gyro.std(axis=0) < 0.03)), gyro.std(axis=0)
         status = subprocess.run(
             [sys.executable, "-m", "sim", "fault", "--port", str(ctl), "status"],
             capture_output=True, text=True, timeout=20,
