@@ -283,6 +283,8 @@ class JsbsimModel:
         self._wind_enu_m_s = np.zeros(3)
         self._force_enu_N = np.zeros(3)
         self._efficiency = np.ones(self._n_motors)
+        self._thrust_scale = float(vehicle.thrust_scale)
+        self._supply = 1.0
         efficiency = np.asarray(vehicle.motor_efficiency, dtype=float)
         if efficiency.shape != (self._n_motors,):
             raise ValueError(f"motor_efficiency {efficiency!r} must have {self._n_motors} entries")
@@ -459,7 +461,7 @@ class JsbsimModel:
         for i in range(self.N_PAYLOAD_SLOTS):
             self.set_payload(self._payload_kg[i], self._payload_flu_m[i], slot=i)
         for i, k in enumerate(self._efficiency):
-            self._eff[i].set_double_value(float(k))
+            self._eff[i].set_double_value(float(k) * self._thrust_scale * self._supply)
 
     def step(self, command: RotorCommand, dt_s: float) -> VehicleState:
         """Hold ``command`` (rad/s, clipped to ``[0, w_max]``) for ``dt_s`` (a multiple of
@@ -626,7 +628,19 @@ class JsbsimModel:
         if not (math.isfinite(efficiency) and 0.0 <= efficiency <= 1.0):
             raise ValueError(f"motor efficiency {efficiency} must be in [0, 1]")
         self._efficiency[motor_number - 1] = efficiency
-        self._eff[motor_number - 1].set_double_value(float(efficiency))
+        self._eff[motor_number - 1].set_double_value(
+            float(efficiency) * self._thrust_scale * self._supply
+        )
+
+    def set_supply_scale(self, scale: float) -> None:
+        if not (math.isfinite(scale) and 0.0 < scale <= 1.5):
+            raise ValueError(f"supply scale {scale} must be in (0, 1.5]")
+        if scale == self._supply:
+            return
+        self._supply = float(scale)
+        k = self._thrust_scale * self._supply
+        for node, eff in zip(self._eff, self._efficiency, strict=True):
+            node.set_double_value(float(eff) * k)
 
     @property
     def wind_enu_m_s(self) -> np.ndarray:

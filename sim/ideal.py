@@ -40,6 +40,7 @@ class IdealModel:
         self.physics_dt_s = physics_dt_s
         self._f_ext = [0.0, 0.0, 0.0]
         self._wind = [0.0, 0.0, 0.0]
+        self._supply = 1.0
         self._configure(vehicle)
         self.reset(
             state
@@ -59,8 +60,9 @@ class IdealModel:
             np.array([[m.x_flu_m, m.y_flu_m, 0.0] for m in nom.motors]) - vehicle.cg_offset_flu_m
         )
         self._yaw_sign = np.array([m.yaw_sign for m in nom.motors])
-        self._c_T = nom.c_T_N_s2 * np.asarray(vehicle.motor_efficiency, dtype=float)
-        self._c_Q = nom.c_Q_N_m_s2 * np.asarray(vehicle.motor_efficiency, dtype=float)
+        k = vehicle.thrust_scale * self._supply
+        self._c_T = nom.c_T_N_s2 * k * np.asarray(vehicle.motor_efficiency, dtype=float)
+        self._c_Q = nom.c_Q_N_m_s2 * k * np.asarray(vehicle.motor_efficiency, dtype=float)
         self._J = np.diag(vehicle.inertia_kg_m2)
         self._J_inv = np.diag(1.0 / np.asarray(vehicle.inertia_kg_m2))
         self._m = vehicle.mass_kg
@@ -140,6 +142,13 @@ class IdealModel:
         eff[motor_number - 1] = efficiency
         self._base_vehicle = self._base_vehicle.with_changes(motor_efficiency=eff)
         self._configure(self.vehicle.with_changes(motor_efficiency=eff))
+
+    def set_supply_scale(self, scale: float) -> None:
+        if not (math.isfinite(scale) and 0.0 < scale <= 1.5):
+            raise ValueError(f"supply scale {scale} must be in (0, 1.5]")
+        if scale != self._supply:
+            self._supply = float(scale)
+            self._configure(self.vehicle)
 
     def reset(self, state: VehicleState, rotor_speeds_rad_s: np.ndarray | None = None) -> None:
         self._t = state.t_s

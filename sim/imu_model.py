@@ -29,6 +29,10 @@ from companion.params import boolean, check_fields, real, settings
 #: The rate at which ``*_noise_*`` is the per-sample standard deviation (Hz).
 NOISE_REF_RATE_HZ = 400.0
 
+#: PX4's vehicle_imu integrates over 1 / IMU_INTEG_RATE (200 Hz): HIGHRES_IMU carries that
+#: average, so its noise is the 400 Hz sample's over sqrt(2)
+HIGHRES_AVERAGE_S = 1.0 / 200.0
+
 
 @settings
 class ImuErrors:

@@ -4,9 +4,14 @@ I/O at all.
 
 Rates (all integer divisions of the physics tick): physics 400 Hz; PX4-like inner loop
 400 Hz on a noisy, biased gyro through PX4's filters (:mod:`sim.imu_model`, the
-conditions' ``[imu_errors]``; its gains the vehicle file's ``[px4]`` table); IMU 200 Hz;
-mocap 120 Hz (through :class:`sim.mocap_model.MocapModel`: noise, latency, dropouts);
-control 100 Hz; planner 50 Hz.
+conditions' ``[imu_errors]``; its gains the vehicle file's ``[px4]`` table); the service's
+IMU as HIGHRES_IMU carries it (the same sensor, averaged over PX4's integration, less
+EKF2's bias estimate) at the rate the service requests (``[imu]``: 100 Hz, 200 Hz on the
+actuator path); mocap 120 Hz (through :class:`sim.mocap_model.MocapModel`: noise,
+latency, dropouts); control 100 Hz; planner 50 Hz. The conditions' ``[link]`` delays
+setpoints on their way to PX4 and IMU samples on their way to the estimator (each takes
+effect at the first physics tick after it arrives), ``[battery]`` lowers the thrust per
+command over the flight, and ``thrust_coefficient_scale`` sets the true rotors' c_T.
 
 Command paths:
 
@@ -27,6 +32,7 @@ so the estimator, the observer and the planner start from a flying state.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -64,6 +70,7 @@ PREROLL_S = 1.0
 
 CONTROLLERS = ("paper", "geometric", "px4")
 PATHS = ("rates", "actuators")
+COMPARISONS = ("paper", "same-reference")
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,11 +93,16 @@ class FlightSetup:
     physics: str = "jsbsim"  # or "ideal"
     vehicle: str = "quadro_xl"
     gains: str = "default"
+    #: "paper": the baselines get the figure-eight's analytic reference, as the paper fed
+    #: its baseline, and the paper controller its MPC plan; "same-reference": every
+    #: controller gets the MPC plan (the controller alone compared)
+    comparison: str = "paper"
 
 
 def hover_rotor_speed_rad_s(true_vehicle: TrueVehicle) -> float:
     nom = true_vehicle.nominal
-    return math.sqrt(true_vehicle.mass_kg * GRAVITY_M_S2 / (len(nom.motors) * nom.c_T_N_s2))
+    c_T = nom.c_T_N_s2 * true_vehicle.thrust_scale
+    return math.sqrt(true_vehicle.mass_kg * GRAVITY_M_S2 / (len(nom.motors) * c_T))
 
 
 class _Px4Position:
@@ -102,7 +114,9 @@ class _Px4Position:
 
         nominal = true_vehicle.nominal
         # a careful user sets MPC_THR_HOVER to the vehicle's measured hover thrust
-        hover = nominal.thrust_curve.normalised_from_newtons(true_vehicle.mass_kg * GRAVITY_M_S2)
+        hover = nominal.thrust_curve.normalised_from_newtons(
+            true_vehicle.mass_kg * GRAVITY_M_S2 / true_vehicle.thrust_scale
+        )
         self.position = PositionController(MpcParams(thr_hover=hover))
         self.attitude = AttitudeController(load_rate_control_params(vehicle=nominal))
 
@@ -145,13 +159,12 @@ def fly(
     """
     from sim.autopilot.rate_control import RateController, load_rate_control_params
     from sim.disturbances import Disturbances
-    from sim.imu_model import ImuErrorModel
+    from sim.imu_model import HIGHRES_AVERAGE_S, ImuErrorModel
     from sim.mocap_model import MocapModel
 
     cond = scenario.conditions
     nominal = load_vehicle(setup.vehicle)
     true_vehicle = cond.true_vehicle(nominal)
-    rng = np.random.default_rng(cond.seed)
     t0 = -PREROLL_S
     p0 = scenario.start_p_enu_m
     yaw0 = scenario.start_yaw_enu_rad
@@ -177,23 +190,35 @@ def fly(
     boundary = Px4Boundary(nominal)
     px4 = _Px4Position(true_vehicle) if is_px4 else None
     rate_ctrl = RateController(load_rate_control_params(vehicle=nominal), nominal)
-    # the geometric baseline (and the PX4 user) get the figure-eight's analytic
-    # reference, as the paper fed its baseline (PAPER.md section IV-A)
-    analytic = setup.controller in ("geometric", "px4") and scenario.reference_kind == "figure8"
+    # as the paper compared (PAPER.md section IV-A): the geometric baseline (and the PX4
+    # user) get the figure-eight's analytic reference; otherwise everyone flies the plan
+    if setup.comparison not in COMPARISONS:
+        raise ValueError(f"comparison {setup.comparison!r} not in {COMPARISONS}")
+    analytic = (
+        setup.comparison == "paper"
+        and setup.controller in ("geometric", "px4")
+        and scenario.reference_kind == "figure8"
+    )
 
     n_ticks = round((scenario.duration_s - t0) * PHYSICS_HZ)
     dt = 1.0 / PHYSICS_HZ
     div_inner = PHYSICS_HZ // INNER_HZ
     div_ctrl = PHYSICS_HZ // CONTROL_HZ
     div_plan = PHYSICS_HZ // PLANNER_HZ
-    div_imu = max(1, round(PHYSICS_HZ / cond.imu.rate_hz))
-    gyro_sigma = cond.imu.gyro_noise_rad_s
-    accel_sigma = cond.imu.accel_noise_m_s2
+    div_imu = max(1, round(PHYSICS_HZ / cond.imu.rate_for(setup.path)))
+    div_battery = PHYSICS_HZ // 10
+    link = cond.link
     rates_path = is_px4 or setup.path == "rates"
 
     rotor_cmd = np.full(len(nominal.motors), w_hover)
     omega_sp_frd = np.zeros(3)
-    thrust_norm = nominal.thrust_curve.normalised_from_newtons(true_vehicle.mass_kg * GRAVITY_M_S2)
+    thrust_norm = nominal.thrust_curve.normalised_from_newtons(
+        true_vehicle.mass_kg * GRAVITY_M_S2 / true_vehicle.thrust_scale
+    )
+    # [link]: setpoints on their way to PX4 and IMU samples on their way to the service
+    sp_in_flight: deque[tuple[float, np.ndarray, float, np.ndarray]] = deque()
+    imu_in_flight: deque[tuple[float, ImuSample]] = deque()
+    px4_omega_sp_frd, px4_thrust_norm, px4_rotor_cmd = omega_sp_frd, thrust_norm, rotor_cmd
     started = False
     n_rec = n_ticks // div_ctrl + 1
     rec = {
@@ -229,18 +254,25 @@ def fly(
                     scenario.reference, analytic=scenario.reference if analytic else None
                 )
         if k % div_imu == 0:
-            # [imu]'s white noise per sample and [imu_errors]'s biases (the same sensor's)
+            # HIGHRES_IMU: [imu_errors]'s sensor (the one PX4's rate loop reads) averaged
+            # over PX4's integration, less EKF2's bias estimate; [link]'s delay on the way
             imu = model.imu()
-            imu_errors.advance(t)
             imu_sample = ImuSample(
                 t,
-                imu.omega_flu_rad_s
-                + frd_to_flu(imu_errors.gyro_bias)
-                + rng.normal(0.0, gyro_sigma, 3),
-                imu.f_flu_m_s2
-                + frd_to_flu(imu_errors.accel_bias)
-                + rng.normal(0.0, accel_sigma, 3),
+                frd_to_flu(
+                    imu_errors.gyro(
+                        t, flu_to_frd(imu.omega_flu_rad_s), average_s=HIGHRES_AVERAGE_S, inner=True
+                    )
+                ),
+                frd_to_flu(
+                    imu_errors.accel(
+                        t, flu_to_frd(imu.f_flu_m_s2), average_s=HIGHRES_AVERAGE_S, inner=True
+                    )
+                ),
             )
+            imu_in_flight.append((t + link.telemetry_delay_s, imu_sample))
+        while imu_in_flight and imu_in_flight[0][0] <= t + 1e-9:
+            imu_sample = imu_in_flight.popleft()[1]
             if stalled:
                 backlog_imu.append(imu_sample)
             else:
@@ -252,26 +284,30 @@ def fly(
                 pipeline.add_mocap(sample)
         if k % div_plan == 0 and not stalled:
             pipeline.plan_step(t)
-        if stalled and k % div_ctrl == 0:
-            assert stall is not None
-            omega_sp_frd = np.asarray(stall.omega_frd_rad_s, dtype=float)
-        elif k % div_ctrl == 0:
-            # the estimate once the first mocap pose arrived (8 ms into the pre-roll, before
-            # any scored sample); the truth only for those first few milliseconds
-            est = pipeline.estimator.estimate(t) if pipeline.estimator.initialised else state
-            if px4 is not None:
-                ref = pipeline.reference(t)
-                omega_sp_frd, thrust_norm = px4.step(est, ref, 1.0 / CONTROL_HZ)
+        if k % div_ctrl == 0:
+            if stalled:  # PX4 flies the stall's setpoint (ControllerStall)
+                assert stall is not None
+                omega_sp_frd = np.asarray(stall.omega_frd_rad_s, dtype=float)
             else:
-                step = pipeline.control_step(t, state=est)
-                ref = step.reference
-                cmd = step.command
-                if isinstance(cmd, TorqueThrustCommand):  # actuators: rotor speeds as told
-                    rotor_cmd = cmd.rotor_speeds_rad_s
-                    thrust_norm = boundary.thrust_norm(cmd.thrust_N)
-                else:  # rates: through the PX4 boundary into the PX4-like inner loop
-                    sp = boundary.setpoint(cmd)
-                    omega_sp_frd, thrust_norm = sp.omega_frd_rad_s, sp.thrust_norm
+                # the estimate once the first mocap pose arrived (8 ms into the pre-roll,
+                # before any scored sample); the truth only for those first milliseconds
+                est = pipeline.estimator.estimate(t) if pipeline.estimator.initialised else state
+                if px4 is not None:
+                    ref = pipeline.reference(t)
+                    omega_sp_frd, thrust_norm = px4.step(est, ref, 1.0 / CONTROL_HZ)
+                else:
+                    step = pipeline.control_step(t, state=est)
+                    ref = step.reference
+                    cmd = step.command
+                    if isinstance(cmd, TorqueThrustCommand):  # actuators: rotor speeds as told
+                        rotor_cmd = cmd.rotor_speeds_rad_s
+                        thrust_norm = boundary.thrust_norm(cmd.thrust_N)
+                    else:  # rates: through the PX4 boundary into the PX4-like inner loop
+                        sp = boundary.setpoint(cmd)
+                        omega_sp_frd, thrust_norm = sp.omega_frd_rad_s, sp.thrust_norm
+            sp_in_flight.append(
+                (t + link.setpoint_delay_s, omega_sp_frd.copy(), thrust_norm, rotor_cmd.copy())
+            )
             if t >= 0.0:
                 R = state.R_enu_flu
                 rec["t"][n] = t
@@ -282,14 +318,18 @@ def fly(
                 rec["tilt"][n] = math.degrees(math.acos(max(-1.0, min(1.0, float(R[2, 2])))))
                 rec["thrust"][n] = thrust_norm
                 n += 1
+        while sp_in_flight and sp_in_flight[0][0] <= t + 1e-9:  # what PX4 has received
+            _, px4_omega_sp_frd, px4_thrust_norm, px4_rotor_cmd = sp_in_flight.popleft()
         if rates_path and k % div_inner == 0:
             # PX4's gyro: noise, and the bias EKF2 has not removed (sim.imu_model)
             gyro_frd = imu_errors.gyro(t, flu_to_frd(state.omega_flu_rad_s), inner=True)
-            rotor_cmd = rate_ctrl.update(
-                omega_sp_frd, thrust_norm, gyro_frd, dt * div_inner, landed=False
+            px4_rotor_cmd = rate_ctrl.update(
+                px4_omega_sp_frd, px4_thrust_norm, gyro_frd, dt * div_inner, landed=False
             ).omega_rad_s
+        if k % div_battery == 0:
+            model.set_supply_scale(cond.battery.thrust_scale(t - t0))
         disturbances.update(t, model)  # type: ignore[arg-type]
-        state = model.step(RotorCommand(rotor_cmd), dt)
+        state = model.step(RotorCommand(px4_rotor_cmd), dt)
         if not state.is_finite() or state.p_enu_m[2] < -1.0:
             raise FloatingPointError(
                 f"{scenario.name} {setup}: the flight diverged at t = {t:.3f} s"

@@ -5,9 +5,10 @@ controller that flies them.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -21,17 +22,75 @@ from sim.mocap_model import MocapConfig
 from sim.vehicle import TrueVehicle
 
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
+T = TypeVar("T")
 REFERENCE_KINDS = ("hover", "figure8")
 
 
 @settings
 class ImuConditions:
-    """``[imu]``: the flight controller's IMU as the estimator sees it (white noise per
-    sample; the bias is ``[imu_errors]``'s, the same sensor's)."""
+    """``[imu]``: the IMU samples the service's estimator reads (PX4's HIGHRES_IMU): their
+    rate. Their noise and bias are ``[imu_errors]``'s (the sensor PX4's rate loop reads),
+    as HIGHRES_IMU carries them: averaged over PX4's integration, less EKF2's bias estimate
+    (:data:`sim.imu_model.HIGHRES_AVERAGE_S`, ``inner_bias_fraction``)."""
 
-    rate_hz: float = real(10.0, 2000.0, "Hz")
-    gyro_noise_rad_s: float = real(0.0, 1.0, "rad/s")
-    accel_noise_m_s2: float = real(0.0, 10.0, "m/s^2")
+    rate_hz: float = real(
+        10.0, 2000.0, "Hz", doc="what the service requests (companion.toml [mavlink] imu_rate_hz)"
+    )
+    actuators_rate_hz: float = real(
+        10.0, 2000.0, "Hz", doc="... on the actuators path ([mavlink] imu_rate_actuators_hz)"
+    )
+
+    def rate_for(self, path: str) -> float:
+        return self.actuators_rate_hz if path == "actuators" else self.rate_hz
+
+
+@settings
+class LinkConditions:
+    """``[link]``: the MAVLink transport between the service and PX4, one way each
+    (lockstep; the full stack has the real one). Default 0: none."""
+
+    setpoint_delay_s: float = real(
+        0.0, 0.5, "s", default=0.0, doc="service -> PX4: a setpoint takes effect this late"
+    )
+    telemetry_delay_s: float = real(
+        0.0, 0.5, "s", default=0.0, doc="PX4 -> service: an IMU sample arrives this late"
+    )
+
+
+@settings
+class BatteryConditions:
+    """``[battery]``: the LiPo's sag. Thrust per unit command falls linearly with the charge
+    used, by ``sag_fraction`` over a full pack (``flight_time_s`` of flying); the flight
+    starts ``start_used_fraction`` into the pack. Default: no sag."""
+
+    sag_fraction: float = real(0.0, 0.5, "1", default=0.0, doc="thrust lost over a full pack")
+    flight_time_s: float = real(1.0, 36000.0, "s", default=600.0, doc="a full pack's flight")
+    start_used_fraction: float = real(0.0, 1.0, "1", default=0.0)
+
+    def thrust_scale(self, flown_s: float) -> float:
+        """Thrust per command after ``flown_s`` of this flight, relative to a full pack."""
+        used = min(1.0, self.start_used_fraction + max(0.0, flown_s) / self.flight_time_s)
+        return 1.0 - self.sag_fraction * used
+
+
+#: the effects a conditions file adds to the told vehicle, by the name that switches each
+#: off (:meth:`Conditions.without`, ``--without`` of ``benchmarks.paper`` and ``sim run``)
+EFFECTS = (
+    "mass_error",
+    "inertia_error",
+    "cg_offset",
+    "motor_lag_error",
+    "thrust_error",
+    "drag",
+    "turbulence",
+    "force_noise",
+    "mocap_noise",
+    "mocap_latency",
+    "imu_noise",
+    "imu_bias",
+    "transport_delay",
+    "battery_sag",
+)
 
 
 @settings
@@ -54,6 +113,15 @@ class Conditions:
     imu: ImuConditions  # [imu]
     disturbances: DisturbanceConfig  # [disturbances]
     imu_errors: ImuErrors = field(default_factory=ImuErrors)  # [imu_errors] (optional)
+    thrust_coefficient_scale: float = real(
+        0.5,
+        1.5,
+        "1",
+        default=1.0,
+        doc="true c_T and c_Q over the told (propellers, air density)",
+    )
+    link: LinkConditions = field(default_factory=LinkConditions)  # [link] (optional)
+    battery: BatteryConditions = field(default_factory=BatteryConditions)  # [battery]
 
     def true_vehicle(self, nominal: VehicleParams) -> TrueVehicle:
         return TrueVehicle.from_nominal(
@@ -64,7 +132,62 @@ class Conditions:
             motor_time_constant_s=self.motor_time_constant_s,
             rotor_drag_N_s_m=self.rotor_drag_N_s_m,
             body_drag_N_s_m=self.body_drag_N_s_m,
+            thrust_scale=self.thrust_coefficient_scale,
         )
+
+    def without(self, effects: Iterable[str], told: VehicleParams) -> Conditions:
+        """These conditions with the named :data:`EFFECTS` switched off (the told vehicle's
+        value where an effect is a mismatch with it), for error budgets."""
+        names = set(effects)
+        unknown = names - set(EFFECTS)
+        if unknown:
+            raise ValueError(f"unknown effect(s) {sorted(unknown)}; known: {', '.join(EFFECTS)}")
+        c = self
+        if "mass_error" in names:
+            c = replace(c, mass_kg=told.mass_kg)
+        if "inertia_error" in names:
+            c = replace(c, inertia_scale=1.0)
+        if "cg_offset" in names:
+            c = replace(c, cg_offset_flu_m=(0.0, 0.0, 0.0))
+        if "motor_lag_error" in names:
+            c = replace(c, motor_time_constant_s=told.motor_time_constant_s)
+        if "thrust_error" in names:
+            c = replace(c, thrust_coefficient_scale=1.0)
+        if "drag" in names:
+            c = replace(c, rotor_drag_N_s_m=0.0, body_drag_N_s_m=(0.0, 0.0, 0.0))
+        if "turbulence" in names:
+            c = replace(c, disturbances=replace(c.disturbances, turbulence=None))
+        if "force_noise" in names:
+            c = replace(c, disturbances=replace(c.disturbances, force_noise=None))
+        if "mocap_noise" in names:
+            c = replace(c, mocap=replace(c.mocap, position_noise_m=0.0, attitude_noise_deg=0.0))
+        if "mocap_latency" in names:
+            c = replace(c, mocap=replace(c.mocap, latency_s=0.0, latency_jitter_s=0.0))
+        e = c.imu_errors
+        if "imu_noise" in names:
+            e = replace(e, gyro_noise_rad_s=0.0, accel_noise_m_s2=0.0)
+        if "imu_bias" in names:
+            e = replace(
+                e,
+                gyro_bias_rad_s=0.0,
+                gyro_bias_walk_rad_s_rt_s=0.0,
+                accel_bias_m_s2=0.0,
+                accel_bias_walk_m_s2_rt_s=0.0,
+            )
+        c = replace(c, imu_errors=e)
+        if "transport_delay" in names:
+            c = replace(c, link=LinkConditions())
+        if "battery_sag" in names:
+            c = replace(c, battery=replace(c.battery, sag_fraction=0.0))
+        return c
+
+    def with_seed(self, seed: int) -> Conditions:
+        return replace(self, seed=int(seed))
+
+
+def _optional(cls: type[T], s: Section, name: str, default: T) -> T:
+    t = s.optional_table(name)
+    return default if t is None else load(cls, t)
 
 
 def _imu_errors(s: Section) -> ImuErrors:
@@ -86,6 +209,8 @@ def load_conditions(path_or_name: str | Path) -> Conditions:
         imu=load(ImuConditions, s.table("imu")),
         disturbances=DisturbanceConfig.from_section(s.table("disturbances")),
         imu_errors=_imu_errors(s),
+        link=_optional(LinkConditions, s, "link", LinkConditions()),
+        battery=_optional(BatteryConditions, s, "battery", BatteryConditions()),
     )
     s.done()
     return cond

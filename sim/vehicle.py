@@ -28,6 +28,7 @@ class TrueVehicle:
     motor_efficiency: np.ndarray = field(default_factory=lambda: np.ones(4))  # thrust scale
     rotor_drag_N_s_m: float = 0.0  # linear rotor (induced) drag per rotor, in the rotor plane
     body_drag_N_s_m: np.ndarray = field(default_factory=lambda: np.zeros(3))  # linear, body FLU
+    thrust_scale: float = 1.0  # true c_T and c_Q over the told (all rotors)
 
     @classmethod
     def from_nominal(
@@ -40,6 +41,7 @@ class TrueVehicle:
         motor_time_constant_s: float | None = None,
         rotor_drag_N_s_m: float = 0.0,
         body_drag_N_s_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        thrust_scale: float = 1.0,
     ) -> TrueVehicle:
         return cls(
             nominal=nominal,
@@ -53,6 +55,7 @@ class TrueVehicle:
             ),
             rotor_drag_N_s_m=rotor_drag_N_s_m,
             body_drag_N_s_m=np.asarray(body_drag_N_s_m, dtype=float),
+            thrust_scale=float(thrust_scale),
         )
 
     @classmethod
@@ -126,6 +129,11 @@ class PhysicsModel(Protocol):
 
     def set_motor_efficiency(self, motor_number: int, efficiency: float) -> None:
         """Motor ``motor_number`` (1-based) delivers ``efficiency`` of its thrust (0: failed)."""
+        ...
+
+    def set_supply_scale(self, scale: float) -> None:
+        """Every rotor's thrust and torque per speed command times ``scale`` (a battery's
+        sag: :class:`sim.scenario.BatteryConditions`), on top of the motor efficiencies."""
         ...
 
 

@@ -132,6 +132,15 @@ class MavlinkSettings:
     imu_rate_hz: float = real(
         10.0, 1000.0, "Hz", file_default=100.0, doc="HIGHRES_IMU rate requested from PX4"
     )
+    imu_rate_actuators_hz: float = real(
+        10.0,
+        1000.0,
+        "Hz",
+        file_default=200.0,
+        doc="... on the actuators path, whose attitude loop closes on the companion's "
+        "estimate of the rates (at 100 Hz the newest sample is up to 10 ms old: the "
+        "lockstep's actuator path diverges)",
+    )
     attitude_rate_hz: float = real(
         5.0, 500.0, "Hz", file_default=50.0, doc="ATTITUDE_QUATERNION rate requested from PX4"
     )
@@ -175,6 +184,10 @@ class MavlinkSettings:
         default="refuse",
         doc="refuse: no takeoff while a dangerous PX4 parameter is wrong; warn: say so only",
     )
+
+    def imu_rate_for(self, command_path: str) -> float:
+        """The HIGHRES_IMU rate the service requests for ``command_path``."""
+        return self.imu_rate_actuators_hz if command_path == "actuators" else self.imu_rate_hz
 
 
 @settings

@@ -121,7 +121,7 @@ class Service:
         )
         self.link = VehicleLink(
             cfg.mavlink.url,
-            imu_rate_hz=cfg.mavlink.imu_rate_hz,
+            imu_rate_hz=cfg.mavlink.imu_rate_for(c.command_path),
             attitude_rate_hz=cfg.mavlink.attitude_rate_hz,
             command_timeout_s=cfg.mavlink.command_timeout_s,
             mocap_forward=cfg.mavlink.mocap_forward,
@@ -584,7 +584,7 @@ class Service:
             self.figures.imu_rate_hz = rate
             if (
                 self.link.connected
-                and rate < 0.5 * self.cfg.mavlink.imu_rate_hz
+                and rate < 0.5 * self.link.imu_rate_hz
                 and now - last_request > IMU_RATE_REQUEST_EVERY_S
             ):
                 last_request = now

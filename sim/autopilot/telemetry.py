@@ -30,6 +30,7 @@ import numpy as np
 from companion.frames import euler_zyx_from_R, flu_to_frd
 from sim.autopilot import modes
 from sim.autopilot.link import MavlinkLink, mavlink
+from sim.imu_model import HIGHRES_AVERAGE_S
 
 if typing.TYPE_CHECKING:
     from sim.autopilot.vehicle import PX4Vehicle
@@ -409,17 +410,13 @@ class TelemetryStreams:
             )
         )
 
-    #: PX4's vehicle_imu integrates over 1 / IMU_INTEG_RATE (200 Hz): HIGHRES_IMU carries
-    #: that average, so its noise is the 400 Hz gyro's over sqrt(2)
-    IMU_INTEGRATION_S = 1.0 / 200.0
-
     def _imu_frd(self, now_s: float) -> tuple[np.ndarray, np.ndarray]:
         """(accel, gyro) as HIGHRES_IMU carries them (``streams/HIGHRES_IMU.hpp``): the
         integrated IMU less EKF2's bias estimates, so the bias residual remains; the white
         noise only with ``[imu_errors] highres_noise`` (see :class:`sim.imu_model.ImuErrors`)."""
         v = self.vehicle
         imu = v.physics.imu()
-        avg = self.IMU_INTEGRATION_S
+        avg = HIGHRES_AVERAGE_S
         white = v.imu_errors.errors.highres_noise
         f_frd, w_frd = flu_to_frd(imu.f_flu_m_s2), flu_to_frd(imu.omega_flu_rad_s)
         acc = v.imu_errors.accel(now_s, f_frd, average_s=avg, inner=True, noise=white)

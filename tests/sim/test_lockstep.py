@@ -36,16 +36,21 @@ def test_short_figure_eight_is_tracked_and_the_paper_controller_beats_lee() -> N
 
 
 def test_heavier_vehicle_sags_without_the_observer_and_not_with_it() -> None:
-    """The paper controller's observer removes the 1.588 vs 1.5 kg error; Lee sags."""
+    """The paper controller's observer removes the 1.588 vs 1.5 kg error and the weaker
+    rotors; Lee sags."""
     sc = load_scenario("hover").with_duration(12.0)
     z_err = {}
     for controller in ("paper", "geometric"):
         tr = fly(sc, FlightSetup(controller, "rates"))
         late = tr.t_s > 8.0
         z_err[controller] = float(np.mean(tr.p_enu_m[late, 2] - tr.p_ref_enu_m[late, 2]))
-    # steady sag of Lee's linear loop: (m - m_nom) g / (m_nom kx), kx from the gain file
+    # steady sag of Lee's linear loop, kx from the gain file: its told-model thrust, times
+    # the true rotors' and the battery's share k, carries the true mass when
+    # k m_nom (g - kx e) = m g, i.e. e = g (1 - m / (k m_nom)) / kx
     kx_z = float(load_gains().geometric.kx[2])
-    sag = -(sc.conditions.mass_kg - 1.5) * GRAVITY_M_S2 / (1.5 * kx_z)
+    c = sc.conditions
+    k = c.thrust_coefficient_scale * c.battery.thrust_scale(10.0)
+    sag = GRAVITY_M_S2 * (1.0 - c.mass_kg / (k * 1.5)) / kx_z
     assert z_err["geometric"] == pytest.approx(sag, rel=0.35), (z_err, sag)
     assert abs(z_err["paper"]) < 0.2 * abs(sag), z_err
 
