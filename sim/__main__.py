@@ -18,6 +18,8 @@ simulator on its own ports):
     --mocap-key K --mocap-frame F --mocap-latency S          what it publishes
     --no-mocap                        the autopilot alone
     --model M --yaw-deg D --param NAME=VALUE --no-ev-required --fifo-priority N --seed N
+    --conditions NAME --without EFFECT,...   the world (default paper: the benchmark's), and
+                                      effects switched off by name (sim.scenario.EFFECTS)
 
 ``fault`` sends one control request (the autopilot's faults ``drop_link duration_s=0.5``,
 ``set_packet_loss probability=0.2``, ``restart``, ``fail_motor``, ``gust``, ``push``, ...;
@@ -48,11 +50,10 @@ from dataclasses import field, replace
 from pathlib import Path
 from typing import Any
 
-from companion.config import CONFIG_DIR
+from companion.config import CONFIG_DIR, load_vehicle
 from companion.params import integer, load, settings, string
 from companion.section import ConfigError, Section
 from sim.autopilot.settings import AutopilotConfig, load_autopilot_config
-from sim.mocap_model import MocapConfig
 
 EXIT_CONFIG = 78
 
@@ -76,8 +77,6 @@ class RunMocap:
 
     key: str = string(default="mocap/quad1/pose", doc="Zenoh key of the published poses")
     frame: str = string(choices=("enu", "ned", "yup"), default="enu", doc="published frame")
-    seed: int = integer(0, 2**31 - 1, "1", default=1)
-    model: MocapConfig = field(default_factory=MocapConfig)  # [mocap.model]
 
 
 @settings
@@ -86,6 +85,11 @@ class RunConfig:
 
     autopilot: str = string(
         default="autopilot", doc="config/sim/<name>.toml or a .toml path: the autopilot"
+    )
+    conditions: str = string(
+        default="paper",
+        doc="config/scenarios/conditions/<name>.toml or a .toml path: the true vehicle, its "
+        "disturbances, sensors and battery (the lockstep benchmark's world)",
     )
     control_port: int = integer(
         0, 65535, "TCP port", default=0, doc="the control channel (sim.control); 0: none"
@@ -98,8 +102,7 @@ class RunConfig:
 def _load_run_config(path: Path) -> tuple[AutopilotConfig, RunConfig]:
     """``config/sim/run.toml``: the autopilot config file, Zenoh and the mocap publisher."""
     s = Section.from_file(path)
-    m = s.table("mocap")
-    mocap = load(RunMocap, m, model=MocapConfig.from_section(m.table("model")))
+    mocap = load(RunMocap, s.table("mocap"))
     run = load(RunConfig, s, zenoh=load(RunZenoh, s.table("zenoh")), mocap=mocap)
     ap_name = run.autopilot
     ap_path = Path(ap_name) if ap_name.endswith(".toml") else CONFIG_DIR / "sim" / f"{ap_name}.toml"
@@ -134,8 +137,6 @@ def _with_options(
         mocap["key"] = args.mocap_key
     if args.mocap_frame is not None:
         mocap["frame"] = args.mocap_frame
-    if args.mocap_latency is not None:
-        mocap["model"] = replace(run.mocap.model, latency_s=args.mocap_latency)
     zen: dict[str, Any] = {}
     if args.zenoh_listen is not None:
         zen["listen"] = args.zenoh_listen
@@ -146,6 +147,8 @@ def _with_options(
         top["control_port"] = args.control_port
     if args.fifo_priority is not None:
         top["fifo_priority"] = args.fifo_priority
+    if args.conditions is not None:
+        top["conditions"] = args.conditions
     run = replace(run, mocap=replace(run.mocap, **mocap), zenoh=replace(run.zenoh, **zen), **top)
     return ap_cfg.with_changes(**ap), run
 
@@ -196,25 +199,49 @@ def _status_line(ap: Any, pub: Any) -> str:
     )
 
 
+def _world(run: RunConfig, ap_cfg: AutopilotConfig, args: argparse.Namespace) -> Any:
+    """The conditions the vehicle flies in (``sim.scenario.Conditions``): the run's file,
+    less ``--without``'s effects, with ``--mocap-latency``."""
+    from sim.scenario import load_conditions
+
+    world = load_conditions(run.conditions)
+    if args.without:
+        world = world.without(args.without.split(","), load_vehicle(ap_cfg.vehicle))
+    if args.mocap_latency is not None:
+        world = replace(world, mocap=replace(world.mocap, latency_s=args.mocap_latency))
+    return world
+
+
 def _run(args: argparse.Namespace) -> int:
     from companion.frames import MocapFrame
     from sim.autopilot import Autopilot
     from sim.autopilot.runner import request_realtime
     from sim.control import ControlServer, parts
+    from sim.disturbances import Disturbances, Environment
     from sim.mocap import MocapPublisher
     from sim.mocap_model import MocapModel
 
     try:
         ap_cfg, run = _with_options(*_load_run_config(Path(args.config)), args)
+        world = _world(run, ap_cfg, args)
     except (ConfigError, ValueError) as exc:
         print(f"python -m sim run: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    ap_cfg = ap_cfg.with_changes(imu_errors=world.imu_errors)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     # before any thread starts, so the physics, mocap and Zenoh threads all inherit it
     print(f"sim: {request_realtime(run.fifo_priority)}", flush=True)
-    autopilot = Autopilot(ap_cfg)
+    told = load_vehicle(ap_cfg.vehicle)
+    autopilot = Autopilot(
+        ap_cfg,
+        true_vehicle=world.true_vehicle(told),
+        told=told,
+        environment=Environment(
+            Disturbances(world.disturbances, seed=world.seed + 1), world.battery
+        ),
+    )
     publisher = None
     control = None
     try:
@@ -224,8 +251,8 @@ def _run(args: argparse.Namespace) -> int:
                 _mocap_session(run, args.zenoh_connect),
                 autopilot,  # its physics' true state, stamped with the tick it belongs to
                 key=run.mocap.key,
-                rate_hz=run.mocap.model.rate_hz,
-                model=MocapModel(run.mocap.model, seed=run.mocap.seed),
+                rate_hz=world.mocap.rate_hz,
+                model=MocapModel(world.mocap, seed=world.seed + 2),
                 frame=MocapFrame(run.mocap.frame),
             )
             publisher.start()
@@ -241,7 +268,9 @@ def _run(args: argparse.Namespace) -> int:
         )
         print(
             f"sim: vehicle {ap_cfg.vehicle} ({autopilot.model_name}) sending MAVLink to "
-            f"{ap_cfg.remote_host}:{ap_cfg.remote_port} "
+            f"{ap_cfg.remote_host}:{ap_cfg.remote_port} in conditions {world.name}"
+            + (f" without {', '.join(args.without.split(','))}" if args.without else "")
+            + " "
             f"(MAVSDK: udpin://0.0.0.0:{ap_cfg.remote_port}); {mocap}; "
             + (f"control on 127.0.0.1:{control.port}; " if control is not None else "")
             + "Ctrl-C stops",
@@ -342,6 +371,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--gcs-port", type=int, help="ground station instance sends here (0: none)")
     r.add_argument("--gcs-local-port", type=int, help="the ground station instance's own port")
     r.add_argument("--fifo-priority", type=int, help="SCHED_FIFO priority (0: normal)")
+    r.add_argument("--conditions", help="config/scenarios/conditions/<name>.toml (default paper)")
+    r.add_argument(
+        "--without", default="", help="effects off: sim.scenario.EFFECTS, comma-separated"
+    )
     t = sub.add_parser("autotune", help="PX4's attitude autotuner on the simulated airframe")
     t.add_argument("--vehicle", default="quadro_xl", help="config/vehicles/<name>.toml")
     t.add_argument("--conditions", default="paper", help="config/scenarios/conditions/<name>")

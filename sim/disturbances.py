@@ -268,3 +268,70 @@ class Disturbances:
             mv = self._motors[self._next_motor]
             target.set_motor_efficiency(mv.motor_number, mv.efficiency)
             self._next_motor += 1
+
+
+class Environment:
+    """What acts on a real-time vehicle (``python -m sim run``): a conditions file's
+    :class:`Disturbances` and battery sag, with the fault hooks' wind and force on top
+    (``sim fault set_wind / gust / push``), written into the physics model each tick.
+
+    ``battery`` is any object with ``thrust_scale(flown_s)``
+    (:class:`sim.scenario.BatteryConditions`); the supply scale is refreshed every
+    :data:`BATTERY_PERIOD_S`."""
+
+    BATTERY_PERIOD_S = 0.1
+
+    def __init__(self, disturbances: Disturbances | None = None, battery: object = None) -> None:
+        self.disturbances = disturbances
+        self.battery = battery
+        self.fault_wind_enu_m_s = np.zeros(3)
+        self.fault_force_enu_N = np.zeros(3)
+        self._t0_s: float | None = None
+        self._next_battery_s = -math.inf
+        self._written: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+        self._wind = np.zeros(3)
+        self._force = np.zeros(3)
+
+    def set_wind_enu_m_s(self, wind_enu_m_s: Vec3) -> None:
+        self._wind = np.asarray(wind_enu_m_s, dtype=float)
+
+    def set_external_force_enu_N(self, force_enu_N: Vec3) -> None:
+        self._force = np.asarray(force_enu_N, dtype=float)
+
+    def apply(self, t_s: float, target: DisturbanceTarget) -> None:
+        """Advance to ``t_s`` and write wind, force (and the supply scale) into ``target``."""
+        if self._t0_s is None:
+            self._t0_s = t_s
+        if self.disturbances is not None:
+            self.disturbances.update(t_s, _Collect(self, target))
+        wind = self._wind + self.fault_wind_enu_m_s
+        force = self._force + self.fault_force_enu_N
+        key = (tuple(wind.tolist()), tuple(force.tolist()))
+        if key != self._written:  # no writes while nothing changes (no conditions)
+            target.set_wind_enu_m_s(wind)
+            target.set_external_force_enu_N(force)
+            self._written = key
+        if self.battery is not None and t_s >= self._next_battery_s:
+            self._next_battery_s = t_s + self.BATTERY_PERIOD_S
+            scale = self.battery.thrust_scale(t_s - self._t0_s)  # type: ignore[attr-defined]
+            target.set_supply_scale(float(scale))  # type: ignore[attr-defined]
+
+
+class _Collect:
+    """The target :meth:`Disturbances.update` writes into: wind and force to the
+    environment (which adds the faults'), the rest straight to the physics."""
+
+    def __init__(self, env: Environment, target: DisturbanceTarget) -> None:
+        self.env, self.target = env, target
+
+    def set_wind_enu_m_s(self, wind_enu_m_s: Vec3) -> None:
+        self.env.set_wind_enu_m_s(wind_enu_m_s)
+
+    def set_external_force_enu_N(self, force_enu_N: Vec3) -> None:
+        self.env.set_external_force_enu_N(force_enu_N)
+
+    def set_payload(self, mass_kg: float, position_flu_m: Vec3, *, slot: int = 0) -> None:
+        self.target.set_payload(mass_kg, position_flu_m, slot=slot)
+
+    def set_motor_efficiency(self, motor_number: int, efficiency: float) -> None:
+        self.target.set_motor_efficiency(motor_number, efficiency)

@@ -35,6 +35,7 @@ from sim.autopilot.link import MavlinkLink
 from sim.autopilot.modes import FlightMode
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.vehicle import AutopilotStatus, PX4Vehicle
+from sim.disturbances import Environment
 from sim.vehicle import PhysicsModel, TrueVehicle, make_physics, physics_name
 
 T = TypeVar("T")
@@ -84,12 +85,14 @@ class Autopilot:
         true_vehicle: TrueVehicle | None = None,
         told: VehicleParams | None = None,
         inner_loop: tuple[Any, Any, Any] | None = None,
+        environment: Environment | None = None,
     ) -> None:
         self.config = config or AutopilotConfig()
         self.told = told or load_vehicle(self.config.vehicle)
         self.true_vehicle = true_vehicle or TrueVehicle.paper(self.told)
         self._physics = physics
         self._inner_loop = inner_loop
+        self._environment = environment
         self.faults = LinkFaults(self.config.seed)
         self._cmds: queue.SimpleQueue[tuple[Callable[[], Any], _Reply]] = queue.SimpleQueue()
         self._stop = threading.Event()
@@ -139,6 +142,7 @@ class Autopilot:
                 self._link,
                 inner_loop=self._inner_loop,
                 gcs_link=self._gcs_link,
+                environment=self._environment,
             )
             self._truth = physics.state
             self._stop.clear()
@@ -468,9 +472,14 @@ class Autopilot:
         return self.call(attach)
 
     def set_wind(self, wind_enu_m_s: tuple[float, float, float]) -> None:
-        """Steady wind (world ENU, m/s) through the physics model's drag."""
+        """Steady wind (world ENU, m/s) through the physics model's drag, on top of the
+        conditions' turbulence (:class:`sim.disturbances.Environment`)."""
         w = _finite3(wind_enu_m_s, "wind_enu_m_s")
-        self.call(lambda: self._v().physics.set_wind_enu_m_s(w))
+
+        def apply() -> None:
+            self._v().environment.fault_wind_enu_m_s = np.asarray(w, dtype=float)
+
+        self.call(apply)
 
     def gust(self, wind_enu_m_s: tuple[float, float, float], duration_s: float) -> None:
         """A wind gust: ``wind_enu_m_s`` on top of the current wind for ``duration_s``."""
@@ -479,10 +488,14 @@ class Autopilot:
             raise ValueError(f"duration_s = {duration_s!r} must be in (0, 600] s")
 
         def start() -> None:
-            phys = self._v().physics
-            base = np.asarray(phys.wind_enu_m_s, dtype=float).copy()
-            phys.set_wind_enu_m_s(base + w)
-            self._later(duration_s, lambda: phys.set_wind_enu_m_s(base))
+            env = self._v().environment
+            base = env.fault_wind_enu_m_s.copy()
+            env.fault_wind_enu_m_s = base + np.asarray(w, dtype=float)
+
+            def end() -> None:
+                env.fault_wind_enu_m_s = base
+
+            self._later(duration_s, end)
 
         self.call(start)
 
@@ -493,9 +506,13 @@ class Autopilot:
             raise ValueError(f"duration_s = {duration_s!r} must be in (0, 600] s")
 
         def start() -> None:
-            phys = self._v().physics
-            phys.set_external_force_enu_N(f)
-            self._later(duration_s, lambda: phys.set_external_force_enu_N(np.zeros(3)))
+            env = self._v().environment
+            env.fault_force_enu_N = np.asarray(f, dtype=float)
+
+            def end() -> None:
+                env.fault_force_enu_N = np.zeros(3)
+
+            self._later(duration_s, end)
 
         self.call(start)
 
@@ -505,8 +522,8 @@ class Autopilot:
         phys = v.physics
         for i in range(1, 5):
             phys.set_motor_efficiency(i, 1.0)
-        phys.set_wind_enu_m_s(np.zeros(3))
-        phys.set_external_force_enu_N(np.zeros(3))
+        v.environment.fault_wind_enu_m_s = np.zeros(3)
+        v.environment.fault_force_enu_N = np.zeros(3)
         phys.set_payload(0.0, np.zeros(3))
 
 

@@ -68,6 +68,7 @@ from sim.autopilot.position_control import PositionSetpoint
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.telemetry import NORMAL_STREAM_RATES_HZ, TelemetryStreams
 from sim.autopilot.timesync import Timesync
+from sim.disturbances import Environment
 from sim.imu_model import ImuErrorModel
 from sim.vehicle import PhysicsModel
 
@@ -150,9 +151,12 @@ class PX4Vehicle:
         *,
         inner_loop: tuple[Any, Any, Any] | None = None,
         gcs_link: MavlinkLink | None = None,
+        environment: Environment | None = None,
     ) -> None:
         self.config = config
         self.physics = physics
+        #: the conditions' disturbances and battery, and the fault hooks' wind and force
+        self.environment = environment or Environment()
         self.told = told
         self.link = link
         self.sysid = config.system_id
@@ -639,6 +643,7 @@ class PX4Vehicle:
         return True, math.isfinite(vz) and vz > modes.IN_DESCEND_VZ_M_S
 
     def _step_physics(self, omega_cmd: np.ndarray, dt_s: float) -> None:
+        self.environment.apply(self.physics.state.t_s, self.physics)
         self.physics.step(RotorCommand(np.asarray(omega_cmd, dtype=float)), dt_s)
 
     def _on_landed_change(self, landed: bool, now_s: float, speed_m_s: float) -> None:

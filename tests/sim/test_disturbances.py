@@ -213,3 +213,52 @@ def test_time_must_not_go_back(draggy: TrueVehicle) -> None:
         d.update(0.5, m)
     d.reset()
     d.update(0.5, m)  # after a reset the schedule starts again
+
+
+@pytest.mark.unit
+def test_environment_adds_the_fault_hooks_wind_to_the_conditions_and_sags_the_battery() -> None:
+    """``python -m sim run``'s environment: the conditions' turbulence with a fault hook's
+    wind on top, written only when it changes, and the battery's supply scale."""
+    from sim.disturbances import Environment
+    from sim.scenario import BatteryConditions
+
+    class Sink:
+        def __init__(self) -> None:
+            self.wind: list[np.ndarray] = []
+            self.supply: list[float] = []
+
+        def set_wind_enu_m_s(self, w: np.ndarray) -> None:
+            self.wind.append(np.asarray(w, dtype=float).copy())
+
+        def set_external_force_enu_N(self, f: np.ndarray) -> None:
+            pass
+
+        def set_payload(self, mass_kg: float, position_flu_m: np.ndarray, *, slot: int = 0) -> None:
+            pass
+
+        def set_motor_efficiency(self, motor_number: int, efficiency: float) -> None:
+            pass
+
+        def set_supply_scale(self, scale: float) -> None:
+            self.supply.append(scale)
+
+    # no conditions: nothing written after the first tick until a hook sets a wind
+    quiet, sink = Environment(), Sink()
+    for k in range(10):
+        quiet.apply(k * 0.0025, sink)
+    assert len(sink.wind) == 1 and not sink.supply
+    quiet.fault_wind_enu_m_s = np.array([3.0, 0.0, 0.0])
+    quiet.apply(0.03, sink)
+    assert np.allclose(sink.wind[-1], [3.0, 0.0, 0.0])
+    # turbulence and the hook's wind add up; the battery sags
+    turb = DisturbanceConfig(turbulence=GaussMarkov(np.array([0.2, 0.2, 0.1]), 1.0))
+    env = Environment(
+        Disturbances(turb, seed=1), BatteryConditions(sag_fraction=0.1, flight_time_s=100.0)
+    )
+    env.fault_wind_enu_m_s = np.array([3.0, 0.0, 0.0])
+    sink = Sink()
+    for k in range(4001):
+        env.apply(k * 0.0025, sink)
+    w = np.array(sink.wind)
+    assert w[:, 0].mean() == pytest.approx(3.0, abs=0.2) and w[:, 0].std() > 0.02
+    assert sink.supply[0] == 1.0 and sink.supply[-1] == pytest.approx(0.99, abs=1e-3)
