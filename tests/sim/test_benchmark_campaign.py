@@ -1,0 +1,51 @@
+"""A reduced campaign of ``benchmarks.paper`` checked against the committed results file
+(``benchmarks/results/paper.json``, the README's tables): the same flights on the first
+held-out seeds must give the committed figures within the stated tolerances, so a change
+that moves the figures shows up here, not only when someone reruns the campaign."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks import readme
+from benchmarks.paper import HELD_OUT_SEED_BASE, Job, fly_job
+
+pytestmark = pytest.mark.sim
+
+#: a cell's mean over the seeds flown here, against the committed mean over all held-out
+#: seeds: within this share of it (the seed-to-seed spread of these cells is 5-15 %)
+TOLERANCE = 0.3
+
+
+def _committed(scenario: str, controller: str, path: str) -> dict:
+    data = json.loads(readme.RESULTS.read_text())
+    [r] = [
+        r
+        for r in data["results"]
+        if (r["scenario"], r["controller"], r["path"], r["comparison"])
+        == (scenario, controller, path, "paper")
+    ]
+    return r
+
+
+@pytest.mark.parametrize(
+    ("scenario", "controller", "path", "n_seeds"),
+    [
+        ("hover", "paper", "rates", 2),
+        ("hover", "geometric", "rates", 1),
+        ("eight-1.2", "paper", "rates", 1),
+    ],
+)
+def test_reduced_campaign_reproduces_the_committed_figures(
+    scenario: str, controller: str, path: str, n_seeds: int
+) -> None:
+    want = _committed(scenario, controller, path)
+    got = [
+        fly_job(Job(scenario, controller, path, "paper", HELD_OUT_SEED_BASE + k))[1]["rmse_cm"]
+        for k in range(n_seeds)
+    ]
+    mean = float(np.mean(got))
+    assert abs(mean - want["rmse_cm"]) <= TOLERANCE * want["rmse_cm"], (got, want)
