@@ -20,6 +20,7 @@ from tests.faults.fault_tools import (
     COM_OF_LOSS_T_S,
     STREAMING_STATES,
     Recorder,
+    event_after,
     first,
     modes_since,
     timeline,
@@ -163,10 +164,18 @@ def test_link_loss_three_seconds_failsafe_lands_no_reengagement(
     sim = f.sim.status()
     assert sim["p_enu_m"][2] < 0.2 and (not sim["armed"] or sim["mode"] == "Land"), sim
     # the service saw PX4 leave offboard, stood back, and ended disarmed on the ground
-    t_vf = first(rows, state="vehicle_failsafe")
+    # by the service's own clock: the polled timeline can lag by seconds when this process
+    # is descheduled (a CI run saw its first vehicle_failsafe row 2 s after the event)
+    t_vf = event_after(f, t0, "-> vehicle_failsafe") or first(rows, state="vehicle_failsafe")
     # PX4 silent longer than COM_OF_LOSS_T: the service stands back before the link is back
     assert COM_OF_LOSS_T_S - 0.05 <= t_vf <= COM_OF_LOSS_T_S + 0.3, rows
-    assert not any(s in STREAMING_STATES for t, s, _, _ in rows if t > t_vf), rows
+    # ... and never streamed again (its own state changes, not the polled telemetry)
+    entered = [
+        e["text"].split(" -> ", 1)[1].split(":", 1)[0]
+        for e in st["events"]
+        if e["kind"] == "state" and e["t_s"] > t0 + t_vf and " -> " in e["text"]
+    ]
+    assert entered and not any(s in STREAMING_STATES for s in entered), (entered, rows)
     assert st["counters"]["vehicle_failsafes"] == 1
     assert f.client.state() in ("vehicle_failsafe", "waiting", "ready")
     # MAVSDK's re-sending stopped and Land asked until PX4 took it as its intention, so the
