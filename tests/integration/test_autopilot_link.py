@@ -366,7 +366,10 @@ def test_command_line_runs_the_autopilot_alone_and_takes_faults() -> None:
         # averaged over PX4's 5 ms integration (0.021 rad/s), around the bias residual
         gyro = np.array([[m.xgyro, m.ygyro, m.zgyro] for _, m in _of(msgs, "HIGHRES_IMU")])
         assert len(gyro) > 20, len(gyro)  # the drop takes part of the window
-        assert np.all((gyro.std(axis=0) > 0.015) & (gyro.std(axis=0) < 0.03)), gyro.std(axis=0)
+        # pooled over the three axes (3 x 20+ samples: the estimate's own spread is ~8 %),
+        # within 4 standard errors; with the noise off it would be ~1e-5
+        pooled = float(np.sqrt(np.mean((gyro - gyro.mean(axis=0)) ** 2)))
+        assert 0.014 < pooled < 0.028, (pooled, gyro.std(axis=0))
         status = subprocess.run(
             [sys.executable, "-m", "sim", "fault", "--port", str(ctl), "status"],
             capture_output=True, text=True, timeout=20,
