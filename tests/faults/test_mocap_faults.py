@@ -396,13 +396,25 @@ def test_row07_wrong_frame_in_flight_divergence_detected_lands(
     t0 = call_at(f, "mocap_wrong_frame", frame="ned")
     rows = watch(f, t0, 25.0)
     s4 = states4(rows)
-    t_det = next(t for t, s, *_ in rows if s != "flying")
+    t_polled = next(t for t, s, *_ in rows if s != "flying")
     t_land = first(s4, mode="Land")
     st = status(f)
     events = [e["text"] for e in st["events"]]
+    # by the service's own clock (its first state change after the fault): the polled
+    # timeline lags by as much as this process is descheduled (a clean-clone run on a
+    # noisy host saw 0.97 s polled)
+    t_det = next(
+        (
+            float(e["t_s"]) - t0
+            for e in st["events"]
+            if e["kind"] == "state" and e["t_s"] >= t0 and e["text"].startswith("flying -> ")
+        ),
+        t_polled,
+    )
     row.figure(
         t_det,
         first_state=next((s for _, s, *_ in rows if s != "flying"), ""),
+        polled_s=t_polled,
         abort_events=[e for e in events if "diverge" in e or "estimator jumps" in e],
         land_s=t_land,
         timeline=rows,
