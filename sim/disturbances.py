@@ -291,6 +291,7 @@ class Environment:
         self._written: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self._wind = np.zeros(3)
         self._force = np.zeros(3)
+        self._collect: _Collect | None = None
 
     def set_wind_enu_m_s(self, wind_enu_m_s: Vec3) -> None:
         self._wind = np.asarray(wind_enu_m_s, dtype=float)
@@ -303,7 +304,9 @@ class Environment:
         if self._t0_s is None:
             self._t0_s = t_s
         if self.disturbances is not None:
-            self.disturbances.update(t_s, _Collect(self, target))
+            if self._collect is None or self._collect.target is not target:
+                self._collect = _Collect(self, target)  # once, not per 400 Hz tick
+            self.disturbances.update(t_s, self._collect)
         wind = self._wind + self.fault_wind_enu_m_s
         force = self._force + self.fault_force_enu_N
         key = (tuple(wind.tolist()), tuple(force.tolist()))
