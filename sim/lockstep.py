@@ -38,7 +38,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config import GRAVITY_M_S2, load_estimator, load_gains, load_planner, load_vehicle
+from companion.config import (
+    GRAVITY_M_S2,
+    GainSet,
+    VehicleParams,
+    load_estimator,
+    load_gains,
+    load_planner,
+    load_vehicle,
+)
 from companion.frames import (
     R_from_euler_zyx,
     R_ned_frd_from_R_enu_flu,
@@ -59,6 +67,7 @@ from companion.types import (
     TorqueThrustCommand,
     VehicleState,
 )
+from sim.autopilot.rate_control import InnerLoopParams
 from sim.scenario import Scenario
 from sim.vehicle import TrueVehicle, make_physics
 
@@ -97,6 +106,49 @@ class FlightSetup:
     #: its baseline, and the paper controller its MPC plan; "same-reference": every
     #: controller gets the MPC plan (the controller alone compared)
     comparison: str = "paper"
+    #: gains in memory (``companion tune``'s candidates), in place of ``gains``
+    gain_set: GainSet | None = None
+    #: PX4's rate and attitude gains: 1 the vehicle file's ``[px4]`` (tuned), 0 PX4's
+    #: defaults (``config/sim/rate_control.toml``), between: geometric interpolation
+    inner_blend: float = 1.0
+
+
+def inner_loop_params(nominal: VehicleParams, blend: float = 1.0) -> InnerLoopParams:
+    """PX4's inner-loop gains ``blend`` of the way (geometrically, gain by gain) from PX4's
+    defaults (0) to the vehicle's ``[px4]`` table (1): the envelope's "inner-loop speed"."""
+    from dataclasses import replace
+
+    from sim.autopilot.rate_control import load_rate_control_params
+
+    if not 0.0 <= blend <= 1.0:
+        raise ValueError(f"inner_blend = {blend} must be within 0..1")
+    tuned = load_rate_control_params(vehicle=nominal)
+    if blend == 1.0:
+        return tuned
+    stock = load_rate_control_params()
+
+    def mix(a: float, b: float) -> float:
+        return a ** (1.0 - blend) * b**blend if a > 0.0 and b > 0.0 else a + (b - a) * blend
+
+    axes = {}
+    for axis in ("roll", "pitch", "yaw"):
+        s0, s1 = getattr(stock.rate, axis), getattr(tuned.rate, axis)
+        axes[axis] = replace(
+            s1, **{g: mix(getattr(s0, g), getattr(s1, g)) for g in ("k", "p", "i", "d", "ff")}
+        )
+    att = replace(
+        tuned.attitude,
+        **{
+            g: mix(getattr(stock.attitude, g), getattr(tuned.attitude, g))
+            for g in ("roll_p", "pitch_p", "yaw_p")
+        },
+    )
+    return replace(
+        tuned,
+        rate=replace(tuned.rate, **axes),
+        attitude=att,
+        source=f"{blend:g} of the way from PX4's defaults to {tuned.source}",
+    )
 
 
 def hover_rotor_speed_rad_s(true_vehicle: TrueVehicle) -> float:
@@ -108,17 +160,22 @@ def hover_rotor_speed_rad_s(true_vehicle: TrueVehicle) -> float:
 class _Px4Position:
     """The user's alternative: PX4's own position cascade fed position setpoints."""
 
-    def __init__(self, true_vehicle: TrueVehicle) -> None:
-        from sim.autopilot.position_control import MpcParams, PositionController
-        from sim.autopilot.rate_control import AttitudeController, load_rate_control_params
+    def __init__(
+        self,
+        true_vehicle: TrueVehicle,
+        inner: InnerLoopParams,
+        cascade: tuple[tuple[str, float], ...] = (),
+    ) -> None:
+        from sim.autopilot.position_control import MpcParams, PositionController, mpc_params
+        from sim.autopilot.rate_control import AttitudeController
 
         nominal = true_vehicle.nominal
         # a careful user sets MPC_THR_HOVER to the vehicle's measured hover thrust
         hover = nominal.thrust_curve.normalised_from_newtons(
             true_vehicle.mass_kg * GRAVITY_M_S2 / true_vehicle.thrust_scale
         )
-        self.position = PositionController(MpcParams(thr_hover=hover))
-        self.attitude = AttitudeController(load_rate_control_params(vehicle=nominal))
+        self.position = PositionController(mpc_params(MpcParams(thr_hover=hover), cascade))
+        self.attitude = AttitudeController(inner)
 
     def step(self, est: VehicleState, ref: Reference, dt_s: float) -> tuple[np.ndarray, float]:
         """(body-rate setpoint FRD, normalised thrust) from a position/velocity/accel setpoint."""
@@ -157,7 +214,7 @@ def fly(
     ``progress`` is called with the fraction done (0..1) about 20 times per flight.
     ``stall``: one :class:`ControllerStall` in the flight (rates path).
     """
-    from sim.autopilot.rate_control import RateController, load_rate_control_params
+    from sim.autopilot.rate_control import RateController
     from sim.disturbances import Disturbances
     from sim.imu_model import HIGHRES_AVERAGE_S, ImuErrorModel
     from sim.mocap_model import MocapModel
@@ -178,9 +235,11 @@ def fly(
     body_point_flu = np.asarray(cond.mocap.body_point_flu_m, dtype=float)
 
     is_px4 = setup.controller == "px4"
+    gains = setup.gain_set if setup.gain_set is not None else load_gains(setup.gains)
+    inner = inner_loop_params(nominal, setup.inner_blend)
     pipeline = ControlPipeline(
         nominal,
-        load_gains(setup.gains),
+        gains,
         load_planner(),
         load_estimator(),
         controller="paper" if is_px4 else setup.controller,
@@ -188,8 +247,8 @@ def fly(
     )
     pipeline.start_planner(start)
     boundary = Px4Boundary(nominal)
-    px4 = _Px4Position(true_vehicle) if is_px4 else None
-    rate_ctrl = RateController(load_rate_control_params(vehicle=nominal), nominal)
+    px4 = _Px4Position(true_vehicle, inner, gains.px4_cascade) if is_px4 else None
+    rate_ctrl = RateController(inner, nominal)
     # as the paper compared (PAPER.md section IV-A): the geometric baseline (and the PX4
     # user) get the figure-eight's analytic reference; otherwise everyone flies the plan
     if setup.comparison not in COMPARISONS:

@@ -14,7 +14,8 @@ control, and so on (SET_POSITION_TARGET_LOCAL_NED's ignore bits become NaNs).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Iterable
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -44,6 +45,29 @@ class MpcParams:
     thr_max: float = 1.0  # MPC_THR_MAX
     thr_xy_margin: float = 0.3  # MPC_THR_XY_MARG
     thr_hover: float = 0.5  # MPC_THR_HOVER
+
+
+#: PX4 parameter name -> :class:`MpcParams` field, for ``[px4_cascade]`` gain tables
+MPC_PARAM_FIELDS = {
+    "MPC_XY_P": "xy_p",
+    "MPC_Z_P": "z_p",
+    "MPC_XY_VEL_P_ACC": "xy_vel_p",
+    "MPC_XY_VEL_I_ACC": "xy_vel_i",
+    "MPC_XY_VEL_D_ACC": "xy_vel_d",
+    "MPC_Z_VEL_P_ACC": "z_vel_p",
+    "MPC_Z_VEL_I_ACC": "z_vel_i",
+    "MPC_Z_VEL_D_ACC": "z_vel_d",
+}
+
+
+def mpc_params(base: MpcParams, values: Iterable[tuple[str, float]]) -> MpcParams:
+    """``base`` with PX4 ``MPC_*`` parameters set by name (a gain file's ``[px4_cascade]``)."""
+    changes = {}
+    for name, value in values:
+        if name not in MPC_PARAM_FIELDS:
+            raise ValueError(f"{name} is not one of {', '.join(MPC_PARAM_FIELDS)}")
+        changes[MPC_PARAM_FIELDS[name]] = float(value)
+    return replace(base, **changes)
 
 
 @dataclass(frozen=True, slots=True)
