@@ -5,6 +5,7 @@
     companion status [--ns quad1]
     companion monitor [--ns quad1 --ns quad2]
     companion report logs/quad1-20261212-101500.mcap --out reports/flight
+    companion tune --vehicle x500 [--controller paper] [--budget 48] --write
 
 Exit codes (also in each ``--help``):
 
@@ -14,6 +15,8 @@ Exit codes (also in each ``--help``):
     status   0 reply printed; 2 no reply; 64 usage
     monitor  0 on Ctrl-C (or after --duration); 2 nothing seen with --once; 64 usage
     report   0 report written; 1 log unreadable or without a flight to score; 64 usage
+    tune     0 tuned (every controller found gains meeting the constraints); 1 some did
+             not, or PX4's autotuner refused the inner loop; 78 configuration error
 
 Zenoh: the client commands open a peer session that connects to ``--connect`` (default
 ``tcp/127.0.0.1:7447``, the service's default ``[zenoh] listen``); ``--zenoh-config FILE``
@@ -279,7 +282,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from companion.flightlog import read_flight_log, traces_from_log
+    from companion.flightlog import read_flight_log, read_truth_csv, traces_from_log, with_truth
     from companion.report import write_report
 
     path = Path(args.log)
@@ -303,12 +306,31 @@ def cmd_report(args: argparse.Namespace) -> int:
             f"companion report: {path}: no path or hover of at least 4 s to score", file=sys.stderr
         )
         return 1
+    truth_traces: list[Any] = []
+    if args.truth:
+        try:
+            truth = read_truth_csv(args.truth)
+        except (OSError, ValueError) as exc:
+            print(f"companion report: --truth: {exc}", file=sys.stderr)
+            return 1
+        truth_traces = [with_truth(t, float(t.extra["t0_s"]), truth) for t in traces]
     out = Path(args.out) if args.out else Path("reports") / path.stem
-    files = write_report(traces, out, f"companion report {path.name}")
-    results = [
-        {"scenario": t.scenario, "controller": t.controller, "path": t.path, **t.metrics()}
-        for t in traces
-    ]
+    files = write_report(traces + truth_traces, out, f"companion report {path.name}")
+    results = []
+    for i, t in enumerate(traces):
+        row: dict[str, Any] = {
+            "scenario": t.scenario,
+            "controller": t.controller,
+            "path": t.path,
+            "scored_against": "estimate",
+            **t.metrics(),
+        }
+        if truth_traces:
+            m = truth_traces[i].metrics()
+            row["truth_rmse_cm"] = m["rmse_cm"]
+            row["truth_max_cm"] = m["max_cm"]
+            row["truth_rmse_axis_cm"] = m["rmse_axis_cm"]
+        results.append(row)
     print(json.dumps({"report": str(out), "files": [str(f) for f in files], "results": results}))
     return EXIT_OK
 
@@ -338,6 +360,72 @@ def cmd_px4(args: argparse.Namespace) -> int:
         has_rc=m.px4_has_rc,
     )
     return run_cli(args.op, args.url or m.url, ctx, yes=args.yes, timeout_s=args.timeout)
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """``companion tune``: the gains of a vehicle, searched in the lockstep simulator
+    (:mod:`sim.tune`); the PX4 inner loop first when asked or missing."""
+    from companion.config import load_vehicle
+    from companion.section import ConfigError
+    from sim import tune
+
+    try:
+        told = load_vehicle(args.vehicle)
+        controllers = [c for c in args.controller.split(",") if c]
+        paths = [p for p in args.paths.split(",") if p]
+        if not set(paths) <= {"rates", "actuators"} or not paths:
+            raise ValueError(f"--paths {args.paths!r}: rates and/or actuators")
+        for c in controllers:
+            tune.space(c, paths[0])
+    except ConfigError as exc:
+        print(f"companion tune: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"companion tune: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    out: dict[str, Any] = {"vehicle": told.name}
+    if args.inner or not told.px4_params:
+        from sim import autotune as at
+        from sim.autopilot.rate_control import load_rate_control_params
+        from sim.scenario import conditions_for, load_conditions
+
+        cond = load_conditions(conditions_for(told.name, args.conditions))
+        result = at.autotune(told, cond, load_rate_control_params(), seed=0)
+        out["inner_loop"] = at.report(result, conditions=cond.name)
+        if not result.accepted():
+            print("companion tune: PX4 would not accept the inner loop's gains", file=sys.stderr)
+            print(json.dumps(out))
+            return EXIT_REJECTED
+        path = at.write_vehicle_gains(args.vehicle, result, conditions=cond.name)
+        print(f"companion tune: wrote the PX4 inner loop's gains to {path} [px4]", file=sys.stderr)
+    base = args.gains or (
+        tune.gains_path(told.name) if tune.gains_path(told.name).exists() else "default"
+    )
+    results = []
+    searches = [(c, p) for c in controllers for p in (["position"] if c == "px4" else paths)]
+    for ctrl, path in searches:
+        results.append(
+            tune.tune(
+                ctrl,
+                vehicle=args.vehicle,
+                path=path,
+                budget=args.budget,
+                gains=base,
+                conditions=args.conditions,
+                training_seeds=args.training_seeds,
+                workers=args.jobs,
+                scheduler=args.scheduler,
+            )
+        )
+    out["results"] = [{k: v for k, v in r.items() if k != "history"} for r in results]
+    if args.history:
+        Path(args.history).write_text(json.dumps(results, indent=1) + "\n")
+    if args.write:
+        written = tune.write_gains(told.name, results, base, Path(args.out) if args.out else None)
+        out["written"] = str(written)
+        print(f"companion tune: wrote {written}", file=sys.stderr)
+    print(json.dumps(out))
+    return EXIT_OK if all(r["tuned"]["feasible"] for r in results) else EXIT_REJECTED
 
 
 # --- main -----------------------------------------------------------------------------------------
@@ -408,12 +496,18 @@ def build_parser() -> argparse.ArgumentParser:
         "report",
         help="pictures and RMSE table of a flight log",
         description="Render a flight log (MCAP) like benchmarks.paper: 3-D path, "
-        "errors against time, RMSE table; the flown position is the estimate.\n\n"
+        "errors against time, RMSE table; the flown position is the estimate, and with "
+        "--truth also the ground truth (truth_rmse_cm in the JSON).\n\n"
         "exit codes: 0 written; 1 log unreadable or nothing to score; 64 usage",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("log", help="flight log (.mcap)")
     p.add_argument("--out", help="output folder (default reports/<log name>)")
+    p.add_argument(
+        "--truth",
+        help="a ground-truth track (CSV t_mono_s,x_enu_m,y_enu_m,z_enu_m on the service's "
+        "monotonic clock: python -m sim run --truth-log) to score the flight against as well",
+    )
     p.set_defaults(fn=cmd_report)
 
     p = sub.add_parser(
@@ -433,6 +527,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--yes", action="store_true", help="apply without asking")
     p.add_argument("--timeout", type=float, default=10.0, help="wait this long for PX4 (s)")
     p.set_defaults(fn=cmd_px4)
+
+    p = sub.add_parser(
+        "tune",
+        help="tune a vehicle's gains in the simulator",
+        description="Search a controller's gains in the lockstep simulator on training "
+        "seeds and scenarios (CMA-ES; objective: tracking RMSE; constraints: the gains "
+        "still fly with +-30 %% mass, +20 ms delay, 1.5x motor lag, PX4's default rate "
+        "gains and a 0.35 s companion stall), every controller with the same budget. "
+        "Runs PX4's autotuner method for the vehicle's inner loop first when its file has "
+        "no [px4] table (or with --inner). Prints the result as JSON on its last line.\n\n"
+        "exit codes: 0 tuned; 1 a controller found no gains meeting every constraint, or "
+        "PX4's checks refused the inner loop; 64 usage; 78 configuration error",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--vehicle", required=True, help="config/vehicles/<name>.toml or a path")
+    p.add_argument("--controller", default="paper", help="paper, geometric, px4 (comma list)")
+    p.add_argument("--budget", type=int, default=48, help="candidate gain sets per search")
+    p.add_argument("--paths", default="rates,actuators", help="command paths, each its own search")
+    p.add_argument("--conditions", help="the world (default: conditions/<vehicle>.toml or paper)")
+    p.add_argument("--gains", help="start from this gain file (default: the vehicle's, or default)")
+    p.add_argument("--training-seeds", type=int, default=1, help="seeds per training flight")
+    p.add_argument("--inner", action="store_true", help="autotune PX4's inner loop first")
+    p.add_argument("--jobs", type=int, default=2, help="local processes")
+    p.add_argument("--scheduler", help="a Dask scheduler (tcp://HOST:8786, or 'local')")
+    p.add_argument("--history", help="write every candidate's result to this JSON file")
+    p.add_argument("--write", action="store_true", help="write config/gains/<vehicle>.toml")
+    p.add_argument("--out", help="with --write: this file instead")
+    p.set_defaults(fn=cmd_tune)
     return ap
 
 

@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -262,10 +263,43 @@ class GeometricGains:
     )
 
 
+#: PX4's position-cascade gains a gain file may carry (``[px4_cascade]``, what a user who
+#: flies PX4's own position controller sets), with PX4's parameter ranges
+#: (``src/modules/mc_pos_control/multicopter_position_control_gain_params.c``, v1.15)
+PX4_CASCADE_RANGES: dict[str, tuple[float, float]] = {
+    "MPC_XY_P": (0.0, 2.0),
+    "MPC_Z_P": (0.1, 1.5),
+    "MPC_XY_VEL_P_ACC": (1.2, 5.0),
+    "MPC_XY_VEL_I_ACC": (0.0, 60.0),
+    "MPC_XY_VEL_D_ACC": (0.1, 2.0),
+    "MPC_Z_VEL_P_ACC": (2.0, 15.0),
+    "MPC_Z_VEL_I_ACC": (0.2, 3.0),
+    "MPC_Z_VEL_D_ACC": (0.0, 2.0),
+}
+
+
 @dataclass(frozen=True, slots=True)
 class GainSet:
     paper: PaperGains
     geometric: GeometricGains
+    #: PX4 MPC_* values for PX4's own position cascade (``[px4_cascade]``; empty: PX4's
+    #: defaults), inside :data:`PX4_CASCADE_RANGES`
+    px4_cascade: tuple[tuple[str, float], ...] = ()
+    #: the actuator path's own gains (``[paper_actuators]`` / ``[geometric_actuators]``:
+    #: keys over the base table's), when they differ from the rates path's
+    paper_actuators: PaperGains | None = None
+    geometric_actuators: GeometricGains | None = None
+
+    def for_path(self, path: str) -> GainSet:
+        """The gains a command path flies: the base tables, or on the actuator path its own
+        tables where the file has them."""
+        if path != "actuators":
+            return self
+        return replace(
+            self,
+            paper=self.paper_actuators or self.paper,
+            geometric=self.geometric_actuators or self.geometric,
+        )
 
 
 def matched_geometric_gains(paper: PaperGains) -> dict[str, np.ndarray]:
@@ -290,13 +324,39 @@ def load_gains(path_or_name: str | Path = "default") -> GainSet:
     """Load a gain set by path or by name under ``config/gains/``.
 
     Unless ``[geometric] matched = false``, the Lee gains must equal
-    :func:`matched_geometric_gains` of the paper gains within 1 %.
+    :func:`matched_geometric_gains` of the paper gains within 1 %. Optional tables:
+    ``[px4_cascade]`` (PX4's MPC_* gains for its own position controller) and
+    ``[paper_actuators]`` / ``[geometric_actuators]`` (the actuator path's gains, keys over
+    the base table's; ``companion tune`` writes them).
     """
     s = Section.from_file(_resolve(path_or_name, "gains"))
-    paper = load(PaperGains, s.table("paper"))
+    p = s.table("paper")
+    p_raw = p.raw()
+    paper = load(PaperGains, p)
     g = s.table("geometric")
     matched = g.boolean("matched", True)  # a switch of this check, not a gain
+    g_raw = {k: v for k, v in g.raw().items() if k != "matched"}
     geometric = load(GeometricGains, g)
+    by_path: dict[str, Any] = {}
+    for name, cls, base in (
+        ("paper_actuators", PaperGains, p_raw),
+        ("geometric_actuators", GeometricGains, g_raw),
+    ):
+        t = s.optional_table(name)
+        if t is not None:
+            merged = Section({**base, **t.raw()}, t.source, prefix=f"{name}.")
+            by_path[name] = load(cls, merged)
+    cascade: list[tuple[str, float]] = []
+    c = s.optional_table("px4_cascade")
+    if c is not None:
+        for name in c.names():
+            if name not in PX4_CASCADE_RANGES:
+                raise c.error(
+                    name, f"px4_cascade.{name} is not one of {', '.join(PX4_CASCADE_RANGES)}"
+                )
+            lo, hi = PX4_CASCADE_RANGES[name]
+            cascade.append((name, c.number(name, lo, hi, "PX4 units")))
+        c.done()
     s.done()
     if matched:
         want = matched_geometric_gains(paper)
@@ -309,7 +369,7 @@ def load_gains(path_or_name: str | Path = "default") -> GainSet:
                     f"give {np.round(value, 4).tolist()} (see the derivation in the file); "
                     "set geometric.matched = false to tune the baseline independently",
                 )
-    return GainSet(paper=paper, geometric=geometric)
+    return GainSet(paper=paper, geometric=geometric, px4_cascade=tuple(cascade), **by_path)
 
 
 # --- planner -------------------------------------------------------------------------------

@@ -370,3 +370,26 @@ def check_fields(obj: Any) -> None:
     cls = type(obj).__name__
     for name, param in declared(type(obj)):
         param.check(f"{cls}.{name}", name, getattr(obj, name))
+
+
+def to_file_dict(obj: Any) -> dict[str, Any]:
+    """The TOML keys and file-unit values of a :func:`settings` object: what :func:`load`
+    reads back into an equal object (written gain files)."""
+    out: dict[str, Any] = {}
+    for name, p in declared(type(obj)):
+        if not p.in_file:
+            continue
+        if p.convert is None:
+            back: Callable[[float], float] = float
+        elif p.convert is math.radians:
+            back = math.degrees
+        else:
+            raise ValueError(f"{type(obj).__name__}.{name}: no inverse of its conversion")
+        v = getattr(obj, name)
+        if isinstance(v, bool | str | int) and not isinstance(v, float):
+            out[p.key or name] = v
+        elif isinstance(v, np.ndarray | tuple | list):
+            out[p.key or name] = [round(back(float(x)), 10) for x in v]
+        else:
+            out[p.key or name] = round(back(float(v)), 10)
+    return out

@@ -81,7 +81,7 @@ class ControlPipeline:
             raise ValueError(f"unknown command path {path!r}; choose one of {COMMAND_PATHS}")
         self.vehicle = vehicle
         self.path = path
-        self.controller = make_controller(controller, vehicle, gains)
+        self.controller = make_controller(controller, vehicle, gains.for_path(path))
         self.estimator = StateEstimator(estimator)
         self.planner = MpcPlanner(planner)
         self.allocator = Allocator(vehicle)

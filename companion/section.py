@@ -87,6 +87,10 @@ class Section:
     def has(self, name: str) -> bool:
         return name in self._data
 
+    def raw(self) -> dict[str, Any]:
+        """A copy of this table's values as read from TOML (for merging tables)."""
+        return dict(self._data)
+
     def names(self) -> list[str]:
         """The keys of this table, in file order (for tables keyed by free names)."""
         return list(self._data)

@@ -473,8 +473,8 @@ def write_vehicle_gains(vehicle: str, result: AutotuneResult, *, conditions: str
     amps = ", ".join(f"{AXES[a]} {amp}" for a, amp in enumerate(result.sysid_amp_rad_s))
     out += [
         "",
-        "# [px4] written by `python -m sim autotune --write`: PX4's attitude autotuner",
-        f"# (sim/autotune.py) on this airframe in the '{conditions}' conditions.",
+        "# [px4] written by `python -m sim autotune --write` or `companion tune`: PX4's attitude",
+        f"# autotuner (sim/autotune.py) on this airframe in the '{conditions}' conditions.",
         f"# MC_AT_RISE_TIME {result.rise_time_s} s (yaw {YAW_RISE_TIME_S} s): the shortest whose "
         "gains PX4",
         f"# accepts and that lie in PX4's parameter ranges. MC_AT_SYSID_AMP (rad/s): {amps}.",
