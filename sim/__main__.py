@@ -17,6 +17,8 @@ simulator on its own ports):
     --zenoh-listen L --zenoh-connect L --zenoh-config FILE   the mocap publisher's session
     --mocap-key K --mocap-frame F --mocap-latency S          what it publishes
     --no-mocap                        the autopilot alone
+    --truth-log FILE                  the true mocap body point as CSV (sim.truth), for
+                                      companion report --truth
     --model M --yaw-deg D --param NAME=VALUE --no-ev-required --fifo-priority N --seed N
     --conditions NAME --without EFFECT,...   the world (default paper: the benchmark's), and
                                       effects switched off by name (sim.scenario.EFFECTS)
@@ -200,11 +202,16 @@ def _status_line(ap: Any, pub: Any) -> str:
 
 
 def _world(run: RunConfig, ap_cfg: AutopilotConfig, args: argparse.Namespace) -> Any:
-    """The conditions the vehicle flies in (``sim.scenario.Conditions``): the run's file,
-    less ``--without``'s effects, with ``--mocap-latency``."""
-    from sim.scenario import load_conditions
+    """The conditions the vehicle flies in (``sim.scenario.Conditions``): the run's file
+    (or, when that file describes another vehicle and no ``--conditions`` was given, the
+    vehicle's own ``conditions/<vehicle>.toml``), less ``--without``'s effects, with
+    ``--mocap-latency``."""
+    from sim.scenario import conditions_for, load_conditions
 
     world = load_conditions(run.conditions)
+    told_name = load_vehicle(ap_cfg.vehicle).name
+    if args.conditions is None and world.told_vehicle not in ("", told_name):
+        world = load_conditions(conditions_for(told_name, None, default=run.conditions))
     if args.without:
         world = world.without(args.without.split(","), load_vehicle(ap_cfg.vehicle))
     if args.mocap_latency is not None:
@@ -244,8 +251,15 @@ def _run(args: argparse.Namespace) -> int:
     )
     publisher = None
     control = None
+    truth_log = None
     try:
         autopilot.start()
+        if args.truth_log:
+            from sim.truth import TruthLogger
+
+            truth_log = TruthLogger(
+                autopilot, Path(args.truth_log), world.mocap.body_point_flu_m
+            ).start()
         if not args.no_mocap:
             publisher = MocapPublisher(
                 _mocap_session(run, args.zenoh_connect),
@@ -291,6 +305,8 @@ def _run(args: argparse.Namespace) -> int:
             control.stop()
         if publisher is not None:
             publisher.stop()
+        if truth_log is not None:
+            truth_log.stop()
         autopilot.stop()
         print("sim: stopped", flush=True)
 
@@ -357,6 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--mocap-frame", choices=("enu", "ned", "yup"), help="published frame")
     r.add_argument("--mocap-latency", type=float, help="the mocap model's latency, s")
     r.add_argument("--no-mocap", action="store_true", help="the autopilot alone")
+    r.add_argument("--truth-log", help="write the true position as CSV here (sim.truth)")
     r.add_argument("--model", choices=("auto", "jsbsim", "ideal"), help="physics model")
     r.add_argument("--yaw-deg", type=float, help="initial heading, ENU (deg)")
     r.add_argument("--seed", type=int, help="the autopilot's packet-loss and jitter draws")

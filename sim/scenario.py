@@ -122,8 +122,18 @@ class Conditions:
     )
     link: LinkConditions = field(default_factory=LinkConditions)  # [link] (optional)
     battery: BatteryConditions = field(default_factory=BatteryConditions)  # [battery]
+    #: the told vehicle (``config/vehicles/<vehicle>.toml``) these conditions describe: its
+    #: true mass is absolute, so another vehicle needs its own file ("" = any)
+    told_vehicle: str = string(default="")
 
     def true_vehicle(self, nominal: VehicleParams) -> TrueVehicle:
+        if self.told_vehicle and nominal.name != self.told_vehicle:
+            raise ValueError(
+                f"conditions {self.name!r} describe vehicle {self.told_vehicle!r} (true mass "
+                f"{self.mass_kg} kg); vehicle {nominal.name!r} needs its own conditions file "
+                f"({SCENARIO_DIR / 'conditions' / (nominal.name + '.toml')}, copied from "
+                f"{self.name}.toml with its [vehicle] table changed), passed as --conditions"
+            )
         return TrueVehicle.from_nominal(
             nominal,
             mass_kg=self.mass_kg,
@@ -205,6 +215,7 @@ def load_conditions(path_or_name: str | Path) -> Conditions:
         s.table("vehicle"),
         name=p.stem,
         seed=read_field(Conditions, s, "seed"),
+        told_vehicle=read_field(Conditions, s, "told_vehicle"),
         mocap=MocapConfig.from_section(s.table("mocap")),
         imu=load(ImuConditions, s.table("imu")),
         disturbances=DisturbanceConfig.from_section(s.table("disturbances")),
@@ -214,6 +225,14 @@ def load_conditions(path_or_name: str | Path) -> Conditions:
     )
     s.done()
     return cond
+
+
+def conditions_for(vehicle: str, asked: str | None = None, default: str = "paper") -> str:
+    """The conditions a vehicle flies in: ``asked`` if given, else its own file
+    (``conditions/<vehicle>.toml``) when there is one, else ``default``."""
+    if asked:
+        return asked
+    return vehicle if (SCENARIO_DIR / "conditions" / f"{vehicle}.toml").exists() else default
 
 
 def _yaw_enu_deg() -> Any:
