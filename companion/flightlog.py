@@ -44,7 +44,7 @@ import os
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -355,8 +355,50 @@ def _segments(data: FlightLogData) -> list[tuple[dict[str, Any], float]]:
     return out
 
 
+def read_truth_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """A ground-truth track: a CSV ``t_mono_s,x_enu_m,y_enu_m,z_enu_m`` on the service's
+    monotonic clock (the simulator's ``--truth-log``, or a second tracking system mapped to
+    it); returns (t (n,), p_enu_m (n, 3)) sorted by time. Raises ``ValueError`` when the
+    file has another header or fewer than two finite rows."""
+    text = Path(path).read_text().splitlines()
+    if not text or text[0].strip() != "t_mono_s,x_enu_m,y_enu_m,z_enu_m":
+        raise ValueError(f"{path}: not a truth log (header t_mono_s,x_enu_m,y_enu_m,z_enu_m)")
+    rows = []
+    for line in text[1:]:
+        parts = line.split(",")
+        if len(parts) != 4:
+            continue  # a line cut short by a killed writer
+        try:
+            v = [float(x) for x in parts]
+        except ValueError:
+            continue
+        if all(math.isfinite(x) for x in v):
+            rows.append(v)
+    if len(rows) < 2:
+        raise ValueError(f"{path}: fewer than two rows of truth")
+    a = np.asarray(rows, dtype=float)
+    a = a[np.argsort(a[:, 0], kind="stable")]
+    return a[:, 0], a[:, 1:4]
+
+
+def with_truth(
+    trace: FlightTrace, t0_s: float, truth: tuple[np.ndarray, np.ndarray]
+) -> FlightTrace:
+    """``trace`` (times relative to ``t0_s``) scored against the truth instead of the
+    estimate: the truth interpolated at the trace's times; NaN where the truth does not
+    cover them (the metrics then say so with an infinite RMSE)."""
+    t_truth, p_truth = truth
+    t = trace.t_s + t0_s
+    inside = (t >= t_truth[0]) & (t <= t_truth[-1])
+    p = np.full((t.size, 3), np.nan)
+    for k in range(3):
+        p[inside, k] = np.interp(t[inside], t_truth, p_truth[:, k])
+    return replace(trace, p_enu_m=p, path=f"{trace.path}, truth")
+
+
 def traces_from_log(data: FlightLogData) -> list[FlightTrace]:
-    """Report traces of a log (module docstring); estimate vs the task's reference."""
+    """Report traces of a log (module docstring); estimate vs the task's reference. Each
+    trace's ``extra["t0_s"]`` holds its time origin on the log's monotonic clock."""
     t_est, p_est = data.array("/estimate", "p_enu_m")
     if t_est.size == 0:
         return []
@@ -390,6 +432,7 @@ def traces_from_log(data: FlightLogData) -> list[FlightTrace]:
                     p_ref_enu_m=eight.positions(t),
                     score_from_s=0.0,
                     score_until_s=end - t0,
+                    extra={"t0_s": np.asarray(t0)},
                 )
             )
         elif kind in ("hover", "goto") and task.get("p_enu_m") is not None:
@@ -410,6 +453,7 @@ def traces_from_log(data: FlightLogData) -> list[FlightTrace]:
                     p_enu_m=p_est[mask],
                     p_ref_enu_m=np.tile(target, (t.size, 1)),
                     score_from_s=min(HOLD_SETTLE_S, 0.5 * (t_end - t0)),
+                    extra={"t0_s": np.asarray(t0)},
                 )
             )
     return traces

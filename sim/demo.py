@@ -7,8 +7,9 @@ Starts ``python -m sim run`` (JSBSim + PX4-like autopilot + Zenoh mocap) and
 exactly as on a vehicle; the README's manual path, on the shipped ports), then
 commands over Zenoh: take-off -> hover -> figure-eight at 1.2 m/s for 24 s -> land ->
 disarm. Afterwards it renders the flight log with ``companion report`` (pictures, RMSE
-table, the log itself copied beside them), prints the RMSE, and ends every process it
-started. Exit code 0 only when the whole mission succeeded.
+table, the log itself copied beside them), prints the RMSE scored against the service's
+estimate and against the simulator's truth (``python -m sim run --truth-log``), and ends
+every process it started. Exit code 0 only when the whole mission succeeded.
 """
 
 from __future__ import annotations
@@ -56,6 +57,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--path", default="rates", choices=("rates", "actuators"))
     ap.add_argument("--speed", type=float, default=1.2, help="figure-eight speed, m/s")
     ap.add_argument("--duration", type=float, default=24.0, help="figure-eight duration, s")
+    ap.add_argument(
+        "--vehicle",
+        default="quadro_xl",
+        help="config/vehicles/<name>.toml; flown with its companion-tune gains "
+        "(config/gains/<name>.toml) when they exist, in its own conditions when it has them",
+    )
     args = ap.parse_args(argv)
 
     from companion.io.commands import send_command, takeoff_when_ready
@@ -63,14 +70,24 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out).resolve()
     work = Path(tempfile.mkdtemp(prefix="companion-demo-"))
     cfg = COMPANION_SIM  # the shipped simulator config, as the README's manual path uses it
+    changes: dict[str, Any] = {}
     if (args.controller, args.path) != ("paper", "rates"):
-        cfg = write_service_config(
-            work / "companion.toml",
-            {"control": {"controller": args.controller, "command_path": args.path}},
-        )
+        changes["control"] = {"controller": args.controller, "command_path": args.path}
+    if args.vehicle != "quadro_xl":
+        own_gains = (ROOT / "config" / "gains" / f"{args.vehicle}.toml").exists()
+        changes["vehicle"] = {
+            "model": args.vehicle,
+            "gains": args.vehicle if own_gains else "default",
+        }
+    if changes:
+        cfg = write_service_config(work / "companion.toml", changes)
     ok = False
     # the actuator path exists on PX4 1.13 only: the simulator is that PX4 for it
     sim_args = ["--px4-version", "1.13"] if args.path == "actuators" else []
+    if args.vehicle != "quadro_xl":
+        sim_args += ["--vehicle", args.vehicle]
+    truth = work / "truth.csv"  # the simulator's truth, to score the flight against it too
+    sim_args += ["--truth-log", str(truth)]
     with shipped_stack(work, cfg, _say, sim_args=sim_args) as stack:
         session, state = stack.session, stack.state
 
@@ -114,10 +131,12 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     log = out / logs[-1].name
     shutil.copy2(logs[-1], log)
-    for name in ("service.log", "sim.log"):
-        shutil.copy2(work / name, out / name)
+    for name in ("service.log", "sim.log", "truth.csv"):
+        if (work / name).exists():
+            shutil.copy2(work / name, out / name)
+    truth_args = ["--truth", str(out / "truth.csv")] if (out / "truth.csv").exists() else []
     rep = subprocess.run(
-        [PY, "-m", "companion", "report", str(log), "--out", str(out)],
+        [PY, "-m", "companion", "report", str(log), "--out", str(out), *truth_args],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -129,10 +148,16 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     summary = json.loads(rep.stdout.strip().splitlines()[-1])
     for row in summary.get("results", []):
+        truth_part = (
+            f"; against the simulator's truth RMSE {row['truth_rmse_cm']:.2f} cm, "
+            f"max {row['truth_max_cm']:.2f} cm"
+            if "truth_rmse_cm" in row
+            else "; no truth log"
+        )
         _say(
             f"{row.get('scenario', 'flight')}: RMSE {row['rmse_cm']:.2f} cm, "
-            f"max {row['max_cm']:.2f} cm "
-            f"(3-D position error against the reference, estimate as flown)"
+            f"max {row['max_cm']:.2f} cm (3-D position error against the reference, the "
+            f"service's estimate as flown){truth_part}"
         )
     _say(f"report written to {out}/ (pictures, table.md, flight log)")
     shutil.rmtree(work, ignore_errors=True)
