@@ -3,8 +3,9 @@ held-out seeds.
 
     .venv/bin/python -m benchmarks.paper [--out DIR] [--scenarios hover,eight-1.2,...]
         [--controllers paper,geometric,px4] [--paths rates,actuators]
-        [--comparison paper,same-reference] [--seeds N] [--without EFFECT,...]
-        [--budget] [--jobs N] [--results FILE]
+        [--comparison paper,same-reference] [--tuning default,tuned] [--seeds N]
+        [--vehicle NAME] [--without EFFECT,...] [--budget] [--jobs N]
+        [--scheduler tcp://HOST:8786] [--results FILE]
 
 Flies every scenario (``config/scenarios/*.toml``) with each controller (``paper``,
 ``geometric``) on each command path (``rates``, ``actuators``), plus the user's
@@ -20,8 +21,14 @@ figure-eight's analytic reference, the paper controller its MPC plan), and
 ``same-reference`` (every controller flies the MPC plan: the controller alone). The paper
 controller's cells are the same flights in both.
 
+Tuning (``--tuning``): ``default`` flies the shipped gains (``config/gains/default.toml``
+and PX4's ``MPC_*`` defaults), ``tuned`` the vehicle's ``config/gains/<vehicle>.toml``
+written by ``companion tune`` (each controller searched with the same budget, on training
+seeds and the ``eight-1.2`` and ``hover`` scenarios only: ``sim.tune``).
+
 Seeds: the gains and the simulator's inner loop were chosen on the conditions file's own
-seed (:data:`TUNING_SEED`); every cell here is flown on ``--seeds`` held-out seeds
+seed (:data:`TUNING_SEED`, and the next ones for ``companion tune --training-seeds``);
+every cell here is flown on ``--seeds`` held-out seeds
 (:data:`HELD_OUT_SEED_BASE` + k) that no tuning saw, and reported as the mean over them
 with its 95 % confidence interval (``benchmarks.stats``), plus ours over each baseline with
 a paired bootstrap interval. ``--budget`` flies the paper controller with each effect
@@ -46,15 +53,15 @@ import math
 import sys
 import time
 from collections.abc import Iterable
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from benchmarks import stats
-from companion.config import load_vehicle
 from companion.report import FlightTrace, write_report
-from sim.lockstep import COMPARISONS, PATHS, FlightSetup, fly
-from sim.scenario import EFFECTS, Scenario, load_scenario
+from sim.campaign import Flight, fly_flight, run
+from sim.lockstep import COMPARISONS, PATHS
+from sim.scenario import EFFECTS, conditions_for, load_scenario
+from sim.tune import gains_path
 
 DEFAULT_SCENARIOS = ("hover", "eight-1.2", "eight-1.5")
 #: the conditions file's seed: what the gains and the inner loop were tuned on
@@ -62,6 +69,7 @@ TUNING_SEED = 20140601
 #: held-out seeds are HELD_OUT_SEED_BASE, HELD_OUT_SEED_BASE + 1, ...
 HELD_OUT_SEED_BASE = 1000
 OURS = "paper"
+TUNINGS = ("default", "tuned")
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -74,47 +82,53 @@ class Job:
     without: tuple[str, ...] = ()
     keep_trace: bool = False
     vehicle: str = "quadro_xl"
+    tuning: str = "default"
 
     @property
     def label(self) -> str:
         off = f" -{','.join(self.without)}" if self.without else ""
-        return f"{self.scenario} {self.controller}/{self.path} {self.comparison} s{self.seed}{off}"
+        return (
+            f"{self.vehicle} {self.scenario} {self.controller}/{self.path} {self.comparison} "
+            f"{self.tuning} s{self.seed}{off}"
+        )
 
-
-def scenario_for(job: Job) -> Scenario:
-    sc = load_scenario(job.scenario)
-    cond = sc.conditions.with_seed(job.seed)
-    if job.without:
-        cond = cond.without(job.without, load_vehicle(job.vehicle))
-    return dataclasses.replace(sc, conditions=cond)
+    def flight(self) -> Flight:
+        if self.tuning not in TUNINGS:
+            raise ValueError(f"tuning {self.tuning!r} not in {TUNINGS}")
+        tuned = gains_path(self.vehicle)
+        if self.tuning == "tuned" and not tuned.exists():
+            raise FileNotFoundError(
+                f"{tuned} does not exist: run `companion tune --vehicle {self.vehicle} "
+                "--controller paper,geometric,px4 --write` first"
+            )
+        return Flight(
+            self.scenario,
+            self.controller,
+            self.path,
+            self.seed,
+            comparison=self.comparison,
+            vehicle=self.vehicle,
+            conditions=conditions_for(self.vehicle),
+            gains=str(tuned) if self.tuning == "tuned" else "default",
+            without=self.without,
+            keep_trace=self.keep_trace,
+        )
 
 
 def fly_job(job: Job) -> tuple[Job, dict[str, Any], FlightTrace | None, float, float]:
     """(job, metrics, the trace if asked for, wall s, simulated s); a diverged flight has
     infinite metrics."""
-    sc = scenario_for(job)
-    t0 = time.perf_counter()
-    try:
-        trace: FlightTrace | None = fly(
-            sc,
-            FlightSetup(job.controller, job.path, vehicle=job.vehicle, comparison=job.comparison),
-        )
-        assert trace is not None
-        m: dict[str, Any] = dict(trace.metrics())
-        sim_s = float(trace.t_s[-1] - trace.t_s[0])
-    except FloatingPointError:
-        trace, m, sim_s = None, {"rmse_cm": math.inf, "max_cm": math.inf}, 0.0
-    wall = time.perf_counter() - t0
-    sys.stderr.write(f"  {job.label:<52} {wall:5.1f} s  RMSE {m['rmse_cm']:.3f} cm\n")
-    sys.stderr.flush()
-    return job, m, (trace if job.keep_trace else None), wall, sim_s
+    o = fly_flight(job.flight())
+    return job, {"rmse_cm": o.rmse_cm, "max_cm": o.max_cm}, o.trace, o.wall_s, o.sim_s
 
 
-def run_jobs(jobs: list[Job], workers: int) -> list[tuple[Job, dict[str, Any], Any, float, float]]:
-    if workers <= 1:
-        return [fly_job(j) for j in jobs]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(fly_job, jobs, chunksize=1))
+def run_jobs(
+    jobs: list[Job], workers: int, scheduler: str | None = None
+) -> list[tuple[Job, dict[str, Any], Any, float, float]]:
+    return run(fly_job, jobs, workers=workers, scheduler=scheduler, label="benchmarks.paper")
+
+
+Cell = tuple[str, str, str, str, str]  # scenario, controller, path, comparison, tuning
 
 
 def cells(
@@ -122,15 +136,17 @@ def cells(
     controllers: Iterable[str],
     paths: Iterable[str],
     comparisons: Iterable[str],
-) -> list[tuple[str, str, str, str]]:
-    """(scenario, controller, path, comparison); ours is flown once (its cell is the same
-    in both comparisons) and listed under each."""
+    tunings: Iterable[str] = ("default",),
+) -> list[Cell]:
+    """(scenario, controller, path, comparison, tuning); ours is flown once per tuning (its
+    cell is the same in both comparisons) and listed under each."""
     out = []
-    for sc in scenarios:
-        for comp in comparisons:
-            for ctrl in controllers:
-                for path in ["position"] if ctrl == "px4" else list(paths):
-                    out.append((sc, ctrl, path, comp))
+    for tuning in tunings:
+        for sc in scenarios:
+            for comp in comparisons:
+                for ctrl in controllers:
+                    for path in ["position"] if ctrl == "px4" else list(paths):
+                        out.append((sc, ctrl, path, comp, tuning))
     return out
 
 
@@ -139,24 +155,24 @@ def _has_analytic_reference(scenario: str) -> bool:
     return load_scenario(scenario).reference_kind == "figure8"
 
 
-def _flight_key(cell: tuple[str, str, str, str]) -> tuple[str, str, str, str]:
+def _flight_key(cell: Cell) -> Cell:
     """The flight a cell reports: the comparisons differ only for a baseline on a
     figure-eight (a hover's reference is the same point for all)."""
-    sc, ctrl, path, comp = cell
+    sc, ctrl, path, comp, tuning = cell
     same = ctrl == OURS or not _has_analytic_reference(sc)
-    return (sc, ctrl, path, "paper" if same else comp)
+    return (sc, ctrl, path, "paper" if same else comp, tuning)
 
 
 def tables(
-    cell_list: list[tuple[str, str, str, str]],
-    per_seed: dict[tuple[str, str, str, str], list[float]],
-    max_per_seed: dict[tuple[str, str, str, str], list[float]],
+    cell_list: list[Cell],
+    per_seed: dict[Cell, list[float]],
+    max_per_seed: dict[Cell, list[float]],
     seeds: list[int],
     vehicle: str,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     results = []
     for cell in cell_list:
-        sc, ctrl, path, comp = cell
+        sc, ctrl, path, comp, tuning = cell
         vals = per_seed[_flight_key(cell)]
         s = stats.summary(vals)
         results.append(
@@ -165,7 +181,7 @@ def tables(
                 "controller": ctrl,
                 "path": path,
                 "comparison": comp,
-                "tuning": "default",
+                "tuning": tuning,
                 "vehicle": vehicle,
                 "seeds": len(seeds),
                 "rmse_cm": _r(s["mean"]),
@@ -177,12 +193,13 @@ def tables(
         )
     ratios = []
     for cell in cell_list:
-        sc, ctrl, path, comp = cell
+        sc, ctrl, path, comp, tuning = cell
         if ctrl == OURS:
             continue
-        # ours on the baseline's path (px4 flies positions: against ours on the rates path)
+        # ours on the baseline's path (px4 flies positions: against ours on the rates path),
+        # with the same tuning
         our_path = "rates" if path == "position" else path
-        ours_key = (sc, OURS, our_path, "paper")
+        ours_key = (sc, OURS, our_path, "paper", tuning)
         if ours_key not in per_seed:
             continue
         r = stats.ratio(per_seed[ours_key], per_seed[_flight_key(cell)])
@@ -190,6 +207,8 @@ def tables(
             {
                 "scenario": sc,
                 "comparison": comp,
+                "tuning": tuning,
+                "vehicle": vehicle,
                 "ours": f"{OURS}/{our_path}",
                 "baseline": f"{ctrl}/{path}",
                 "ratio": _r(r["ratio"]),
@@ -211,12 +230,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controllers", default="paper,geometric,px4")
     ap.add_argument("--paths", default=",".join(PATHS))
     ap.add_argument("--comparison", default=",".join(COMPARISONS), help="paper,same-reference")
+    ap.add_argument("--tuning", default=",".join(TUNINGS), help="default,tuned")
     ap.add_argument("--seeds", type=int, default=20, help="held-out seeds per cell")
     ap.add_argument("--without", default="", help=f"effects off: {','.join(EFFECTS)}")
     ap.add_argument("--budget", action="store_true", help="the paper controller's error budget")
     ap.add_argument("--vehicle", default="quadro_xl")
     ap.add_argument("--jobs", type=int, default=2, help="flights in parallel (processes)")
+    ap.add_argument("--scheduler", help="a Dask scheduler (tcp://HOST:8786, or 'local')")
     ap.add_argument("--results", help="also write the JSON to this file")
+    ap.add_argument(
+        "--merge",
+        action="store_true",
+        help="with --results: keep that file's cells this run did not fly (same seeds)",
+    )
     args = ap.parse_args(argv)
     seeds = [HELD_OUT_SEED_BASE + k for k in range(args.seeds)]
     without = tuple(w for w in args.without.split(",") if w)
@@ -226,10 +252,14 @@ def main(argv: list[str] | None = None) -> int:
     scenarios = args.scenarios.split(",")
     t0 = time.perf_counter()
     if args.budget:
-        out = budget(scenarios, seeds, args.paths.split(","), args.vehicle, args.jobs)
+        out = budget(
+            scenarios, seeds, args.paths.split(","), args.vehicle, args.jobs, args.scheduler
+        )
     else:
         out = benchmark(args, scenarios, seeds, without)
     out["wall_s"] = round(time.perf_counter() - t0, 1)
+    if args.merge and args.results and Path(args.results).exists():
+        out = merged(json.loads(Path(args.results).read_text()), out)
     text = json.dumps(out)
     if args.results:
         Path(args.results).parent.mkdir(parents=True, exist_ok=True)
@@ -238,42 +268,80 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _key(r: dict[str, Any]) -> tuple[Any, ...]:
+    return tuple(r.get(k) for k in ("scenario", "controller", "path", "comparison", "tuning",
+                                     "ours", "baseline"))  # fmt: skip
+
+
+def merged(old: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
+    """``new`` with ``old``'s results and ratios for the cells ``new`` did not fly (a
+    campaign run in parts: ``--tuning tuned --merge``); both must be on the same seeds
+    and vehicle."""
+    if (
+        old.get("held_out_seeds") != new["held_out_seeds"]
+        or old.get("vehicle", "quadro_xl") != new["vehicle"]
+    ):
+        raise SystemExit("--merge: the results file has other seeds or another vehicle")
+    out = dict(new)
+    for part in ("results", "ratios"):
+        have = {_key(r) for r in new[part]}
+        out[part] = [r for r in old.get(part, []) if _key(r) not in have] + new[part]
+    out["wall_s"] = round(float(old.get("wall_s", 0.0)) + float(new["wall_s"]), 1)
+    return out
+
+
 def benchmark(
     args: argparse.Namespace, scenarios: list[str], seeds: list[int], without: tuple[str, ...]
 ) -> dict[str, Any]:
     comparisons = args.comparison.split(",")
-    cell_list = cells(scenarios, args.controllers.split(","), args.paths.split(","), comparisons)
+    tunings = args.tuning.split(",")
+    cell_list = cells(
+        scenarios, args.controllers.split(","), args.paths.split(","), comparisons, tunings
+    )
     flights = sorted({_flight_key(c) for c in cell_list})
     jobs = [
-        Job(sc, ctrl, path, comp, seed, without, keep_trace=(i == 0), vehicle=args.vehicle)
-        for (sc, ctrl, path, comp) in flights
+        Job(sc, ctrl, path, comp, seed, without, keep_trace=(i == 0), vehicle=args.vehicle,
+            tuning=tuning)
+        for (sc, ctrl, path, comp, tuning) in flights
         for i, seed in enumerate(seeds)
-    ]
+    ]  # fmt: skip
     sys.stderr.write(
         f"benchmarks.paper: {len(jobs)} flights ({len(flights)} cells x {len(seeds)} held-out "
         f"seeds) on {args.jobs} processes\n"
     )
-    done = run_jobs(jobs, args.jobs)
-    per_seed: dict[tuple[str, str, str, str], list[float]] = {}
-    max_per_seed: dict[tuple[str, str, str, str], list[float]] = {}
+    done = run_jobs(jobs, args.jobs, args.scheduler)
+    per_seed: dict[Cell, list[float]] = {}
+    max_per_seed: dict[Cell, list[float]] = {}
     traces: dict[tuple[str, str, str], FlightTrace] = {}
     wall = sim_s = 0.0
+    picture_tuning = tunings[-1]  # the tuned flights when there are both
     for job, m, trace, w, s in done:
-        key = (job.scenario, job.controller, job.path, job.comparison)
+        key = (job.scenario, job.controller, job.path, job.comparison, job.tuning)
         per_seed.setdefault(key, []).append(float(m["rmse_cm"]))
         max_per_seed.setdefault(key, []).append(float(m["max_cm"]))
-        if trace is not None and (job.comparison == "paper" or key[:3] not in traces):
+        if trace is None or job.tuning != picture_tuning:
+            pass
+        elif job.comparison == "paper" or key[:3] not in traces:
             traces[key[:3]] = trace  # pictures: as the paper compared, where both exist
         wall, sim_s = wall + w, sim_s + s
     if traces:
         files = write_report(
-            list(traces.values()), Path(args.out), "benchmarks.paper (first held-out seed)"
+            list(traces.values()),
+            Path(args.out),
+            f"benchmarks.paper ({args.vehicle}, {picture_tuning} gains, first held-out seed)",
         )
         sys.stderr.write(f"wrote {len(files)} files to {args.out}/\n")
     results, ratios = tables(cell_list, per_seed, max_per_seed, seeds, args.vehicle)
     return {
         "benchmark": "paper",
-        "tuned_on": {"seed": TUNING_SEED, "scenarios": list(DEFAULT_SCENARIOS)},
+        "vehicle": args.vehicle,
+        "conditions": conditions_for(args.vehicle),
+        "tuned_on": {
+            "seed": TUNING_SEED,
+            "default": "config/gains/default.toml: chosen by hand on the three scenarios",
+            "tuned": f"companion tune ({gains_path(args.vehicle).name}): eight-1.2 and hover "
+            "on training seeds",
+        },
         "held_out_seeds": seeds,
         "without": list(without),
         "realtime_factor": round(sim_s / wall, 1) if wall > 0 else None,
@@ -283,7 +351,12 @@ def benchmark(
 
 
 def budget(
-    scenarios: list[str], seeds: list[int], paths: list[str], vehicle: str, workers: int
+    scenarios: list[str],
+    seeds: list[int],
+    paths: list[str],
+    vehicle: str,
+    workers: int,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
     """The paper controller in the full world, then with each effect switched off alone,
     and with all off: what each effect costs (mean RMSE over the seeds)."""
@@ -298,7 +371,7 @@ def budget(
         for seed in seeds
     ]
     sys.stderr.write(f"benchmarks.paper --budget: {len(jobs)} flights\n")
-    done = run_jobs(jobs, workers)
+    done = run_jobs(jobs, workers, scheduler)
     by: dict[tuple[str, str, tuple[str, ...]], list[float]] = {}
     for job, m, _, _, _ in done:
         by.setdefault((job.scenario, job.path, job.without), []).append(float(m["rmse_cm"]))

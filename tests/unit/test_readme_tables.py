@@ -12,19 +12,20 @@ pytestmark = pytest.mark.unit
 
 
 def test_readme_tables_match_the_committed_results() -> None:
-    data = json.loads(readme.RESULTS.read_text())
-    block = readme.render(data)
+    assert all(p.exists() for p in (*readme.RESULTS_FILES, readme.ENVELOPE))
     text = readme.README.read_text()
-    assert readme.rewritten(text, block) == text, (
-        "README.md's benchmark tables differ from benchmarks/results/paper.json: "
+    assert readme.expected_readme(text) == text, (
+        "README.md's benchmark tables differ from benchmarks/results/*.json: "
         "run python -m benchmarks.readme"
     )
 
 
-def test_the_results_are_held_out_and_say_what_was_tuned_on() -> None:
-    data = json.loads(readme.RESULTS.read_text())
+@pytest.mark.parametrize("path", readme.RESULTS_FILES, ids=lambda p: p.name)
+def test_the_results_are_held_out_and_say_what_was_tuned_on(path) -> None:
+    data = json.loads(path.read_text())
     seeds = data["held_out_seeds"]
     assert len(seeds) >= 20 and data["tuned_on"]["seed"] not in seeds
+    assert {r["tuning"] for r in data["results"]} == {"default", "tuned"}
     for r in data["results"]:
         assert r["seeds"] == len(seeds)
         assert {"scenario", "controller", "path", "comparison", "tuning", "vehicle"} <= set(r)
