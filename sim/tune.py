@@ -19,7 +19,9 @@ for all three axes as the shipped files have: the paper controller's ``k0``, ``k
 gains' positions in their log ranges ([0, 1] per gain, bounded), from the current gains
 with a step of 0.15 of each range, :data:`POPULATION` candidates per generation (flown in
 parallel), until ``--budget`` candidates were flown. The current gains are the first
-candidate, so the result is never worse than them on the objective.
+candidate, so the result is never worse than them on the objective: the vehicle's gain
+file's (``config/gains/default.toml``'s until it has one; on the actuator path, the rates
+path's until the file has an actuator table).
 
 **Objective** (lower is better): the mean RMSE (cm, the benchmark's scoring) over the
 *training* flights: ``eight-1.2`` and the first :data:`HOVER_S` s of ``hover`` on the
@@ -423,7 +425,7 @@ def write_gains(
         gains = with_values(gains, r["tune"], t["gains"], r["path"])
         lines.append(
             f"# {r['tune']} ({r['path']}): {r['budget']} candidates, "
-            f"training RMSE {r['start']['rmse_cm']} -> {t['rmse_cm']} cm "
+            f"training RMSE {_cm(r['start']['rmse_cm'])} -> {_cm(t['rmse_cm'])} "
             f"(constraints failed at the start: {len(r['start']['failed'])}), {r['optimiser']}"
         )
     doc = {
@@ -442,6 +444,10 @@ def write_gains(
     path.write_text("\n".join(lines) + "\n" + tomli_w.dumps(doc))
     load_gains(path)  # what was written loads
     return path
+
+
+def _cm(x: float | None) -> str:
+    return "did not fly" if x is None else f"{x} cm"
 
 
 def _section_dict(section: Any) -> dict[str, Any]:
