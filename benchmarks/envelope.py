@@ -134,9 +134,12 @@ def summarise(pts: list[Point], outs: list[Outcome]) -> list[dict[str, Any]]:
     return rows
 
 
-def limits(rows: list[dict[str, Any]]) -> dict[str, dict[str, list[float | None]]]:
-    """Per config and sweep, the range of values around the nominal one over which every
-    seed flew: [lowest, highest] (None: not even the nominal point)."""
+def limits(
+    rows: list[dict[str, Any]], motor_ms: float = 55.0
+) -> dict[str, dict[str, list[float | None]]]:
+    """Per config and sweep, the range of values around the nominal one (for ``motor``:
+    the point nearest the conditions' ``motor_ms``) over which every seed flew: [lowest,
+    highest] (None: not even the nominal point)."""
     out: dict[str, dict[str, list[float | None]]] = {}
     for cfg in dict.fromkeys(r["config"] for r in rows):
         out[cfg] = {}
@@ -146,8 +149,8 @@ def limits(rows: list[dict[str, Any]]) -> dict[str, dict[str, list[float | None]
             )
             nominal = {"mass": 0.0, "delay": 0.0, "inner": 1.0, "wind": 0.0, "gust": 0.0}.get(sw)
             values = [v for v, _ in pts]
-            if nominal is None:  # motor: the told value's nearest point
-                nominal = values[int(np.argmin([abs(v - 50.0) for v in values]))]
+            if nominal is None:  # motor: the point nearest the conditions' own
+                nominal = values[int(np.argmin([abs(v - motor_ms) for v in values]))]
             i0 = values.index(nominal) if nominal in values else 0
             if pts[i0][1] < 1.0:
                 out[cfg][sw] = [None, None]
@@ -237,7 +240,9 @@ def main(argv: list[str] | None = None) -> int:
         "vehicle": args.vehicle,
         "tuning": args.tuning,
         "held_out_seeds": seeds,
-        "limits": limits(rows),
+        "limits": limits(
+            rows, 1000.0 * load_conditions(conditions_for(args.vehicle)).motor_time_constant_s
+        ),
         "points": rows,
         "wall_s": round(time.perf_counter() - t0, 1),
     }

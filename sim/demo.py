@@ -1,6 +1,7 @@
 """``make demo``: the default mission, flown by the real service in the simulator.
 
     .venv/bin/python -m sim.demo [--out reports/demo] [--controller paper] [--path rates]
+        [--vehicle quadro_xl] [--gains NAME]
 
 Starts ``python -m sim run`` (JSBSim + PX4-like autopilot + Zenoh mocap) and
 ``companion run --config config/companion-sim.toml`` (the service, over MAVSDK and Zenoh,
@@ -63,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         help="config/vehicles/<name>.toml; flown with its companion-tune gains "
         "(config/gains/<name>.toml) when they exist, in its own conditions when it has them",
     )
+    ap.add_argument("--gains", help="config/gains/<name>.toml (default: the shipped config's)")
     args = ap.parse_args(argv)
 
     from companion.io.commands import send_command, takeoff_when_ready
@@ -73,12 +75,14 @@ def main(argv: list[str] | None = None) -> int:
     changes: dict[str, Any] = {}
     if (args.controller, args.path) != ("paper", "rates"):
         changes["control"] = {"controller": args.controller, "command_path": args.path}
+    vehicle: dict[str, Any] = {}
     if args.vehicle != "quadro_xl":
         own_gains = (ROOT / "config" / "gains" / f"{args.vehicle}.toml").exists()
-        changes["vehicle"] = {
-            "model": args.vehicle,
-            "gains": args.vehicle if own_gains else "default",
-        }
+        vehicle = {"model": args.vehicle, "gains": args.vehicle if own_gains else "default"}
+    if args.gains:
+        vehicle["gains"] = args.gains
+    if vehicle:
+        changes["vehicle"] = vehicle
     if changes:
         cfg = write_service_config(work / "companion.toml", changes)
     ok = False

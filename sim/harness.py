@@ -470,6 +470,7 @@ class FlightStack:
         safety: Mapping[str, TomlValue] | None = None,
         stock_px4: bool = False,
         px4_version: str | None = None,
+        vehicle: str | None = None,
     ) -> Flight:
         """A stack: the simulator (``frame``: what its mocap publishes in, ``yaw_deg``: the
         initial heading), the service (``controller``, ``command_path``, the ``control``,
@@ -478,7 +479,8 @@ class FlightStack:
         ``stock_px4``: the simulator keeps PX4 v1.15's defaults (no ``companion px4 apply``;
         ``sim_params`` still apply); else PX4 is as ``apply`` leaves it (:data:`TEST_PARAMS`).
         ``px4_version``: the PX4 the simulator is (default 1.15; 1.13 for the actuator path,
-        the one PX4 it exists on).
+        the one PX4 it exists on). ``vehicle``: another vehicle file for both (the
+        simulator flies it in its own conditions).
         The service runs on the systemd unit's SCHED_FIFO priority, as on a vehicle
         (``service_fifo_priority=None``: normal scheduling); the simulator on run.toml's."""
         ports = Ports(zenoh_scheme=zenoh_scheme)
@@ -487,13 +489,15 @@ class FlightStack:
             zen["connect"] = [tcp_endpoint(ports.zenoh_sim)]
         else:
             zen.update(connect=[], config_file=str(zenoh_config))
-        vehicle: dict[str, TomlValue] = {"namespace": namespace}
+        vehicle_table: dict[str, TomlValue] = {"namespace": namespace}
         if gains is not None:
-            vehicle["gains"] = str(gains)
+            vehicle_table["gains"] = str(gains)
+        if vehicle is not None:
+            vehicle_table["model"] = vehicle
         config = write_service_config(
             self.dir / "companion.toml",
             {
-                "vehicle": vehicle,
+                "vehicle": vehicle_table,
                 "control": {
                     "controller": controller, "command_path": command_path, **(control or {})
                 },
@@ -522,6 +526,7 @@ class FlightStack:
                 zenoh_config=sim_zenoh_config,
                 fifo_priority=sim_fifo_priority,
                 log=self.dir / "sim.log",
+                args=["--vehicle", vehicle] if vehicle is not None else None,
             )
         )
         svc = self._stack.enter_context(

@@ -249,6 +249,7 @@ class StatusBuilder:
             events=d.events.last(STATUS_EVENTS),
             config={
                 "source": d.cfg.source,
+                "vehicle": d.cfg.vehicle.name,
                 "controller": d.cfg.control.controller,
                 "command_path": d.cfg.control.command_path,
                 "control_rate_hz": d.cfg.control.control_rate_hz,

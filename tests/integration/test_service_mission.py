@@ -21,11 +21,14 @@ from sim.harness import PY, ROOT, Flight, FlightStack, fly_up, wait_for
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(150)]
 
 EIGHT_S = 6.0
-#: the paper's 1.2 m/s on the rates path; the actuator path (torques through the allocation
-#: into 50 ms motors, closed over the real stack's delays) is flown at 0.5 m/s with the
-#: controller at 200 Hz (half the zero-order-hold delay): see PAPER_ACTUATORS_MARGIN
-SPEED_M_S = {"rates": 1.2, "actuators": 0.5}
+#: the paper's 1.2 m/s on both paths; the actuator path (torques through the allocation
+#: into the motors, closed over the real stack's delays) with the controller at 200 Hz
+#: (half the zero-order-hold delay) and the gains `companion tune` found for it
+#: (config/gains/quadro_xl.toml [paper_actuators] / [geometric_actuators]: they must still
+#: fly with +20 ms of delay and 1.5x the motor lag; default.toml's do not)
+SPEED_M_S = {"rates": 1.2, "actuators": 1.2}
 CONTROL = {"rates": {}, "actuators": {"control_rate_hz": 200.0}}
+GAINS = {"rates": None, "actuators": ROOT / "config/gains/quadro_xl.toml"}
 
 
 def _fly_mission(f: Flight, speed_m_s: float = 1.2) -> dict[str, Any]:
@@ -83,26 +86,19 @@ def _log_traces(f: Flight) -> list[Any]:
     return traces_from_log(data)
 
 
-PAPER_ACTUATORS_MARGIN = pytest.mark.xfail(
-    strict=False,
-    reason="the paper controller's torque loop (config/gains/default.toml, kv = 10: stable "
-    "with motors up to ~65 ms in the lockstep simulator) has too little margin for the real "
-    "stack's extra 5-10 ms (MAVLink IMU, estimator, loop): its hover oscillates up to 25 deg "
-    "and about one flight in three tips over (measured; the geometric controller flies it)",
-)
-
-
 @pytest.mark.parametrize(
     ("controller", "command_path"),
     [
         ("paper", "rates"),
         ("geometric", "rates"),
-        pytest.param("paper", "actuators", marks=PAPER_ACTUATORS_MARGIN),
+        ("paper", "actuators"),
         ("geometric", "actuators"),
     ],
 )
 def test_full_mission(stack: FlightStack, controller: str, command_path: str) -> None:
-    f = stack.make(controller, command_path, control=CONTROL[command_path])
+    f = stack.make(
+        controller, command_path, control=CONTROL[command_path], gains=GAINS[command_path]
+    )
     speed = SPEED_M_S[command_path]
     out = _fly_mission(f, speed)
     errors = np.asarray(out["errors"])
@@ -121,6 +117,23 @@ def test_full_mission(stack: FlightStack, controller: str, command_path: str) ->
     # the estimate tracks the paper's eight within centimetres (benchmarks.paper: 3-6 cm)
     assert m["rmse_cm"] < 20.0, m
     assert float(np.sqrt(np.mean(errors**2))) < 0.2
+
+
+def test_the_x500_tuned_by_companion_tune_flies_the_mission_with_the_service(
+    stack: FlightStack,
+) -> None:
+    """Issue "Honest numbers" item 5: PX4's x500 reference airframe, its vehicle file and
+    its gains both from ``companion tune`` (config/gains/x500.toml), flown by ``python -m
+    sim run --vehicle x500`` (in its own conditions, config/scenarios/conditions/x500.toml)
+    with the service."""
+    f = stack.make("paper", "rates", vehicle="x500", gains=ROOT / "config/gains/x500.toml")
+    out = _fly_mission(f, 1.2)
+    assert out["status"]["config"]["vehicle"] == "x500"
+    traces = _log_traces(f)
+    [eight] = [t for t in traces if t.scenario == "eight-1.2"]
+    m = eight.metrics()
+    assert m["rmse_cm"] < 20.0, m
+    assert "conditions x500" in (f.dir / "sim.log").read_text()
 
 
 def test_status_and_monitor_see_the_flight(stack: FlightStack) -> None:

@@ -20,31 +20,45 @@ pytestmark = pytest.mark.sim
 TOLERANCE = 0.3
 
 
-def _committed(scenario: str, controller: str, path: str) -> dict:
-    data = json.loads(readme.RESULTS.read_text())
+def _committed(scenario: str, controller: str, path: str, vehicle: str, tuning: str) -> dict:
+    [file] = [p for p in readme.RESULTS_FILES if json.loads(p.read_text())["vehicle"] == vehicle]
+    data = json.loads(file.read_text())
     [r] = [
         r
         for r in data["results"]
-        if (r["scenario"], r["controller"], r["path"], r["comparison"])
-        == (scenario, controller, path, "paper")
+        if (r["scenario"], r["controller"], r["path"], r["comparison"], r["tuning"])
+        == (scenario, controller, path, "paper", tuning)
     ]
     return r
 
 
 @pytest.mark.parametrize(
-    ("scenario", "controller", "path", "n_seeds"),
+    ("scenario", "controller", "path", "n_seeds", "vehicle", "tuning"),
     [
-        ("hover", "paper", "rates", 2),
-        ("hover", "geometric", "rates", 1),
-        ("eight-1.2", "paper", "rates", 1),
+        ("hover", "paper", "rates", 2, "quadro_xl", "default"),
+        ("hover", "geometric", "rates", 1, "quadro_xl", "default"),
+        ("eight-1.2", "paper", "rates", 1, "quadro_xl", "default"),
+        ("eight-1.2", "paper", "rates", 1, "quadro_xl", "tuned"),
+        ("eight-1.2", "px4", "position", 1, "quadro_xl", "tuned"),
+        ("eight-1.2", "paper", "rates", 1, "x500", "tuned"),
     ],
 )
 def test_reduced_campaign_reproduces_the_committed_figures(
-    scenario: str, controller: str, path: str, n_seeds: int
+    scenario: str, controller: str, path: str, n_seeds: int, vehicle: str, tuning: str
 ) -> None:
-    want = _committed(scenario, controller, path)
+    want = _committed(scenario, controller, path, vehicle, tuning)
     got = [
-        fly_job(Job(scenario, controller, path, "paper", HELD_OUT_SEED_BASE + k))[1]["rmse_cm"]
+        fly_job(
+            Job(
+                scenario,
+                controller,
+                path,
+                "paper",
+                HELD_OUT_SEED_BASE + k,
+                vehicle=vehicle,
+                tuning=tuning,
+            )
+        )[1]["rmse_cm"]
         for k in range(n_seeds)
     ]
     mean = float(np.mean(got))
