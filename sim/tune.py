@@ -19,9 +19,10 @@ for all three axes as the shipped files have: the paper controller's ``k0``, ``k
 gains' positions in their log ranges ([0, 1] per gain, bounded), from the current gains
 with a step of 0.15 of each range, :data:`POPULATION` candidates per generation (flown in
 parallel), until ``--budget`` candidates were flown. The current gains are the first
-candidate, so the result is never worse than them on the objective: the vehicle's gain
-file's (``config/gains/default.toml``'s until it has one; on the actuator path, the rates
-path's until the file has an actuator table).
+candidate, so the result is never worse than them on the objective: those of the gain
+file the command starts from (``--gains``; default the vehicle's ``config/gains/<vehicle>.toml``
+as it was when the command started, else ``config/gains/default.toml``; on the actuator
+path that file's actuator table, else its rates tables).
 
 **Objective** (lower is better): the mean RMSE (cm, the benchmark's scoring) over the
 *training* flights: ``eight-1.2`` and the first :data:`HOVER_S` s of ``hover`` on the
