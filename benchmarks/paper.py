@@ -38,7 +38,8 @@ RMSE is the root-mean-square 3-D position error of the true mocap body point aga
 scenario's reference over the scored window (PAPER-NOTES.md §6; hover after the first 5 s;
 the eights from 2 s after the path starts, past the analytic reference's step from rest to
 full speed). Pictures and a Markdown table go to DIR (default ``reports/paper``, from the
-first held-out seed); the results print as JSON on the last line and, with ``--results``,
+first held-out seed), with box plots of every cell's per-seed RMSE
+(``rmse-box-<comparison>.png``); the results print as JSON on the last line and, with ``--results``,
 are written to that file (``benchmarks/results/paper.json`` feeds the README's tables:
 ``python -m benchmarks.readme``).
 """
@@ -55,6 +56,8 @@ import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from benchmarks import stats
 from companion.report import FlightTrace, write_report
@@ -189,6 +192,7 @@ def tables(
                 "rmse_cm_ci95": [_r(v) for v in s["ci95"]],  # type: ignore[union-attr]
                 "max_cm": _r(max(max_per_seed[_flight_key(cell)])),
                 "failures": s["failures"],
+                "rmse_cm_per_seed": [_r(v) for v in vals],
             }
         )
     ratios = []
@@ -218,6 +222,46 @@ def tables(
     return results, ratios
 
 
+def boxplots(results: list[dict[str, Any]], out: Path, vehicle: str) -> list[Path]:
+    """Per comparison, the per-seed RMSE of every cell as box plots, one panel per
+    scenario (``rmse-box-<comparison>.png`` in ``out``); diverged seeds are left out of
+    the boxes and counted in the labels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    for comp in dict.fromkeys(r["comparison"] for r in results):
+        rows = [r for r in results if r["comparison"] == comp]
+        scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+        fig, axes = plt.subplots(1, len(scenarios), figsize=(5.0 * len(scenarios), 4.5))
+        for ax, sc in zip(np.atleast_1d(axes), scenarios, strict=True):
+            cells = [r for r in rows if r["scenario"] == sc]
+            data, labels = [], []
+            for r in cells:
+                vals = [v for v in r["rmse_cm_per_seed"] if v is not None]
+                lost = len(r["rmse_cm_per_seed"]) - len(vals)
+                data.append(vals or [math.nan])
+                labels.append(
+                    f"{r['controller']}/{r['path']}\n{r['tuning']}"
+                    + (f" ({lost} diverged)" if lost else "")
+                )
+            ax.boxplot(data)
+            ax.set_xticks(range(1, len(labels) + 1), labels, rotation=60, fontsize=7)
+            ax.set_yscale("log")
+            ax.set_title(sc, fontsize=10)
+            ax.set_ylabel("RMSE per held-out seed (cm)")
+        fig.suptitle(f"benchmarks.paper: {vehicle}, comparison {comp!r}", fontsize=10)
+        fig.tight_layout()
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / f"rmse-box-{comp}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        files.append(path)
+    return files
+
+
 def _r(x: object) -> float | None:
     v = float(x)  # type: ignore[arg-type]
     return round(v, 3) if math.isfinite(v) else None
@@ -233,7 +277,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tuning", default=",".join(TUNINGS), help="default,tuned")
     ap.add_argument("--seeds", type=int, default=20, help="held-out seeds per cell")
     ap.add_argument("--without", default="", help=f"effects off: {','.join(EFFECTS)}")
-    ap.add_argument("--budget", action="store_true", help="the paper controller's error budget")
+    ap.add_argument(
+        "--budget",
+        action="store_true",
+        help="the paper controller's error budget (with the last --tuning's gains)",
+    )
     ap.add_argument("--vehicle", default="quadro_xl")
     ap.add_argument("--jobs", type=int, default=2, help="flights in parallel (processes)")
     ap.add_argument("--scheduler", help="a Dask scheduler (tcp://HOST:8786, or 'local')")
@@ -253,7 +301,13 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     if args.budget:
         out = budget(
-            scenarios, seeds, args.paths.split(","), args.vehicle, args.jobs, args.scheduler
+            scenarios,
+            seeds,
+            args.paths.split(","),
+            args.vehicle,
+            args.jobs,
+            args.scheduler,
+            tuning=args.tuning.split(",")[-1],
         )
     else:
         out = benchmark(args, scenarios, seeds, without)
@@ -332,6 +386,8 @@ def benchmark(
         )
         sys.stderr.write(f"wrote {len(files)} files to {args.out}/\n")
     results, ratios = tables(cell_list, per_seed, max_per_seed, seeds, args.vehicle)
+    for f in boxplots(results, Path(args.out), args.vehicle):
+        sys.stderr.write(f"wrote {f}\n")
     return {
         "benchmark": "paper",
         "vehicle": args.vehicle,
@@ -357,14 +413,16 @@ def budget(
     vehicle: str,
     workers: int,
     scheduler: str | None = None,
+    tuning: str = "default",
 ) -> dict[str, Any]:
-    """The paper controller in the full world, then with each effect switched off alone,
-    and with all off: what each effect costs (mean RMSE over the seeds)."""
+    """The paper controller (with ``tuning``'s gains) in the full world, then with each
+    effect switched off alone, and with all off: what each effect costs (mean RMSE over
+    the seeds)."""
     variants: list[tuple[str, tuple[str, ...]]] = [("all on", ())]
     variants += [(f"without {e}", (e,)) for e in EFFECTS]
     variants.append(("all off", EFFECTS))
     jobs = [
-        Job(sc, OURS, path, "paper", seed, off, vehicle=vehicle)
+        Job(sc, OURS, path, "paper", seed, off, vehicle=vehicle, tuning=tuning)
         for sc in scenarios
         for path in paths
         for _, off in variants
@@ -390,7 +448,13 @@ def budget(
                         "cost_cm": _r(float(full) - float(mean)),  # type: ignore[arg-type]
                     }
                 )
-    return {"benchmark": "paper-budget", "seeds": seeds, "budget": rows}
+    return {
+        "benchmark": "paper-budget",
+        "vehicle": vehicle,
+        "tuning": tuning,
+        "seeds": seeds,
+        "budget": rows,
+    }
 
 
 if __name__ == "__main__":

@@ -23,6 +23,18 @@ from sim.scenario import conditions_for, load_conditions
 pytestmark = pytest.mark.unit
 
 
+def _result(controller: str, path: str, gains: dict[str, float], feasible: bool = True) -> dict:
+    """A search's result as ``sim.tune.tune`` returns it (the parts ``write_gains`` reads)."""
+    return {
+        "tune": controller,
+        "path": path,
+        "budget": 8,
+        "optimiser": "CMA-ES",
+        "start": {"rmse_cm": 2.0, "failed": []},
+        "tuned": {"gains": gains, "rmse_cm": 1.5, "feasible": feasible},
+    }
+
+
 def test_log_scale_positions_round_trip_and_clamp_to_the_range() -> None:
     g = tune.Gain("k", 0.5, 25.0)
     for v in (0.5, 1.0, 5.0, 25.0):
@@ -59,14 +71,7 @@ def test_the_actuator_path_gets_its_own_table_and_the_rates_path_keeps_the_base(
 
 
 def test_an_actuator_table_written_holds_only_what_differs_and_loads(tmp_path: Path) -> None:
-    res = {
-        "tune": "paper",
-        "path": "actuators",
-        "budget": 8,
-        "optimiser": "CMA-ES",
-        "start": {"rmse_cm": 2.0, "failed": []},
-        "tuned": {"gains": {"k_omega": 6.0, "k0": 2.5}, "rmse_cm": 1.5, "feasible": True},
-    }
+    res = _result("paper", "actuators", {"k_omega": 6.0, "k0": 2.5})
     out = tune.write_gains("quadro_xl", [res], "default", tmp_path / "g.toml")
     assert "[paper_actuators]\nk_omega = 6.0\n" in out.read_text()
     g = load_gains(out)
@@ -91,30 +96,10 @@ def test_gain_values_are_set_on_every_axis_and_read_back() -> None:
 
 def test_a_written_gain_file_loads_back_to_the_same_gains(tmp_path: Path) -> None:
     results = [
-        {
-            "tune": "geometric",
-            "path": "rates",
-            "budget": 8,
-            "optimiser": "CMA-ES",
-            "start": {"rmse_cm": 2.0, "failed": []},
-            "tuned": {"gains": {"kx": 20.0, "kv": 8.0}, "rmse_cm": 1.5, "feasible": True},
-        },
-        {
-            "tune": "px4",
-            "path": "position",
-            "budget": 8,
-            "optimiser": "CMA-ES",
-            "start": {"rmse_cm": 9.0, "failed": ["x"]},
-            "tuned": {"gains": {"MPC_XY_P": 1.7}, "rmse_cm": 5.0, "feasible": True},
-        },
-        {
-            "tune": "paper",
-            "path": "rates",
-            "budget": 8,
-            "optimiser": "CMA-ES",
-            "start": {"rmse_cm": 1.0, "failed": []},
-            "tuned": {"gains": {"k0": 9.0}, "rmse_cm": 0.5, "feasible": False},
-        },
+        _result("geometric", "rates", {"kx": 20.0, "kv": 8.0}),
+        _result("px4", "position", {"MPC_XY_P": 1.7}),
+        # an infeasible result is not written
+        _result("paper", "rates", {"k0": 9.0}, feasible=False),
     ]
     out = tune.write_gains("quadro_xl", results, "default", tmp_path / "g.toml")
     g = load_gains(out)
