@@ -55,7 +55,7 @@ SWEEPS: dict[str, tuple[str, str, tuple[float, ...]]] = {
     "mass": ("true mass change", "%", (-30.0, -15.0, 0.0, 15.0, 30.0, 45.0, 60.0)),
     "delay": ("added transport delay, round trip", "ms", (0.0, 10.0, 20.0, 30.0, 45.0, 60.0)),
     "motor": ("true motor time constant", "ms", (20.0, 35.0, 50.0, 70.0, 100.0)),
-    "inner": ("PX4 inner loop: defaults (0) to tuned (1)", "1", (0.0, 0.25, 0.5, 0.75, 1.0)),
+    "inner": ("PX4 inner loop: defaults (0) to tuned (1)", "blend", (0.0, 0.25, 0.5, 0.75, 1.0)),
     "wind": ("steady wind", "m/s", (0.0, 2.0, 4.0, 6.0)),
     "gust": ("gust peak", "m/s", (0.0, 3.0, 6.0, 9.0)),
 }
