@@ -87,14 +87,6 @@ class Job:
     vehicle: str = "quadro_xl"
     tuning: str = "default"
 
-    @property
-    def label(self) -> str:
-        off = f" -{','.join(self.without)}" if self.without else ""
-        return (
-            f"{self.vehicle} {self.scenario} {self.controller}/{self.path} {self.comparison} "
-            f"{self.tuning} s{self.seed}{off}"
-        )
-
     def flight(self) -> Flight:
         if self.tuning not in TUNINGS:
             raise ValueError(f"tuning {self.tuning!r} not in {TUNINGS}")

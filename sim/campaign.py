@@ -118,11 +118,6 @@ class Flight:
     keep_trace: bool = False
     physics: str = "jsbsim"
 
-    @property
-    def label(self) -> str:
-        off = f" -{','.join(self.without)}" if self.without else ""
-        return f"{self.scenario} {self.controller}/{self.path} {self.comparison} s{self.seed}{off}"
-
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class Outcome:

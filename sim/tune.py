@@ -209,7 +209,6 @@ class Score:
     objective_cm: float  # with the penalties
     rmse_cm: float  # the training flights' mean RMSE
     failed: tuple[str, ...]  # the constraints (or training flights) that did not fly
-    wall_s: float
 
 
 def candidate_flights(
@@ -220,9 +219,10 @@ def candidate_flights(
     conditions: str | None,
     seeds: Sequence[int],
 ) -> tuple[tuple[Flight, ...], int, tuple[str, ...]]:
-    flight_paths = ["position"] if controller == "px4" else [path]
+    """One candidate's training flights, then its constraint flights and their names, on
+    ``path`` ("position" for PX4's cascade)."""
 
-    def mk(sc: str, path: str, seed: int, dur: float | None, var: Variation) -> Flight:
+    def mk(sc: str, seed: int, dur: float | None, var: Variation) -> Flight:
         return Flight(
             sc,
             controller,
@@ -236,27 +236,24 @@ def candidate_flights(
         )
 
     train = [
-        mk(sc, path, seed, HOVER_S if sc == "hover" else None, Variation())
-        for path in flight_paths
+        mk(sc, seed, HOVER_S if sc == "hover" else None, Variation())
         for seed in seeds
         for sc in TRAINING_SCENARIOS
     ]
     cons: list[Flight] = []
     names: list[str] = []
-    for path in flight_paths:
-        for name, var in STRESSES:
-            if var.inner_blend != 1.0 and path == "actuators":
-                continue  # PX4's rate loop does not fly the actuator path
-            cons.append(mk("hover", path, seeds[0], HOVER_S, var))
-            names.append(f"{path}: {name}")
-        if path == "rates":
-            cons.append(mk("hover", path, seeds[0], HOVER_S, STALL))
-            names.append(f"{path}: stall 0.35 s at 0.3 rad/s")
+    for name, var in STRESSES:
+        if var.inner_blend != 1.0 and path == "actuators":
+            continue  # PX4's rate loop does not fly the actuator path
+        cons.append(mk("hover", seeds[0], HOVER_S, var))
+        names.append(f"{path}: {name}")
+    if path == "rates":
+        cons.append(mk("hover", seeds[0], HOVER_S, STALL))
+        names.append(f"{path}: stall 0.35 s at 0.3 rad/s")
     return (*train, *cons), len(train), tuple(names)
 
 
 def score_task(task: Task) -> Score:
-    t0 = time.perf_counter()
     outs: list[Outcome] = []
     for i, f in enumerate(task.flights):
         o = fly_flight(f)
@@ -266,14 +263,11 @@ def score_task(task: Task) -> Score:
     train = outs[: task.n_training]
     failed = [f"training {o.flight.scenario}/{o.flight.path}" for o in train if not o.flew]
     if failed or len(train) < task.n_training:
-        wall = time.perf_counter() - t0
-        return Score(task.index, 10 * PENALTY_CM * (1 + len(failed)), math.inf, tuple(failed), wall)
+        return Score(task.index, 10 * PENALTY_CM * (1 + len(failed)), math.inf, tuple(failed))
     rmse = float(np.mean([o.rmse_cm for o in train]))
     cons = outs[task.n_training :]
     failed = [name for name, o in zip(task.names, cons, strict=True) if not o.flew]
-    return Score(
-        task.index, rmse + PENALTY_CM * len(failed), rmse, tuple(failed), time.perf_counter() - t0
-    )
+    return Score(task.index, rmse + PENALTY_CM * len(failed), rmse, tuple(failed))
 
 
 def tune(

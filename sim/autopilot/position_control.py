@@ -47,7 +47,9 @@ class MpcParams:
     thr_hover: float = 0.5  # MPC_THR_HOVER
 
 
-#: PX4 parameter name -> :class:`MpcParams` field, for ``[px4_cascade]`` gain tables
+#: PX4 parameter name -> :class:`MpcParams` field, for ``[px4_cascade]`` gain tables (the
+#: gains of PX4's src/modules/mc_pos_control/multicopter_position_control_gain_params.c,
+#: which McPosControl passes to PositionControl::setPositionGains / setVelocityGains)
 MPC_PARAM_FIELDS = {
     "MPC_XY_P": "xy_p",
     "MPC_Z_P": "z_p",

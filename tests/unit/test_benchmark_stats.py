@@ -35,3 +35,25 @@ def test_the_ratio_interval_covers_the_truth_and_pairs_seeds() -> None:
     assert lo < 0.5 < hi and hi - lo < 0.05  # paired: tight despite the spread of seeds
     assert stats.ratio([1.0], [2.0])["ratio"] == 0.5
     assert stats.ratio([1.0, 1.0], [math.inf, 2.0])["ratio"] == 0.0
+
+
+def test_a_campaign_run_in_parts_keeps_the_cells_it_did_not_fly() -> None:
+    from benchmarks.paper import merged
+
+    def row(tuning: str, rmse: float) -> dict:
+        return {"scenario": "hover", "controller": "paper", "path": "rates",
+                "comparison": "paper", "tuning": tuning, "rmse_cm": rmse}  # fmt: skip
+
+    old = {"held_out_seeds": [1000, 1001], "vehicle": "quadro_xl", "wall_s": 10.0,
+           "results": [row("default", 0.2), row("tuned", 9.9)], "ratios": []}  # fmt: skip
+    new = {"held_out_seeds": [1000, 1001], "vehicle": "quadro_xl", "wall_s": 5.0,
+           "results": [row("tuned", 0.3)], "ratios": []}  # fmt: skip
+    out = merged(old, new)
+    # the old default row stays, the tuned one is the new run's
+    assert sorted((r["tuning"], r["rmse_cm"]) for r in out["results"]) == [
+        ("default", 0.2),
+        ("tuned", 0.3),
+    ]
+    assert out["wall_s"] == 15.0
+    with pytest.raises(SystemExit, match="other seeds"):
+        merged({**old, "held_out_seeds": [1000]}, new)
