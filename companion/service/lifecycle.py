@@ -15,7 +15,8 @@ States and what the service does in each::
     TAKEOFF       offboard; the planner climbs to the take-off height
     FLYING        offboard; a task runs (hover, goto, path)
     SUSPENDED     offboard; mocap stale: the task is suspended, the vehicle holds its
-                  estimated position; resumes (-> FLYING) or lands (-> PX4_LAND)
+                  estimated position; resumes (-> FLYING, or TAKEOFF when the climb was
+                  suspended) or lands (-> PX4_LAND)
     LANDING       offboard; descending at mission.land_speed_m_s
     TOUCHDOWN     on the ground; thrust spools down, then DISARM
     PX4_HOLD      the service commanded PX4 Hold (abort, watchdog, task failure, safety);
@@ -96,7 +97,7 @@ TRANSITIONS: dict[State, frozenset[State]] = {
     S.STARTING: frozenset({S.TAKEOFF, S.FLYING} | _ANY_ARMED_EXIT),
     S.TAKEOFF: frozenset({S.FLYING, S.SUSPENDED, S.LANDING} | _ANY_ARMED_EXIT),
     S.FLYING: frozenset({S.SUSPENDED, S.LANDING} | _ANY_ARMED_EXIT),
-    S.SUSPENDED: frozenset({S.FLYING, S.LANDING} | _ANY_ARMED_EXIT),
+    S.SUSPENDED: frozenset({S.TAKEOFF, S.FLYING, S.LANDING} | _ANY_ARMED_EXIT),
     S.LANDING: frozenset({S.TOUCHDOWN, S.SUSPENDED, S.FLYING} | _ANY_ARMED_EXIT),
     S.TOUCHDOWN: frozenset(_ANY_ARMED_EXIT),
     S.PX4_HOLD: frozenset({S.PX4_LAND, S.VEHICLE_FAILSAFE, S.KILLED, S.WAITING}),

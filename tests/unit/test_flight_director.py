@@ -301,6 +301,27 @@ def test_mocap_gap_suspends_the_task_and_resumes_it() -> None:
     np.testing.assert_allclose(w.d.task.p_enu_m, [0.3, 0.0, 1.0])
 
 
+def test_mocap_gap_during_takeoff_suspends_it_and_the_takeoff_resumes() -> None:
+    """A stale mocap in the climb suspends the take-off; fresh mocap resumes it (TAKEOFF,
+    not FLYING: the climb is not finished), never an illegal transition."""
+    w = World()
+    w.d.connected(False, w.t)
+    w.run_until(State.READY, 2.0)
+    assert w.ask("takeoff 1.0")["accepted"]
+    w.answer(Px4Action.ARM)
+    w.run_until(State.STARTING, 2.0)
+    w.answer(Px4Action.OFFBOARD_START)
+    assert w.d.state is State.TAKEOFF
+    w.run(0.3)
+    w.mocap_on = False
+    w.run(w.cfg.safety.mocap_hold_after_s + 0.1)
+    assert w.d.state is State.SUSPENDED
+    w.mocap_on = True
+    w.run(w.cfg.safety.mocap_resume_after_s + 0.1)
+    assert w.d.state is State.TAKEOFF and w.d.task.kind == "takeoff"
+    w.run_until(State.FLYING, 15.0)
+
+
 def test_mocap_lost_lands_with_px4() -> None:
     w = World()
     w.fly_up()
