@@ -19,7 +19,10 @@ import zenoh
 from companion.io.zenoh_session import free_tcp_port, tcp_endpoint
 from tests.integration import zenoh_security as zs
 
-FILES = sorted(zs.ZENOH_DIR.glob("*.json5"))
+# the peer-mode files; the fleet's router and client files: tests/integration/test_fleet.py
+FILES = sorted(
+    p for p in zs.ZENOH_DIR.glob("*.json5") if not p.name.startswith(("router", "fleet-"))
+)
 
 
 @pytest.mark.unit
