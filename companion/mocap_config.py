@@ -1,6 +1,20 @@
 """Settings of the motion-capture ingest (:class:`companion.io.mocap.MocapIngest`), TOML
 table ``[mocap]`` of the service config. Pure: the service's settings import these without
 Zenoh (the key is checked by :mod:`companion.keyexpr`, not by ``zenoh.KeyExpr``).
+
+Two wire formats (``format``):
+
+``bridge`` (default)
+    CDR ``geometry_msgs/msg/PoseStamped`` on ``key`` (default ``mocap/<body>/pose``), as
+    ``zenoh-bridge-ros2dds`` publishes a DDS topic, and as :mod:`sim.mocap` does.
+``rmw_zenoh``
+    The same CDR from a ROS 2 driver running on ``rmw_zenoh_cpp``, with no bridge: the key
+    is rmw_zenoh's ``<domain_id>/<topic>/geometry_msgs::msg::dds_::PoseStamped_/<type_hash>``
+    (:mod:`companion.io.rmw_zenoh`), built from ``domain_id``, ``topic`` and ``type_hash``
+    (``*``: any hash, for a distribution whose PoseStamped hash differs), and each sample
+    must carry rmw_zenoh's attachment. ``key`` and ``body`` are not used then (the shipped
+    configs set them for the bridge format, and a file extending them inherits them);
+    ``domain_id``, ``topic`` or ``type_hash`` given with ``format = "bridge"`` are an error.
 """
 
 from __future__ import annotations
@@ -9,6 +23,15 @@ import enum
 
 from companion.frames import MocapFrame
 from companion.io.cdr import DEFAULT_MAX_FRAME_ID_BYTES, DEFAULT_MAX_PAYLOAD_BYTES
+from companion.io.rmw_zenoh import (
+    MAX_DOMAIN_ID,
+    POSE_STAMPED,
+    POSE_STAMPED_TYPE_HASH,
+    dds_type_name,
+    ros_name_error,
+    topic_key,
+    type_hash_error,
+)
 from companion.keyexpr import key_expr_error
 from companion.params import check_fields, integer, load, read_field, real, settings, string
 from companion.section import Section
@@ -19,6 +42,19 @@ DEFAULT_BODY = "quad"
 def default_key(body: str = DEFAULT_BODY) -> str:
     """Default Zenoh key of a rigid body's pose: ``mocap/<body>/pose``."""
     return f"mocap/{body}/pose"
+
+
+#: The default ROS 2 topic of format ``rmw_zenoh`` (vrpn_mocap's ``/vrpn_mocap/<body>/pose``).
+DEFAULT_TOPIC = f"/vrpn_mocap/{DEFAULT_BODY}/pose"
+#: The keys of ``[mocap]`` that only format ``rmw_zenoh`` reads.
+RMW_ZENOH_KEYS = ("domain_id", "topic", "type_hash")
+
+
+class MocapFormat(enum.StrEnum):
+    """The mocap stream's wire format (module docstring)."""
+
+    BRIDGE = "bridge"
+    RMW_ZENOH = "rmw_zenoh"
 
 
 class StampMode(enum.StrEnum):
@@ -46,6 +82,18 @@ class MocapIngestConfig:
     """Settings of :class:`MocapIngest` (TOML table ``[mocap]``, see :meth:`from_section`)."""
 
     key: str = string(default=default_key(), doc="Zenoh key; default mocap/<body>/pose")
+    format: MocapFormat = string(
+        choices=[m.value for m in MocapFormat],
+        default="bridge",
+        convert=MocapFormat,
+        doc="bridge: CDR on `key` (zenoh-bridge-ros2dds); rmw_zenoh: a ROS 2 driver on "
+        "rmw_zenoh (domain_id, topic, type_hash)",
+    )
+    domain_id: int = integer(0, MAX_DOMAIN_ID, "ROS_DOMAIN_ID", default=0, doc="rmw_zenoh")
+    topic: str = string(default=DEFAULT_TOPIC, doc="rmw_zenoh: the fully qualified ROS topic")
+    type_hash: str = string(
+        default=POSE_STAMPED_TYPE_HASH, doc="rmw_zenoh: RIHS01_... to match, or '*' for any"
+    )
     frame: MocapFrame = string(
         choices=[m.value for m in MocapFrame],
         default="enu",
@@ -94,14 +142,47 @@ class MocapIngestConfig:
         why = key_expr_error(self.key)
         if why is not None:
             raise ValueError(f"MocapIngestConfig.key = {self.key!r} is not a Zenoh key: {why}")
+        why = ros_name_error(self.topic)
+        if why is not None:
+            raise ValueError(f"MocapIngestConfig.topic: {why}")
+        why = type_hash_error(self.type_hash, allow_any=True)
+        if why is not None:
+            raise ValueError(f"MocapIngestConfig.type_hash: {why}")
+
+    @property
+    def subscribe_key(self) -> str:
+        """The Zenoh key the ingest subscribes to: ``key``, or rmw_zenoh's data key."""
+        if self.format is MocapFormat.BRIDGE:
+            return self.key
+        return topic_key(self.domain_id, self.topic, dds_type_name(POSE_STAMPED), self.type_hash)
 
     @classmethod
     def from_section(cls, s: Section) -> MocapIngestConfig:
         """Read a ``[mocap]`` table; unknown keys are rejected (:meth:`Section.done`).
 
         Keys: ``body`` (default ``quad``), ``key`` (default ``mocap/<body>/pose``) and the
-        declared fields above (``frame_id`` for ``expected_frame_id``).
+        declared fields above (``frame_id`` for ``expected_frame_id``). With ``format =
+        "rmw_zenoh"``, ``topic`` and ``type_hash`` are checked here (naming the key), and
+        ``body``/``key`` are read but not used (module docstring).
         """
+        fmt = read_field(cls, s, "format")
+        if fmt is MocapFormat.BRIDGE:
+            given = [k for k in RMW_ZENOH_KEYS if s.has(k)]
+            if given:
+                raise s.error(
+                    given[0],
+                    f"{s.key(given[0])} is read with format = 'rmw_zenoh' only; "
+                    f"{s.key('format')} is 'bridge' (set format = 'rmw_zenoh')",
+                )
+        else:
+            topic = read_field(cls, s, "topic")
+            why = ros_name_error(topic)
+            if why is not None:
+                raise s.error("topic", f"{s.key('topic')}: {why}")
+            type_hash = read_field(cls, s, "type_hash")
+            why = type_hash_error(type_hash, allow_any=True)
+            if why is not None:
+                raise s.error("type_hash", f"{s.key('type_hash')}: {why}")
         body = s.string("body", default=DEFAULT_BODY)  # only names the default key
         key = read_field(cls, s, "key", default=default_key(body))
         why = key_expr_error(key)

@@ -1,7 +1,7 @@
 """``make demo``: the default mission, flown by the real service in the simulator.
 
     .venv/bin/python -m sim.demo [--out reports/demo] [--controller paper] [--path rates]
-        [--vehicle quadro_xl] [--gains NAME]
+        [--vehicle quadro_xl] [--gains NAME] [--mocap-format bridge|rmw_zenoh]
 
 Starts ``python -m sim run`` (JSBSim + PX4-like autopilot + Zenoh mocap) and
 ``companion run --config config/companion-sim.toml`` (the service, over MAVSDK and Zenoh,
@@ -11,6 +11,13 @@ disarm. Afterwards it renders the flight log with ``companion report`` (pictures
 table, the log itself copied beside them), prints the RMSE scored against the service's
 estimate and against the simulator's truth (``python -m sim run --truth-log``), and ends
 every process it started. Exit code 0 only when the whole mission succeeded.
+
+``--mocap-format rmw_zenoh`` (``make demo MOCAP_FORMAT=rmw_zenoh``): the simulator publishes
+its mocap as a ROS 2 driver on rmw_zenoh does (``python -m sim run --mocap-format
+rmw_zenoh``: rmw_zenoh's key, attachment and liveliness tokens, on run.toml's ``[mocap]
+topic``), the service ingests it with ``[mocap] format = "rmw_zenoh"`` and publishes its
+odometry the same way (``[ros2] publish_odometry = true``); the demo counts the odometry
+messages a plain Zenoh subscriber receives on rmw_zenoh's key and decodes the last one.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -30,6 +38,7 @@ from sim.harness import (
     COMPANION_SIM,
     PY,
     ROOT,
+    RUN_TOML,
     shipped_stack,
     write_service_config,
 )
@@ -51,6 +60,42 @@ def wait_until(pred: Callable[[], Any], timeout_s: float, what: str) -> Any:
     raise TimeoutError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
 
+def _odometry_key(cfg: Path) -> str:
+    """rmw_zenoh's data key of the service's odometry ([ros2] of ``cfg``)."""
+    from companion.io.rmw_zenoh import ODOMETRY, ODOMETRY_TYPE_HASH, dds_type_name, topic_key
+    from companion.service.config import load_service_config
+
+    c = load_service_config(cfg)
+    topic = c.ros2.topic_for(c.namespace)
+    return topic_key(c.ros2.domain_id, topic, dds_type_name(ODOMETRY), ODOMETRY_TYPE_HASH)
+
+
+def _report_rmw(session: Any, ns: str, odometry: list[bytes]) -> bool:
+    """The rmw_zenoh part's figures: mocap ingest counters, the odometry received."""
+    from companion.io.commands import get_status
+
+    st = get_status(session, ns, 3.0) or {}
+    mi = st.get("mocap_ingest") or {}
+    _say(
+        f"rmw_zenoh mocap: key {mi.get('key')}, accepted {mi.get('accepted')}, rejected "
+        f"{mi.get('rejected')}, sequence lost {mi.get('seq_lost')} / repeated "
+        f"{mi.get('seq_repeated')}, ROS publishers announced {mi.get('ros_publishers')}"
+    )
+    if not odometry:
+        _say("FAILED: no odometry arrived on rmw_zenoh's key")
+        return False
+    from rosbags.typesys import Stores, get_typestore
+
+    msg = get_typestore(Stores.LATEST).deserialize_cdr(odometry[-1], "nav_msgs/msg/Odometry")
+    p = msg.pose.pose.position
+    _say(
+        f"odometry: {len(odometry)} nav_msgs/msg/Odometry messages received; the last "
+        f"(decoded by rosbags) at ({p.x:.3f}, {p.y:.3f}, {p.z:.3f}) m in "
+        f"{msg.header.frame_id!r}, child {msg.child_frame_id!r}"
+    )
+    return True
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--out", default="reports/demo", help="report folder")
@@ -65,6 +110,13 @@ def main(argv: list[str] | None = None) -> int:
         "(config/gains/<name>.toml) when they exist, in its own conditions when it has them",
     )
     ap.add_argument("--gains", help="config/gains/<name>.toml (default: the shipped config's)")
+    ap.add_argument(
+        "--mocap-format",
+        default="bridge",
+        choices=("bridge", "rmw_zenoh"),
+        help="bridge: CDR on mocap/quad/pose (as zenoh-bridge-ros2dds); rmw_zenoh: as a ROS 2 "
+        "driver on rmw_zenoh, and the service's odometry out to ROS 2 the same way",
+    )
     args = ap.parse_args(argv)
 
     from companion.io.commands import send_command, takeoff_when_ready
@@ -83,6 +135,15 @@ def main(argv: list[str] | None = None) -> int:
         vehicle["gains"] = args.gains
     if vehicle:
         changes["vehicle"] = vehicle
+    rmw = args.mocap_format == "rmw_zenoh"
+    if rmw:
+        run_mocap = tomllib.loads(RUN_TOML.read_text())["mocap"]
+        changes["mocap"] = {
+            "format": "rmw_zenoh",
+            "topic": run_mocap["topic"],
+            "domain_id": run_mocap["domain_id"],
+        }
+        changes["ros2"] = {"publish_odometry": True}
     if changes:
         cfg = write_service_config(work / "companion.toml", changes)
     ok = False
@@ -92,8 +153,17 @@ def main(argv: list[str] | None = None) -> int:
         sim_args += ["--vehicle", args.vehicle]
     truth = work / "truth.csv"  # the simulator's truth, to score the flight against it too
     sim_args += ["--truth-log", str(truth)]
+    if rmw:
+        sim_args += ["--mocap-format", "rmw_zenoh"]
+    odometry: list[bytes] = []
     with shipped_stack(work, cfg, _say, sim_args=sim_args) as stack:
         session, state = stack.session, stack.state
+        if rmw:
+            odom_key = _odometry_key(cfg)
+            _say(f"counting the service's odometry on {odom_key}")
+            stack_sub = session.declare_subscriber(
+                odom_key, lambda s: odometry.append(s.payload.to_bytes())
+            )
 
         def command(line: str) -> None:
             reply = send_command(session, NS, line, 5.0)
@@ -122,6 +192,9 @@ def main(argv: list[str] | None = None) -> int:
             wait_until(lambda: state() in ("ready", "waiting"), 40.0, "landing and disarm")
             _say("landed and disarmed")
             ok = True
+            if rmw:
+                ok = _report_rmw(session, NS, odometry)
+                stack_sub.undeclare()
         except (TimeoutError, RuntimeError) as exc:
             _say(f"FAILED: {exc}")
             for name in ("service.log", "sim.log"):

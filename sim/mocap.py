@@ -13,6 +13,13 @@ Each sample goes out as a ROS 2 ``geometry_msgs/msg/PoseStamped`` in CDR
 ``mocap/<body>/pose``), world ENU / body FLU unless another
 :class:`~companion.frames.MocapFrame` is asked for.
 
+With ``rmw_zenoh=RmwMocapTopic(domain_id, topic)`` it publishes as a ROS 2 mocap driver on
+``rmw_zenoh_cpp`` does (:mod:`companion.io.rmw_session`, after ``ros2/rmw_zenoh``'s
+``docs/design.md``): the same CDR on rmw_zenoh's data key
+``<domain>/<topic>/geometry_msgs::msg::dds_::PoseStamped_/<RIHS01 hash>``, each sample with
+rmw_zenoh's 33-byte attachment (sequence number from 1, publish time, GID), and the node's
+and publisher's liveliness tokens under ``@ros2_lv/<domain>/`` for as long as it runs.
+
 Stamps: ``header.stamp`` is the sample's *measurement* time on ``CLOCK_REALTIME`` (ROS
 time), i.e. the publisher's monotonic time of the sample mapped through the current
 ``time.time() - time.monotonic()``; a receiver on the same host (or NTP/PTP-synced) in
@@ -64,6 +71,14 @@ from companion import frames
 from companion.frames import MocapFrame, enu_flu_pose_to_mocap
 from companion.io.cdr import PoseStampedMsg, encode_pose_stamped, stamp_from_seconds
 from companion.io.mocap import default_key, realtime_minus_monotonic_s
+from companion.io.rmw_session import RmwNode
+from companion.io.rmw_zenoh import (
+    POSE_STAMPED,
+    POSE_STAMPED_TYPE_HASH,
+    SENSOR_QOS,
+    dds_type_name,
+    topic_key,
+)
 from companion.types import MocapSample, VehicleState
 from sim.mocap_model import MocapConfig, MocapModel
 
@@ -140,6 +155,23 @@ def circle_source(
     return source
 
 
+@dataclasses.dataclass(frozen=True)
+class RmwMocapTopic:
+    """Publish as an rmw_zenoh ROS 2 node would (module docstring): ``topic`` fully
+    qualified; the node ``node_name`` in ``namespace``."""
+
+    domain_id: int = 0
+    topic: str = "/vrpn_mocap/quad/pose"
+    node_name: str = "sim_mocap"
+    namespace: str = "/"
+    type_hash: str = POSE_STAMPED_TYPE_HASH
+
+
+def rmw_topic_key(t: RmwMocapTopic) -> str:
+    """The data key rmw_zenoh publishes ``t`` on."""
+    return topic_key(t.domain_id, t.topic, dds_type_name(POSE_STAMPED), t.type_hash)
+
+
 @dataclasses.dataclass
 class _Faults:
     gap_until: float = -math.inf
@@ -185,6 +217,7 @@ class MocapPublisher:
         frame: MocapFrame = MocapFrame.ENU,
         frame_id: str = "world",
         congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
+        rmw_zenoh: RmwMocapTopic | None = None,
     ) -> None:
         if rate_hz is None:  # a MocapModel knows its rate; 120 Hz otherwise
             rate_hz = model.config.rate_hz if isinstance(model, MocapModel) else 120.0
@@ -197,7 +230,8 @@ class MocapPublisher:
         self.tick_hz = tick_hz
         self._zconf = zenoh_config
         self._source = source
-        self.key = key
+        self.rmw_zenoh = rmw_zenoh
+        self.key = key if rmw_zenoh is None else rmw_topic_key(rmw_zenoh)
         self.rate_hz = rate_hz
         self.model: MocapModelLike = model if model is not None else PerfectMocap()
         self.frame = MocapFrame(frame)
@@ -209,6 +243,7 @@ class MocapPublisher:
         self._thread: threading.Thread | None = None
         self._session: Any = None
         self._publisher: Any = None
+        self._node: RmwNode | None = None
         self._t0 = 0.0
         #: (publish_at, seq, payload, measurement time) heap
         self._held: list[tuple[float, int, bytes, float]] = []
@@ -234,9 +269,20 @@ class MocapPublisher:
             raise RuntimeError("MocapPublisher already started")
         self._session = zenoh.open(self._zconf)
         try:
-            self._publisher = self._session.declare_publisher(
-                self.key, congestion_control=self._cc, express=True
-            )
+            r = self.rmw_zenoh
+            if r is None:
+                self._publisher = self._session.declare_publisher(
+                    self.key, congestion_control=self._cc, express=True
+                )
+            else:
+                self._node = RmwNode(self._session, r.domain_id, r.node_name, r.namespace)
+                self._publisher = self._node.publisher(
+                    r.topic,
+                    POSE_STAMPED,
+                    r.type_hash,
+                    qos=SENSOR_QOS,
+                    congestion_control=self._cc,
+                )
             self._stop.clear()
             self._t0 = time.monotonic()
             self._thread = threading.Thread(target=self._run, name="sim-mocap", daemon=True)
@@ -257,10 +303,13 @@ class MocapPublisher:
 
     def _release(self) -> None:
         pub, self._publisher = self._publisher, None
+        node, self._node = self._node, None
         session, self._session = self._session, None
         try:
             if pub is not None:
                 pub.undeclare()
+            if node is not None:  # its tokens and publisher
+                node.close()
         finally:
             if session is not None:
                 session.close()

@@ -1,6 +1,9 @@
-"""ROS 2 ``geometry_msgs/msg/PoseStamped`` in CDR, as ``zenoh-bridge-ros2dds`` carries it.
+"""ROS 2 ``geometry_msgs/msg/PoseStamped`` in CDR, as ``zenoh-bridge-ros2dds`` and
+``rmw_zenoh`` carry it, and ``nav_msgs/msg/Odometry`` (encoding only) for the service's
+optional ROS 2 output.
 
-Pure (no I/O, no zenoh): bytes in, a :class:`PoseStampedMsg` out, and back.
+Pure (no I/O, no zenoh): bytes in, a :class:`PoseStampedMsg` out, and back;
+:func:`encode_odometry` for an :class:`OdometryMsg`.
 
 Wire format (OMG CDR / XCDR1 "plain CDR", DDSI-RTPS 2.5 section 10 encapsulation):
 
@@ -34,6 +37,19 @@ Decoding is strict: any payload that is not exactly one PoseStamped raises
 ``trailing_bytes``   more than 3 bytes follow the message, or fewer/more than the
                      header's XTypes padding count says
 
+``nav_msgs/msg/Odometry`` follows the same rules (strings as ``uint32`` length with the
+NUL, then the bytes; ``float64`` aligned to 8 from the body's start)::
+
+      0            header.stamp.sec, .nanosec, len(frame_id)+1, frame_id, NUL
+      align 4      len(child_frame_id)+1, child_frame_id, NUL
+      align 8      pose.pose.position (3), .orientation x, y, z, w (4)   float64
+      +56          pose.covariance                                       float64 x 36
+      +288         twist.twist.linear (3), .angular (3)                  float64
+      +48          twist.covariance                                      float64 x 36
+
+Its body ends on an 8-byte boundary too (no XTypes padding); ``tests/unit/test_rmw_zenoh.py``
+checks the bytes against ``rosbags``' serialiser.
+
 Numbers are returned raw (NaN, inf, non-unit quaternions, ``nanosec >= 1e9`` pass
 through): judging them is the ingest's job (:mod:`companion.io.mocap`). Trailing padding of
 up to 3 bytes is accepted, as rosbags accepts it. Quaternions keep ROS's (x, y, z, w)
@@ -48,6 +64,9 @@ from typing import Final
 
 #: ROS 2 type name of the message this module encodes.
 POSE_STAMPED_TYPENAME: Final = "geometry_msgs/msg/PoseStamped"
+
+#: ROS 2 type name of the odometry message :func:`encode_odometry` writes.
+ODOMETRY_TYPENAME: Final = "nav_msgs/msg/Odometry"
 
 #: Encapsulation identifiers (DDSI-RTPS 2.5 table 10.3).
 CDR_BE: Final = b"\x00\x00"
@@ -194,3 +213,57 @@ def decode_pose_stamped(
         position_m=(px, py, pz),
         orientation_xyzw=(qx, qy, qz, qw),
     )
+
+
+@dataclass(frozen=True, slots=True)
+class OdometryMsg:
+    """A ``nav_msgs/msg/Odometry``: the pose in ``frame_id`` (position m, orientation in
+    ROS order x, y, z, w), the twist in ``child_frame_id`` (linear m/s, angular rad/s, as
+    the message's definition asks), row-major 6 x 6 covariances (x, y, z, rotation about
+    x, y, z); all zeros when not estimated."""
+
+    stamp_sec: int
+    stamp_nanosec: int
+    frame_id: str
+    child_frame_id: str
+    position_m: tuple[float, float, float]
+    orientation_xyzw: tuple[float, float, float, float]
+    linear_m_s: tuple[float, float, float]
+    angular_rad_s: tuple[float, float, float]
+    pose_covariance: tuple[float, ...] = (0.0,) * 36
+    twist_covariance: tuple[float, ...] = (0.0,) * 36
+
+
+_COV = struct.Struct("<36d")
+_POSE_LE = struct.Struct("<7d")
+_TWIST_LE = struct.Struct("<6d")
+
+
+def _cdr_string(frame: str, what: str) -> bytes:
+    raw = frame.encode("utf-8")
+    if b"\x00" in raw:
+        raise CdrError("encode", f"{what} holds a NUL character")
+    return struct.pack("<I", len(raw) + 1) + raw + b"\x00"
+
+
+def encode_odometry(msg: OdometryMsg) -> bytes:
+    """Serialise ``msg`` as little-endian CDR with its encapsulation header (the layout in
+    the module docstring). Raises :class:`CdrError` (reason ``encode``) for a stamp out of
+    range, a NUL in a frame name or a covariance that is not 36 numbers."""
+    if not _INT32_MIN <= msg.stamp_sec <= _INT32_MAX:
+        raise CdrError("encode", f"stamp_sec {msg.stamp_sec} does not fit int32")
+    if not 0 <= msg.stamp_nanosec <= _UINT32_MAX:
+        raise CdrError("encode", f"stamp_nanosec {msg.stamp_nanosec} does not fit uint32")
+    for name in ("pose_covariance", "twist_covariance"):
+        if len(getattr(msg, name)) != 36:
+            raise CdrError("encode", f"{name} has {len(getattr(msg, name))} values, not 36")
+    body = bytearray(struct.pack("<iI", msg.stamp_sec, msg.stamp_nanosec))
+    body += _cdr_string(msg.frame_id, "frame_id")
+    body += bytes(_align(len(body), 4) - len(body))
+    body += _cdr_string(msg.child_frame_id, "child_frame_id")
+    body += bytes(_align(len(body), 8) - len(body))
+    body += _POSE_LE.pack(*msg.position_m, *msg.orientation_xyzw)
+    body += _COV.pack(*msg.pose_covariance)
+    body += _TWIST_LE.pack(*msg.linear_m_s, *msg.angular_rad_s)
+    body += _COV.pack(*msg.twist_covariance)
+    return CDR_LE + b"\x00\x00" + bytes(body)

@@ -47,6 +47,20 @@ Stamp mapping (``stamp_mode``):
 
 Reported latency is ``t_arrival - t_s`` (at the Zenoh callback) and ``t_delivered - t_s``
 (at the asyncio loop); :meth:`MocapIngest.stats` gives p50/p99/max over the last samples.
+
+Format ``rmw_zenoh`` (``[mocap] format``, :mod:`companion.mocap_config`): a ROS 2 driver on
+``rmw_zenoh_cpp`` publishes the same CDR PoseStamped on rmw_zenoh's data key, with an
+attachment per sample (:mod:`companion.io.rmw_zenoh`, after ``ros2/rmw_zenoh``'s
+``docs/design.md`` and ``src/detail/attachment_helpers.cpp``). The ingest then subscribes
+to that key (the type hash exact or ``*``), and before decoding a payload reads its
+attachment: a sample without one is rejected as ``no_attachment``, one that is none of
+rmw_zenoh's layouts as ``attachment`` (rmw_zenoh drops both too). The attachments'
+sequence numbers count lost and repeated samples per publisher (``seq_lost``,
+``seq_repeated`` in :meth:`MocapIngest.stats`; counted, not rejected: the stamp checks
+judge order). The ingest also takes part in the ROS 2 graph the way rmw_zenoh does: a node
+token and a subscription token (``ros2 topic info`` counts the service), and a liveliness
+subscriber on ``@ros2_lv/<domain>/**`` that counts the publishers announcing the topic
+(``publishers``; 0 with samples arriving means a non-ROS publisher on the key).
 """
 
 from __future__ import annotations
@@ -67,11 +81,24 @@ import zenoh
 
 from companion.frames import mocap_pose_to_enu_flu
 from companion.io.cdr import CdrError, PoseStampedMsg, decode_pose_stamped
+from companion.io.rmw_session import PublisherWatch, RmwNode
+from companion.io.rmw_zenoh import (
+    ANY_TYPE_HASH,
+    MAX_ATTACHMENT_BYTES,
+    POSE_STAMPED,
+    POSE_STAMPED_TYPE_HASH,
+    SENSOR_QOS,
+    AttachmentError,
+    SequenceTracker,
+    dds_type_name,
+    decode_attachment,
+)
 
 # the settings live in a pure module (the service's settings import them without Zenoh);
 # re-exported here, where the ingest's users have always found them
 from companion.mocap_config import DEFAULT_BODY as DEFAULT_BODY
 from companion.mocap_config import Handoff as Handoff
+from companion.mocap_config import MocapFormat as MocapFormat
 from companion.mocap_config import MocapIngestConfig as MocapIngestConfig
 from companion.mocap_config import StampMode as StampMode
 from companion.mocap_config import default_key as default_key
@@ -273,6 +300,13 @@ class MocapIngestStats:
     loop_latency_p99_s: float
     loop_latency_max_s: float
     offset_s: float  # min-filter estimate (module docstring)
+    #: format rmw_zenoh (module docstring): samples skipped / repeated by sequence number,
+    #: publishers announcing the topic now and the type hashes they announce
+    seq_lost: int = 0
+    seq_repeated: int = 0
+    publishers: int | None = None
+    type_hashes: tuple[str, ...] = ()
+    key: str = ""  # the key subscribed to
     rejected_total: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -301,8 +335,16 @@ class MocapIngest:
         config: MocapIngestConfig | None = None,
         *,
         on_sample: Callable[[MocapSample], None] | None = None,
+        ros_namespace: str = "/",
     ) -> None:
+        """``ros_namespace``: the ROS 2 namespace of the ingest's node (format rmw_zenoh)."""
         self.config = config or MocapIngestConfig()
+        self.key = self.config.subscribe_key
+        self._rmw = self.config.format is MocapFormat.RMW_ZENOH
+        self._ros_namespace = ros_namespace
+        self._seq = SequenceTracker()
+        self._node: RmwNode | None = None
+        self._watch: PublisherWatch | None = None
         self._session = session
         self._on_sample = on_sample
         self._pipeline = MocapPipeline(self.config)
@@ -329,12 +371,25 @@ class MocapIngest:
             raise RuntimeError("MocapIngest already started")
         self._loop = asyncio.get_running_loop()
         if self.config.handoff is Handoff.CALLBACK:
-            self._subscriber = self._session.declare_subscriber(self.config.key, self._on_zenoh)
+            self._subscriber = self._session.declare_subscriber(self.key, self._on_zenoh)
         else:
             self._subscriber = self._session.declare_subscriber(
-                self.config.key, zenoh.handlers.RingChannel(self.config.queue_depth)
+                self.key, zenoh.handlers.RingChannel(self.config.queue_depth)
             )
             self._poll_task = self._loop.create_task(self._poll(), name="mocap-ring-poll")
+        if self._rmw:
+            self._join_ros_graph()
+
+    def _join_ros_graph(self) -> None:
+        """Format rmw_zenoh: the node and subscription tokens, the publishers' watch."""
+        cfg = self.config
+        self._node = RmwNode(self._session, cfg.domain_id, "companion_mocap", self._ros_namespace)
+        # a token names one hash: with '*' it announces the one this build knows
+        announced = POSE_STAMPED_TYPE_HASH if cfg.type_hash == ANY_TYPE_HASH else cfg.type_hash
+        self._node.subscription_token(cfg.topic, POSE_STAMPED, announced, qos=SENSOR_QOS)
+        self._watch = PublisherWatch(
+            self._session, cfg.domain_id, cfg.topic, dds_type_name(POSE_STAMPED)
+        )
 
     async def close(self) -> None:
         """Undeclare the subscriber and stop polling (idempotent)."""
@@ -347,6 +402,12 @@ class MocapIngest:
         if sub is not None:
             with contextlib.suppress(Exception):  # the session may be closed already
                 sub.undeclare()
+        watch, self._watch = self._watch, None
+        if watch is not None:
+            watch.close()
+        node, self._node = self._node, None
+        if node is not None:
+            node.close()
         for fut in self._waiters:
             if not fut.done():
                 fut.cancel()
@@ -386,6 +447,8 @@ class MocapIngest:
         with self._lock:
             rejected = dict(self._rejected)
             received, accepted, dropped = self._received, self._accepted, self._queue_dropped
+            lost, repeated = self._seq.lost, self._seq.repeated
+        watch = self._watch
         lat = list(self._loop_latency)
         arrival = list(self._arrival_latency)
         return MocapIngestStats(
@@ -400,6 +463,11 @@ class MocapIngest:
             loop_latency_p99_s=_percentile(lat, 99),
             loop_latency_max_s=max(lat) if lat else math.nan,
             offset_s=self._pipeline.mapper.offset_s,
+            seq_lost=lost,
+            seq_repeated=repeated,
+            publishers=None if watch is None else watch.publishers,
+            type_hashes=() if watch is None else tuple(watch.type_hashes()),
+            key=self.key,
         )
 
     # -- producer side --
@@ -411,6 +479,8 @@ class MocapIngest:
         try:
             if sample.kind != zenoh.SampleKind.PUT:
                 raise MocapReject("not_put", f"sample kind {sample.kind}")
+            if self._rmw:
+                self._check_attachment(sample)
             payload = sample.payload
             self._pipeline.check_size(len(payload))  # before copying the bytes out
             out = self._pipeline.process(
@@ -425,6 +495,20 @@ class MocapIngest:
             self._accepted += 1
             self._arrival_latency.append(t_arrival - out.t_s)
         return out
+
+    def _check_attachment(self, sample: zenoh.Sample) -> None:
+        """Format rmw_zenoh: the attachment must be rmw_zenoh's; count its sequence."""
+        att = sample.attachment
+        if att is None:
+            raise MocapReject("no_attachment", "rmw_zenoh sends an attachment with each sample")
+        if len(att) > MAX_ATTACHMENT_BYTES:  # before copying it out of Zenoh
+            raise MocapReject("attachment", f"{len(att)} bytes: no rmw_zenoh attachment")
+        try:
+            a = decode_attachment(att.to_bytes())
+        except AttachmentError as exc:
+            raise MocapReject(exc.reason, str(exc)) from None
+        with self._lock:
+            self._seq.observe(a.source_gid, a.sequence_number)
 
     def _on_zenoh(self, sample: zenoh.Sample) -> None:
         t_arrival = time.monotonic()
