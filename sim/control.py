@@ -51,6 +51,13 @@ OPS: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "mode_log": ("autopilot", "mode_log", ("since_s",)),
     "nonfinite_rx": ("autopilot", "nonfinite_rx", ()),
     "set_param": ("autopilot", "set_param", ("name", "value")),
+    # bad data in the telemetry (fault row 26): stream, kind, duration_s[, offset_s]
+    "bad_telemetry": (
+        "autopilot",
+        "corrupt_telemetry",
+        ("stream", "kind", "duration_s", "offset_s"),
+    ),
+    "telemetry_corrupted": ("autopilot", "telemetry_corrupted", ()),
     "get_param": ("autopilot", "get_param", ("name",)),
     # the mocap publisher (sim.mocap.MocapPublisher)
     "mocap_gap": ("mocap", "inject_gap", ("duration_s",)),

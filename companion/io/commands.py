@@ -13,14 +13,25 @@ telemetry and status, not in the reply.
 Zenoh callbacks run on a binding thread: :class:`QueryServer` only hands each query to the
 asyncio loop (``call_soon_threadsafe``); the loop decides and replies (``query.reply`` does
 not block), so a slow or malicious client never blocks the loop or Zenoh's thread.
+
+Rate limits (fault row 28, :mod:`companion.io.ratelimit`): before the hand-over, each query
+takes a token from its source's bucket (the querier's Zenoh session id from
+``query.source_info``, or one shared bucket for queries without it) and from a total one.
+A query over the limit is answered right there on Zenoh's thread, never reaching the
+loop: a command with ``{"accepted": false, "reason": "rate limited: ..."}``, a status with
+the last status the loop built. The clients here (:func:`query_json`) send their session's
+id as source info (``get(..., source_info=...)``; Zenoh does not fill it by itself), so
+each gets its own bucket.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import json
 import logging
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -28,6 +39,7 @@ from typing import Any
 import zenoh
 
 from companion.io.grammar import MAX_COMMAND_BYTES
+from companion.io.ratelimit import ANONYMOUS, SourceLimiter, Verdict
 
 log = logging.getLogger(__name__)
 
@@ -42,12 +54,28 @@ def status_key(namespace: str) -> str:
     return f"{namespace}/status"
 
 
+def query_source(query: zenoh.Query) -> str:
+    """The querier's Zenoh session id (``query.source_info.source_id.zid``), or
+    :data:`~companion.io.ratelimit.ANONYMOUS` when the query carries no source info."""
+    try:
+        si = query.source_info
+    except Exception:  # an unstable API: absent or failing means anonymous
+        return ANONYMOUS
+    return ANONYMOUS if si is None else str(si.source_id.zid)
+
+
 class QueryServer:
     """A queryable whose queries are answered on the asyncio loop.
 
     ``handler(payload_bytes) -> str`` runs on the loop for each query and returns the JSON
     reply. Payloads above ``max_payload_bytes`` are answered with ``oversize_reply`` without
     copying them. ``served`` and ``dropped`` count queries.
+
+    With a ``limiter`` (module docstring) a query over its limit is answered on Zenoh's
+    thread with ``limited_reply(text, verdict)`` (``text``: the payload's first 200 bytes
+    as text), or, with ``reuse_last_reply``, with the last reply the handler gave (a
+    status); ``on_limited(source, verdict)`` runs on the loop once per episode of a source
+    being limited. ``limited`` counts those queries.
     """
 
     def __init__(
@@ -58,6 +86,10 @@ class QueryServer:
         *,
         max_payload_bytes: int = MAX_COMMAND_BYTES,
         oversize_reply: Callable[[int], str] | None = None,
+        limiter: SourceLimiter | None = None,
+        limited_reply: Callable[[str, Verdict], str] | None = None,
+        reuse_last_reply: bool = False,
+        on_limited: Callable[[str, Verdict], None] | None = None,
     ) -> None:
         self._session = session
         self.key = key
@@ -68,6 +100,20 @@ class QueryServer:
         self._queryable: Any = None
         self.served = 0
         self.dropped = 0
+        self.limiter = limiter
+        self._limit_lock = threading.Lock()  # Zenoh may call back on several threads
+        self._limited_reply = limited_reply
+        self._reuse = reuse_last_reply
+        self._last_reply: zenoh.ZBytes | None = None  # encoded once, sent many times
+        self._on_limited = on_limited
+        self.limited = 0
+
+    def limit_stats(self) -> dict[str, Any] | None:
+        """The limiter's counts (:meth:`SourceLimiter.stats`), ``None`` without one."""
+        if self.limiter is None:
+            return None
+        with self._limit_lock:
+            return self.limiter.stats()
 
     def start(self) -> None:
         self._loop = asyncio.get_running_loop()
@@ -83,13 +129,53 @@ class QueryServer:
         loop = self._loop
         if loop is None:
             return
+        lim = self.limiter
+        if lim is not None:
+            source = query_source(query)
+            with self._limit_lock:
+                verdict = lim.allow(source, time.monotonic())
+            if not verdict.ok:
+                self._answer_limited(query, source, verdict, loop)
+                return
         with contextlib.suppress(RuntimeError):  # loop closed during shutdown
             loop.call_soon_threadsafe(self._serve, query)
+
+    def _answer_limited(
+        self,
+        query: zenoh.Query,
+        source: str,
+        verdict: Verdict,
+        loop: asyncio.AbstractEventLoop,
+    ) -> None:  # Zenoh thread: a short reply, nothing for the loop
+        try:
+            reply: zenoh.ZBytes | str | None = self._last_reply if self._reuse else None
+            if reply is None:
+                text = ""
+                payload = query.payload
+                if payload is not None and len(payload) <= self._max:
+                    text = payload.to_bytes()[:200].decode("utf-8", "replace").strip()
+                reply = (
+                    self._limited_reply(text, verdict)
+                    if self._limited_reply is not None
+                    else json.dumps({"error": "rate limited", "limit": verdict.limit})
+                )
+            query.reply(query.key_expr, reply)
+            self.limited += 1
+        except Exception:
+            self.dropped += 1
+            log.exception("rate-limited reply on %s failed", self.key)
+        finally:
+            with contextlib.suppress(Exception):
+                query.drop()  # type: ignore[no-untyped-call]
+        if verdict.first and self._on_limited is not None:
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(self._on_limited, source, verdict)
 
     def _serve(self, query: zenoh.Query) -> None:  # the loop
         try:
             payload = query.payload
             n = 0 if payload is None else len(payload)
+            reply: str | zenoh.ZBytes
             if n > self._max:
                 self.dropped += 1
                 reply = (
@@ -100,6 +186,8 @@ class QueryServer:
             else:
                 data = b"" if payload is None else payload.to_bytes()
                 reply = self._handler(data)
+                if self._reuse:  # kept encoded for the rate-limited answers
+                    reply = self._last_reply = zenoh.ZBytes(reply.encode())
             query.reply(query.key_expr, reply)
             self.served += 1
         except Exception:
@@ -113,11 +201,39 @@ class QueryServer:
 # --- the client side ----------------------------------------------------------------------
 
 
+_SOURCE_IDS: dict[int, tuple[str, Any]] = {}  # id(session) -> (its zid, an EntityGlobalId)
+_SOURCE_SN = itertools.count(1)
+
+
+def source_info(session: zenoh.Session, key: str) -> Any:
+    """A ``zenoh.SourceInfo`` naming ``session`` (its id, through an entity of it: Zenoh
+    builds ``EntityGlobalId`` only for entities), so the service's rate limits count this
+    client's queries as its own (:mod:`companion.io.ratelimit`); ``None`` if it cannot be
+    made (the query then goes anonymous)."""
+    try:
+        zid = str(session.zid())
+        cached = _SOURCE_IDS.get(id(session))
+        if cached is None or cached[0] != zid:  # new session (or a reused id())
+            querier = session.declare_querier(key)
+            gid = querier.id
+            querier.undeclare()  # type: ignore[no-untyped-call]
+            if len(_SOURCE_IDS) > 256:
+                _SOURCE_IDS.clear()
+            cached = _SOURCE_IDS[id(session)] = (zid, gid)
+        return zenoh.SourceInfo(cached[1], next(_SOURCE_SN))
+    except Exception:
+        log.debug("no source info for the query on %s", key, exc_info=True)
+        return None
+
+
 def query_json(
     session: zenoh.Session, key: str, payload: str | None, timeout_s: float
 ) -> dict[str, Any] | None:
-    """The first JSON object replied to ``key`` (``None`` when nobody answers in time)."""
-    replies = session.get(key, payload=payload, timeout=timeout_s)
+    """The first JSON object replied to ``key`` (``None`` when nobody answers in time); the
+    query names this session as its source (:func:`source_info`)."""
+    replies = session.get(
+        key, payload=payload, timeout=timeout_s, source_info=source_info(session, key)
+    )
     for reply in replies:
         ok = getattr(reply, "ok", None)
         if ok is None:

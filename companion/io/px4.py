@@ -16,7 +16,12 @@ outgoing
     ``set_attitude`` take.
 incoming
     :func:`q_enu_flu_from_px4` (ATTITUDE_QUATERNION), :func:`imu_from_px4` (HIGHRES_IMU,
-    FRD -> FLU; the IMU's one input check: finite, within the sensor's full scale).
+    FRD -> FLU), and the checks every sample of PX4's streams passes where it enters
+    (fault row 26): :func:`check_imu` (finite, within the sensor's full scale),
+    :func:`check_attitude` (finite, unit quaternion), :func:`check_local_position`
+    (finite, in a physical range), and per stream a :class:`StreamCheck` (timestamps that
+    go backwards or jump, frozen values, counts by reason, how long the stream has
+    delivered nothing usable).
 mocap to PX4
     :func:`vision_pose_ned` (VISION_POSITION_ESTIMATE: NED position, FRD Euler angles)
     and :func:`odometry_pose_ned` (ODOMETRY: NED position, ``q_ned_frd``).
@@ -247,27 +252,31 @@ def q_enu_flu_from_px4(q_ned_frd: Quat) -> Quat:
 
 
 class ImuReject(ValueError):
-    """An IMU sample that must not reach the estimator; ``reason`` is a counter key
-    (``non_finite``, ``out_of_range``)."""
+    """A sample of PX4's telemetry that must not be used; ``reason`` is a counter key
+    (``non_finite``, ``out_of_range``, ``quaternion_norm``, and :class:`StreamCheck`'s).
+    The name is historical: every stream's checks raise it."""
 
     def __init__(self, reason: str, message: str) -> None:
         super().__init__(message)
         self.reason = reason
 
 
-def imu_from_px4(
-    t_s: float,
+#: the name for what it is
+Px4DataReject = ImuReject
+
+
+def check_imu(
     gyro_frd_rad_s: tuple[float, float, float],
     accel_frd_m_s2: tuple[float, float, float],
     gyro_max_rad_s: float = math.inf,
     accel_max_m_s2: float = math.inf,
-) -> ImuSample:
-    """A HIGHRES_IMU sample (FRD gyro and specific force) in body FLU, stamped ``t_s``
-    (:func:`companion.frames.frd_to_flu`, on the floats MAVSDK gives: 100 times a second).
-
-    The IMU's one check, where it enters: :class:`ImuReject` for a non-finite value or a
-    component beyond the sensor's full scale (``gyro_max_rad_s``, ``accel_max_m_s2``: a
-    saturated or corrupt reading, which the estimator would integrate)."""
+) -> None:
+    """HIGHRES_IMU's values as MAVSDK hands them over (``Telemetry.Imu``: PX4's FRD gyro
+    in rad/s and specific force in m/s^2, no unit conversion in MAVSDK's
+    ``process_imu_reading_ned``). :class:`ImuReject` for a non-finite value (PX4 divides
+    ``delta_velocity`` by its ``dt``, ``streams/HIGHRES_IMU.hpp``) or a component beyond
+    the sensor's full scale (a saturated or corrupt reading, which the estimator would
+    integrate)."""
     gx, gy, gz = gyro_frd_rad_s
     ax, ay, az = accel_frd_m_s2
     if not (
@@ -283,7 +292,224 @@ def imu_from_px4(
         raise ImuReject("out_of_range", f"IMU gyro {gyro_frd_rad_s} beyond {gyro_max_rad_s} rad/s")
     if max(abs(ax), abs(ay), abs(az)) > accel_max_m_s2:
         raise ImuReject("out_of_range", f"IMU accel {accel_frd_m_s2} beyond {accel_max_m_s2} m/s^2")
+
+
+def imu_from_px4(
+    t_s: float,
+    gyro_frd_rad_s: tuple[float, float, float],
+    accel_frd_m_s2: tuple[float, float, float],
+    gyro_max_rad_s: float = math.inf,
+    accel_max_m_s2: float = math.inf,
+) -> ImuSample:
+    """A HIGHRES_IMU sample (FRD gyro and specific force) in body FLU, stamped ``t_s``
+    (:func:`companion.frames.frd_to_flu`, on the floats MAVSDK gives: 100 times a second),
+    after :func:`check_imu`."""
+    check_imu(gyro_frd_rad_s, accel_frd_m_s2, gyro_max_rad_s, accel_max_m_s2)
+    gx, gy, gz = gyro_frd_rad_s
+    ax, ay, az = accel_frd_m_s2
     return ImuSample(t_s, np.array((gx, -gy, -gz)), np.array((ax, -ay, -az)))
+
+
+def check_attitude(q_ned_frd: tuple[float, float, float, float], norm_tolerance: float) -> None:
+    """ATTITUDE_QUATERNION's ``q`` (w, x, y, z; MAVSDK copies q1..q4 unchanged,
+    ``process_attitude_quaternion``): :class:`ImuReject` when not finite or when its norm is
+    off 1 by more than ``norm_tolerance`` (PX4 publishes EKF2's normalised quaternion as
+    float32, ``streams/ATTITUDE_QUATERNION.hpp``: off by ~1e-7; a norm far from 1 is not an
+    attitude, and normalising it would hide the fault)."""
+    w, x, y, z = q_ned_frd
+    n2 = w * w + x * x + y * y + z * z
+    if not _isfinite(n2):
+        raise ImuReject("non_finite", f"attitude quaternion {q_ned_frd}")
+    if abs(math.sqrt(n2) - 1.0) > norm_tolerance:
+        raise ImuReject(
+            "quaternion_norm",
+            f"attitude quaternion {q_ned_frd}: norm {math.sqrt(n2):.4g} is not 1 "
+            f"(+- {norm_tolerance:g})",
+        )
+
+
+def check_local_position(
+    p_ned_m: tuple[float, float, float],
+    v_ned_m_s: tuple[float, float, float],
+    position_max_m: float,
+    velocity_max_m_s: float,
+) -> None:
+    """LOCAL_POSITION_NED (MAVSDK's ``PositionVelocityNed``: x y z, vx vy vz unchanged and
+    *without* the message's ``time_boot_ms``, ``process_position_velocity_ned``):
+    :class:`ImuReject` when not finite or beyond a physical range (``position_max_m`` from
+    the EKF origin, ``velocity_max_m_s`` per axis)."""
+    vals = (*p_ned_m, *v_ned_m_s)
+    if not all(_isfinite(v) for v in vals):
+        raise ImuReject("non_finite", f"local position {p_ned_m} velocity {v_ned_m_s}")
+    if max(abs(p_ned_m[0]), abs(p_ned_m[1]), abs(p_ned_m[2])) > position_max_m:
+        raise ImuReject("out_of_range", f"local position {p_ned_m} beyond {position_max_m:g} m")
+    if max(abs(v_ned_m_s[0]), abs(v_ned_m_s[1]), abs(v_ned_m_s[2])) > velocity_max_m_s:
+        raise ImuReject(
+            "out_of_range", f"local velocity {v_ned_m_s} beyond {velocity_max_m_s:g} m/s"
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Px4LocalPosition:
+    """PX4's EKF2 local position (LOCAL_POSITION_NED: world NED, m and m/s); ``t_s`` its
+    arrival (receiver monotonic: MAVSDK drops the message's stamp)."""
+
+    t_s: float
+    p_ned_m: Vec3
+    v_ned_m_s: Vec3
+
+
+# --- the per-stream ingest checks ----------------------------------------------------------
+
+#: :meth:`StampGate.check` verdicts besides a reject reason
+STAMP_OK = ""
+STAMP_RESTART = "restart"  # the sender's boot time went back to near zero: it rebooted
+STAMP_REANCHOR = "reanchor"  # a new time base, confirmed by consecutive samples: accepted
+
+
+@dataclass(frozen=True, slots=True)
+class StampLimits:
+    """What :class:`StampGate` accepts (``[mavlink] px4_stamp_*``)."""
+
+    #: a sample whose stamp advanced this much more than its arrival did: ``time_jump``
+    max_jump_s: float = 0.5
+    #: this many consecutive rejected samples that agree with each other: a new time base
+    confirm_samples: int = 10
+    #: boot time back by more than 1 s to at most the silence before it plus this: a reboot
+    reboot_margin_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (self.max_jump_s > 0.0 and self.confirm_samples >= 1 and self.reboot_margin_s >= 0):
+            raise ValueError(f"StampLimits: bad limits {self!r}")
+
+
+class StampGate:
+    """Checks a stream's sender stamps (PX4 boot time, s) against their arrival times (the
+    receiver's monotonic clock, s): PX4 stamps HIGHRES_IMU with the sample's boot time
+    (``time_usec = imu.timestamp_sample``) and ATTITUDE_QUATERNION / LOCAL_POSITION_NED with
+    ``time_boot_ms`` (``streams/*.hpp``), and sends each only when its uORB topic updated:
+    the stamps of one stream only go forward, by about the time between arrivals.
+
+    Against the last accepted sample (the reference), a sample is
+
+    * accepted (:data:`STAMP_OK`) when its stamp advanced, by at most ``max_jump_s`` more
+      than its arrival did (a link loss advances both alike; jitter and a released backlog
+      advance the stamp *less*);
+    * ``stamp_repeated`` (no advance), ``time_backwards``, ``time_jump``: rejected;
+    * :data:`STAMP_RESTART` when the stamp went back by more than 1 s to at most the
+      silence before it plus ``reboot_margin_s`` (a rebooted PX4 counts from zero again);
+      a step back in a long flight is not taken for a reboot;
+    * :data:`STAMP_REANCHOR` (accepted, the caller re-maps its clock) after
+      ``confirm_samples`` consecutive rejected samples that agree with each other: the
+      sender's clock stepped for good, and the stream is followed again instead of being
+      lost. A single glitched stamp never re-anchors (the next good sample agrees with
+      the reference), nor do stamps that never advance.
+    """
+
+    def __init__(self, limits: StampLimits | None = None) -> None:
+        self.limits = limits or StampLimits()
+        self._ref: tuple[float, float] | None = None  # (stamp, arrival) last accepted
+        self._cand: tuple[float, float] | None = None  # last rejected
+        self._run = 0  # consecutive rejected samples agreeing with each other
+        self.restarts = 0
+        self.reanchors = 0
+
+    def reset(self) -> None:
+        self._ref = self._cand = None
+        self._run = 0
+
+    def _consistent(self, a: tuple[float, float], stamp_s: float, arrival_s: float) -> bool:
+        ds = stamp_s - a[0]
+        return ds > 0.0 and ds - (arrival_s - a[1]) <= self.limits.max_jump_s
+
+    def check(self, stamp_s: float, arrival_s: float) -> str:
+        """:data:`STAMP_OK`, :data:`STAMP_RESTART`, :data:`STAMP_REANCHOR` (accepted) or
+        the reason the sample is rejected."""
+        ref = self._ref
+        if ref is None or self._consistent(ref, stamp_s, arrival_s):
+            self._ref, self._cand, self._run = (stamp_s, arrival_s), None, 0
+            return STAMP_OK
+        ds = stamp_s - ref[0]
+        if ds < -1.0 and stamp_s <= (arrival_s - ref[1]) + self.limits.reboot_margin_s:
+            self._ref, self._cand, self._run = (stamp_s, arrival_s), None, 0
+            self.restarts += 1
+            return STAMP_RESTART
+        cand = self._cand
+        self._run = (
+            self._run + 1 if cand is not None and self._consistent(cand, stamp_s, arrival_s) else 1
+        )
+        self._cand = (stamp_s, arrival_s)
+        if self._run >= self.limits.confirm_samples:
+            self._ref, self._cand, self._run = (stamp_s, arrival_s), None, 0
+            self.reanchors += 1
+            return STAMP_REANCHOR
+        if ds == 0.0:
+            return "stamp_repeated"
+        return "time_backwards" if ds < 0.0 else "time_jump"
+
+
+class StreamCheck:
+    """One PX4 stream's ingest bookkeeping (pure; the caller serialises the calls): the
+    :class:`StampGate` (``None``: a stream without stamps), the frozen check, the counts of
+    rejected samples by reason, and how long the stream has delivered only rejected
+    samples (:meth:`bad_for_s`).
+
+    *Frozen*: a sample whose values equal the previous sample's to the last bit, while
+    ``moving`` (the caller knows the vehicle flies). A real IMU or EKF output in flight
+    never repeats all its values exactly (sensor noise, vibration); on the ground a
+    noise-free simulator at rest can, so the check runs only while moving, as the mocap's
+    frozen check does (:class:`companion.service.safety.FrozenMocapDetector`)."""
+
+    def __init__(self, name: str, stamps: StampLimits | None = None) -> None:
+        self.name = name
+        self.gate = None if stamps is None else StampGate(stamps)
+        self.accepted = 0
+        self.rejected: dict[str, int] = {}
+        self.last_reason = ""
+        self._last_values: tuple[float, ...] | None = None
+        self._last_ok_s = -math.inf
+        self._last_reject_s = -math.inf
+
+    def reject(self, reason: str, arrival_s: float) -> str:
+        """Count a rejected sample (a value check's reason, or :meth:`admit`'s)."""
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        self.last_reason = reason
+        self._last_reject_s = arrival_s
+        return reason
+
+    def admit(
+        self,
+        values: tuple[float, ...],
+        stamp_s: float | None,
+        arrival_s: float,
+        *,
+        moving: bool,
+    ) -> str:
+        """After the value checks passed: the stamp and frozen checks. Returns
+        :data:`STAMP_OK`, :data:`STAMP_RESTART` or :data:`STAMP_REANCHOR` when the sample is
+        accepted (counted), else the reason it was rejected (counted)."""
+        previous, self._last_values = self._last_values, values
+        verdict = STAMP_OK
+        if self.gate is not None and stamp_s is not None:
+            verdict = self.gate.check(stamp_s, arrival_s)
+            if verdict not in (STAMP_OK, STAMP_RESTART, STAMP_REANCHOR):
+                return self.reject(verdict, arrival_s)
+        if moving and verdict == STAMP_OK and values == previous:
+            return self.reject("frozen", arrival_s)
+        self.accepted += 1
+        self._last_ok_s = arrival_s
+        return verdict
+
+    def bad_for_s(self, now_s: float) -> float:
+        """How long (s) the stream has delivered only rejected samples: ``now_s`` minus the
+        last accepted sample's arrival when a rejection came after it (``inf`` when nothing
+        was ever accepted), else 0."""
+        if self._last_reject_s > self._last_ok_s:
+            return now_s - self._last_ok_s
+        return 0.0
+
+    def counts(self) -> dict[str, int]:
+        return dict(self.rejected)
 
 
 # --- mocap to PX4 --------------------------------------------------------------------------

@@ -29,11 +29,21 @@ service uses the **sync API**:
 * everything that waits for an answer (arm, disarm, kill, mode changes, message rates) uses
   MAVSDK's ``*_async(callback)`` variants: nothing blocks, the callback resolves an
   asyncio future through ``loop.call_soon_threadsafe``, bounded by ``command_timeout_s``;
-* subscriptions use sync callbacks (MAVSDK's thread) that only convert and hand over: the
-  IMU in batches (one loop wake-up per batch), the attitude into a slot read by the loop,
-  state changes (mode, armed, landed, connection) with ``call_soon_threadsafe``. No
-  callback ever calls MAVSDK (a blocking call there deadlocks MAVSDK's callback thread,
-  FACTS.md);
+* subscriptions use sync callbacks (MAVSDK's thread) that only check, convert and hand
+  over: the IMU in batches (one loop wake-up per batch), the attitude and PX4's local
+  position into slots read by the loop, state changes (mode, armed, landed, connection)
+  with ``call_soon_threadsafe``. No callback ever calls MAVSDK (a blocking call there
+  deadlocks MAVSDK's callback thread, FACTS.md);
+* every sample of HIGHRES_IMU, ATTITUDE_QUATERNION and LOCAL_POSITION_NED is checked where
+  it enters (fault row 26, :mod:`companion.io.px4`: finite, in range, a unit quaternion,
+  stamps that neither go back nor jump, not frozen in flight); a rejected one is counted
+  by stream and reason (:attr:`VehicleLink.px4_rejected`) and never reaches the slots or
+  the estimator, and :meth:`VehicleLink.px4_data_bad` says how long the IMU or attitude
+  has delivered only rejected samples (the safety supervisor holds, then lands, on it).
+  What MAVSDK does to them (its ``telemetry_impl.cpp``): no unit conversion of HIGHRES_IMU
+  (``timestamp_us = time_usec``), ATTITUDE_QUATERNION's ``time_boot_ms`` times 1000 as
+  ``timestamp_us``, and LOCAL_POSITION_NED without its stamp; ``attitude_quaternion`` is
+  fed by ATTITUDE_QUATERNION only (ATTITUDE fills MAVSDK's Euler angles);
 * the *blocking* calls exist only for the setpoint watchdog's own thread
   (:meth:`hold_blocking`), which must work while the loop is stalled.
 
@@ -52,14 +62,24 @@ import math
 import statistics
 import threading
 import time
-from collections import Counter, deque
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from companion.io import px4
-from companion.io.px4 import Px4Attitude, Setpoint, SetpointKind
+from companion.io.px4 import (
+    STAMP_OK,
+    STAMP_REANCHOR,
+    STAMP_RESTART,
+    Px4Attitude,
+    Px4LocalPosition,
+    Setpoint,
+    SetpointKind,
+    StampLimits,
+    StreamCheck,
+)
 from companion.types import ImuSample, MocapSample
 
 log = logging.getLogger(__name__)
@@ -169,7 +189,10 @@ class VehicleLink:
     Telemetry attributes are updated on the loop (or atomically, for the slots) and read by
     the loop: ``connected``, ``armed``, ``flight_mode`` (MAVSDK FlightMode name, e.g.
     ``"OFFBOARD"``), ``landed_state`` (``"ON_GROUND"``, ``"IN_AIR"``, ...),
-    ``local_position_ok``, ``attitude`` (:class:`Px4Attitude` or ``None``), ``last_imu``.
+    ``local_position_ok``, ``attitude`` (:class:`Px4Attitude` or ``None``), ``last_imu``,
+    ``local_position`` (:class:`Px4LocalPosition` or ``None``): each the last sample that
+    passed the ingest checks. ``motion_expected`` (set by the service: the vehicle flies)
+    turns the frozen-value check on.
 
     Hooks (set by the service, called on the loop): ``on_imu(ImuSample)``,
     ``on_change(name, value)`` for ``connected``, ``armed``, ``flight_mode``,
@@ -188,10 +211,19 @@ class VehicleLink:
         mocap_forward: str = "vision_position_estimate",
         imu_gyro_max_rad_s: float = 35.0,
         imu_accel_max_m_s2: float = 160.0,
+        stamp_limits: StampLimits | None = None,
+        quat_norm_tolerance: float = 0.01,
+        position_max_m: float = 1000.0,
+        velocity_max_m_s: float = 50.0,
+        frozen_check: bool = True,
     ) -> None:
         self.url = url
         self.imu_gyro_max_rad_s = imu_gyro_max_rad_s
         self.imu_accel_max_m_s2 = imu_accel_max_m_s2
+        self.quat_norm_tolerance = quat_norm_tolerance
+        self.position_max_m = position_max_m
+        self.velocity_max_m_s = velocity_max_m_s
+        self.frozen_check = frozen_check
         self.imu_rate_hz = imu_rate_hz
         self.attitude_rate_hz = attitude_rate_hz
         self.command_timeout_s = command_timeout_s
@@ -219,16 +251,27 @@ class VehicleLink:
         # slots written by MAVSDK's thread (atomic reference assignment)
         self.attitude: Px4Attitude | None = None
         self.last_imu: ImuSample | None = None
+        self.local_position: Px4LocalPosition | None = None
+        #: the vehicle flies (set by the service): a sample repeating its stream's last
+        #: values to the last bit is frozen (px4.StreamCheck), unless frozen_check is off
+        self._motion_expected = False
         # IMU handoff
         self._imu_lock = threading.Lock()
         self._imu_pending: deque[ImuSample] = deque(maxlen=self.IMU_QUEUE)
         self._imu_wake = False
         self._imu_mapper = BootClockMapper()
-        self._imu_last_stamp_us = -1
         self._imu_last_t = -math.inf
-        self.imu_received = 0
+        self.imu_received = 0  # accepted at the ingest
+        self.imu_arrived = 0  # every HIGHRES_IMU MAVSDK delivered, accepted or not
         self.imu_dropped = 0
-        self._imu_rejected: Counter[str] = Counter()  # by px4.ImuReject reason
+        # the ingest checks of PX4's streams (fault row 26): the IMU's under _imu_lock, the
+        # attitude's and local position's under _data_lock (MAVSDK's thread writes, the
+        # loop reads their counts)
+        limits = stamp_limits or StampLimits()
+        self._imu_check = StreamCheck("imu", limits)
+        self._data_lock = threading.Lock()
+        self._att_check = StreamCheck("attitude", limits)
+        self._pos_check = StreamCheck("local_position", None)  # MAVSDK drops its stamp
         # link delay (fault row 12): TIMESYNC round trips (under _delay_lock) and the
         # IMU's lateness (under _imu_lock, taken once per sample anyway)
         self._delay_lock = threading.Lock()
@@ -250,6 +293,14 @@ class VehicleLink:
         self.mocap_sent = 0
         self.mocap_errors = 0
         self._reset_counter = 0
+
+    @property
+    def motion_expected(self) -> bool:
+        return self._motion_expected
+
+    @motion_expected.setter
+    def motion_expected(self, flying: bool) -> None:
+        self._motion_expected = bool(flying) and self.frozen_check
 
     # --- connection -----------------------------------------------------------------------
 
@@ -364,6 +415,7 @@ class VehicleLink:
         tel.subscribe_status_text(lambda st, _ud: post("statustext", str(st.text)))
         tel.subscribe_attitude_quaternion(self._on_attitude)
         tel.subscribe_imu(self._on_imu)
+        tel.subscribe_position_velocity_ned(self._on_position)
         if self._direct is not None:
             self._direct.subscribe_message("TIMESYNC", self._on_timesync)
             self._direct.subscribe_message("GPS_GLOBAL_ORIGIN", self._on_origin)
@@ -483,47 +535,134 @@ class VehicleLink:
 
     def _on_attitude(self, q: Any, _ud: Any) -> None:  # MAVSDK thread
         try:
-            w, x, y, z = float(q.w), float(q.x), float(q.y), float(q.z)
-            n2 = w * w + x * x + y * y + z * z
-            if not math.isfinite(n2) or n2 < 0.25:  # checked here, where it enters
+            t = time.monotonic()
+            qv = (float(q.w), float(q.x), float(q.y), float(q.z))
+            stamp_us = int(q.timestamp_us)
+            chk = self._att_check
+            with self._data_lock:  # checked here, where it enters
+                try:
+                    px4.check_attitude(qv, self.quat_norm_tolerance)
+                except px4.ImuReject as exc:
+                    chk.reject(exc.reason, t)
+                    return
+                verdict = chk.admit(
+                    qv, stamp_us * 1e-6 if stamp_us > 0 else None, t, moving=self.motion_expected
+                )
+            if verdict not in _ACCEPTED:
                 return
-            q_ned_frd = np.array([w, x, y, z])
-            self.attitude = Px4Attitude(time.monotonic(), px4.q_enu_flu_from_px4(q_ned_frd))
+            self.attitude = Px4Attitude(t, px4.q_enu_flu_from_px4(np.array(qv)))
         except Exception:  # never raise into MAVSDK
             log.exception("attitude callback")
 
+    def _on_position(self, pv: Any, _ud: Any) -> None:  # MAVSDK thread
+        try:
+            t = time.monotonic()
+            p, v = pv.position, pv.velocity
+            p_ned = (float(p.north_m), float(p.east_m), float(p.down_m))
+            v_ned = (float(v.north_m_s), float(v.east_m_s), float(v.down_m_s))
+            chk = self._pos_check
+            with self._data_lock:
+                try:
+                    px4.check_local_position(
+                        p_ned, v_ned, self.position_max_m, self.velocity_max_m_s
+                    )
+                except px4.ImuReject as exc:
+                    chk.reject(exc.reason, t)
+                    return
+                verdict = chk.admit(p_ned + v_ned, None, t, moving=self.motion_expected)
+            if verdict in _ACCEPTED:
+                self.local_position = Px4LocalPosition(t, np.array(p_ned), np.array(v_ned))
+        except Exception:
+            log.exception("local position callback")
+
     @property
     def imu_rejected(self) -> dict[str, int]:
-        """IMU samples dropped where they enter (:func:`px4.imu_from_px4`), by reason."""
+        """IMU samples dropped where they enter, by reason (:func:`px4.check_imu`,
+        :class:`px4.StreamCheck`)."""
         with self._imu_lock:
-            return dict(self._imu_rejected)
+            return self._imu_check.counts()
+
+    @property
+    def px4_rejected(self) -> dict[str, dict[str, int]]:
+        """Samples of PX4's streams dropped where they enter, by stream and reason."""
+        with self._imu_lock:
+            imu = self._imu_check.counts()
+        with self._data_lock:
+            return {
+                "imu": imu,
+                "attitude": self._att_check.counts(),
+                "local_position": self._pos_check.counts(),
+            }
+
+    @property
+    def stamp_events(self) -> dict[str, int]:
+        """Clock events of the stamped streams: PX4 restarts seen and re-anchored clocks."""
+        with self._imu_lock:
+            gi = self._imu_check.gate
+            out = {"imu_restarts": 0 if gi is None else gi.restarts}
+            out["imu_reanchors"] = 0 if gi is None else gi.reanchors
+        with self._data_lock:
+            ga = self._att_check.gate
+            out["attitude_reanchors"] = 0 if ga is None else ga.reanchors
+        return out
+
+    def px4_data_bad(self, now_s: float) -> tuple[float, str]:
+        """How long (s) PX4's IMU or attitude has delivered only rejected samples (the
+        longer of the two; 0 when both are good) and what: e.g. ``"PX4 IMU data rejected
+        for 0.62 s (frozen)"``. A silent stream is not *bad*: its age says so."""
+        with self._imu_lock:
+            imu_s, imu_why = self._imu_check.bad_for_s(now_s), self._imu_check.last_reason
+        with self._data_lock:
+            att_s, att_why = self._att_check.bad_for_s(now_s), self._att_check.last_reason
+        if imu_s <= 0.0 and att_s <= 0.0:
+            return 0.0, ""
+        if imu_s >= att_s:
+            return imu_s, f"PX4 IMU data rejected for {imu_s:.2f} s ({imu_why})"
+        return att_s, f"PX4 attitude data rejected for {att_s:.2f} s ({att_why})"
+
+    def imu_bad_s(self, now_s: float) -> float:
+        """How long PX4's HIGHRES_IMU has delivered only rejected samples (s)."""
+        with self._imu_lock:
+            return self._imu_check.bad_for_s(now_s)
+
+    def local_position_bad_s(self, now_s: float) -> float:
+        """How long PX4's LOCAL_POSITION_NED has delivered only rejected samples (s)."""
+        with self._data_lock:
+            return self._pos_check.bad_for_s(now_s)
 
     def _on_imu(self, imu: Any, _ud: Any) -> None:  # MAVSDK thread
         try:
             t_arrival = time.monotonic()
             stamp_us = int(imu.timestamp_us)
-            restarted = False
-            if self._imu_last_stamp_us >= 0 and stamp_us < self._imu_last_stamp_us - 1_000_000:
-                self._imu_mapper.reset()  # boot time went back: the autopilot restarted
+            a, w = imu.acceleration_frd, imu.angular_velocity_frd
+            gyro = (float(w.forward_rad_s), float(w.right_rad_s), float(w.down_rad_s))
+            accel = (float(a.forward_m_s2), float(a.right_m_s2), float(a.down_m_s2))
+            chk = self._imu_check
+            with self._imu_lock:
+                self.imu_arrived += 1
+                try:
+                    px4.check_imu(gyro, accel, self.imu_gyro_max_rad_s, self.imu_accel_max_m_s2)
+                except px4.ImuReject as exc:
+                    chk.reject(exc.reason, t_arrival)
+                    return
+                verdict = chk.admit(
+                    gyro + accel,
+                    stamp_us * 1e-6 if stamp_us > 0 else None,
+                    t_arrival,
+                    moving=self.motion_expected,
+                )
+            if verdict not in _ACCEPTED:
+                return
+            restarted = verdict == STAMP_RESTART
+            if restarted:  # boot time went back to near zero: the autopilot restarted
+                self._imu_mapper.reset()
                 self._imu_last_t = -math.inf
-                restarted = True
-            self._imu_last_stamp_us = stamp_us
+            elif verdict == STAMP_REANCHOR:  # PX4's clock stepped for good: map it anew
+                self._imu_mapper.reset()
             t = self._imu_mapper.map(stamp_us * 1e-6, t_arrival)
             t = min(max(t, self._imu_last_t + 1e-6), t_arrival)  # monotonic, never future
             self._imu_last_t = t
-            a, w = imu.acceleration_frd, imu.angular_velocity_frd
-            try:
-                sample = px4.imu_from_px4(
-                    t,
-                    (float(w.forward_rad_s), float(w.right_rad_s), float(w.down_rad_s)),
-                    (float(a.forward_m_s2), float(a.right_m_s2), float(a.down_m_s2)),
-                    self.imu_gyro_max_rad_s,
-                    self.imu_accel_max_m_s2,
-                )
-            except px4.ImuReject as exc:
-                with self._imu_lock:
-                    self._imu_rejected[exc.reason] += 1
-                return
+            sample = px4.imu_from_px4(t, gyro, accel)
             self.last_imu = sample
             with self._imu_lock:
                 self._imu_delays.append(t_arrival - t)
@@ -772,6 +911,10 @@ class VehicleLink:
             except Exception as exc:
                 errors.append(f"{name}: {exc}")
         raise CommandFailed("; ".join(errors) or "no autopilot link")
+
+
+#: StreamCheck verdicts of an accepted sample
+_ACCEPTED = frozenset({STAMP_OK, STAMP_RESTART, STAMP_REANCHOR})
 
 
 def _set_if_pending(fut: asyncio.Future[Any], value: Any) -> None:

@@ -14,6 +14,11 @@ and its own checks pass:
 
 Accepted commands are executed by the :class:`companion.service.flight.FlightDirector`;
 the reply says why a command was refused, or notes what was changed (a clamped target).
+
+Before any of that, a command over its source's rate (``[commands]``, fault row 28) is
+refused on Zenoh's thread without reaching the loop (:func:`query_limiters`,
+:meth:`CommandHandler.rate_limited_reply`): ``{"accepted": false, "reason": "rate limited:
+..."}``, the command's text and the state, as every refusal.
 """
 
 from __future__ import annotations
@@ -24,7 +29,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.io.grammar import Command, CommandError, CommandReply, parse_command
+from companion.io.ratelimit import SourceLimiter, Verdict
 from companion.planning.references import FigureEight
+from companion.service.config import CommandSettings
 from companion.service.flight import FlightDirector
 from companion.service.lifecycle import State, accepts
 from companion.types import VehicleState
@@ -34,6 +41,21 @@ log = logging.getLogger("companion.service")
 #: ``path`` without a speed or duration flies this (m/s, s)
 DEFAULT_PATH_SPEED_M_S = 1.0
 DEFAULT_PATH_DURATION_S = 24.0
+
+
+def query_limiters(c: CommandSettings, now_s: float) -> tuple[SourceLimiter, SourceLimiter]:
+    """The rate limiters of ``<ns>/cmd`` and ``<ns>/status`` (``[commands]``)."""
+    return (
+        SourceLimiter(c.rate_hz, c.burst, c.total_rate_hz, c.total_burst, c.max_sources, now_s),
+        SourceLimiter(
+            c.status_rate_hz,
+            c.status_burst,
+            c.status_total_rate_hz,
+            c.status_total_burst,
+            c.max_sources,
+            now_s,
+        ),
+    )
 
 
 @dataclass
@@ -78,6 +100,20 @@ class CommandHandler:
         d.log_mode("command", st.value, cmd.text, reason or "accepted", now)
         d.event("command", f"{cmd.text}: accepted{(' (' + reason + ')') if reason else ''}", now)
         return CommandReply(True, reason, cmd.text, d.state.value)
+
+    def rate_limited_reply(self, text: str, verdict: Verdict) -> str:
+        """The reply to a command over its rate limit. Runs on Zenoh's thread: it reads the
+        state (one attribute) and touches nothing else of the service."""
+        c = self.cfg.commands
+        if verdict.limit == "total":
+            why = f"rate limited: more than {c.total_rate_hz:g} commands/s from all sources"
+        else:
+            why = (
+                f"rate limited: more than {c.rate_hz:g} commands/s (burst {c.burst}) "
+                "from this source"
+            )
+        why += " (try again later)"
+        return CommandReply(False, why, text, self.director.state.value).to_json()
 
     def _allowed(self, cmd: Command, st: State, now: float) -> tuple[bool, str]:
         ok, why = accepts(cmd.verb, st)

@@ -127,6 +127,12 @@ class FlightDirector:
             "slow_link_switches": 0,
         }
         self.stream = SetpointStream(cfg, pipeline, send, log, self.counters)
+        #: PX4's IMU data is bad (every sample rejected, fault row 26): the rates path sends
+        #: attitude setpoints, as on a slow link, so that PX4 closes the attitude loop on its
+        #: own sensors; the service's attitude from mocap alone lags too much to close it
+        #: through the link (measured: a hover on it oscillated to 18 deg within 2 s)
+        self.imu_degraded = False
+        self._imu_good_since: float | None = None
         self.decision = Decision("ok")
         self.last_estimate: VehicleState | None = None
         #: rates path degraded to attitude setpoints (a slow MAVLink link, fault row 12)
@@ -254,7 +260,7 @@ class FlightDirector:
                 now,
                 est,
                 on_ground=near and st in (State.TAKEOFF, State.LANDING),
-                slow_link=self.slow_link.slow,
+                slow_link=self.slow_link.slow or self.imu_degraded,
                 estimate_at=self.inputs.estimate,
             )
         elif st is State.TOUCHDOWN:  # spool down from the last thrust, collective only
@@ -276,6 +282,12 @@ class FlightDirector:
         att = self.vehicle.attitude
         mocap = self.inputs.last_mocap
         st_now = self.lifecycle.state
+        # PX4's IMU / attitude rejected at the ingest (fault row 26); a VehicleView without
+        # the bookkeeping (a unit test's fake) has none
+        data_bad = getattr(self.vehicle, "px4_data_bad", None)
+        bad_s, bad_why = data_bad(now) if data_bad is not None else (0.0, "")
+        imu_bad = getattr(self.vehicle, "imu_bad_s", None)
+        self._imu_bad_step(0.0 if imu_bad is None else imu_bad(now), now)
         x = SupervisorInputs(
             now_s=now,
             state=st_now,
@@ -292,6 +304,8 @@ class FlightDirector:
             thrust_saturated=self.stream.guard.saturated
             and self.vehicle.flight_mode == "OFFBOARD"
             and att_age <= self.cfg.safety.px4_telemetry_timeout_s,
+            px4_data_bad_s=bad_s,
+            px4_data_bad_why=bad_why,
         )
         silence = min(imu_age, att_age)
         if st_now in STREAMING and silence > self.vehicle.of_loss_timeout_s:
@@ -324,6 +338,29 @@ class FlightDirector:
             self.px4_land(d.reason, now)
         elif d.action == "abort":
             self.abort(d.reason, now)
+
+    def _imu_bad_step(self, imu_bad_s: float, now: float) -> None:
+        """Attitude setpoints while PX4's IMU stream is bad (:attr:`imu_degraded`): on once
+        it was bad for the estimator's ``imu_timeout_s`` (it runs on mocap alone then), off
+        once it was good again for ``safety.px4_data_resume_after_s``."""
+        if self.cfg.control.command_path != "rates":
+            return
+        if imu_bad_s > 0.0:
+            self._imu_good_since = None
+            if not self.imu_degraded and imu_bad_s >= self.cfg.estimator.imu_timeout_s:
+                self.imu_degraded = True
+                self.event(
+                    "link", "PX4 IMU data rejected: attitude setpoints (PX4 closes attitude)", now
+                )
+            return
+        if not self.imu_degraded:
+            return
+        if self._imu_good_since is None:
+            self._imu_good_since = now
+        elif now - self._imu_good_since >= self.cfg.safety.px4_data_resume_after_s:
+            self.imu_degraded = False
+            self._imu_good_since = None
+            self.event("link", "PX4 IMU data good again: rate setpoints", now)
 
     def log_mode(self, kind: str, old: str, new: str, reason: str, now: float) -> None:
         self._log("/mode", now, {"kind": kind, "old": old, "new": new, "reason": reason})

@@ -327,6 +327,10 @@ class SupervisorInputs:
     imu_age_s: float
     nonfinite_streak: int
     thrust_saturated: bool = False  # the last demand saturated (OutputGuard.saturated)
+    #: how long PX4's IMU or attitude has delivered only samples rejected at the ingest
+    #: (companion.io.vehicle.VehicleLink.px4_data_bad), and what
+    px4_data_bad_s: float = 0.0
+    px4_data_bad_why: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -356,7 +360,14 @@ class SafetySupervisor:
       ``saturation_land_after_s``: ``land`` (the vehicle cannot carry itself; attitude keeps
       priority in the mixer, so it descends level);
     * PX4 telemetry older than ``px4_telemetry_timeout_s``: flag only (a short link loss is
-      flown through; PX4's own offboard-loss failsafe covers a long one).
+      flown through; PX4's own offboard-loss failsafe covers a long one);
+    * bad data from PX4 (fault row 26: its IMU or attitude keeps arriving but every sample
+      is rejected at the ingest, e.g. a frozen IMU): flag ``px4_data_rejected``; for
+      ``px4_data_hold_after_s``: ``suspend`` (hold on the estimate, which runs on mocap
+      alone without the IMU), or ``land`` at once when mocap is stale too (nothing left to
+      hold on); still bad after ``px4_data_land_after_s``: ``land`` (the autopilot is
+      suspect); in SUSPENDED, ``resume`` needs PX4's data good for
+      ``px4_data_resume_after_s`` as well as fresh mocap.
     """
 
     def __init__(self, s: SafetySettings, fence: Fence) -> None:
@@ -368,6 +379,7 @@ class SafetySupervisor:
         self._fence = Persist()
         self._diverge = Persist()
         self._saturated = _Duty()
+        self._px4_bad_seen_s = -math.inf  # the last evaluation with PX4 data bad
 
     def evaluate(self, x: SupervisorInputs) -> Decision:
         s = self.s
@@ -427,6 +439,10 @@ class SafetySupervisor:
         )
         if x.thrust_saturated and controlling:
             flags.append("thrust_saturated")
+        if x.px4_data_bad_s > 0.0:
+            self._px4_bad_seen_s = now
+            flags.append("px4_data_rejected")
+        px4_good_for = now - self._px4_bad_seen_s
         fl = tuple(flags)
         if not controlling:
             return Decision("degraded" if fl else "ok", flags=fl)
@@ -446,9 +462,19 @@ class SafetySupervisor:
             return Decision("failsafe", "land", f"mocap lost for {x.mocap_age_s:.2f} s", fl)
         if s.saturation_land_after_s > 0.0 and sat_t >= s.saturation_land_after_s:
             return Decision("failsafe", "land", f"thrust saturated for {sat_t:.1f} s", fl)
+        bad = x.px4_data_bad_s
+        if bad >= s.px4_data_hold_after_s:
+            why = x.px4_data_bad_why or f"PX4 data rejected for {bad:.2f} s"
+            if bad >= s.px4_data_land_after_s:
+                return Decision("failsafe", "land", why, fl)
+            if x.mocap_age_s > s.mocap_stale_s:
+                return Decision("failsafe", "land", f"{why}, and mocap stale", fl)
+            if x.state is not State.SUSPENDED:
+                return Decision("holding", "suspend", why, fl)
+            return Decision("holding", flags=fl)
         if x.state is State.SUSPENDED:
-            if fresh_for >= s.mocap_resume_after_s:
-                return Decision("degraded", "resume", "mocap fresh again", fl)
+            if fresh_for >= s.mocap_resume_after_s and px4_good_for >= s.px4_data_resume_after_s:
+                return Decision("degraded", "resume", "mocap and PX4 data good again", fl)
             return Decision("holding", flags=fl)
         if x.mocap_age_s > s.mocap_hold_after_s:
             why = "mocap frozen" if x.mocap_frozen else f"mocap stale for {x.mocap_age_s:.2f} s"

@@ -163,3 +163,91 @@ def _check_duration(duration_s: float) -> float:
     if not (math.isfinite(duration_s) and 0.0 < duration_s <= 3600.0):
         raise ValueError(f"duration_s = {duration_s!r} must be in (0, 3600] s")
     return duration_s
+
+
+# --- bad data in the outgoing telemetry (fault row 26) ---------------------------------------
+
+#: the streams :class:`DataFaults` corrupts: HIGHRES_IMU; ATTITUDE and ATTITUDE_QUATERNION;
+#: LOCAL_POSITION_NED
+DATA_STREAMS = ("imu", "attitude", "local_position")
+#: what it does to them: NaN values; values out of any physical range (a 50 rad/s gyro and
+#: a 20 g accelerometer, a quaternion of norm 1.5, a position 100 km out at 500 m/s);
+#: the values of the window's first message repeated (a stuck sensor, stamps advancing);
+#: stamps shifted by ``offset_s`` (default +5 s for time_jump, -0.3 s for time_back)
+DATA_FAULT_KINDS = ("non_finite", "implausible", "frozen", "time_jump", "time_back")
+_DEFAULT_OFFSET_S = {"time_jump": 5.0, "time_back": -0.3}
+
+
+@dataclass
+class _DataFault:
+    kind: str
+    start_s: float
+    end_s: float
+    offset_s: float = 0.0
+    frozen: dict[str, tuple[float, ...]] = field(default_factory=dict)  # by message name
+
+
+class DataFaults:
+    """Corrupts the content of the companion link's telemetry for a window (the values
+    and stamps PX4 puts into the messages, not the transport: the messages still arrive,
+    well-formed, at their rates). Used from the autopilot loop only (the runner posts
+    the configuration there)."""
+
+    def __init__(self) -> None:
+        self._faults: dict[str, _DataFault] = {}
+        self.corrupted: dict[str, int] = {}  # messages sent corrupted, by message name
+
+    def set(
+        self,
+        now_s: float,
+        stream: str,
+        kind: str,
+        duration_s: float,
+        offset_s: float | None = None,
+    ) -> None:
+        if stream not in DATA_STREAMS:
+            raise ValueError(f"stream {stream!r} must be one of {DATA_STREAMS}")
+        if kind not in DATA_FAULT_KINDS:
+            raise ValueError(f"kind {kind!r} must be one of {DATA_FAULT_KINDS}")
+        _check_duration(duration_s)
+        off = _DEFAULT_OFFSET_S.get(kind, 0.0) if offset_s is None else float(offset_s)
+        if not (math.isfinite(off) and abs(off) <= 3600.0):
+            raise ValueError(f"offset_s = {offset_s!r} must be within +-3600 s")
+        self._faults[stream] = _DataFault(kind, now_s, now_s + duration_s, off)
+
+    def clear(self) -> None:
+        self._faults.clear()
+
+    def apply(
+        self, stream: str, message: str, now_s: float, stamp_s: float, values: tuple[float, ...]
+    ) -> tuple[float, tuple[float, ...]]:
+        """(stamp, values) as the faulty PX4 sends them (unchanged outside a window).
+        ``values``' layout per stream: imu (ax, ay, az, gx, gy, gz) FRD; attitude
+        (w, x, y, z), or (roll, pitch, yaw, p, q, r) for ATTITUDE (6 values); local_position
+        (x, y, z, vx, vy, vz) NED."""
+        f = self._faults.get(stream)
+        if f is None or not (f.start_s <= now_s < f.end_s):
+            if f is not None and now_s >= f.end_s:
+                del self._faults[stream]
+            return stamp_s, values
+        self.corrupted[message] = self.corrupted.get(message, 0) + 1
+        if f.kind == "non_finite":
+            return stamp_s, (math.nan,) * len(values)
+        if f.kind == "implausible":
+            return stamp_s, _implausible(stream, values)
+        if f.kind == "frozen":
+            return stamp_s, f.frozen.setdefault(message, values)
+        return stamp_s + f.offset_s, values  # time_jump, time_back
+
+    def counters(self) -> dict[str, int]:
+        return dict(self.corrupted)
+
+
+def _implausible(stream: str, values: tuple[float, ...]) -> tuple[float, ...]:
+    if stream == "imu":  # 20 g down, 50 rad/s roll: beyond a 16 g / 2000 deg/s sensor
+        return (values[0], values[1], -200.0, 50.0, values[4], values[5])
+    if stream == "attitude":
+        if len(values) == 4:  # a quaternion of norm 1.5
+            return tuple(1.5 * v for v in values)
+        return (7.0, values[1], values[2], *values[3:])  # a roll angle beyond pi
+    return (1.0e5, values[1], values[2], values[3], values[4], 500.0)

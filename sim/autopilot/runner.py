@@ -428,8 +428,26 @@ class Autopilot:
             raise ValueError(f"count {count} not in 0..1000")
         self.call(lambda: self._v().refuse_next_requests(fm, int(count)))
 
+    def corrupt_telemetry(
+        self, stream: str, kind: str, duration_s: float, offset_s: float | None = None
+    ) -> None:
+        """Bad data from the autopilot for ``duration_s`` (fault row 26): ``stream`` one of
+        :data:`sim.autopilot.faults.DATA_STREAMS` (imu, attitude, local_position), ``kind``
+        one of :data:`~sim.autopilot.faults.DATA_FAULT_KINDS` (non_finite, implausible,
+        frozen, time_jump, time_back; ``offset_s`` the stamps' shift for the time kinds).
+        The messages keep flowing at their rates on the companion's link."""
+        now = time.monotonic()
+        self.call(
+            lambda: self._v().telemetry.data_faults.set(now, stream, kind, duration_s, offset_s)
+        )
+
+    def telemetry_corrupted(self) -> dict[str, int]:
+        """Messages sent with injected bad data, by message name (e.g. HIGHRES_IMU)."""
+        return self.call(lambda: self._v().telemetry.data_faults.counters())
+
     def clear_faults(self) -> None:
-        """End every link fault; also restores motors, wind and external force."""
+        """End every link fault; also restores motors, wind, external force and the
+        telemetry's content."""
         self.faults.clear()
         if self.running:
             self.call(self._clear_physical_faults)
@@ -525,6 +543,7 @@ class Autopilot:
         v.environment.fault_wind_enu_m_s = np.zeros(3)
         v.environment.fault_force_enu_N = np.zeros(3)
         phys.set_payload(0.0, np.zeros(3))
+        v.telemetry.data_faults.clear()
 
 
 # --- checks ----------------------------------------------------------------------------------

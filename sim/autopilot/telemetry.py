@@ -16,7 +16,11 @@ What it emulates:
   SET_GPS_GLOBAL_ORIGIN, ``MavlinkReceiver::handle_message_set_gps_global_origin``), and
   GLOBAL_POSITION_INT while the global position is valid (EKF2 publishes
   ``vehicle_global_position`` only then), at 10 Hz (a shim choice); HOME_POSITION's
-  latitude and longitude from that origin when there is one.
+  latitude and longitude from that origin when there is one;
+* bad data on demand (fault row 26, :class:`sim.autopilot.faults.DataFaults`, the control
+  channel's ``bad_telemetry``): HIGHRES_IMU, ATTITUDE / ATTITUDE_QUATERNION and
+  LOCAL_POSITION_NED with non-finite, implausible or frozen values or shifted stamps, on
+  the companion's link only.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import numpy as np
 
 from companion.frames import euler_zyx_from_R, flu_to_frd
 from sim.autopilot import modes
+from sim.autopilot.faults import DataFaults
 from sim.autopilot.link import MavlinkLink, mavlink
 from sim.imu_model import HIGHRES_AVERAGE_S
 
@@ -112,6 +117,8 @@ class TelemetryStreams:
         self.power = power if power is not None else Power()
         self.streams: dict[int, float] = {}
         self.next_due: dict[int, float] = {}
+        #: bad values or stamps injected into the streams (fault row 26; off by default)
+        self.data_faults = DataFaults()
 
     def _send(self, msg: Any) -> None:
         if not self.vehicle.booting:
@@ -249,16 +256,22 @@ class TelemetryStreams:
             )
             return
         R, q, omega = v.attitude()
+        df = self.data_faults
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
             roll, pitch, yaw = euler_zyx_from_R(R)
-            self._send(mav.attitude_encode(tb, roll, pitch, yaw, *map(float, omega)))
+            t, att = df.apply("attitude", "ATTITUDE", now_s, tb * 1e-3, (roll, pitch, yaw, *omega))
+            self._send(mav.attitude_encode(_ms(t), *map(float, att)))
         elif mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            self._send(mav.attitude_quaternion_encode(tb, *map(float, q), *map(float, omega)))
+            t, qv = df.apply(
+                "attitude", "ATTITUDE_QUATERNION", now_s, tb * 1e-3, tuple(map(float, q))
+            )
+            self._send(mav.attitude_quaternion_encode(_ms(t), *qv, *map(float, omega)))
         elif mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
             self._send_imu(now_s, R, omega)
         elif mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             p, v_ned = v.estimate.p_ned_m, v.estimate.v_ned_m_s
-            self._send(mav.local_position_ned_encode(tb, *map(float, p), *map(float, v_ned)))
+            t, pv = df.apply("local_position", "LOCAL_POSITION_NED", now_s, tb * 1e-3, (*p, *v_ned))
+            self._send(mav.local_position_ned_encode(_ms(t), *map(float, pv)))
         elif mid == M.MAVLINK_MSG_ID_ODOMETRY:
             self._send_odometry(now_s, R, q, omega)
 
@@ -429,11 +442,11 @@ class TelemetryStreams:
         mag = R.T @ _MAG_NED_GAUSS
         alt_m = v.config.home_alt_m - float(v.estimate.p_ned_m[2])
         pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt_m) ** 5.25588
+        t, ag = self.data_faults.apply("imu", "HIGHRES_IMU", now_s, now_s - v.boot_s, (*acc, *gyro))
         self._send(
             self.link.mav.highres_imu_encode(
-                int((now_s - v.boot_s) * 1e6),
-                *map(float, acc),
-                *map(float, gyro),
+                max(0, int(t * 1e6)),
+                *map(float, ag),
                 *map(float, mag),
                 pressure_hpa,
                 0.0,
@@ -477,3 +490,8 @@ class TelemetryStreams:
                 0,
             )
         )
+
+
+def _ms(t_s: float) -> int:
+    """A ``time_boot_ms`` field from seconds since boot (PX4's ``timestamp / 1000``)."""
+    return max(0, round(t_s * 1000.0)) & 0xFFFFFFFF
