@@ -20,7 +20,7 @@ lint: setup
 	$(VENV)/bin/mypy
 
 test: lint
-	$(VENV)/bin/pytest -q
+	$(VENV)/bin/pytest -q -n 2 --dist loadgroup
 
 unit: setup
 	$(VENV)/bin/pytest -q -m unit
@@ -35,8 +35,10 @@ bench: setup
 	$(PY) -m benchmarks.planner
 	$(PY) -m benchmarks.controller
 
+# make demo MOCAP_FORMAT=rmw_zenoh: mocap as a ROS 2 driver on rmw_zenoh sends it (no bridge),
+# the service's odometry out the same way; report in reports/demo-rmw_zenoh
 demo: setup
-	$(PY) -m sim.demo --out reports/demo
+	$(PY) -m sim.demo --out reports/demo$(if $(MOCAP_FORMAT),-$(MOCAP_FORMAT) --mocap-format $(MOCAP_FORMAT))
 
 paper: setup
 	$(PY) -m benchmarks.paper --out reports/paper

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-ROWS = 24
+ROWS = 28
 
 
 def _short(test: str) -> str:
@@ -37,7 +37,7 @@ def _short(test: str) -> str:
 
 
 def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One entry per row id 1..24 from the per-test records (see tests/faults/conftest.py)."""
+    """One entry per row id 1..ROWS from the per-test records (see tests/faults/conftest.py)."""
     by_id: dict[int, list[dict[str, Any]]] = {}
     for r in records:
         by_id.setdefault(int(r["id"]), []).append(r)

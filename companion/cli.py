@@ -2,8 +2,11 @@
 
     companion run --config config/companion.toml
     companion cmd [--ns quad1] takeoff 1.0
+    companion cmd --ns quad1,quad2 land          # one command to several vehicles
     companion status [--ns quad1]
-    companion monitor [--ns quad1 --ns quad2]
+    companion monitor [--ns quad1,quad2]
+    companion router [--listen tcp/0.0.0.0:7447] [--config config/zenoh/router-secured.json5]
+    companion foxglove --ns quad1,quad2 [--port 8765]
     companion report logs/quad1-20261212-101500.mcap --out reports/flight
     companion tune --vehicle x500 [--controller paper] [--budget 48] --write
 
@@ -12,15 +15,21 @@ Exit codes (also in each ``--help``):
     run      0 stopped by SIGINT/SIGTERM; 1 failure; 3 no autopilot within
              mavlink.connect_timeout_s; 78 configuration error (the key is named)
     cmd      0 accepted; 1 rejected (the reason is printed); 2 no reply; 64 usage
+             (several --ns: 0 all accepted; 2 one did not reply; else 1 one rejected)
     status   0 reply printed; 2 no reply; 64 usage
     monitor  0 on Ctrl-C (or after --duration); 2 nothing seen with --once; 64 usage
+    foxglove 0 on Ctrl-C/SIGTERM (or after --duration); 1 cannot serve on the port; 64 usage
+    router   0 stopped by SIGINT/SIGTERM; 1 Zenoh could not start; 78 configuration error
     report   0 report written; 1 log unreadable or without a flight to score; 64 usage
     tune     0 tuned (every controller found gains meeting the constraints); 1 some did
              not, or PX4's autotuner refused the inner loop; 78 configuration error
 
 Zenoh: the client commands open a peer session that connects to ``--connect`` (default
 ``tcp/127.0.0.1:7447``, the service's default ``[zenoh] listen``); ``--zenoh-config FILE``
-uses a JSON5 Zenoh config instead (authentication, TLS).
+uses a JSON5 Zenoh config instead (authentication, TLS). ``--mode client`` (or a file saying
+``mode: "client"``) makes it a client of a fleet's Zenoh router (``companion router``):
+``--connect`` then names the router. A session that cannot be opened (no router, or the
+router refused the credentials) ends the command with exit code 2.
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ import math
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -59,21 +69,56 @@ def _zenoh_args(p: argparse.ArgumentParser) -> None:
         help=f"Zenoh endpoint to connect to (repeatable; default {DEFAULT_CONNECT})",
     )
     p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file instead")
+    p.add_argument(
+        "--mode",
+        choices=("peer", "client"),
+        default=None,
+        help="Zenoh mode: peer (default) or client of a router (default with --zenoh-config: "
+        "the file's)",
+    )
     p.add_argument("--timeout", type=float, default=5.0, help="reply timeout, s (default 5)")
+
+
+class SessionError(Exception):
+    """The command's Zenoh session could not be opened (exit code 2, the reason printed)."""
 
 
 def _open_session(args: argparse.Namespace) -> Any:
     import zenoh
 
-    from companion.io.zenoh_session import peer_config
+    from companion.io.zenoh_session import config_mode, session_config
 
-    if args.zenoh_config:
-        conf = zenoh.Config.from_file(args.zenoh_config)
-        if args.connect:
-            conf.insert_json5("connect/endpoints", json.dumps(args.connect))
-    else:
-        conf = peer_config(connect=args.connect or [DEFAULT_CONNECT])
-    return zenoh.open(conf)
+    mode = getattr(args, "mode", None)
+    connect = args.connect or []
+    try:
+        if args.zenoh_config:
+            named = config_mode(zenoh.Config.from_file(args.zenoh_config))
+            conf = session_config(
+                mode or named or "peer", connect=connect, config_file=args.zenoh_config
+            )
+        else:
+            conf = session_config(mode or "peer", connect=connect or [DEFAULT_CONNECT])
+    except (ValueError, zenoh.ZError) as exc:
+        raise SessionError(f"Zenoh configuration: {exc}") from None
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:
+        where = ", ".join(json.loads(conf.get_json("connect/endpoints")) or ["-"])
+        raise SessionError(
+            f"no Zenoh session through {where}: {str(exc).split(' at ')[0]} (router or "
+            "vehicle down, or the credentials refused)"
+        ) from None
+
+
+def _namespaces(values: list[str] | None) -> list[str]:
+    """``--ns a,b --ns c`` -> ``["a", "b", "c"]`` (in order, each once)."""
+    out: list[str] = []
+    for v in values or []:
+        for ns in v.split(","):
+            ns = ns.strip()
+            if ns and ns not in out:
+                out.append(ns)
+    return out
 
 
 def _wait_for_peer(session: Any, timeout_s: float) -> None:
@@ -133,19 +178,49 @@ def cmd_cmd(args: argparse.Namespace) -> int:
     except CommandError as exc:
         print(f"companion cmd: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    targets = _namespaces(args.ns) or ["quad1"]
+    for ns in targets:
+        why = _command_target_error(ns)
+        if why:
+            print(f"companion cmd: --ns {ns!r}: {why}", file=sys.stderr)
+            return EXIT_USAGE
     session = _open_session(args)
     try:
         _wait_for_peer(session, args.timeout)
-        reply = send_command(session, args.ns, line, args.timeout)
+        if len(targets) == 1:
+            replies = {targets[0]: send_command(session, targets[0], line, args.timeout)}
+        else:  # at once, so that the vehicles hear it together and the wait is one timeout
+            with ThreadPoolExecutor(len(targets)) as pool:
+                futures = {
+                    ns: pool.submit(send_command, session, ns, line, args.timeout) for ns in targets
+                }
+                replies = {ns: fut.result() for ns, fut in futures.items()}
     finally:
         session.close()
-    if reply is None:
-        print(
-            f"companion cmd: no reply from {args.ns}/cmd within {args.timeout:g} s", file=sys.stderr
-        )
+    for ns, reply in replies.items():
+        if reply is None:
+            print(
+                f"companion cmd: no reply from {ns}/cmd within {args.timeout:g} s", file=sys.stderr
+            )
+        if len(targets) == 1:
+            if reply is not None:
+                print(json.dumps(reply))
+        else:  # one JSON object per vehicle and line, named by "ns"
+            print(json.dumps({"ns": ns, **(reply or {"accepted": None, "reply": None})}))
+    if any(r is None for r in replies.values()):
         return EXIT_NO_REPLY
-    print(json.dumps(reply))
-    return EXIT_OK if reply.get("accepted") is True else EXIT_REJECTED
+    accepted = all(r is not None and r.get("accepted") is True for r in replies.values())
+    return EXIT_OK if accepted else EXIT_REJECTED
+
+
+def _command_target_error(ns: str) -> str | None:
+    """Why ``ns`` cannot be a command's target: a command names its vehicles (a wildcard
+    would reach every vehicle that matches, the one not meant included)."""
+    from companion.keyexpr import key_expr_error
+
+    if any(c in ns for c in "*$"):
+        return "a command names its vehicles: no wildcards (give a list: --ns quad1,quad2)"
+    return key_expr_error(ns)
 
 
 def cmd_status(args: argparse.Namespace) -> int:
@@ -236,7 +311,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
             vehicles[ns] = {"rx": time.monotonic(), "msg": msg}
 
     session = _open_session(args)
-    listener = TelemetryListener(session, args.ns or ["*"], on_msg)
+    listener = TelemetryListener(session, _namespaces(args.ns) or ["*"], on_msg)
     out = sys.stdout
     tty = out.isatty() and not args.plain
     t_end = time.monotonic() + args.duration if args.duration else math.inf
@@ -278,19 +353,47 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --- foxglove -----------------------------------------------------------------------------------
+
+
+def cmd_foxglove(args: argparse.Namespace) -> int:
+    from companion.foxglove_live import run_cli
+
+    return run_cli(args, _open_session)
+
+
+# --- router -------------------------------------------------------------------------------------
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from companion.router import main as router_main
+
+    return router_main(args.listen, args.config)
+
+
 # --- report -------------------------------------------------------------------------------------
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from companion.flightlog import read_flight_log, read_truth_csv, traces_from_log, with_truth
+    from companion.flightlog import (
+        flight_files,
+        read_flight_logs,
+        read_truth_csv,
+        traces_from_log,
+        with_truth,
+    )
     from companion.report import write_report
 
     path = Path(args.log)
     if not path.is_file():
         print(f"companion report: {path}: no such file", file=sys.stderr)
         return 1
+    logs = flight_files(path)  # a rotated flight: <name>.mcap, <name>-002.mcap, ...
+    if len(logs) > 1:
+        names = ", ".join(p.name for p in logs)
+        print(f"companion report: {len(logs)} files of this flight: {names}", file=sys.stderr)
     try:
-        data = read_flight_log(path)
+        data = read_flight_logs(logs)
     except Exception as exc:
         print(f"companion report: {path}: unreadable: {exc}", file=sys.stderr)
         return 1
@@ -458,9 +561,18 @@ def build_parser() -> argparse.ArgumentParser:
         "  path name=figure8 [speed=M_S] [duration=S] [center=X,Y,Z] [yaw=DEG] |\n"
         "  land | abort | kill | debug-stall S | debug-raise | debug-planner KIND N\n"
         "(world ENU metres; yaw in degrees counter-clockwise from east)\n\n"
-        "exit codes: 0 accepted; 1 rejected; 2 no reply; 64 usage",
+        "Several vehicles (--ns quad1,quad2): the command goes to each at once, one JSON "
+        'line per vehicle ({"ns": ..., reply}; "accepted": null when it did not reply).\n\n'
+        "exit codes: 0 accepted (by all); 1 rejected (by one); 2 no reply (from one); "
+        "64 usage",
     )
-    p.add_argument("--ns", default="quad1", help="vehicle namespace (default quad1)")
+    p.add_argument(
+        "--ns",
+        action="append",
+        default=None,
+        help="vehicle namespace (default quad1); a comma list or repeated for several "
+        "vehicles; no wildcards",
+    )
     _zenoh_args(p)
     p.add_argument("words", nargs=argparse.REMAINDER, help="the command line")
     p.set_defaults(fn=cmd_cmd)
@@ -484,13 +596,60 @@ def build_parser() -> argparse.ArgumentParser:
         "64 usage",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--ns", action="append", help="namespace to show (repeatable; default all)")
+    p.add_argument(
+        "--ns",
+        action="append",
+        help="namespaces to show (a comma list, or repeated; default all: '*'). Through a "
+        "secured vehicle (config/zenoh/vehicle.json5) name them: its access control refuses "
+        "a wildcard subscription; the fleet's router-secured.json5 admits it",
+    )
     p.add_argument("--rate", type=float, default=5.0, help="screen refreshes per second")
     p.add_argument("--duration", type=float, default=0.0, help="quit after this many s (0: never)")
     p.add_argument("--once", action="store_true", help="print one screen and exit")
     p.add_argument("--plain", action="store_true", help="no ANSI codes (one screen per refresh)")
     _zenoh_args(p)
     p.set_defaults(fn=cmd_monitor)
+
+    p = sub.add_parser(
+        "foxglove",
+        help="live 3-D view of the fleet in Foxglove (a WebSocket server)",
+        description="Serve the vehicles' <ns>/telemetry to Foxglove (Open connection > "
+        "Foxglove WebSocket > ws://HOST:PORT): per vehicle a transform world -> "
+        "<ns>/base_link, poses, its path, fence and body in one 3-D scene "
+        "(companion.foxglove_live). No authentication: it binds to 127.0.0.1 unless "
+        "--host says otherwise.\n\nexit codes: 0 on Ctrl-C/SIGTERM or after --duration; "
+        "1 cannot serve on the port; 64 usage",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--ns", action="append", help="namespaces, comma-separated or repeated (default: all)"
+    )
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
+    p.add_argument("--duration", type=float, default=0.0, help="quit after this many s (0: never)")
+    _zenoh_args(p)
+    p.set_defaults(fn=cmd_foxglove)
+
+    p = sub.add_parser(
+        "router",
+        help="run a Zenoh router for a fleet (tests, small labs; zenohd in production)",
+        description="A Zenoh router in the foreground (companion.router): vehicles, ground "
+        "stations and the mocap bridge connect to it as Zenoh clients ([zenoh] mode = "
+        '"client"). --config takes the file zenohd would (config/zenoh/router.json5, '
+        "router-secured.json5); --listen replaces its endpoints.\n\n"
+        "exit codes: 0 stopped by SIGINT/SIGTERM; 1 Zenoh could not start; 78 configuration "
+        "error",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="where to listen (repeatable; default the file's, else tcp/0.0.0.0:7447)",
+    )
+    p.add_argument("--config", help="Zenoh JSON5 router config (mode router)")
+    p.set_defaults(fn=cmd_router)
 
     p = sub.add_parser(
         "report",
@@ -501,7 +660,9 @@ def build_parser() -> argparse.ArgumentParser:
         "exit codes: 0 written; 1 log unreadable or nothing to score; 64 usage",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("log", help="flight log (.mcap)")
+    p.add_argument(
+        "log", help="flight log (.mcap); any file of a rotated flight reads all its files"
+    )
     p.add_argument("--out", help="output folder (default reports/<log name>)")
     p.add_argument(
         "--truth",
@@ -567,6 +728,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.fn(args))
     except KeyboardInterrupt:
         return EXIT_OK
+    except SessionError as exc:
+        print(f"companion {args.command}: {exc}", file=sys.stderr)
+        return EXIT_NO_REPLY
 
 
 if __name__ == "__main__":

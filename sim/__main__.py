@@ -15,7 +15,14 @@ simulator on its own ports):
     --mav-port P --mav-local-port P   MAVSDK's udpin port; the port the vehicle binds (0: any)
     --control-port P                  the control channel (0: none)
     --zenoh-listen L --zenoh-connect L --zenoh-config FILE   the mocap publisher's session
+    --zenoh-mode client               ... as a client of a fleet's Zenoh router (companion
+                                      router): --zenoh-connect names the router, no listen
+    --ns NS                           the vehicle's namespace: mocap key mocap/NS/pose (a
+                                      second simulator beside the first also needs its own
+                                      --mav-port, --mav-local-port and --control-port)
     --mocap-key K --mocap-frame F --mocap-latency S          what it publishes
+    --mocap-format rmw_zenoh --mocap-topic T --ros-domain-id D  publish as a ROS 2 driver
+                                      on rmw_zenoh (key, attachment, liveliness tokens)
     --no-mocap                        the autopilot alone
     --truth-log FILE                  the true mocap body point as CSV (sim.truth), for
                                       companion report --truth
@@ -27,7 +34,9 @@ simulator on its own ports):
 ``set_packet_loss probability=0.2``, ``restart``, ``fail_motor``, ``gust``, ``push``, ...;
 the mocap publisher's ``mocap_gap duration_s=1``, ``mocap_freeze``, ``mocap_jump
 offset_enu_m=5,0,0``, ``mocap_latency latency_s=0.2``, ``mocap_wrong_frame frame=ned``,
-``mocap_clear``; ``status``; ``ops`` lists them all) and prints the reply.
+``mocap_clear``; bad autopilot data ``bad_telemetry stream=imu kind=frozen duration_s=2``
+(streams imu | attitude | local_position, kinds non_finite | implausible | frozen |
+time_jump | time_back); ``status``; ``ops`` lists them all) and prints the reply.
 
 ``autotune`` runs PX4's attitude autotuner on the simulated airframe (:mod:`sim.autotune`:
 excitation, ARX identification, GMVC pole placement, PX4's checks), prints the identified
@@ -65,6 +74,12 @@ class RunZenoh:
     """``[zenoh]`` of the run config: the mocap publisher's Zenoh session."""
 
     listen: str = string(default="tcp/127.0.0.1:7448", doc="the service connects here")
+    mode: str = string(
+        choices=("peer", "client"),
+        default="peer",
+        doc="client: the publisher connects to a fleet's Zenoh router (--zenoh-connect) and "
+        "listens nowhere (`listen` is ignored)",
+    )
     config_file: str = string(
         default="",
         doc="optional Zenoh JSON5 file for the mocap publisher's session (authentication, "
@@ -79,6 +94,13 @@ class RunMocap:
 
     key: str = string(default="mocap/quad1/pose", doc="Zenoh key of the published poses")
     frame: str = string(choices=("enu", "ned", "yup"), default="enu", doc="published frame")
+    format: str = string(
+        choices=("bridge", "rmw_zenoh"),
+        default="bridge",
+        doc="bridge: CDR on `key`; rmw_zenoh: as a ROS 2 driver on rmw_zenoh (sim.mocap)",
+    )
+    domain_id: int = integer(0, 232, "ROS_DOMAIN_ID", default=0, doc="format rmw_zenoh")
+    topic: str = string(default="/vrpn_mocap/quad/pose", doc="format rmw_zenoh: ROS topic")
 
 
 @settings
@@ -139,11 +161,28 @@ def _with_options(
         mocap["key"] = args.mocap_key
     if args.mocap_frame is not None:
         mocap["frame"] = args.mocap_frame
+    for opt, key in (
+        ("mocap_format", "format"),
+        ("mocap_topic", "topic"),
+        ("ros_domain_id", "domain_id"),
+    ):
+        if getattr(args, opt) is not None:
+            mocap[key] = getattr(args, opt)
     zen: dict[str, Any] = {}
     if args.zenoh_listen is not None:
         zen["listen"] = args.zenoh_listen
     if args.zenoh_config is not None:
         zen["config_file"] = args.zenoh_config
+    if args.zenoh_mode is not None:
+        zen["mode"] = args.zenoh_mode
+    if args.ns is not None:
+        from companion.keyexpr import key_expr_error
+
+        why = key_expr_error(args.ns) or ("no wildcards" if "*" in args.ns else None)
+        if why:
+            raise ValueError(f"--ns {args.ns!r} is not a vehicle namespace: {why}")
+        if args.mocap_key is None:
+            mocap["key"] = f"mocap/{args.ns}/pose"
     top: dict[str, Any] = {}
     if args.control_port is not None:
         top["control_port"] = args.control_port
@@ -152,16 +191,35 @@ def _with_options(
     if args.conditions is not None:
         top["conditions"] = args.conditions
     run = replace(run, mocap=replace(run.mocap, **mocap), zenoh=replace(run.zenoh, **zen), **top)
+    if run.zenoh.mode == "client" and not args.zenoh_connect and not run.zenoh.config_file:
+        raise ValueError(
+            "--zenoh-mode client needs the router: --zenoh-connect tcp/HOST:7447 (or a "
+            "--zenoh-config file naming it)"
+        )
+    if run.mocap.format == "rmw_zenoh":  # a bad topic or domain id is a configuration error
+        from sim.mocap import rmw_topic_key
+
+        rmw_topic_key(_rmw_topic(run.mocap))
     return ap_cfg.with_changes(**ap), run
+
+
+def _rmw_topic(m: RunMocap) -> Any:
+    """The publisher's rmw_zenoh topic (format rmw_zenoh), else ``None``."""
+    from sim.mocap import RmwMocapTopic
+
+    return RmwMocapTopic(m.domain_id, m.topic) if m.format == "rmw_zenoh" else None
 
 
 def _mocap_session(run: RunConfig, connect: list[str]) -> Any:
     """The mocap publisher's Zenoh config: peer mode on ``listen``, or the JSON5 file with
-    ``listen`` (and ``--zenoh-connect``) on top of it."""
+    ``listen`` (and ``--zenoh-connect``) on top of it; in client mode a client of the router
+    at ``--zenoh-connect`` (or the file's), listening nowhere."""
     import zenoh
 
-    from companion.io.zenoh_session import peer_config
+    from companion.io.zenoh_session import peer_config, session_config
 
+    if run.zenoh.mode == "client":
+        return session_config("client", connect=connect, config_file=run.zenoh.config_file or None)
     listen = [run.zenoh.listen]
     if not run.zenoh.config_file:
         return peer_config(listen=listen, connect=connect)
@@ -170,6 +228,13 @@ def _mocap_session(run: RunConfig, connect: list[str]) -> Any:
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     return conf
+
+
+def _where(run: RunConfig, connect: list[str]) -> str:
+    """Where the mocap publisher's session is, for the start-up line."""
+    if run.zenoh.mode == "client":
+        return f"through the Zenoh router at {', '.join(connect) or run.zenoh.config_file}"
+    return f"at {run.zenoh.listen}"
 
 
 def _status(autopilot: Any, publisher: Any) -> dict[str, Any]:
@@ -265,6 +330,7 @@ def _run(args: argparse.Namespace) -> int:
                 _mocap_session(run, args.zenoh_connect),
                 autopilot,  # its physics' true state, stamped with the tick it belongs to
                 key=run.mocap.key,
+                rmw_zenoh=_rmw_topic(run.mocap),
                 rate_hz=world.mocap.rate_hz,
                 model=MocapModel(world.mocap, seed=world.seed + 2),
                 frame=MocapFrame(run.mocap.frame),
@@ -278,7 +344,9 @@ def _run(args: argparse.Namespace) -> int:
         mocap = (
             "no mocap"
             if publisher is None
-            else f"mocap on Zenoh key {run.mocap.key} at {run.zenoh.listen}"
+            else f"mocap{' (rmw_zenoh)' if publisher.rmw_zenoh else ''} on Zenoh key "
+            f"{publisher.key} "
+            f"{_where(run, args.zenoh_connect)}"
         )
         print(
             f"sim: vehicle {ap_cfg.vehicle} ({autopilot.model_name}) sending MAVLink to "
@@ -369,9 +437,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--zenoh-connect", action="append", default=[], help="connect to it too (repeatable)"
     )
     r.add_argument("--zenoh-config", help="Zenoh JSON5 file for the mocap session (auth, TLS)")
+    r.add_argument(
+        "--zenoh-mode",
+        choices=("peer", "client"),
+        help="client: the mocap session connects to a Zenoh router (--zenoh-connect)",
+    )
+    r.add_argument("--ns", help="the vehicle's namespace: mocap key mocap/NS/pose")
     r.add_argument("--mocap-key", help="Zenoh key of the published poses")
     r.add_argument("--mocap-frame", choices=("enu", "ned", "yup"), help="published frame")
     r.add_argument("--mocap-latency", type=float, help="the mocap model's latency, s")
+    r.add_argument(
+        "--mocap-format",
+        choices=("bridge", "rmw_zenoh"),
+        help="bridge (CDR on the key) or rmw_zenoh",
+    )
+    r.add_argument("--mocap-topic", help="format rmw_zenoh: the ROS 2 topic")
+    r.add_argument("--ros-domain-id", type=int, help="format rmw_zenoh: ROS_DOMAIN_ID")
     r.add_argument("--no-mocap", action="store_true", help="the autopilot alone")
     r.add_argument("--truth-log", help="write the true position as CSV here (sim.truth)")
     r.add_argument("--model", choices=("auto", "jsbsim", "ideal"), help="physics model")

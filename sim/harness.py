@@ -42,7 +42,7 @@ import zenoh
 
 from companion.io.commands import get_status, send_command, takeoff_when_ready
 from companion.io.telemetry import TelemetryListener
-from companion.io.zenoh_session import free_tcp_port, peer_config, tcp_endpoint
+from companion.io.zenoh_session import free_tcp_port, peer_config, session_config, tcp_endpoint
 from companion.px4_params import Px4Context, check
 from companion.service.config import load_service_config
 from sim.autopilot.runner import request_realtime
@@ -245,6 +245,8 @@ def sim_process(
     args: list[str] | None = None,
     px4_version: str | None = None,
     gcs_port: int = 0,
+    router: str | None = None,
+    namespace: str | None = None,
 ) -> Iterator[SimProcess]:
     """``python -m sim run`` on ``ports`` (all other settings: config/sim/run.toml), ready
     when its control channel answers. With ``zenoh_config`` (a Zenoh JSON5 file, e.g. the
@@ -266,8 +268,13 @@ def sim_process(
     cmd += ["--gcs-port", str(gcs_port), "--gcs-local-port", "0"]
     if mocap_latency_s is not None:
         cmd += ["--mocap-latency", str(mocap_latency_s)]
-    if zenoh_config is not None:
+    if router is not None:  # a fleet: the mocap publisher is a client of the router
+        cmd += ["--zenoh-mode", "client", "--zenoh-connect", router]
+        cmd += ["--zenoh-config", str(zenoh_config)] if zenoh_config is not None else []
+    elif zenoh_config is not None:
         cmd += ["--zenoh-config", str(zenoh_config), "--zenoh-connect", ports.service_endpoint()]
+    if namespace is not None:  # its mocap key: mocap/<namespace>/pose
+        cmd += ["--ns", namespace]
     if fifo_priority is not None:
         cmd += ["--fifo-priority", str(fifo_priority)]
     cmd += args or []
@@ -323,17 +330,33 @@ def service_process(
 
 
 class Client:
-    """A Zenoh peer connected to the service: commands, status, telemetry."""
+    """A Zenoh peer connected to the service: commands, status, telemetry. With ``router``
+    (a fleet) a Zenoh client of that router instead; ``session``: share an open session
+    (one ground station for several vehicles; :meth:`close` leaves it open)."""
 
-    def __init__(self, ports: Ports, namespace: str = "itest", config: Path | None = None) -> None:
+    def __init__(
+        self,
+        ports: Ports,
+        namespace: str = "itest",
+        config: Path | None = None,
+        *,
+        router: str | None = None,
+        session: Any = None,
+    ) -> None:
         self.ns = namespace
         endpoint = ports.service_endpoint()
-        if config is None:
-            conf = peer_config(connect=[endpoint])
-        else:  # a Zenoh JSON5 file (credentials, TLS); connects to the service's listener
-            conf = zenoh.Config.from_file(str(config))
-            conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-        self.session = zenoh.open(conf)
+        self._own_session = session is None
+        if session is not None:
+            self.session = session
+        else:
+            if router is not None:
+                conf = session_config("client", connect=[router], config_file=config)
+            elif config is None:
+                conf = peer_config(connect=[endpoint])
+            else:  # a Zenoh JSON5 file (credentials, TLS); connects to the service's listener
+                conf = zenoh.Config.from_file(str(config))
+                conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+            self.session = zenoh.open(conf)
         self.telemetry: list[dict[str, Any]] = []
         self._lock = threading.Lock()
         self._last_rx = -1e9
@@ -352,6 +375,13 @@ class Client:
     def last(self) -> dict[str, Any] | None:
         with self._lock:
             return self.telemetry[-1] if self.telemetry else None
+
+    def drain(self) -> list[dict[str, Any]]:
+        """The telemetry received since the last drain, forgotten here (a long flight's
+        client keeps no growing list: benchmarks.soak)."""
+        with self._lock:
+            out, self.telemetry = self.telemetry, []
+        return out
 
     def cmd(self, line: str, timeout_s: float = 5.0) -> dict[str, Any]:
         reply = send_command(self.session, self.ns, line, timeout_s)
@@ -382,12 +412,20 @@ class Client:
 
     def close(self) -> None:
         self._listener.close()
-        self.session.close()
+        if self._own_session:
+            self.session.close()
 
 
 @contextlib.contextmanager
-def client(ports: Ports, namespace: str = "itest", config: Path | None = None) -> Iterator[Client]:
-    c = Client(ports, namespace, config)
+def client(
+    ports: Ports,
+    namespace: str = "itest",
+    config: Path | None = None,
+    *,
+    router: str | None = None,
+    session: Any = None,
+) -> Iterator[Client]:
+    c = Client(ports, namespace, config, router=router, session=session)
     try:
         yield c
     finally:
@@ -471,6 +509,11 @@ class FlightStack:
         stock_px4: bool = False,
         px4_version: str | None = None,
         vehicle: str | None = None,
+        log: Mapping[str, TomlValue] | None = None,
+        sim_args: list[str] | None = None,
+        router: str | None = None,
+        service_connect: str | None = None,
+        client_session: Any = None,
     ) -> Flight:
         """A stack: the simulator (``frame``: what its mocap publishes in, ``yaw_deg``: the
         initial heading), the service (``controller``, ``command_path``, the ``control``,
@@ -480,15 +523,29 @@ class FlightStack:
         ``sim_params`` still apply); else PX4 is as ``apply`` leaves it (:data:`TEST_PARAMS`).
         ``px4_version``: the PX4 the simulator is (default 1.15; 1.13 for the actuator path,
         the one PX4 it exists on). ``vehicle``: another vehicle file for both (the
-        simulator flies it in its own conditions).
+        simulator flies it in its own conditions). ``log``: ``[log]`` overrides (the size
+        cap, another directory); ``sim_args``: more ``sim run`` options (``--truth-log F``).
         The service runs on the systemd unit's SCHED_FIFO priority, as on a vehicle
-        (``service_fifo_priority=None``: normal scheduling); the simulator on run.toml's."""
+        (``service_fifo_priority=None``: normal scheduling); the simulator on run.toml's.
+        ``router`` (a fleet, issue 13): the service, the simulator's mocap publisher and the
+        client are Zenoh clients of the router at that endpoint (``[zenoh] mode =
+        "client"``; ``zenoh_config``, ``sim_zenoh_config`` and ``client_zenoh_config`` are
+        their client files, e.g. credentials), the mocap key is ``mocap/<namespace>/pose``;
+        ``service_connect`` connects the service elsewhere (a proxy in front of the router);
+        ``client_session`` shares one open ground session between the stacks of a fleet."""
         ports = Ports(zenoh_scheme=zenoh_scheme)
         zen: dict[str, TomlValue] = {"listen": [ports.service_endpoint()]}
-        if zenoh_config is None:
+        if router is not None:
+            zen = {"mode": "client", "listen": [], "connect": [service_connect or router]}
+            if zenoh_config is not None:
+                zen["config_file"] = str(zenoh_config)
+        elif zenoh_config is None:
             zen["connect"] = [tcp_endpoint(ports.zenoh_sim)]
         else:
             zen.update(connect=[], config_file=str(zenoh_config))
+        mocap_table: dict[str, TomlValue] = {"frame": mocap_frame}
+        if router is not None:
+            mocap_table["key"] = f"mocap/{namespace}/pose"
         vehicle_table: dict[str, TomlValue] = {"namespace": namespace}
         if gains is not None:
             vehicle_table["gains"] = str(gains)
@@ -502,11 +559,11 @@ class FlightStack:
                     "controller": controller, "command_path": command_path, **(control or {})
                 },
                 "mavlink": {"url": f"udpin://0.0.0.0:{ports.mav}", "connect_timeout_s": 20.0},
-                "mocap": {"frame": mocap_frame},
+                "mocap": mocap_table,
                 "zenoh": zen,
                 "mission": {"prestream_s": 1.1, **(mission or {})},
                 "safety": dict(safety or {}),
-                "log": {"dir": str(self.dir / "logs")},
+                "log": {"dir": str(self.dir / "logs"), **(log or {})},
                 "debug": {
                     "enable_stall_command": debug,
                     "enable_raise_command": debug,
@@ -526,7 +583,9 @@ class FlightStack:
                 zenoh_config=sim_zenoh_config,
                 fifo_priority=sim_fifo_priority,
                 log=self.dir / "sim.log",
-                args=["--vehicle", vehicle] if vehicle is not None else None,
+                args=(["--vehicle", vehicle] if vehicle is not None else []) + (sim_args or []),
+                router=router,
+                namespace=namespace if router is not None else None,
             )
         )
         svc = self._stack.enter_context(
@@ -534,7 +593,9 @@ class FlightStack:
                 config, self.dir / "service.log", env=env, fifo_priority=service_fifo_priority
             )
         )
-        cl = self._stack.enter_context(client(ports, namespace, client_zenoh_config))
+        cl = self._stack.enter_context(
+            client(ports, namespace, client_zenoh_config, router=router, session=client_session)
+        )
         return Flight(ports, sim, svc, cl, self.dir, config)
 
     def service(self, f: Flight) -> subprocess.Popen[bytes]:

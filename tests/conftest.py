@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -30,3 +31,51 @@ def stack(tmp_path: Path) -> Iterator[FlightStack]:
         yield st
     finally:
         st.close()
+
+
+# --- two workers in `make test` (pytest -n 2 --dist loadgroup) -----------------------------------
+#
+# The real-time tests (a simulator, a service, Zenoh and MAVSDK flying in wall-clock time:
+# tests/integration, tests/faults) run one after another on one worker, as they always did: two
+# flights side by side on this 2-core machine would measure each other. The soak runs as a group
+# of its own, so it can fly beside them. Everything else (unit tests, the CPU-bound lockstep
+# flights) runs on the other worker at the lowest CPU priority, so it only takes the CPU the
+# flights leave idle and never delays a simulator or a service.
+
+REALTIME_DIRS = ("integration", "faults")
+LOWEST_NICE = 19
+
+
+def _group(item: pytest.Item) -> str | None:
+    path = Path(str(item.path))
+    if path.name == "test_soak.py":
+        return "soak"
+    if path.parent.name in REALTIME_DIRS or "integration" in item.keywords:
+        return "realtime"
+    return None
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        group = _group(item)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+
+
+@pytest.fixture(autouse=True)
+def _background_priority(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Under xdist, a test that is not real-time runs at nice 19 (its child processes too),
+    and the worker's priority is restored afterwards; where it cannot be restored (an
+    unprivileged user cannot lower nice again) nothing is changed."""
+    if not os.environ.get("PYTEST_XDIST_WORKER") or _group(request.node) is not None:
+        yield
+        return
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    if before >= LOWEST_NICE or os.geteuid() != 0:
+        yield
+        return
+    os.setpriority(os.PRIO_PROCESS, 0, LOWEST_NICE)
+    try:
+        yield
+    finally:
+        os.setpriority(os.PRIO_PROCESS, 0, before)

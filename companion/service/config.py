@@ -36,6 +36,7 @@ from companion.config import (
     load_vehicle,
 )
 from companion.frames import Vec3
+from companion.io.rmw_zenoh import Ros2Settings
 from companion.keyexpr import key_expr_error
 from companion.mocap_config import MocapIngestConfig
 from companion.params import (
@@ -55,6 +56,8 @@ from companion.section import ConfigError, Section
 
 DEFAULT_CONFIG = CONFIG_DIR / "companion.toml"
 MOCAP_FORWARD_MODES = ("vision_position_estimate", "odometry", "off")
+#: ``[zenoh] mode`` (companion.io.zenoh_session.SESSION_MODES, which this module does not import)
+ZENOH_MODES = ("peer", "client")
 FENCE_GOTO_ACTIONS = ("clamp", "refuse")
 CONTROL_TRIGGERS = ("clock", "mocap")
 
@@ -184,6 +187,38 @@ class MavlinkSettings:
         default="refuse",
         doc="refuse: no takeoff while a dangerous PX4 parameter is wrong; warn: say so only",
     )
+    # ingest checks of PX4's streams (companion.io.px4, fault row 26)
+    px4_stamp_max_jump_s: float = real(
+        0.05,
+        60.0,
+        "s",
+        default=0.5,
+        doc="a HIGHRES_IMU / ATTITUDE_QUATERNION stamp that advanced this much more than its "
+        "arrival did is dropped (time_jump); stamps that go back are dropped too",
+    )
+    px4_stamp_confirm_samples: int = integer(
+        1,
+        1000,
+        "samples",
+        default=10,
+        doc="this many dropped samples agreeing with each other: PX4's clock stepped for good, "
+        "the stream is followed again",
+    )
+    px4_quat_norm_tolerance: float = real(
+        1e-6, 0.5, "1", default=0.01, doc="|q| of PX4's attitude off 1 by more: dropped"
+    )
+    px4_position_max_m: float = real(
+        1.0, 1e6, "m", default=1000.0, doc="LOCAL_POSITION_NED beyond this (per axis): dropped"
+    )
+    px4_velocity_max_m_s: float = real(
+        0.1, 1000.0, "m/s", default=50.0, doc="... its velocity beyond this (per axis): dropped"
+    )
+    px4_frozen_check: bool = boolean(
+        default=True,
+        doc="in the air, a sample repeating its stream's last values to the last bit is "
+        "frozen and dropped (every real sensor has noise; false for a noise-free simulated "
+        "IMU, which can repeat itself in a converged hover)",
+    )
 
     def imu_rate_for(self, command_path: str) -> float:
         """The HIGHRES_IMU rate the service requests for ``command_path``."""
@@ -199,6 +234,22 @@ class ZenohSettings:
         file_default="",
         doc="optional Zenoh JSON5 config file (authentication, TLS, access control); when "
         "set, listen/connect above are applied on top of it",
+    )
+    mode: str = string(
+        choices=ZENOH_MODES,
+        default="peer",
+        doc="peer: vehicles, ground stations and the mocap bridge meet directly (the vehicle "
+        "listens); client: the session connects to a Zenoh router (connect = the router, "
+        "listen = []), as every vehicle of a fleet does (companion.io.zenoh_session); a "
+        "config_file must name the same mode or none",
+    )
+    connect_timeout_s: float = real(
+        0.0,
+        3600.0,
+        "s",
+        default=10.0,
+        doc="client mode: wait this long for the router at start-up, then exit 1 (systemd "
+        "restarts the service); once connected, a lost router is reconnected to for good",
     )
 
 
@@ -411,11 +462,59 @@ class SafetySettings:
     hold_before_land_s: float = real(
         0.0, 60.0, "s", file_default=2.0, doc="abort: PX4 Hold for this long, then PX4 Land"
     )
+    # bad data from PX4 (every sample of its IMU or attitude dropped at the ingest, while
+    # they keep coming: fault row 26)
+    px4_data_hold_after_s: float = real(
+        0.05,
+        10.0,
+        "s",
+        default=0.5,
+        doc="suspend the task and hold on the estimate (mocap only); with mocap stale too: "
+        "PX4 Land",
+    )
+    px4_data_land_after_s: float = real(
+        0.1, 600.0, "s", default=5.0, doc="still bad: PX4 Land (the autopilot is suspect)"
+    )
+    px4_data_resume_after_s: float = real(
+        0.0, 30.0, "s", default=1.0, doc="good again this long: resume (as after mocap)"
+    )
 
 
 @settings
 class TelemetrySettings:
     rate_hz: float = real(0.5, 200.0, "Hz", file_default=20.0)
+
+
+@settings
+class CommandSettings:
+    """``[commands]`` (optional): rate limits of the ``<ns>/cmd`` and ``<ns>/status``
+    queries, per source (companion.io.ratelimit; fault row 28). A query over its limit is
+    answered at once from Zenoh's thread: a command with ``accepted: false, reason: "rate
+    limited ..."``, a status with the last status built."""
+
+    rate_hz: float = real(0.1, 1000.0, "1/s", default=20.0, doc="commands per source")
+    burst: int = integer(1, 10000, "commands", default=40, doc="... in a burst")
+    total_rate_hz: float = real(
+        0.1, 10000.0, "1/s", default=100.0, doc="commands from all sources together"
+    )
+    total_burst: int = integer(1, 100000, "commands", default=200)
+    status_rate_hz: float = real(0.1, 1000.0, "1/s", default=20.0, doc="status per source")
+    status_burst: int = integer(1, 10000, "queries", default=40)
+    status_total_rate_hz: float = real(
+        0.1, 10000.0, "1/s", default=50.0, doc="status built from all sources together"
+    )
+    status_total_burst: int = integer(1, 100000, "queries", default=100)
+    max_sources: int = integer(
+        1,
+        10000,
+        "sources",
+        default=64,
+        doc="sources tracked (Zenoh session ids); the least recently seen is forgotten",
+    )
+
+
+#: ``[log] when_full`` (companion.flightlog.WHEN_FULL, which this module does not import)
+LOG_WHEN_FULL = ("delete_oldest", "stop")
 
 
 def _absolute_or_none(log_dir: str) -> Path | None:
@@ -431,6 +530,41 @@ class LogSettings:
         doc="MCAP flight logs (relative to the working directory); '' (None): no flight log",
     )
     flush_interval_s: float = real(0.05, 10.0, "s", file_default=1.0)
+    # size cap and disk full (companion.flightlog: "Size cap, rotation, disk full")
+    max_file_mb: float = real(
+        1.0,
+        1e6,
+        "MiB",
+        file_default=100.0,
+        doc="a file is finished (summary, footer) and the next one started (<name>-002.mcap, "
+        "...) before it would pass this",
+    )
+    max_total_mb: float = real(
+        0.0,
+        1e7,
+        "MiB",
+        file_default=2048.0,
+        doc="cap over one flight's files (0: none); at least twice max_file_mb",
+    )
+    when_full: str = string(
+        choices=LOG_WHEN_FULL,
+        file_default="delete_oldest",
+        doc="at max_total_mb: delete the flight's oldest file (keep the newest), or stop logging",
+    )
+    min_free_mb: float = real(
+        0.0,
+        1e6,
+        "MiB",
+        file_default=50.0,
+        doc="less free space on the log's disk: stop logging (resume with 1 MiB more)",
+    )
+    retry_s: float = real(
+        0.5,
+        600.0,
+        "s",
+        file_default=5.0,
+        doc="logging stopped (disk full, write error): look for room this often",
+    )
 
 
 @settings
@@ -471,6 +605,10 @@ class ServiceConfig:
     log: LogSettings
     debug: DebugSettings
     systemd_notify: bool
+    #: [ros2] (optional): odometry to ROS 2 the rmw_zenoh way (companion.io.rmw_zenoh)
+    ros2: Ros2Settings
+    #: [commands] (optional): rate limits of the command and status queries
+    commands: CommandSettings
 
 
 def _err(s: Section, name: str, message: str) -> ConfigError:
@@ -550,6 +688,18 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
                 f"{list(endpoints)!r} must be a list of Zenoh locators such as "
                 "'tcp/127.0.0.1:7447'",
             )
+    if zenoh_settings.mode == "client":
+        if zenoh_settings.listen:
+            raise _err(
+                z,
+                "listen",
+                f"{list(zenoh_settings.listen)!r}: a Zenoh client does not listen (mode = "
+                '"client" connects to a router); set listen = []',
+            )
+        if not zenoh_settings.connect and zenoh_settings.config_file is None:
+            raise _err(
+                z, "connect", 'mode = "client" needs the router\'s endpoint, e.g. ["tcp/HOST:7447"]'
+            )
 
     mi = s.table("mission")
     mission = load(MissionSettings, mi)
@@ -565,6 +715,7 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
         ("mocap_stale_s", "mocap_hold_after_s", "the service would hold before noticing"),
         ("mocap_hold_after_s", "mocap_land_after_s", "it would land before holding"),
     ]
+    order.append(("px4_data_hold_after_s", "px4_data_land_after_s", "it would land before holding"))
     for lo_key, hi_key, why in order:
         if getattr(safety, hi_key) <= getattr(safety, lo_key):
             raise _err(
@@ -582,9 +733,19 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
 
     telemetry = load(TelemetrySettings, s.table("telemetry"))
 
-    log = load(LogSettings, s.table("log"))
+    lg = s.table("log")
+    log = load(LogSettings, lg)
+    if 0 < log.max_total_mb < 2 * log.max_file_mb:
+        raise _err(
+            lg,
+            "max_total_mb",
+            f"{log.max_total_mb:g} MiB must be at least twice log.max_file_mb "
+            f"({log.max_file_mb:g} MiB), or 0 for no cap",
+        )
 
     debug = load(DebugSettings, _optional_table(s, "debug"))
+    ros2 = Ros2Settings.from_section(_optional_table(s, "ros2"))
+    commands = load(CommandSettings, _optional_table(s, "commands"))
     systemd = load(_SystemdSettings, _optional_table(s, "systemd"))
     s.done()
     return ServiceConfig(
@@ -604,4 +765,6 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
         log=log,
         debug=debug,
         systemd_notify=systemd.notify,
+        ros2=ros2,
+        commands=commands,
     )

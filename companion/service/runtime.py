@@ -41,7 +41,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gc
-import json
 import logging
 import math
 import signal
@@ -53,21 +52,24 @@ from typing import Any
 
 import zenoh
 
-from companion.flightlog import FlightLogWriter, log_path
+from companion.flightlog import FlightLogWriter, LogLimits, log_path
 from companion.io.commands import QueryServer, cmd_key, status_key
 from companion.io.jsonfmt import dumps
-from companion.io.mocap import MocapIngest, MocapIngestStats
-from companion.io.px4 import Setpoint, actuator_path_refusal
+from companion.io.mocap import MocapIngest, MocapIngestStats, realtime_minus_monotonic_s
+from companion.io.px4 import Setpoint, StampLimits, actuator_path_refusal
+from companion.io.ratelimit import Verdict
+from companion.io.rmw_session import OdometryPublisher
+from companion.io.rmw_zenoh import ros_namespace_for
 from companion.io.telemetry import TelemetryPublisher
 from companion.io.vehicle import CommandFailed, VehicleLink, route_mavsdk_logs
-from companion.io.zenoh_session import peer_config
+from companion.io.zenoh_session import session_config
 from companion.pipeline import ControlPipeline
-from companion.service.commands import CommandHandler
+from companion.service.commands import CommandHandler, query_limiters
 from companion.service.config import ServiceConfig
 from companion.service.events import WARNING_KINDS, EventLog
 from companion.service.flight import FlightDirector, Px4Action
 from companion.service.inputs import Inputs
-from companion.service.lifecycle import STREAMING, Transition
+from companion.service.lifecycle import CONTROLLING, STREAMING, Transition
 from companion.service.status import LinkFigures, StatusBuilder
 from companion.service.timing import EventTicker, LoopTimer, run_periodic
 from companion.service.watchdog import SetpointWatchdog, SystemdNotifier
@@ -92,17 +94,17 @@ IMU_RATE_REQUEST_EVERY_S = 5.0
 
 
 def zenoh_config(cfg: ServiceConfig) -> zenoh.Config:
-    """The service's Zenoh session config: peer mode, the configured endpoints (on top of
-    ``[zenoh] config_file`` when one is given)."""
+    """The service's Zenoh session config: ``[zenoh] mode`` (peer, or client of a router),
+    the configured endpoints (on top of ``[zenoh] config_file`` when one is given;
+    :func:`companion.io.zenoh_session.session_config`)."""
     z = cfg.zenoh
-    if z.config_file is None:
-        return peer_config(listen=z.listen, connect=z.connect)
-    conf = zenoh.Config.from_file(str(z.config_file))
-    if z.listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(z.listen)))
-    if z.connect:
-        conf.insert_json5("connect/endpoints", json.dumps(list(z.connect)))
-    return conf
+    return session_config(
+        z.mode,
+        listen=z.listen,
+        connect=z.connect,
+        config_file=z.config_file,
+        connect_timeout_s=z.connect_timeout_s if z.mode == "client" else None,
+    )
 
 
 class Service:
@@ -127,6 +129,13 @@ class Service:
             mocap_forward=cfg.mavlink.mocap_forward,
             imu_gyro_max_rad_s=cfg.mavlink.imu_gyro_max_rad_s,
             imu_accel_max_m_s2=cfg.mavlink.imu_accel_max_m_s2,
+            stamp_limits=StampLimits(
+                cfg.mavlink.px4_stamp_max_jump_s, cfg.mavlink.px4_stamp_confirm_samples
+            ),
+            quat_norm_tolerance=cfg.mavlink.px4_quat_norm_tolerance,
+            position_max_m=cfg.mavlink.px4_position_max_m,
+            velocity_max_m_s=cfg.mavlink.px4_velocity_max_m_s,
+            frozen_check=cfg.mavlink.px4_frozen_check,
         )
         self.inputs = Inputs(pipeline.estimator, s, self.link)
         self.watchdog = SetpointWatchdog(
@@ -165,6 +174,7 @@ class Service:
         self.session: Any = None
         self.ingest: MocapIngest | None = None
         self.telemetry: TelemetryPublisher | None = None
+        self.odometry: OdometryPublisher | None = None  # [ros2] publish_odometry
         self.status = StatusBuilder(
             self.director,
             link=self.link,
@@ -174,6 +184,8 @@ class Service:
             watchdog=self.watchdog,
             mocap_stats=self._ingest_stats,
             log_file=lambda: self.log_file,
+            flightlog=lambda: None if self.flightlog is None else self.flightlog.status(),
+            queries=self._query_stats,
         )
         self._servers: list[QueryServer] = []
         self._stop = asyncio.Event()
@@ -212,6 +224,13 @@ class Service:
             self.flightlog = FlightLogWriter(
                 self.log_file,
                 flush_interval_s=cfg.log.flush_interval_s,
+                limits=LogLimits.from_mb(
+                    max_file_mb=cfg.log.max_file_mb,
+                    max_total_mb=cfg.log.max_total_mb,
+                    when_full=cfg.log.when_full,
+                    min_free_mb=cfg.log.min_free_mb,
+                    retry_s=cfg.log.retry_s,
+                ),
                 metadata={
                     "namespace": ns,
                     "controller": cfg.control.controller,
@@ -219,18 +238,42 @@ class Service:
                     "vehicle": cfg.vehicle.name,
                     "config": cfg.source,
                     "start_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                    # the log's Foxglove scene (companion.foxglove_msgs): fence box, body
+                    "fence_min_enu_m": dumps(cfg.safety.fence_min_enu_m),
+                    "fence_max_enu_m": dumps(cfg.safety.fence_max_enu_m),
+                    "arm_length_m": repr(cfg.vehicle.arm_length_m),
                 },
             )
             self.flightlog.start()
             self._log("/session", time.monotonic(), dict(self.flightlog.metadata))
-        self.ingest = MocapIngest(self.session, cfg.mocap, on_sample=self._on_mocap)
+        self.ingest = MocapIngest(
+            self.session, cfg.mocap, on_sample=self._on_mocap, ros_namespace=ros_namespace_for(ns)
+        )
         self.telemetry = TelemetryPublisher(self.session, ns)
         self.telemetry.start()
-        for key, handler in (
-            (cmd_key(ns), self._on_command_query),
-            (status_key(ns), self._on_status_query),
+        if cfg.ros2.publish_odometry:
+            self.odometry = OdometryPublisher(self.session, cfg.ros2, ns)
+            log.info("odometry to ROS 2 (rmw_zenoh) on %s", self.odometry.key)
+        # rate limits per source, answered on Zenoh's thread (fault row 28)
+        cmd_limit, status_limit = query_limiters(cfg.commands, time.monotonic())
+        for srv in (
+            QueryServer(
+                self.session,
+                cmd_key(ns),
+                self._on_command_query,
+                limiter=cmd_limit,
+                limited_reply=self.commands.rate_limited_reply,
+                on_limited=lambda src, v: self._on_query_limited("commands", src, v),
+            ),
+            QueryServer(
+                self.session,
+                status_key(ns),
+                self._on_status_query,
+                limiter=status_limit,
+                reuse_last_reply=True,
+                on_limited=lambda src, v: self._on_query_limited("status queries", src, v),
+            ),
         ):
-            srv = QueryServer(self.session, key, handler)
             srv.start()
             self._servers.append(srv)
         self.watchdog.start()
@@ -244,6 +287,8 @@ class Service:
         # the mocap ingest and telemetry run while we wait for the autopilot
         self._spawn("mocap", self.ingest.run)
         self._spawn("telemetry", self._telemetry_loop)
+        if self.odometry is not None:
+            self._spawn("odometry", self._odometry_loop)
         self._spawn("flightlog", self._flightlog_loop)
         connect = asyncio.ensure_future(self.link.connect(cfg.mavlink.connect_timeout_s))
         stop_wait = asyncio.ensure_future(self._stop.wait())
@@ -341,6 +386,8 @@ class Service:
             srv.close()
         if self.telemetry is not None:
             self.telemetry.close()
+        if self.odometry is not None:
+            self.odometry.close()
         if self.flightlog is not None:
             self._log("/mode", time.monotonic(), _mode("event", "", "stopped", "service stopped"))
             with contextlib.suppress(Exception):
@@ -486,6 +533,8 @@ class Service:
 
     def _on_transition(self, tr: Transition) -> None:
         log.info("state %s -> %s (%s)", tr.old.value, tr.new.value, tr.reason)
+        # in the air: a PX4 sample repeating its stream's last values exactly is frozen
+        self.link.motion_expected = tr.new in CONTROLLING
         if tr.new in STREAMING and tr.old not in STREAMING:
             self.watchdog.arm()
         elif tr.new not in STREAMING:
@@ -527,6 +576,30 @@ class Service:
 
     def _on_command_query(self, payload: bytes) -> str:
         return self.commands.handle(payload, time.monotonic()).to_json()
+
+    def _on_query_limited(self, what: str, source: str, v: Verdict) -> None:
+        """A source went over its rate limit (once per episode; each query is counted)."""
+        c = self.cfg.commands
+        rate = c.rate_hz if what == "commands" else c.status_rate_hz
+        limit = "from all sources" if v.limit == "total" else f"over {rate:g}/s"
+        self.events.add(
+            "command",
+            f"{what} from {source} rate limited ({limit}): each answered at once, not "
+            "executed; counted in status.queries",
+            time.monotonic(),
+        )
+
+    def _query_stats(self) -> dict[str, Any]:
+        """Queries served and rate limited, per queryable (the status' ``queries``)."""
+        return {
+            s.key.rsplit("/", 1)[-1]: {
+                "served": s.served,
+                "limited": s.limited,
+                "dropped": s.dropped,
+                "limits": s.limit_stats(),
+            }
+            for s in self._servers
+        }
 
     def _on_status_query(self, payload: bytes) -> str:
         return dumps(self.status.status(time.monotonic()))
@@ -571,14 +644,36 @@ class Service:
             if self.telemetry is not None:
                 self.telemetry.publish(self.status.telemetry(time.monotonic()))
 
+    async def _odometry_loop(self) -> None:
+        """``[ros2] publish_odometry``: the latest estimate as nav_msgs/msg/Odometry at
+        ``rate_hz`` (companion.io.rmw_session.OdometryPublisher). An output to ROS tools:
+        its errors are logged, never raised (a dead supervised task means a failsafe)."""
+        odo = self.odometry
+        if odo is None:
+            return
+        period = 1.0 / self.cfg.ros2.rate_hz
+        nxt = time.monotonic()
+        failed = False
+        while True:
+            nxt += period
+            await asyncio.sleep(max(0.0, nxt - time.monotonic()))
+            try:
+                odo.publish(self.director.last_estimate, realtime_minus_monotonic_s())
+                failed = False
+            except Exception:
+                if not failed:
+                    log.exception("odometry publish failed")
+                failed = True
+
     async def _link_loop(self) -> None:
         """PX4 forgets requested message rates when it reboots (or a request was lost):
         re-request them when the IMU arrives at less than half the configured rate."""
-        last_n, last_t, last_request = self.link.imu_received, time.monotonic(), -math.inf
+        # arrivals, accepted or not: a stream the ingest rejects (fault row 26) still comes
+        last_n, last_t, last_request = self.link.imu_arrived, time.monotonic(), -math.inf
         while True:
             await asyncio.sleep(IMU_RATE_WINDOW_S)
             now = time.monotonic()
-            n = self.link.imu_received
+            n = self.link.imu_arrived
             rate = (n - last_n) / (now - last_t)
             last_n, last_t = n, now
             self.figures.imu_rate_hz = rate
@@ -607,15 +702,31 @@ class Service:
             self.director.on_link_delay(delay, time.monotonic())
 
     async def _flightlog_loop(self) -> None:
-        warned = False
+        """Watches the flight-log writer (1 Hz; companion.flightlog): an event when logging
+        stops (disk full, a cap, a write error: the writer retries), resumes, or the writer
+        thread dies. The vehicle flies on in every case; ``status`` has ``logging``."""
+        last = "writing"
         while True:
             await asyncio.sleep(1.0)
             fl = self.flightlog
-            if fl is not None and not fl.alive and not warned:
-                warned = True
-                self.events.add(
-                    "error", f"flight log writer stopped: {fl.error!r}", time.monotonic()
-                )
+            if fl is None:
+                continue
+            st = fl.status()
+            state = st["state"]
+            if state != last:
+                now = time.monotonic()
+                if state == "stopped":
+                    self.events.add("error", f"flight log stopped: {st['reason']}", now)
+                elif state == "failed":
+                    self.events.add("error", f"flight log writer died: {st['reason']}", now)
+                elif state == "writing" and last == "stopped":
+                    self.events.add(
+                        "log",
+                        f"flight log resumed in {Path(str(st['file'])).name} "
+                        f"({st['dropped_stopped']} messages lost while stopped)",
+                        now,
+                    )
+            last = state
 
 
 def _same_origin(got: tuple[float, float, float] | None, want: tuple[float, float, float]) -> bool:

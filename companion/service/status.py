@@ -2,16 +2,21 @@
 
 ``<ns>/telemetry`` (20 Hz, :meth:`StatusBuilder.telemetry`, schema
 ``companion.telemetry/1``): ``state``, ``state_age_s``, ``task``, ``px4`` (connected,
-armed, mode, landed, attitude/IMU ages, IMU rate, link delay, slow link), ``pose`` (the
+armed, mode, landed, attitude/IMU ages, IMU rate, link delay, slow link; samples
+``rejected`` at the ingest by stream and reason, ``data_bad_s``, ``imu_degraded``), ``pose`` (the
 estimate), ``reference``, ``error``, ``command`` (the last setpoint sent), ``timing``
 (control, planner: :class:`companion.service.timing.LoopTimer`), ``safety`` (level, flags,
 last safety event, watchdog trips), ``mocap`` (age, frozen, ingest counts, latency),
-``estimator`` (mode, health, position 1-sigma), ``planner``.
+``estimator`` (mode, health, position 1-sigma), ``planner``, ``log`` (the flight log's
+``state``: writing / stopped / failed, the stop ``reason``, messages ``dropped``).
 
 ``<ns>/status`` (a query, :meth:`StatusBuilder.status`) adds ``estimator_stats``,
-``mocap_ingest``, ``counters``, ``watchdog``, ``prearm`` (the failing pre-arm checks on
+``mocap_ingest``, ``counters`` (with ``px4_rejected``, ``px4_clock``), ``queries``
+(commands and status queries served and rate limited, per source), ``watchdog``,
+``logging`` (the flight log in full:
+:meth:`companion.flightlog.FlightLogWriter.status`), ``prearm`` (the failing pre-arm checks on
 the ground, ``[]`` when ready), ``events`` (the last 20, newest last: ``{"t_s", "kind",
-"text"}``) and ``config`` (controller, command path, rates, log file).
+"text"}``) and ``config`` (controller, command path, rates, log file, fence box, arm length).
 """
 
 from __future__ import annotations
@@ -44,6 +49,11 @@ class LinkCounters(Protocol):
 
     @property
     def imu_rejected(self) -> Mapping[str, int]: ...  # dropped where they enter, by reason
+    @property
+    def px4_rejected(self) -> Mapping[str, Mapping[str, int]]: ...  # by stream and reason
+    @property
+    def stamp_events(self) -> Mapping[str, int]: ...  # PX4 restarts, re-anchored clocks
+    def px4_data_bad(self, now_s: float) -> tuple[float, str]: ...  # IMU/attitude all bad
 
 
 class TimerSummary(Protocol):
@@ -106,6 +116,8 @@ class StatusBuilder:
         watchdog: WatchdogFigures,
         mocap_stats: Callable[[], MocapStats | None],
         log_file: Callable[[], Path | None],
+        flightlog: Callable[[], dict[str, Any] | None] = lambda: None,
+        queries: Callable[[], dict[str, Any]] = dict,
     ) -> None:
         self.d = director
         self.link = link
@@ -115,6 +127,8 @@ class StatusBuilder:
         self.watchdog = watchdog
         self._mocap_stats = mocap_stats
         self._log_file = log_file
+        self._flightlog = flightlog  # companion.flightlog.FlightLogWriter.status()
+        self._queries = queries  # served / rate-limited queries per queryable (row 28)
         self._mocap_cache: tuple[float, MocapStats | None] | None = None
 
     def mocap_stats(self, now: float) -> MocapStats | None:
@@ -137,6 +151,11 @@ class StatusBuilder:
             "imu_rate_hz": self.figures.imu_rate_hz,
             "link_delay_s": self.figures.delay_s,  # TIMESYNC round trip (or 2 x IMU lateness)
             "slow_link": d.slow_link.slow,  # rates path on attitude setpoints
+            # samples dropped at the ingest, by stream and reason (fault row 26), and how
+            # long the IMU or attitude has delivered only dropped ones
+            "rejected": self.link.px4_rejected,
+            "data_bad_s": self.link.px4_data_bad(now)[0],
+            "imu_degraded": d.imu_degraded,  # IMU bad: attitude setpoints, PX4 closes attitude
         }
 
     def telemetry(self, now: float) -> dict[str, Any]:
@@ -147,6 +166,7 @@ class StatusBuilder:
         pose = ref = err = None
         if est is not None:
             pose = {
+                "t_s": est.t_s,  # the estimate's own time (monotonic s): scoring against truth
                 "p_enu_m": est.p_enu_m,
                 "v_enu_m_s": est.v_enu_m_s,
                 "q_enu_flu": est.quaternion(),
@@ -204,6 +224,7 @@ class StatusBuilder:
                 "position_std_m": health.position_std_m,
             },
             "planner": d.pipeline.planner.telemetry(),
+            "log": _log_brief(self._flightlog()),
         }
 
     def status(self, now: float) -> dict[str, Any]:
@@ -223,6 +244,11 @@ class StatusBuilder:
                 "rejected": ms.rejected,
                 "queue_dropped": ms.queue_dropped,
                 "loop_latency_p99_ms": ms.loop_latency_p99_s * 1e3,
+                # the key subscribed to; format rmw_zenoh: sequence gaps, ROS publishers
+                "key": getattr(ms, "key", ""),
+                "seq_lost": getattr(ms, "seq_lost", 0),
+                "seq_repeated": getattr(ms, "seq_repeated", 0),
+                "ros_publishers": getattr(ms, "publishers", None),
             },
             counters={
                 **d.counters,
@@ -233,6 +259,8 @@ class StatusBuilder:
                 "mocap_sent": self.link.mocap_sent,
                 "imu_received": self.link.imu_received,
                 "imu_rejected": dict(self.link.imu_rejected),
+                "px4_rejected": self.link.px4_rejected,
+                "px4_clock": dict(self.link.stamp_events),
                 "outputs_clamped": d.stream.guard.clamped_total,
                 "frozen_detections": d.inputs.frozen.detections,
                 "task_restarts": dict(self.figures.task_restarts),
@@ -247,6 +275,8 @@ class StatusBuilder:
             },
             prearm=d.prearm(now) if not d.lifecycle.armed else [],
             events=d.events.last(STATUS_EVENTS),
+            logging=self._flightlog(),
+            queries=self._queries(),
             config={
                 "source": d.cfg.source,
                 "vehicle": d.cfg.vehicle.name,
@@ -255,6 +285,17 @@ class StatusBuilder:
                 "control_rate_hz": d.cfg.control.control_rate_hz,
                 "planner_rate_hz": d.cfg.control.planner_rate_hz,
                 "log_file": str(log_file) if log_file else None,
+                # the ground's 3-D view (companion foxglove): fence box, body size
+                "fence_min_enu_m": d.cfg.safety.fence_min_enu_m,
+                "fence_max_enu_m": d.cfg.safety.fence_max_enu_m,
+                "arm_length_m": d.cfg.vehicle.arm_length_m,
             },
         )
         return msg
+
+
+def _log_brief(st: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Telemetry's ``log``: is the flight log being written, why not, what was lost."""
+    if st is None:
+        return None
+    return {"state": st["state"], "reason": st["reason"], "dropped": st["dropped"]}
