@@ -36,11 +36,12 @@ def stack(tmp_path: Path) -> Iterator[FlightStack]:
 # --- two workers in `make test` (pytest -n 2 --dist loadgroup) -----------------------------------
 #
 # The real-time tests (a simulator, a service, Zenoh and MAVSDK flying in wall-clock time:
-# tests/integration, tests/faults) run one after another on one worker, as they always did: two
-# flights side by side on this 2-core machine would measure each other. The soak runs as a group
-# of its own, so it can fly beside them. Everything else (unit tests, the CPU-bound lockstep
-# flights) runs on the other worker at the lowest CPU priority, so it only takes the CPU the
-# flights leave idle and never delays a simulator or a service.
+# tests/integration, tests/faults, the soak among them) run one after another on one worker, as
+# they always did: two flights side by side on this 2-core machine measure each other (with a
+# soak beside the fleet test, three stacks' SCHED_FIFO processes starved each other and
+# flights failed). Everything else (unit tests, the CPU-bound lockstep flights) runs on the
+# other worker at the lowest CPU priority, so it only takes the CPU the flights leave idle
+# and never delays a simulator or a service.
 
 REALTIME_DIRS = ("integration", "faults")
 LOWEST_NICE = 19
@@ -48,8 +49,6 @@ LOWEST_NICE = 19
 
 def _group(item: pytest.Item) -> str | None:
     path = Path(str(item.path))
-    if path.name == "test_soak.py":
-        return "soak"
     if path.parent.name in REALTIME_DIRS or "integration" in item.keywords:
         return "realtime"
     return None

@@ -41,6 +41,7 @@ from sim.harness import (
     managed_process,
     wait_for,
 )
+from tests.integration.zenoh_security import _private
 
 ZENOH_DIR = ROOT / "config" / "zenoh"
 SHIPPED_USERS_FILE = "/etc/zenoh/fleet-users.txt"
@@ -52,15 +53,6 @@ SHIPPED_VEHICLES = ("quad1", "quad2")  # the namespaces router-secured.json5 nam
 #: through the router, went stale at once (measured, twice)
 ROUTER_FIFO_PRIORITY = 45
 ROLES = ("ground", "monitor", "mocap")
-
-
-def _private(path: Path, text: str) -> Path:
-    """A secret file readable by its owner only (``chmod 600``)."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-    os.chmod(path, 0o600)
-    return path
 
 
 @dataclass(frozen=True)
