@@ -66,6 +66,13 @@ def frd_to_flu(v_frd: Vec3) -> Vec3:
     return np.array([v[0], -v[1], -v[2]])
 
 
+def body_flu_from_world_enu(R_enu_flu: Mat3, v_enu: Vec3) -> Vec3:
+    """A world ENU vector (a velocity, a force) expressed in the body FLU frame of the
+    attitude ``R_enu_flu`` (body -> world): ``R_enu_flu^T v_enu``."""
+    v_flu: Vec3 = np.asarray(R_enu_flu, dtype=float).T @ np.asarray(v_enu, dtype=float)
+    return v_flu
+
+
 # --- rotations ---------------------------------------------------------------------------
 
 

@@ -34,9 +34,9 @@ import threading
 import time
 from typing import Any
 
-import numpy as np
 import zenoh
 
+from companion import frames
 from companion.io.cdr import OdometryMsg, encode_odometry, stamp_from_seconds
 from companion.io.rmw_zenoh import (
     ODOMETRY,
@@ -244,7 +244,7 @@ class OdometryPublisher:
         self._last_t = est.t_s
         sec, nanosec = stamp_from_seconds(est.t_s + realtime_minus_monotonic_s)
         w, x, y, z = (float(v) for v in est.quaternion())
-        v_flu_m_s = np.asarray(est.R_enu_flu).T @ np.asarray(est.v_enu_m_s)  # twist: body
+        v_flu_m_s = frames.body_flu_from_world_enu(est.R_enu_flu, est.v_enu_m_s)  # twist: body
         p, om = est.p_enu_m, est.omega_flu_rad_s
         msg = OdometryMsg(
             stamp_sec=sec,

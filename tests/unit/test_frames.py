@@ -169,3 +169,14 @@ def test_euler_from_quaternion_is_euler_from_matrix(roll: float, pitch: float, y
     assert fr.euler_zyx_from_quat(fr.matrix_to_quat(R)) == pytest.approx(
         (roll, pitch, yaw), abs=1e-7
     )
+
+
+def test_a_world_vector_in_the_body_frame_of_a_yawed_vehicle() -> None:
+    # yawed +90 deg (nose to world north = +y): world north is body forward (+x FLU)
+    R_enu_flu = fr.R_from_euler_zyx(0.0, 0.0, np.pi / 2)
+    np.testing.assert_allclose(
+        fr.body_flu_from_world_enu(R_enu_flu, [0.0, 2.0, 0.0]), [2.0, 0.0, 0.0], atol=1e-12
+    )
+    np.testing.assert_allclose(
+        fr.body_flu_from_world_enu(R_enu_flu, [1.0, 0.0, 0.0]), [0.0, -1.0, 0.0], atol=1e-12
+    )
