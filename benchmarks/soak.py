@@ -34,9 +34,10 @@ Goal checks (``summary``):
   (the residuals are autocorrelated, so the interval is optimistic; ``conclusive`` says
   whether it lies on one side of the goal). A short run cannot show 5 MB/h (RSS moves by
   a megabyte or so as allocations come and go): the CI test bounds it loosely.
-* **no upward trend in lateness**: least squares over one telemetry p99 per 1000 ticks
-  (non-overlapping windows of the loop timer); upward only if the slope's 95 % interval
-  is above zero *and* the rise over the run exceeds ``max(0.1 ms, 10 % of the median)``.
+* **no upward trend in lateness**: the Theil-Sen slope over one telemetry p99 per 1000
+  ticks (non-overlapping windows of the loop timer); upward only if the slope's 95 %
+  interval is above zero *and* the rise over the run exceeds ``max(1 ms, 10 % of the
+  median)`` (1 ms: a tenth of the 10 ms control period).
   The same test on missed deadlines per window.
 * **log growth**: MB/min stated; bounded by the cap: every file of the flight at most
   ``[log] max_file_mb``, all of them at most ``max_total_mb``, each one readable (complete
@@ -93,6 +94,10 @@ RSS_GOAL_MB_PER_H = 5.0
 AIRBORNE = frozenset({"takeoff", "flying", "suspended"})
 #: the service's control-loop timer keeps this many ticks (companion.service.timing)
 TIMER_WINDOW_TICKS = 1000
+# A lateness rise below a tenth of the control period (10 ms at the shipped
+# [control] control_rate_hz = 100) does not move a deadline; smaller "trends" over a short
+# run on a shared machine are the machine, not the service.
+LATENESS_RISE_FLOOR_MS = 1.0
 
 
 @dataclass
@@ -237,10 +242,24 @@ def binned_medians(t: np.ndarray, y: np.ndarray, bin_s: float) -> tuple[np.ndarr
 def trend(
     x_h: Sequence[float], y: Sequence[float], duration_h: float, floor: float
 ) -> dict[str, Any]:
-    """An upward trend: the slope's 95 % interval above 0 and a rise over the run above
-    ``max(floor, 10 % of the median)``; ``upward`` False otherwise."""
-    slope, lo, hi = slope_ci(x_h, y)
-    med = float(np.nanmedian(np.asarray(y, dtype=float))) if len(y) else math.nan
+    """An upward trend: the Theil-Sen slope's 95 % interval above 0 *and* a rise over the
+    run above ``max(floor, 10 % of the median)``; ``upward`` False otherwise.
+
+    Theil-Sen (the median of pairwise slopes, :func:`scipy.stats.theilslopes`) rather than
+    least squares: on a shared machine a few windows hit by a host stall carry tail values
+    several times the rest, and one of them near the end of a short run tilts a
+    least-squares line by more than any leak would (the CI soak's 3-minute run was once
+    flagged for a 0.3 ms "rise" from such windows); the median of slopes ignores up to
+    29 % of such points and still follows a steady rise."""
+    xa, ya = np.asarray(x_h, dtype=float), np.asarray(y, dtype=float)
+    ok = np.isfinite(xa) & np.isfinite(ya)
+    xa, ya = xa[ok], ya[ok]
+    med = float(np.median(ya)) if ya.size else math.nan
+    if xa.size < 3 or np.ptp(xa) == 0.0:
+        slope, lo, hi = math.nan, math.nan, math.nan
+    else:
+        ts = _st.theilslopes(ya, xa, alpha=0.95)
+        slope, lo, hi = float(ts[0]), float(ts[2]), float(ts[3])
     rise = slope * duration_h if math.isfinite(slope) else math.nan
     upward = bool(lo > 0.0 and rise > max(floor, 0.1 * abs(med)))
     return {
@@ -248,7 +267,8 @@ def trend(
         "ci95_per_h": [lo, hi],
         "rise_over_run": rise,
         "median": med,
-        "points": len(y),
+        "points": int(ya.size),
+        "floor": floor,
         "upward": upward,
     }
 
@@ -581,7 +601,7 @@ def analyse(
             lat_v.append(s.lateness_p99_ms)
             last_tick = s.ticks
     hours = duration_s / 3600.0
-    lateness = trend(lat_t, lat_v, hours, 0.1)
+    lateness = trend(lat_t, lat_v, hours, LATENESS_RISE_FLOOR_MS)
     full = [w for w in windows if not w["partial"]] or windows
     missed_trend = trend(
         [(w["start_min"] + 0.5 * w["minutes"]) / 60.0 for w in full],
