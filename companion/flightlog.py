@@ -38,6 +38,13 @@ Crash safety: the writer finishes the MCAP chunk in progress, flushes and ``fsyn
 no summary or footer; :func:`read_flight_log` streams it record by record and stops
 cleanly at the torn end (``truncated = True``).
 
+Memory: mcap's ``Writer`` keeps one ``ChunkIndex`` per finished chunk (with an offset per
+channel) for the file's summary section, so a chunk per second costs about 1.3 KB of RAM
+per second with the service's 15 channels (4.6 MB/h, measured with ``tracemalloc``). It is
+freed when the file is finished: rotation (``max_file_mb``) bounds it to one file's chunks
+(about 1.8 MB at 100 MiB and 4.4 MB/min), which is what the soak sees as slow RSS growth
+that levels off after the first rotation.
+
 Size cap, rotation, disk full (``[log]``, :class:`LogLimits`; checked after each sync):
 
 * **rotation**: before a file would pass ``max_file_mb`` (its size at the sync, twice the

@@ -297,3 +297,50 @@ def test_report_reads_every_file_of_a_rotated_flight(
     assert traces[0].t_s[-1] - traces[0].t_s[0] > 5.9  # the whole hold, over every file
     assert main(["report", str(files[-1]), "--out", str(tmp_path / "r")]) == 0
     assert f"{len(files)} files of this flight" in capsys.readouterr().err
+
+
+def test_the_mcap_chunk_index_grows_per_chunk_and_is_freed_at_each_rotation(
+    tmp_path: Path,
+) -> None:
+    """What the soak's slow RSS growth is: mcap's Writer keeps one ChunkIndex (with a
+    message-index offset per channel) for every chunk it finishes, for the file's summary
+    section, and the writer finishes a chunk at every flush (``flush_interval_s``, 1 s in
+    the shipped config): about 1.3 KB per chunk, 4.6 MB/h. Rotation starts a new Writer,
+    so the growth is bounded by one file's chunks (``max_file_mb``), not by the flight."""
+    import tracemalloc
+
+    mcap_writer = tracemalloc.Filter(True, "*mcap/writer.py")
+    first = tmp_path / "m.mcap"
+    tracemalloc.start()
+    try:
+        w = FlightLogWriter(
+            first,
+            flush_interval_s=0.002,
+            limits=LogLimits(max_file_bytes=256 * KIB, max_total_bytes=0, min_free_bytes=0),
+        )
+        w.start()
+        peak: dict[int, int] = {}  # rotations so far -> most memory mcap's writer held
+        chunks: dict[int, int] = {}  # ... -> chunks finished by then
+        rng = np.random.default_rng(3)
+        n, end = 0, time.monotonic() + 30.0
+        while w.stats.rotations < 5 and time.monotonic() < end:
+            for _ in range(4):
+                n += 1
+                w.write("/estimate", 1000.0 + 1e-3 * n, _estimate(rng))
+            time.sleep(0.002)
+            if n % 200 == 0:
+                snap = tracemalloc.take_snapshot().filter_traces([mcap_writer])
+                held = sum(s.size for s in snap.statistics("filename"))
+                r = w.stats.rotations
+                peak[r] = max(peak.get(r, 0), held)
+                chunks[r] = w.stats.flushes
+        w.close()
+    finally:
+        tracemalloc.stop()
+    assert w.stats.rotations >= 5, w.stats
+    per_file = chunks[0]
+    assert per_file >= 100, chunks  # enough chunks in a file to see them
+    # within the first file it grows with the chunks (so this test sees the growth) ...
+    assert peak[0] > 500 * per_file, (peak, chunks)
+    # ... and a later file holds no more than the first: the old index was freed
+    assert peak[4] < 1.5 * peak[0], (peak, chunks)
