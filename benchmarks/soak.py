@@ -371,6 +371,8 @@ def _fly_again(f: Flight, s: Sample, t0: float, say: Callable[[str], None]) -> d
     say(f"interrupted in state {s.state}: {events[-3:]}; taking off again ...")
     t = time.monotonic()
     ready = f.client.wait_state("ready", 90.0) == "ready"
+    # not ready: the service's failing pre-arm checks say why (its status carries them)
+    st = None if ready else f.client.status()
     r = f.client.takeoff() if ready else None
     up = bool(r and r.get("accepted")) and f.client.wait_state("flying", 30.0) == "flying"
     return {
@@ -379,6 +381,7 @@ def _fly_again(f: Flight, s: Sample, t0: float, say: Callable[[str], None]) -> d
         "events": events,
         "down_s": time.monotonic() - t,
         "flying_again": up,
+        "prearm_failing": None if st is None else st.get("prearm"),
     }
 
 
@@ -444,7 +447,8 @@ def fly(
                         interruptions.append(_fly_again(f, s, t0, say))
                         mission.restart()
                         if not interruptions[-1]["flying_again"]:
-                            say("could not take off again: the soak ends here")
+                            why = interruptions[-1]["prearm_failing"]
+                            say(f"could not take off again (pre-arm: {why}): the soak ends here")
                             break
                 next_sample = max(next_sample + SAMPLE_S, time.monotonic())
             if now >= next_say:
