@@ -3,7 +3,7 @@
     companion run --config config/companion.toml
     companion cmd [--ns quad1] takeoff 1.0
     companion cmd --ns quad1,quad2 land          # one command to several vehicles
-    companion status [--ns quad1]
+    companion status [--ns quad1[,quad2...]]
     companion monitor [--ns quad1,quad2]
     companion router [--listen tcp/0.0.0.0:7447] [--config config/zenoh/router-secured.json5]
     companion foxglove --ns quad1,quad2 [--port 8765]
@@ -16,7 +16,7 @@ Exit codes (also in each ``--help``):
              mavlink.connect_timeout_s; 78 configuration error (the key is named)
     cmd      0 accepted; 1 rejected (the reason is printed); 2 no reply; 64 usage
              (several --ns: 0 all accepted; 2 one did not reply; else 1 one rejected)
-    status   0 reply printed; 2 no reply; 64 usage
+    status   0 reply printed; 2 no reply; 64 usage (several --ns: 2 one did not reply)
     monitor  0 on Ctrl-C (or after --duration); 2 nothing seen with --once; 64 usage
     foxglove 0 on Ctrl-C/SIGTERM (or after --duration); 1 cannot serve on the port; 64 usage
     router   0 stopped by SIGINT/SIGTERM; 1 Zenoh could not start; 78 configuration error
@@ -42,6 +42,7 @@ import math
 import sys
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, NoReturn
@@ -184,19 +185,7 @@ def cmd_cmd(args: argparse.Namespace) -> int:
         if why:
             print(f"companion cmd: --ns {ns!r}: {why}", file=sys.stderr)
             return EXIT_USAGE
-    session = _open_session(args)
-    try:
-        _wait_for_peer(session, args.timeout)
-        if len(targets) == 1:
-            replies = {targets[0]: send_command(session, targets[0], line, args.timeout)}
-        else:  # at once, so that the vehicles hear it together and the wait is one timeout
-            with ThreadPoolExecutor(len(targets)) as pool:
-                futures = {
-                    ns: pool.submit(send_command, session, ns, line, args.timeout) for ns in targets
-                }
-                replies = {ns: fut.result() for ns, fut in futures.items()}
-    finally:
-        session.close()
+    replies = _ask_each(args, targets, lambda s, ns: send_command(s, ns, line, args.timeout))
     for ns, reply in replies.items():
         if reply is None:
             print(
@@ -213,6 +202,25 @@ def cmd_cmd(args: argparse.Namespace) -> int:
     return EXIT_OK if accepted else EXIT_REJECTED
 
 
+def _ask_each(
+    args: argparse.Namespace,
+    targets: list[str],
+    ask: Callable[[Any, str], dict[str, Any] | None],
+) -> dict[str, dict[str, Any] | None]:
+    """``ask(session, ns)`` of every target on one session, all at once (the vehicles hear
+    it together and the wait is one timeout); ``None`` where one did not reply."""
+    session = _open_session(args)
+    try:
+        _wait_for_peer(session, args.timeout)
+        if len(targets) == 1:
+            return {targets[0]: ask(session, targets[0])}
+        with ThreadPoolExecutor(len(targets)) as pool:
+            futures = {ns: pool.submit(ask, session, ns) for ns in targets}
+            return {ns: fut.result() for ns, fut in futures.items()}
+    finally:
+        session.close()
+
+
 def _command_target_error(ns: str) -> str | None:
     """Why ``ns`` cannot be a command's target: a command names its vehicles (a wildcard
     would reach every vehicle that matches, the one not meant included)."""
@@ -226,17 +234,22 @@ def _command_target_error(ns: str) -> str | None:
 def cmd_status(args: argparse.Namespace) -> int:
     from companion.io.commands import get_status
 
-    session = _open_session(args)
-    try:
-        _wait_for_peer(session, args.timeout)
-        reply = get_status(session, args.ns, args.timeout)
-    finally:
-        session.close()
-    if reply is None:
-        print(f"companion status: no reply from {args.ns}/status", file=sys.stderr)
-        return EXIT_NO_REPLY
-    print(json.dumps(reply, indent=None if args.compact else 2))
-    return EXIT_OK
+    targets = _namespaces(args.ns) or ["quad1"]
+    for ns in targets:
+        why = _command_target_error(ns)
+        if why:
+            print(f"companion status: --ns {ns!r}: {why}", file=sys.stderr)
+            return EXIT_USAGE
+    replies = _ask_each(args, targets, lambda s, ns: get_status(s, ns, args.timeout))
+    for ns, reply in replies.items():
+        if reply is None:
+            print(f"companion status: no reply from {ns}/status", file=sys.stderr)
+        if len(targets) == 1:
+            if reply is not None:
+                print(json.dumps(reply, indent=None if args.compact else 2))
+        else:  # one JSON object per vehicle and line: {"ns": ..., "status": {...} or null}
+            print(json.dumps({"ns": ns, "status": reply}))
+    return EXIT_NO_REPLY if any(r is None for r in replies.values()) else EXIT_OK
 
 
 # --- monitor --------------------------------------------------------------------------------------
@@ -580,10 +593,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "status",
         help="print a vehicle's status (JSON)",
-        description="Query <ns>/status.\n\nexit codes: 0 printed; 2 no reply; 64 usage",
+        description="Query <ns>/status.\n\n"
+        "Several vehicles (--ns quad1,quad2): asked at once, one JSON line per vehicle "
+        '({"ns": ..., "status": {...}}; "status": null when it did not reply).\n\n'
+        "exit codes: 0 printed (all replied); 2 no reply (from one); 64 usage",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--ns", default="quad1")
+    p.add_argument(
+        "--ns",
+        action="append",
+        default=None,
+        help="vehicle namespace (default quad1); a comma list or repeated for several "
+        "vehicles; no wildcards",
+    )
     p.add_argument("--compact", action="store_true", help="one line")
     _zenoh_args(p)
     p.set_defaults(fn=cmd_status)

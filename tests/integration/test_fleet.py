@@ -145,7 +145,9 @@ class StandIn:
         reply = json.dumps({"accepted": accept, "reason": "" if accept else "refused by test"})
         self._decl = [
             s.declare_queryable(f"{ns}/cmd", lambda q: self._cmd(q, reply)),
-            s.declare_queryable(f"{ns}/status", lambda q: q.reply(q.key_expr, '{"state": "x"}')),
+            s.declare_queryable(
+                f"{ns}/status", lambda q: q.reply(q.key_expr, json.dumps({"state": "x", "of": ns}))
+            ),
             s.declare_subscriber(
                 f"mocap/{ns}/pose", lambda x: self.poses.append(x.payload.to_bytes())
             ),
@@ -465,6 +467,23 @@ def test_cmd_to_several_vehicles_reports_each_reply(bench: Bench) -> None:
     rc, out, err = cmd("quad*", "kill")  # a wildcard would reach every vehicle: refused
     assert (rc, out) == (64, []) and "no wildcards" in err
     assert "kill" not in q1.commands + q2.commands
+    # status of several: one line per vehicle, asked at once; a silent one is exit 2
+    st = ["status", *ground, "--timeout", "2", "--compact", "--ns"]
+    r = fr.run_cli(*st, "quad1")
+    assert r.returncode == 0 and json.loads(r.stdout) == {"state": "x", "of": "quad1"}
+    r = fr.run_cli(*st, "quad1,quad2")
+    assert r.returncode == 0, r.stderr
+    assert [json.loads(x) for x in r.stdout.splitlines()] == [
+        {"ns": n, "status": {"state": "x", "of": n}} for n in ("quad1", "quad2")
+    ]
+    r = fr.run_cli(*st, "quad2,quad3")
+    assert r.returncode == 2 and "no reply from quad3/status" in r.stderr
+    assert [json.loads(x)["status"] for x in r.stdout.splitlines()] == [
+        {"state": "x", "of": "quad2"},
+        None,
+    ]
+    r = fr.run_cli(*st, "quad*")
+    assert r.returncode == 64 and "no wildcards" in r.stderr
     # a monitor's commands are dropped by the router: no reply (exit 2), nothing reached
     monitor = bench.files.client("monitor")
     r = fr.run_cli(
