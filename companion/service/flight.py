@@ -260,7 +260,8 @@ class FlightDirector:
                 now,
                 est,
                 on_ground=near and st in (State.TAKEOFF, State.LANDING),
-                slow_link=self.slow_link.slow or self.imu_degraded,
+                slow_link=self.slow_link.slow,
+                attitude_setpoints=self.imu_degraded,
                 estimate_at=self.inputs.estimate,
             )
         elif st is State.TOUCHDOWN:  # spool down from the last thrust, collective only
@@ -342,9 +343,11 @@ class FlightDirector:
     def _imu_bad_step(self, imu_bad_s: float, now: float) -> None:
         """Attitude setpoints while PX4's IMU stream is bad (:attr:`imu_degraded`): on once
         it was bad for the estimator's ``imu_timeout_s`` (it runs on mocap alone then), off
-        once it was good again for ``safety.px4_data_resume_after_s``."""
-        if self.cfg.control.command_path != "rates":
-            return
+        once it was good again for ``safety.px4_data_resume_after_s``. On both paths: the
+        rates path's rate setpoints would be flown by PX4 on the IMU it has (fine) but are
+        computed from an attitude the estimator no longer propagates; the actuator path's
+        own attitude loop runs on the IMU's rates and is blind without them, so PX4, which
+        closes attitude on its own sensors, takes the attitude loop over."""
         if imu_bad_s > 0.0:
             self._imu_good_since = None
             if not self.imu_degraded and imu_bad_s >= self.cfg.estimator.imu_timeout_s:

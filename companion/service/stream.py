@@ -55,11 +55,19 @@ class SetpointStream:
         on_ground: bool,
         slow_link: bool,
         estimate_at: Callable[[float], VehicleState | None],
+        attitude_setpoints: bool = False,
     ) -> None:
         """The controller's setpoint (``on_ground``: near the ground in take-off or landing,
-        the disturbance observer holds)."""
-        if slow_link and self.cfg.control.command_path == "rates":  # PX4's loop lags: look ahead
-            t_c = now + self.cfg.control.slow_link_predict_s
+        the disturbance observer holds).
+
+        ``slow_link`` (rates path): attitude setpoints computed ``slow_link_predict_s``
+        ahead. ``attitude_setpoints`` (PX4's IMU bad, either path): attitude setpoints for
+        now, PX4 closing attitude on its own sensors. Either way the disturbance observer
+        holds, so that PX4's slower attitude loop is not learnt as a disturbance."""
+        rates = self.cfg.control.command_path == "rates"
+        if (slow_link and rates) or attitude_setpoints:
+            # on a slow link PX4's loop lags by the link: look ahead by it
+            t_c = now + self.cfg.control.slow_link_predict_s if slow_link and rates else now
             step = self.pipeline.control_step(
                 t_c, on_ground=on_ground, state=estimate_at(t_c) or est, hold_observer=True
             )

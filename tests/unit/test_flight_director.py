@@ -409,6 +409,33 @@ def test_slow_link_switches_to_attitude_setpoints_with_hysteresis() -> None:
     assert not w.d.slow_link.slow and w.sent[-1][2].kind is SetpointKind.RATES
 
 
+@pytest.mark.parametrize("path", ["rates", "actuators"])
+def test_bad_px4_imu_hands_attitude_to_px4_on_either_path(path: str) -> None:
+    """Fault row 26: PX4's IMU rejected at the ingest for the estimator's imu_timeout_s ->
+    attitude setpoints (PX4 closes attitude on its own sensors; the actuator path's own
+    attitude loop would be blind); good again for px4_data_resume_after_s -> back."""
+    w = World(path=path)
+    w.fly_up()
+    normal = SetpointKind.RATES if path == "rates" else SetpointKind.ACTUATORS
+    assert w.sent[-1][2].kind is normal
+    bad_since: list[float | None] = [None]
+    w.vehicle.imu_bad_s = lambda now: 0.0 if bad_since[0] is None else now - bad_since[0]  # type: ignore[attr-defined]
+    bad_since[0] = w.t
+    w.run(0.5 * w.cfg.estimator.imu_timeout_s)
+    assert not w.d.imu_degraded and w.sent[-1][2].kind is normal  # not yet
+    w.run(w.cfg.estimator.imu_timeout_s + 0.05)
+    assert w.d.imu_degraded and w.sent[-1][2].kind is SetpointKind.ATTITUDE
+    assert w.d.state is State.FLYING
+    sp = w.sent[-1][2]
+    assert sp.q_ned_frd is not None and 0.2 < sp.thrust_norm < 0.9  # a hover attitude
+    bad_since[0] = None  # good again
+    w.run(0.5 * w.cfg.safety.px4_data_resume_after_s)
+    assert w.d.imu_degraded  # not yet
+    w.run(0.5 * w.cfg.safety.px4_data_resume_after_s + 0.1)
+    assert not w.d.imu_degraded and w.sent[-1][2].kind is normal
+    assert w.d.state is State.FLYING
+
+
 # --- command decisions ---------------------------------------------------------------------------
 
 
