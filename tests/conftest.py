@@ -54,11 +54,33 @@ def _group(item: pytest.Item) -> str | None:
     return None
 
 
+#: the fixture of the fault matrix's shared flight (tests/faults/conftest.py)
+SHARED_FLIGHT_FIXTURE = "airborne"
+
+
+def _shares_the_flight(item: pytest.Item) -> bool:
+    return SHARED_FLIGHT_FIXTURE in getattr(item, "fixturenames", ())
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # the fly-through rows first (in their order), on one shared flight that then lands for
+    # good: it is built once, not once per module, and never hovers beside another stack
+    items.sort(key=lambda it: not _shares_the_flight(it))  # stable
     for item in items:
         group = _group(item)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
+
+
+@pytest.fixture(autouse=True)
+def _one_stack_at_a_time(request: pytest.FixtureRequest) -> None:
+    """Before a real-time test that does not fly the shared flight, land the shared
+    flight (if any): one stack at a time on this machine."""
+    if _group(request.node) is None or _shares_the_flight(request.node):
+        return
+    from tests.faults.fault_tools import close_shared_flights
+
+    close_shared_flights()
 
 
 @pytest.fixture(autouse=True)

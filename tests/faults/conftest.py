@@ -7,8 +7,9 @@ figures). When ``$FAULTS_RESULTS`` names a file, each test's outcome and figure 
 to it as one JSON line (``python -m benchmarks.faults`` reads it); at the end of a run the
 figures are printed as a table.
 
-Rows that fly through their fault (the vehicle stays in the air) share one flight per test
-module (``airborne``); rows that end the flight (land, kill, failsafe) build their own stack.
+Rows that fly through their fault (the vehicle stays in the air) share one flight for the
+session (``airborne``; they run first, see tests/conftest.py); rows that end the flight
+(land, kill, failsafe) build their own stack, after the shared one has landed.
 """
 
 from __future__ import annotations
@@ -16,15 +17,14 @@ from __future__ import annotations
 import json
 import math
 import os
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import pytest
 
-from sim.harness import Flight, FlightStack, fly_up
+from sim.harness import Flight
+from tests.faults.fault_tools import SharedFlight
 
 RESULTS_ENV = "FAULTS_RESULTS"
 
@@ -122,52 +122,12 @@ def pytest_terminal_summary(terminalreporter: Any) -> None:
 # --- stacks ------------------------------------------------------------------------------
 
 
-class SharedFlight:
-    """One flying stack shared by a module's fly-through rows; rebuilt when a row left
-    the vehicle anywhere but hovering in offboard."""
-
-    def __init__(self, base: Path) -> None:
-        self.base = base
-        self.n = 0
-        self.stack: FlightStack | None = None
-        self.flight: Flight | None = None
-
-    def healthy(self) -> bool:
-        f = self.flight
-        if f is None or f.svc.poll() is not None:
-            return False
-        try:
-            st = f.sim.status()
-        except Exception:
-            return False
-        return (
-            f.client.state() == "flying"
-            and st["mode"] == "Offboard"
-            and st["armed"]
-            and (f.client.last() or {}).get("task", {}).get("kind") in ("hover", "takeoff")
-        )
-
-    def get(self) -> Flight:
-        if not self.healthy():
-            self.close()
-            self.n += 1
-            d = self.base / f"flight{self.n}"
-            d.mkdir(parents=True)
-            self.stack = FlightStack(d)
-            self.flight = self.stack.make()
-            fly_up(self.flight)
-            time.sleep(2.0)  # the take-off transient settles (else it shows in row figures)
-        assert self.flight is not None
-        return self.flight
-
-    def close(self) -> None:
-        if self.stack is not None:
-            self.stack.close()
-        self.stack = self.flight = None
-
-
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def shared_flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SharedFlight]:
+    """One flight for every fly-through row of the session: tests/conftest.py runs the
+    tests that use ``airborne`` first, and closes this flight before any other real-time
+    test, so that it never hovers beside another stack (two stacks on two cores measure
+    each other: row 19's CPU stress once flew with a shared flight hovering beside it)."""
     sf = SharedFlight(tmp_path_factory.mktemp("shared"))
     try:
         yield sf
@@ -177,7 +137,7 @@ def shared_flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SharedFl
 
 @pytest.fixture
 def airborne(shared_flight: SharedFlight) -> Iterator[Flight]:
-    """The module's shared flight, hovering 1 m up in offboard (paper controller, rates);
+    """The session's shared flight, hovering 1 m up in offboard (paper controller, rates);
     faults are cleared and the vehicle re-centred after the test."""
     f = shared_flight.get()
     try:

@@ -7,17 +7,77 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from companion.service.lifecycle import STREAMING
-from sim.harness import Flight
+from sim.harness import Flight, FlightStack, fly_up
 
 #: service states in which it streams setpoints (and owns offboard once airborne)
 STREAMING_STATES = frozenset(s.value for s in STREAMING)
 #: PX4's offboard-loss timeout (the shim's default, as PX4's)
 COM_OF_LOSS_T_S = 1.0
+
+
+# --- the shared flight ---------------------------------------------------------------------
+
+
+class SharedFlight:
+    """One flying stack shared by the fly-through rows (``airborne``); rebuilt when a row
+    left the vehicle anywhere but hovering in offboard. Every instance is in
+    :data:`SHARED_FLIGHTS`, so that :func:`close_shared_flights` can land them all before a
+    test that flies a stack of its own."""
+
+    def __init__(self, base: Path) -> None:
+        SHARED_FLIGHTS.append(self)
+        self.base = base
+        self.n = 0
+        self.stack: FlightStack | None = None
+        self.flight: Flight | None = None
+
+    def healthy(self) -> bool:
+        f = self.flight
+        if f is None or f.svc.poll() is not None:
+            return False
+        try:
+            st = f.sim.status()
+        except Exception:
+            return False
+        return (
+            f.client.state() == "flying"
+            and st["mode"] == "Offboard"
+            and st["armed"]
+            and (f.client.last() or {}).get("task", {}).get("kind") in ("hover", "takeoff")
+        )
+
+    def get(self) -> Flight:
+        if not self.healthy():
+            self.close()
+            self.n += 1
+            d = self.base / f"flight{self.n}"
+            d.mkdir(parents=True)
+            self.stack = FlightStack(d)
+            self.flight = self.stack.make()
+            fly_up(self.flight)
+            time.sleep(2.0)  # the take-off transient settles (else it shows in row figures)
+        assert self.flight is not None
+        return self.flight
+
+    def close(self) -> None:
+        if self.stack is not None:
+            self.stack.close()
+        self.stack = self.flight = None
+
+
+SHARED_FLIGHTS: list[SharedFlight] = []
+
+
+def close_shared_flights() -> None:
+    """Stop every shared flight (a test with its own stack is about to fly)."""
+    for sf in SHARED_FLIGHTS:
+        sf.close()
 
 
 @dataclass(frozen=True)

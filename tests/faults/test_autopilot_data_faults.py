@@ -6,7 +6,7 @@ drop each such sample where it enters (:mod:`companion.io.px4`), count it by str
 reason, fly on through a short burst, and hold on mocap when the IMU stays bad (then
 resume once it is good again).
 
-The tests share the module's flight (``airborne``): two fly through their fault, the last
+The tests share the session's flight (``airborne``): two fly through their fault, the last
 ends the flight (IMU bad and mocap lost: PX4 Land). Times are CLOCK_MONOTONIC, shared by
 the test, the simulator and the service.
 """
@@ -185,8 +185,8 @@ def test_row26_frozen_imu_holds_on_mocap_then_resumes(airborne: Flight, row) -> 
 @pytest.mark.fault_row(26, "bad data from the autopilot (IMU frozen, then mocap lost)", unit="s")
 def test_row26_imu_bad_and_mocap_lost_lands_at_once(airborne: Flight, row) -> None:
     """Nothing left to hold on: PX4 Land as soon as mocap is stale too (the mocap rules
-    alone would hold, then land after safety.mocap_land_after_s). Runs last: it ends the
-    module's flight."""
+    alone would hold, then land after safety.mocap_land_after_s). Runs last of the module:
+    it ends the shared flight (the next fly-through row builds a new one)."""
     f = airborne
     f.sim.call("bad_telemetry", stream="imu", kind="frozen", duration_s=30.0)
     assert f.client.wait_state("suspended", 2.0) == "suspended", f.events()

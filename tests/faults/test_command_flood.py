@@ -6,7 +6,7 @@ from another client must still get through.
 The flooder is a Zenoh session of its own that does not identify itself (a plain
 ``session.get``: no source info), as a foreign tool would; the test's client identifies
 itself (:func:`companion.io.commands.query_json`), so the service counts it apart
-(:mod:`companion.io.ratelimit`). Flies through on the module's shared flight (``airborne``).
+(:mod:`companion.io.ratelimit`). Flies through on the session's shared flight (``airborne``).
 """
 
 from __future__ import annotations

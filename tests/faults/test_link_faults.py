@@ -1,7 +1,7 @@
 """Fault rows 10-13 of issue 6: the MAVLink link to PX4 (short and long loss, packet loss
 with jitter) and an autopilot restart, flown through the real stack.
 
-Rows 10 and 12 fly through their fault on the module's shared flight (``airborne``); rows
+Rows 10 and 12 fly through their fault on the session's shared flight (``airborne``); rows
 11 and 13 end or restart the flight and build their own stack. Every time below is on
 CLOCK_MONOTONIC, which the test, the simulator and the service share.
 """

@@ -1,6 +1,6 @@
 """Fault rows 17-21 and 23: planner failures, too much mass, CPU stress, wall-clock jumps,
 a goto outside the fence, and bad configuration. Rows 17, 18 (+40 % mass), 19, 20 and 21
-fly through their fault on the module's shared flight; 18 (saturation) and 19 (with the
+fly through their fault on the session's shared flight; 18 (saturation) and 19 (with the
 service on its systemd scheduling) build their own."""
 
 from __future__ import annotations
