@@ -72,11 +72,12 @@ message definition that changes between ROS distributions changes its hash: conf
 from __future__ import annotations
 
 import enum
-import hashlib
 import re
 import struct
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Final
+
+import xxhash
 
 from companion.keyexpr import key_expr_error
 from companion.params import (
@@ -369,9 +370,19 @@ class Entity:
         return key
 
     def gid(self) -> bytes:
-        """A 16-byte GID for this entity. rmw_zenoh takes XXH3-128 of the token's key; a
-        BLAKE2b-128 of the same key serves here (no receiver recomputes it: it is an id)."""
-        return hashlib.blake2b(self.keyexpr().encode(), digest_size=GID_BYTES).digest()
+        """The entity's 16-byte GID as rmw_zenoh makes it (ros2/rmw_zenoh
+        ``rmw_zenoh_cpp/src/detail/liveliness_utils.cpp``, ``Entity``'s constructor): XXH3-128
+        (seed 0; ``simplified_xxhash3.cpp`` is stock XXH3) of the liveliness token's key,
+        stored as ``memcpy(gid, &low64, 8)`` then ``&high64`` (little-endian on the hosts
+        ROS 2 runs on), so ROS 2 tools match our attachments' GID to our graph entity."""
+        return gid_of(self.keyexpr().encode())
+
+
+def gid_of(key: bytes) -> bytes:
+    """rmw_zenoh's GID of a liveliness key (:meth:`Entity.gid`): XXH3-128's low 64 bits,
+    then its high 64 bits, each little-endian."""
+    h = xxhash.xxh3_128_intdigest(key)
+    return (h & _U64).to_bytes(8, "little") + (h >> 64).to_bytes(8, "little")
 
 
 def graph_key(domain_id: int) -> str:
@@ -416,6 +427,7 @@ def parse_token(key: str) -> TokenInfo | None:
 
 #: The GID size of ``rmw`` from Jazzy on (``RMW_GID_STORAGE_SIZE``); Humble's is 24.
 GID_BYTES: Final = 16
+_U64: Final = (1 << 64) - 1
 _GID_SIZES: Final = (16, 24)
 #: The attachment rmw_zenoh sends today: int64, int64, LEB128(16), 16 bytes.
 ATTACHMENT_BYTES: Final = 8 + 8 + 1 + GID_BYTES

@@ -38,6 +38,7 @@ from companion.io.rmw_zenoh import (
     decode_attachment,
     demangle,
     encode_attachment,
+    gid_of,
     graph_key,
     mangle,
     parse_token,
@@ -162,9 +163,16 @@ def test_namespaces_and_topics_are_mangled_in_tokens_only() -> None:
     assert info is not None and info.namespace == "/vrpn_mocap"
     assert info.topic == "/vrpn_mocap/quad/pose"
     assert demangle(mangle("/a/b")) == "/a/b" and mangle("/a/b") == "%a%b"
-    assert len(e.gid()) == 16 and e.gid() == e.gid()
+    assert len(e.gid()) == 16 and e.gid() == gid_of(e.keyexpr().encode())
     other = Entity(0, "ab", 3, 5, EntityKind.PUBLISHER, "client", namespace="/vrpn_mocap", topic=t)
     assert other.gid() != e.gid()
+
+
+def test_gid_is_xxh3_128_low_half_first_as_rmw_zenoh_stores_it() -> None:
+    """XXH3-128 of the empty input is 99aa06d3014798d8 6001c324468d497f (xxHash's published
+    test vector: high64, low64); rmw_zenoh memcpy's low64 then high64 on a little-endian
+    host (liveliness_utils.cpp)."""
+    assert gid_of(b"").hex() == "7f498d4624c30160" + "d8984701d306aa99"
 
 
 def test_qos_is_written_compactly_with_rmw_zenohs_defaults_left_empty() -> None:
