@@ -96,16 +96,37 @@ def fleet_files(directory: Path, users: Sequence[str] = (*SHIPPED_VEHICLES, *ROL
 
 
 def client_session(
-    router: str, user: str | None = None, password: str | None = None
+    router: str,
+    user: str | None = None,
+    password: str | None = None,
+    tls: dict[str, Any] | None = None,
 ) -> zenoh.Session:
-    """A client session of ``router`` with these credentials (raises ``zenoh.ZError``
-    when the router refuses them: Zenoh's client open fails at once)."""
+    """A client session of ``router`` with these credentials and ``transport/link/tls``
+    keys (raises ``zenoh.ZError`` when the router refuses them: Zenoh's client open fails
+    at once)."""
     conf = session_config("client", connect=[router])
     if user is not None:
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
     if password is not None:
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+    for k, v in (tls or {}).items():
+        conf.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
     return zenoh.open(conf)
+
+
+def with_router_tls(files: FleetFiles, cert: Path, key: Path) -> Path:
+    """router-secured.json5 as README "A fleet through a router" secures it with TLS: the
+    shipped file plus a ``transport/link/tls`` block with the router's certificate and key
+    (the clients verify it against the CA; user/password and the ACL stay as they are)."""
+    text = files.router.read_text()
+    anchor = "  transport: {\n    auth: {"
+    assert anchor in text
+    tls = json.dumps({"listen_certificate": str(cert), "listen_private_key": str(key)})
+    path = files.dir / "router-secured-tls.json5"
+    path.write_text(
+        text.replace(anchor, f"  transport: {{\n    link: {{ tls: {tls} }},\n    auth: {{")
+    )
+    return path
 
 
 @contextlib.contextmanager
@@ -114,11 +135,15 @@ def router_process(
     log: Path,
     port: int | None = None,
     fifo_priority: int | None = ROUTER_FIFO_PRIORITY,
+    scheme: str = "tcp",
 ) -> Iterator[tuple[str, subprocess.Popen[bytes]]]:
-    """``companion router [--config CONFIG] --listen tcp/127.0.0.1:PORT`` (on SCHED_FIFO
-    ``fifo_priority`` where permitted); yields the endpoint and the process once the router
-    prints that it listens (ends with the context)."""
+    """``companion router [--config CONFIG] --listen tcp/127.0.0.1:PORT`` (``scheme``
+    ``tls``: a TLS locator; on SCHED_FIFO ``fifo_priority`` where permitted); yields the
+    endpoint and the process once the router prints that it listens (ends with the
+    context)."""
     endpoint = tcp_endpoint(port or free_tcp_port())
+    if scheme != "tcp":
+        endpoint = f"{scheme}/" + endpoint.split("/", 1)[1]
     cmd = [PY, "-m", "companion.cli", "router", "--listen", endpoint]
     cmd += ["--config", str(config)] if config is not None else []
     with managed_process(cmd, log, fifo_priority=fifo_priority) as proc:

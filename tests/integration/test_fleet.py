@@ -39,6 +39,7 @@ from companion.service.flight import PATH_LEAD_S
 from sim.harness import PY, ROOT, Flight, wait_for, write_service_config
 from tests.faults.fault_tools import Recorder
 from tests.integration import fleet_rig as fr
+from tests.integration import zenoh_security as zs
 
 FLEET_FILES = [
     "router.json5",
@@ -437,6 +438,53 @@ def test_why_the_secured_router_has_both_halves(
             b.close()
     assert (got["telemetry"], got["telemetry_wildcard"]) == (telemetry, wildcard)
     assert got["status"] == BOTH  # the rest of the policy still works
+
+
+@pytest.mark.integration
+@pytest.mark.skipif(not zs.have_openssl(), reason="needs the openssl command line")
+def test_tls_through_the_router_proves_the_router_and_keeps_the_acl(tmp_path: Path) -> None:
+    """The secured router on a TLS locator (README "A fleet through a router": the shipped
+    file plus the router's certificate): clients that trust the fleet's CA reach each
+    other through it; one that does not trust it, a wrong password, or plain TCP to the
+    TLS port get no session; per-vehicle access control is unchanged."""
+    files = fr.fleet_files(tmp_path / "secrets")
+    pki = zs.make_pki(tmp_path / "pki", ("router",))
+    rogue_ca = zs.make_pki(tmp_path / "rogue", (), ca_name="rogue-ca").ca
+    trust = {"root_ca_certificate": str(pki.ca)}
+    conf = fr.with_router_tls(files, pki.cert("router"), pki.key("router"))
+    with fr.router_process(conf, tmp_path / "router.log", scheme="tls") as (ep, _):
+        assert ep.startswith("tls/127.0.0.1:")
+        sessions = [
+            fr.client_session(ep, u, files.passwords[u], trust)
+            for u in ("quad1", "ground", "quad2")
+        ]
+        quad1, ground, quad2 = sessions
+        try:
+            got: dict[str, list[bytes]] = {"ground": [], "quad2": []}
+            subs = [
+                s.declare_subscriber(
+                    "quad1/telemetry", lambda x, who=who: got[who].append(x.payload.to_bytes())
+                )
+                for who, s in (("ground", ground), ("quad2", quad2))
+            ]
+            pub = quad1.declare_publisher("quad1/telemetry")
+            t_end = time.monotonic() + 5.0
+            while len(got["ground"]) < 20 and time.monotonic() < t_end:
+                pub.put(b'{"state": "flying"}')
+                time.sleep(0.02)
+            assert len(got["ground"]) >= 20, got  # through the router, over TLS
+            assert got["quad2"] == []  # another vehicle's telemetry: denied, as over TCP
+            for who, password, tls, where in (
+                ("ground", files.passwords["ground"], {"root_ca_certificate": str(rogue_ca)}, ep),
+                ("ground", "wrong-password", trust, ep),
+                ("ground", files.passwords["ground"], None, "tcp/" + ep.split("/", 1)[1]),
+            ):
+                with pytest.raises(zenoh.ZError):
+                    fr.client_session(where, who, password, tls).close()  # type: ignore[no-untyped-call]
+            del subs
+        finally:
+            for s in sessions:
+                s.close()  # type: ignore[no-untyped-call]
 
 
 # --- the ground commands through the router ------------------------------------------------
