@@ -74,7 +74,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 @pytest.fixture(autouse=True)
 def _one_stack_at_a_time(request: pytest.FixtureRequest) -> None:
-    """Before a real-time test that does not fly the shared flight, land the shared
+    """Before a real-time test that does not fly the shared flight, stop the shared
     flight (if any): one stack at a time on this machine."""
     if _group(request.node) is None or _shares_the_flight(request.node):
         return

@@ -9,7 +9,7 @@ figures are printed as a table.
 
 Rows that fly through their fault (the vehicle stays in the air) share one flight for the
 session (``airborne``; they run first, see tests/conftest.py); rows that end the flight
-(land, kill, failsafe) build their own stack, after the shared one has landed.
+(land, kill, failsafe) build their own stack, after the shared one is stopped.
 """
 
 from __future__ import annotations

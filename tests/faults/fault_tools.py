@@ -27,7 +27,7 @@ COM_OF_LOSS_T_S = 1.0
 class SharedFlight:
     """One flying stack shared by the fly-through rows (``airborne``); rebuilt when a row
     left the vehicle anywhere but hovering in offboard. Every instance is in
-    :data:`SHARED_FLIGHTS`, so that :func:`close_shared_flights` can land them all before a
+    :data:`SHARED_FLIGHTS`, so that :func:`close_shared_flights` can stop them all before a
     test that flies a stack of its own."""
 
     def __init__(self, base: Path) -> None:
