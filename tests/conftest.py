@@ -63,8 +63,9 @@ def _shares_the_flight(item: pytest.Item) -> bool:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    # the fly-through rows first (in their order), on one shared flight that then lands for
-    # good: it is built once, not once per module, and never hovers beside another stack
+    # the fly-through rows first (in their order), on one shared flight, stopped before the
+    # first test with a stack of its own: built once, not once per module, and never
+    # flying beside another stack
     items.sort(key=lambda it: not _shares_the_flight(it))  # stable
     for item in items:
         group = _group(item)
