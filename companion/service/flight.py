@@ -363,7 +363,8 @@ class FlightDirector:
         elif now - self._imu_good_since >= self.cfg.safety.px4_data_resume_after_s:
             self.imu_degraded = False
             self._imu_good_since = None
-            self.event("link", "PX4 IMU data good again: rate setpoints", now)
+            kind = "rate" if self.cfg.control.command_path == "rates" else "actuator"
+            self.event("link", f"PX4 IMU data good again: {kind} setpoints", now)
 
     def log_mode(self, kind: str, old: str, new: str, reason: str, now: float) -> None:
         self._log("/mode", now, {"kind": kind, "old": old, "new": new, "reason": reason})

@@ -61,15 +61,21 @@ class SetpointStream:
         the disturbance observer holds).
 
         ``slow_link`` (rates path): attitude setpoints computed ``slow_link_predict_s``
-        ahead. ``attitude_setpoints`` (PX4's IMU bad, either path): attitude setpoints for
-        now, PX4 closing attitude on its own sensors. Either way the disturbance observer
-        holds, so that PX4's slower attitude loop is not learnt as a disturbance."""
+        ahead, the disturbance observer held (PX4's slower loop is not learnt as a
+        disturbance). ``attitude_setpoints`` (PX4's IMU bad, either path): attitude
+        setpoints for now, PX4 closing attitude on its own sensors. On the rates path the
+        observer holds: what it learnt with PX4's rate loop under it stays true (fault row
+        26 holds a frozen-IMU hover to 0.6-2.4 cm). On the actuator path it adapts: it had
+        learnt the steady attitude offset of our own torque loop, which PX4 does not have,
+        and held it drifted a hover 55 cm in 3 s; adapting, 17 cm and back under 10 cm (a
+        frozen IMU, measured on the full stack; blind on the frozen IMU instead, 105 cm in
+        4 s)."""
         rates = self.cfg.control.command_path == "rates"
         if (slow_link and rates) or attitude_setpoints:
             # on a slow link PX4's loop lags by the link: look ahead by it
             t_c = now + self.cfg.control.slow_link_predict_s if slow_link and rates else now
             step = self.pipeline.control_step(
-                t_c, on_ground=on_ground, state=estimate_at(t_c) or est, hold_observer=True
+                t_c, on_ground=on_ground, state=estimate_at(t_c) or est, hold_observer=rates
             )
             command: ControlCommand = AttitudeThrustCommand(
                 step.output.R_ref_enu_flu, step.output.thrust_N
