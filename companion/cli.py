@@ -179,12 +179,9 @@ def cmd_cmd(args: argparse.Namespace) -> int:
     except CommandError as exc:
         print(f"companion cmd: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    targets = _namespaces(args.ns) or ["quad1"]
-    for ns in targets:
-        why = _command_target_error(ns)
-        if why:
-            print(f"companion cmd: --ns {ns!r}: {why}", file=sys.stderr)
-            return EXIT_USAGE
+    targets = _targets(args, "cmd")
+    if targets is None:
+        return EXIT_USAGE
     replies = _ask_each(args, targets, lambda s, ns: send_command(s, ns, line, args.timeout))
     for ns, reply in replies.items():
         if reply is None:
@@ -200,6 +197,29 @@ def cmd_cmd(args: argparse.Namespace) -> int:
         return EXIT_NO_REPLY
     accepted = all(r is not None and r.get("accepted") is True for r in replies.values())
     return EXIT_OK if accepted else EXIT_REJECTED
+
+
+def _target_args(p: argparse.ArgumentParser) -> None:
+    """``--ns`` of the commands that ask named vehicles (cmd, status)."""
+    p.add_argument(
+        "--ns",
+        action="append",
+        default=None,
+        help="vehicle namespace (default quad1); a comma list or repeated for several "
+        "vehicles; no wildcards",
+    )
+
+
+def _targets(args: argparse.Namespace, verb: str) -> list[str] | None:
+    """The vehicles ``--ns`` names (default quad1); ``None`` after printing why one of them
+    cannot be asked."""
+    targets = _namespaces(args.ns) or ["quad1"]
+    for ns in targets:
+        why = _command_target_error(ns)
+        if why:
+            print(f"companion {verb}: --ns {ns!r}: {why}", file=sys.stderr)
+            return None
+    return targets
 
 
 def _ask_each(
@@ -234,12 +254,9 @@ def _command_target_error(ns: str) -> str | None:
 def cmd_status(args: argparse.Namespace) -> int:
     from companion.io.commands import get_status
 
-    targets = _namespaces(args.ns) or ["quad1"]
-    for ns in targets:
-        why = _command_target_error(ns)
-        if why:
-            print(f"companion status: --ns {ns!r}: {why}", file=sys.stderr)
-            return EXIT_USAGE
+    targets = _targets(args, "status")
+    if targets is None:
+        return EXIT_USAGE
     replies = _ask_each(args, targets, lambda s, ns: get_status(s, ns, args.timeout))
     for ns, reply in replies.items():
         if reply is None:
@@ -579,13 +596,7 @@ def build_parser() -> argparse.ArgumentParser:
         "exit codes: 0 accepted (by all); 1 rejected (by one); 2 no reply (from one); "
         "64 usage",
     )
-    p.add_argument(
-        "--ns",
-        action="append",
-        default=None,
-        help="vehicle namespace (default quad1); a comma list or repeated for several "
-        "vehicles; no wildcards",
-    )
+    _target_args(p)
     _zenoh_args(p)
     p.add_argument("words", nargs=argparse.REMAINDER, help="the command line")
     p.set_defaults(fn=cmd_cmd)
@@ -599,13 +610,7 @@ def build_parser() -> argparse.ArgumentParser:
         "exit codes: 0 printed (all replied); 2 no reply (from one); 64 usage",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument(
-        "--ns",
-        action="append",
-        default=None,
-        help="vehicle namespace (default quad1); a comma list or repeated for several "
-        "vehicles; no wildcards",
-    )
+    _target_args(p)
     p.add_argument("--compact", action="store_true", help="one line")
     _zenoh_args(p)
     p.set_defaults(fn=cmd_status)
