@@ -330,6 +330,22 @@ def render_monitor(vehicles: dict[str, dict[str, Any]], alive: set[str], now: fl
     return "\n".join(lines)
 
 
+def _monitored(patterns: list[str], alive: set[str]) -> set[str]:
+    """The vehicles ``monitor --once`` waits for: the patterns without wildcards, and the
+    live vehicles (``<ns>/alive`` tokens) that a wildcard pattern matches."""
+    import zenoh
+
+    out = {p for p in patterns if not any(c in p for c in "*$")}
+    for p in patterns:
+        if any(c in p for c in "*$"):
+            try:
+                k = zenoh.KeyExpr(f"{p}/telemetry")
+                out |= {ns for ns in alive if k.intersects(zenoh.KeyExpr(f"{ns}/telemetry"))}
+            except zenoh.ZError:
+                continue  # not a key expression: the subscription says so
+    return out
+
+
 def cmd_monitor(args: argparse.Namespace) -> int:
     from companion.io.telemetry import TelemetryListener, alive_namespaces
 
@@ -341,7 +357,8 @@ def cmd_monitor(args: argparse.Namespace) -> int:
             vehicles[ns] = {"rx": time.monotonic(), "msg": msg}
 
     session = _open_session(args)
-    listener = TelemetryListener(session, _namespaces(args.ns) or ["*"], on_msg)
+    patterns = _namespaces(args.ns) or ["*"]
+    listener = TelemetryListener(session, patterns, on_msg)
     out = sys.stdout
     tty = out.isatty() and not args.plain
     t_end = time.monotonic() + args.duration if args.duration else math.inf
@@ -350,12 +367,18 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     try:
         if args.once:
             t_stop = time.monotonic() + args.timeout
-            while time.monotonic() < t_stop and not vehicles:
+            alive = set(alive_namespaces(session, min(1.0, args.timeout)))
+            # one screen of every vehicle: the named ones, or every live one the patterns
+            # match (the first to report is not all of them)
+            want = _monitored(patterns, alive)
+            while time.monotonic() < t_stop:
+                with lock:
+                    seen = set(vehicles)
+                if seen and want <= seen:
+                    break
                 time.sleep(0.05)
             with lock:
-                screen = render_monitor(
-                    dict(vehicles), set(alive_namespaces(session, 1.0)), time.monotonic()
-                )
+                screen = render_monitor(dict(vehicles), alive, time.monotonic())
             out.write(screen + "\n")
             return EXIT_OK if vehicles else EXIT_NO_REPLY
         if tty:

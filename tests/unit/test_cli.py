@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.cli import EXIT_CONFIG, EXIT_USAGE, main, render_monitor
+from companion.cli import EXIT_CONFIG, EXIT_USAGE, _monitored, main, render_monitor
 
 pytestmark = pytest.mark.unit
 
@@ -58,3 +58,14 @@ def test_monitor_screen_shows_each_vehicle() -> None:
     assert "[quad1] flying" in screen and "[quad2] flying" in screen
     assert "error 3.4 cm" in screen and "+1.50" in screen
     assert "[STALE 5.5 s]" in screen and "no token" in screen
+
+
+def test_monitor_once_waits_for_every_vehicle_it_is_asked_about() -> None:
+    """``monitor --once`` prints when every vehicle it watches has reported, not the first:
+    through a router the second vehicle's telemetry may come 50 ms after the first's."""
+    alive = {"quad1", "quad2", "lab/quad3"}
+    assert _monitored(["*"], alive) == {"quad1", "quad2"}
+    assert _monitored(["**"], alive) == alive
+    assert _monitored(["quad1", "quad9"], alive) == {"quad1", "quad9"}  # named: all of them
+    assert _monitored(["quad$*"], alive) == {"quad1", "quad2"}
+    assert _monitored(["lab/*", "quad2"], alive) == {"lab/quad3", "quad2"}
