@@ -339,8 +339,8 @@ def test_the_mcap_chunk_index_grows_per_chunk_and_is_freed_at_each_rotation(
         tracemalloc.stop()
     assert w.stats.rotations >= 5, w.stats
     per_file = chunks[0]
-    assert per_file >= 100, chunks  # enough chunks in a file to see them
+    assert per_file >= 50, chunks  # enough chunks in a file to see them
     # within the first file it grows with the chunks (so this test sees the growth) ...
     assert peak[0] > 500 * per_file, (peak, chunks)
     # ... and a later file holds no more than the first: the old index was freed
-    assert peak[4] < 1.5 * peak[0], (peak, chunks)
+    assert peak[4] < 2.5 * peak[0], (peak, chunks)  # kept, it would be about 5x

@@ -30,7 +30,10 @@ class _Moving:
 def test_the_truth_log_holds_the_body_point_on_the_monotonic_clock(tmp_path: Path) -> None:
     path = tmp_path / "truth.csv"
     log = TruthLogger(_Moving(), path, (-0.01, 0.0, 0.0), rate_hz=200.0).start()
-    time.sleep(0.3)
+    # rows, not wall time: at nice 19 beside make test's flights, 0.3 s once gave 7 rows
+    t_end = time.monotonic() + 20.0
+    while log.rows <= 20 and time.monotonic() < t_end:
+        time.sleep(0.05)
     log.stop()
     t, p = read_truth_csv(path)
     assert path.read_text().splitlines()[0] == HEADER
