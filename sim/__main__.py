@@ -23,6 +23,9 @@ simulator on its own ports):
     --mocap-key K --mocap-frame F --mocap-latency S          what it publishes
     --mocap-format rmw_zenoh --mocap-topic T --ros-domain-id D  publish as a ROS 2 driver
                                       on rmw_zenoh (key, attachment, liveliness tokens)
+    --mocap-format natnet --natnet-port P --natnet-body NAME   stream as OptiTrack Motive
+                                      does (sim.natnet: NatNet 4.0 on 127.0.0.1, y-up), for
+                                      companion mocap --system optitrack; no Zenoh
     --no-mocap                        the autopilot alone
     --truth-log FILE                  the true mocap body point as CSV (sim.truth), for
                                       companion report --truth
@@ -95,12 +98,17 @@ class RunMocap:
     key: str = string(default="mocap/quad1/pose", doc="Zenoh key of the published poses")
     frame: str = string(choices=("enu", "ned", "yup"), default="enu", doc="published frame")
     format: str = string(
-        choices=("bridge", "rmw_zenoh"),
+        choices=("bridge", "rmw_zenoh", "natnet"),
         default="bridge",
-        doc="bridge: CDR on `key`; rmw_zenoh: as a ROS 2 driver on rmw_zenoh (sim.mocap)",
+        doc="bridge: CDR on `key`; rmw_zenoh: as a ROS 2 driver on rmw_zenoh (sim.mocap); "
+        "natnet: as OptiTrack Motive streams (sim.natnet), for companion mocap, no Zenoh",
     )
     domain_id: int = integer(0, 232, "ROS_DOMAIN_ID", default=0, doc="format rmw_zenoh")
     topic: str = string(default="/vrpn_mocap/quad/pose", doc="format rmw_zenoh: ROS topic")
+    natnet_port: int = integer(
+        1, 65535, "UDP port", default=1510, doc="format natnet: the command port (Motive's 1510)"
+    )
+    natnet_body: str = string(default="quad", doc="format natnet: the rigid body's name")
 
 
 @settings
@@ -165,6 +173,8 @@ def _with_options(
         ("mocap_format", "format"),
         ("mocap_topic", "topic"),
         ("ros_domain_id", "domain_id"),
+        ("natnet_port", "natnet_port"),
+        ("natnet_body", "natnet_body"),
     ):
         if getattr(args, opt) is not None:
             mocap[key] = getattr(args, opt)
@@ -196,6 +206,8 @@ def _with_options(
             "--zenoh-mode client needs the router: --zenoh-connect tcp/HOST:7447 (or a "
             "--zenoh-config file naming it)"
         )
+    if run.mocap.format == "natnet" and args.mocap_frame is None:
+        run = replace(run, mocap=replace(run.mocap, frame="yup"))  # Motive's default up axis
     if run.mocap.format == "rmw_zenoh":  # a bad topic or domain id is a configuration error
         from sim.mocap import rmw_topic_key
 
@@ -326,9 +338,18 @@ def _run(args: argparse.Namespace) -> int:
                 autopilot, Path(args.truth_log), world.mocap.body_point_flu_m
             ).start()
         if not args.no_mocap:
+            natnet = None
+            if run.mocap.format == "natnet":
+                from sim.mocap import NATNET_BODY_ID
+                from sim.natnet import NatNetServer
+
+                natnet = NatNetServer(
+                    [(NATNET_BODY_ID, run.mocap.natnet_body)], command_port=run.mocap.natnet_port
+                )
             publisher = MocapPublisher(
-                _mocap_session(run, args.zenoh_connect),
+                None if natnet else _mocap_session(run, args.zenoh_connect),
                 autopilot,  # its physics' true state, stamped with the tick it belongs to
+                natnet=natnet,
                 key=run.mocap.key,
                 rmw_zenoh=_rmw_topic(run.mocap),
                 rate_hz=world.mocap.rate_hz,
@@ -341,13 +362,20 @@ def _run(args: argparse.Namespace) -> int:
             control = ControlServer(
                 parts(autopilot, pub, lambda: _status(autopilot, pub)), run.control_port
             ).start()
-        mocap = (
-            "no mocap"
-            if publisher is None
-            else f"mocap{' (rmw_zenoh)' if publisher.rmw_zenoh else ''} on Zenoh key "
-            f"{publisher.key} "
-            f"{_where(run, args.zenoh_connect)}"
-        )
+        if publisher is None:
+            mocap = "no mocap"
+        elif publisher.natnet is not None:
+            nn = publisher.natnet
+            mocap = (
+                f"mocap as OptiTrack Motive (NatNet 4.0, rigid body {run.mocap.natnet_body!r}, "
+                f"frame {run.mocap.frame}) on udp/{nn.host}:{nn.command_port}, frames to "
+                f"each client at port {nn.data_port}"
+            )
+        else:
+            mocap = (
+                f"mocap{' (rmw_zenoh)' if publisher.rmw_zenoh else ''} on Zenoh key "
+                f"{publisher.key} {_where(run, args.zenoh_connect)}"
+            )
         print(
             f"sim: vehicle {ap_cfg.vehicle} ({autopilot.model_name}) sending MAVLink to "
             f"{ap_cfg.remote_host}:{ap_cfg.remote_port} in conditions {world.name}"
@@ -448,9 +476,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--mocap-latency", type=float, help="the mocap model's latency, s")
     r.add_argument(
         "--mocap-format",
-        choices=("bridge", "rmw_zenoh"),
-        help="bridge (CDR on the key) or rmw_zenoh",
+        choices=("bridge", "rmw_zenoh", "natnet"),
+        help="bridge (CDR on the key), rmw_zenoh, or natnet (as OptiTrack Motive; frame yup "
+        "unless --mocap-frame says otherwise)",
     )
+    r.add_argument("--natnet-port", type=int, help="format natnet: the command port (1510)")
+    r.add_argument("--natnet-body", help="format natnet: the rigid body's name (quad)")
     r.add_argument("--mocap-topic", help="format rmw_zenoh: the ROS 2 topic")
     r.add_argument("--ros-domain-id", type=int, help="format rmw_zenoh: ROS_DOMAIN_ID")
     r.add_argument("--no-mocap", action="store_true", help="the autopilot alone")

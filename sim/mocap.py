@@ -45,6 +45,11 @@ inside them, so a publisher catching up after a stall does not fault older sampl
   mocap system: ``ned`` or ``yup`` while the service expects ``enu``);
 * :meth:`MocapPublisher.clear_faults`.
 
+With ``natnet=NatNetServer(...)`` (:mod:`sim.natnet`) it streams as OptiTrack Motive does
+instead, with no Zenoh: each sample is a NatNet frame of one rigid body (id
+:data:`NATNET_BODY_ID`), sent to every client of the server, in the publisher's ``frame``
+(Motive's default is ``yup``); the same model, latency and fault hooks apply.
+
 ``start()`` opens the publisher's own Zenoh session and a daemon thread; ``stop()`` ends the
 thread and always undeclares the publisher and closes the session, also after errors.
 """
@@ -81,8 +86,12 @@ from companion.io.rmw_zenoh import (
 )
 from companion.types import MocapSample, VehicleState
 from sim.mocap_model import MocapConfig, MocapModel
+from sim.natnet import NatNetServer, RigidBodyPose
 
 log = logging.getLogger(__name__)
+
+#: The simulated vehicle's id in a NatNet stream (Motive numbers its rigid bodies from 1).
+NATNET_BODY_ID = 1
 
 
 class MocapModelLike(Protocol):
@@ -207,7 +216,7 @@ class MocapPublisher:
 
     def __init__(
         self,
-        zenoh_config: zenoh.Config,
+        zenoh_config: zenoh.Config | None,
         source: PoseSource,
         *,
         key: str = default_key(),
@@ -218,6 +227,7 @@ class MocapPublisher:
         frame_id: str = "world",
         congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
         rmw_zenoh: RmwMocapTopic | None = None,
+        natnet: NatNetServer | None = None,
     ) -> None:
         if rate_hz is None:  # a MocapModel knows its rate; 120 Hz otherwise
             rate_hz = model.config.rate_hz if isinstance(model, MocapModel) else 120.0
@@ -231,7 +241,10 @@ class MocapPublisher:
         self._zconf = zenoh_config
         self._source = source
         self.rmw_zenoh = rmw_zenoh
+        self.natnet = natnet
         self.key = key if rmw_zenoh is None else rmw_topic_key(rmw_zenoh)
+        if natnet is not None:
+            self.key = f"natnet udp/{natnet.host}:{natnet.command_port}"
         self.rate_hz = rate_hz
         self.model: MocapModelLike = model if model is not None else PerfectMocap()
         self.frame = MocapFrame(frame)
@@ -245,8 +258,9 @@ class MocapPublisher:
         self._publisher: Any = None
         self._node: RmwNode | None = None
         self._t0 = 0.0
-        #: (publish_at, seq, payload, measurement time) heap
-        self._held: list[tuple[float, int, bytes, float]] = []
+        #: (publish_at, seq, payload, measurement time) heap; the payload is CDR, or the
+        #: pose of a NatNet frame (built when it is sent: the frame carries its send time)
+        self._held: list[tuple[float, int, bytes | RigidBodyPose, float]] = []
         #: (measurement monotonic s, publish monotonic s) of the last published samples
         self._publish_log: collections.deque[tuple[float, float]] = collections.deque(maxlen=20000)
         self._seq = itertools.count()
@@ -267,6 +281,16 @@ class MocapPublisher:
         """Open the session, declare the publisher and start publishing."""
         if self._thread is not None:
             raise RuntimeError("MocapPublisher already started")
+        if self.natnet is not None:  # Motive's protocol, no Zenoh (sim.natnet)
+            self.natnet.start()
+            self.key = f"natnet udp/{self.natnet.host}:{self.natnet.command_port}"
+            self._stop.clear()
+            self._t0 = time.monotonic()
+            self._thread = threading.Thread(target=self._run, name="sim-mocap", daemon=True)
+            self._thread.start()
+            return
+        if self._zconf is None:
+            raise ValueError("MocapPublisher: a Zenoh config is needed unless natnet= is given")
         self._session = zenoh.open(self._zconf)
         try:
             r = self.rmw_zenoh
@@ -302,6 +326,8 @@ class MocapPublisher:
         self._release()
 
     def _release(self) -> None:
+        if self.natnet is not None:
+            self.natnet.stop()
         pub, self._publisher = self._publisher, None
         node, self._node = self._node, None
         session, self._session = self._session, None
@@ -446,14 +472,18 @@ class MocapPublisher:
                 if payload is not None:
                     publish_at = now + self._faults.extra_latency_s
                     heapq.heappush(self._held, (publish_at, next(self._seq), payload, t_meas))
-            due: list[tuple[bytes, float]] = []
+            due: list[tuple[bytes | RigidBodyPose, float]] = []
             while self._held and self._held[0][0] <= now:
                 item = heapq.heappop(self._held)
                 due.append((item[2], item[3]))
             self._counts["published"] += len(due)
-        pub = self._publisher
+        pub, natnet = self._publisher, self.natnet
         for payload, t_meas in due:
-            pub.put(payload)
+            if isinstance(payload, RigidBodyPose):
+                assert natnet is not None
+                natnet.send_frame([payload], t_meas)
+            else:
+                pub.put(payload)
             self._publish_log.append((t_meas, time.monotonic()))
 
     def publish_log(self, since_s: float = 0.0, until_s: float = math.inf) -> list[list[float]]:
@@ -464,7 +494,7 @@ class MocapPublisher:
 
     def _encode_with_faults(
         self, s: MocapSample, t_meas_s: float, rt_minus_mono: float
-    ) -> bytes | None:
+    ) -> bytes | RigidBodyPose | None:
         """``t_meas_s``: the sample's measurement time (monotonic), what the windows compare."""
         f = self._faults  # the caller holds the lock
         if t_meas_s < f.gap_until:
@@ -491,6 +521,12 @@ class MocapPublisher:
         if t_meas_s < f.bad_quat_until:
             q_m = np.asarray(q_m, dtype=float) * f.bad_quat_scale  # after the normalising frame map
             self._counts["bad_quaternion"] += 1
+        if self.natnet is not None:  # NatNet stamps with the measurement's monotonic time
+            return RigidBodyPose(
+                NATNET_BODY_ID,
+                (float(p_m[0]), float(p_m[1]), float(p_m[2])),
+                (float(q_m[0]), float(q_m[1]), float(q_m[2]), float(q_m[3])),
+            )
         sec, nanosec = stamp_from_seconds(self._t0 + s.t_s + rt_minus_mono)
         msg = PoseStampedMsg(
             stamp_sec=sec,
