@@ -5,6 +5,7 @@
     companion cmd --ns quad1,quad2 land          # one command to several vehicles
     companion status [--ns quad1[,quad2...]]
     companion monitor [--ns quad1,quad2]
+    companion mocap --system optitrack --host 10.0.0.5 --body quad1 [--body cf2=quad2]
     companion router [--listen tcp/0.0.0.0:7447] [--config config/zenoh/router-secured.json5]
     companion foxglove --ns quad1,quad2 [--port 8765]
     companion report logs/quad1-20261212-101500.mcap --out reports/flight
@@ -20,6 +21,8 @@ Exit codes (also in each ``--help``):
     monitor  0 on Ctrl-C (or after --duration); 2 nothing seen with --once; 64 usage
     foxglove 0 on Ctrl-C/SIGTERM (or after --duration); 1 cannot serve on the port; 64 usage
     router   0 stopped by SIGINT/SIGTERM; 1 Zenoh could not start; 78 configuration error
+    mocap    0 stopped by SIGINT/SIGTERM (or after --duration); 2 no Zenoh session; 64 usage;
+             69 the mocap system did not answer; 78 configuration error or extra missing
     report   0 report written; 1 log unreadable or without a flight to score; 64 usage
     tune     0 tuned (every controller found gains meeting the constraints); 1 some did
              not, or PX4's autotuner refused the inner loop; 78 configuration error
@@ -415,6 +418,37 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
     return run_cli(args, _open_session)
 
 
+# --- mocap --------------------------------------------------------------------------------------
+
+
+def cmd_mocap(args: argparse.Namespace) -> int:
+    from companion.mocap_bridge import run_cli
+
+    return run_cli(args, _open_bridge_session)
+
+
+def _open_bridge_session(args: argparse.Namespace) -> Any:
+    """The mocap bridge's session: as the other commands', and ``--listen`` in peer mode
+    (the service, or the router, may connect to the bridge)."""
+    import zenoh
+
+    from companion.io.zenoh_session import config_mode, session_config
+
+    if not args.listen:
+        return _open_session(args)
+    named = config_mode(zenoh.Config.from_file(args.zenoh_config)) if args.zenoh_config else None
+    try:
+        conf = session_config(
+            args.mode or named or "peer",
+            listen=args.listen,
+            connect=args.connect or [],
+            config_file=args.zenoh_config,
+        )
+        return zenoh.open(conf)
+    except (ValueError, zenoh.ZError) as exc:
+        raise SessionError(f"Zenoh session listening on {args.listen}: {exc}") from None
+
+
 # --- router -------------------------------------------------------------------------------------
 
 
@@ -679,6 +713,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=0.0, help="quit after this many s (0: never)")
     _zenoh_args(p)
     p.set_defaults(fn=cmd_foxglove)
+
+    p = sub.add_parser(
+        "mocap",
+        help="forward a lab's mocap system (Vicon, OptiTrack, Qualisys, VRPN) onto Zenoh",
+        description="Connect to the lab's motion-capture system with the motioncapture "
+        "package and publish each --body's pose as the service takes it (PoseStamped CDR, "
+        "world ENU, on mocap/<namespace>/pose, or as rmw_zenoh does), with a status record "
+        "per vehicle on mocap/<namespace>/source (companion.mocap_bridge; README 'Mocap "
+        "from the lab's own system'). Ground side: pip install 'companion[mocap]'.\n\n"
+        "exit codes: 0 stopped by SIGINT/SIGTERM or after --duration; 2 no Zenoh session; "
+        "64 usage; 69 the system did not answer; 78 configuration error or the extra missing",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    from companion.mocap_bridge import add_arguments
+
+    add_arguments(p, _zenoh_args)
+    p.set_defaults(fn=cmd_mocap)
 
     p = sub.add_parser(
         "router",

@@ -285,6 +285,65 @@ def _percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q))
 
 
+#: The largest mocap source record the service keeps (a record is ~0.5 kB per body).
+MAX_SOURCE_RECORD_BYTES = 16384
+SOURCE_SCHEMA = "companion.mocap_source/1"
+
+
+def mocap_source_key(namespace: str) -> str:
+    """Where ``companion mocap`` (:mod:`companion.mocap_bridge`) reports on the lab's system
+    for the vehicle ``namespace``."""
+    return f"mocap/{namespace}/source"
+
+
+class MocapSourceWatch:
+    """The last record of the mocap bridge on ``mocap/<ns>/source`` and when it came.
+
+    ``companion mocap`` publishes the system's state there (streaming, stalled, the body's
+    tracking, frame rate; :mod:`companion.mocap_bridge`); the service shows it in its status
+    so that a system that stopped is named there. A record that is too large, not JSON, or
+    not of :data:`SOURCE_SCHEMA` is counted and dropped, on Zenoh's thread."""
+
+    def __init__(self, session: Any, namespace: str) -> None:
+        self.key = mocap_source_key(namespace)
+        self._lock = threading.Lock()
+        self._last: dict[str, Any] | None = None
+        self._t_mono = -math.inf
+        self.received = 0
+        self.rejected = 0
+        self._sub = session.declare_subscriber(self.key, self._on_sample)
+
+    def _on_sample(self, sample: Any) -> None:
+        import json
+
+        t = time.monotonic()
+        try:
+            if len(sample.payload) > MAX_SOURCE_RECORD_BYTES:
+                raise ValueError("too large")
+            rec = json.loads(sample.payload.to_bytes())
+            if not isinstance(rec, dict) or rec.get("schema") != SOURCE_SCHEMA:
+                raise ValueError("not a mocap source record")
+        except ValueError:
+            with self._lock:
+                self.rejected += 1
+            return
+        with self._lock:
+            self._last, self._t_mono = rec, t
+            self.received += 1
+
+    def snapshot(self, now_mono_s: float) -> dict[str, Any] | None:
+        """The last record with its ``age_s`` (``None`` before any): an old one means the
+        bridge itself is gone."""
+        with self._lock:
+            if self._last is None:
+                return None
+            return {**self._last, "age_s": round(now_mono_s - self._t_mono, 3)}
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self._sub.undeclare()
+
+
 @dataclass(frozen=True, slots=True)
 class MocapIngestStats:
     """Snapshot of :class:`MocapIngest` counters and latencies (seconds)."""

@@ -22,7 +22,9 @@ Telemetry message (JSON object; world ENU / body FLU, SI units; ``null`` when un
      "safety": {"level": "ok"|"degraded"|"holding"|"failsafe", "flags": ["mocap_stale"],
                 "last_event": "...", "watchdog_trips": 0},
      "mocap": {"age_s": 0.004, "accepted": 1234, "rejected": 0, "frozen": false,
-               "latency_p50_ms": 0.6},
+               "latency_p50_ms": 0.6,
+               "source": {"system": "optitrack", "state": "streaming", "fps": 120.0,
+                          "age_s": 0.2}},   # companion mocap's last word; null: none
      "estimator": {"mode": "inertial", "healthy": true, "position_std_m": 0.0004},
      "planner": {"status": "...", "fallback_count": 0, "solve_time_ms": 0.5}}
 """

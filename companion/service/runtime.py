@@ -55,7 +55,12 @@ import zenoh
 from companion.flightlog import FlightLogWriter, LogLimits, log_path
 from companion.io.commands import QueryServer, cmd_key, status_key
 from companion.io.jsonfmt import dumps
-from companion.io.mocap import MocapIngest, MocapIngestStats, realtime_minus_monotonic_s
+from companion.io.mocap import (
+    MocapIngest,
+    MocapIngestStats,
+    MocapSourceWatch,
+    realtime_minus_monotonic_s,
+)
 from companion.io.px4 import Setpoint, StampLimits, actuator_path_refusal
 from companion.io.ratelimit import Verdict
 from companion.io.rmw_session import OdometryPublisher
@@ -173,6 +178,7 @@ class Service:
         self.log_file: Path | None = None
         self.session: Any = None
         self.ingest: MocapIngest | None = None
+        self.mocap_source: MocapSourceWatch | None = None  # companion mocap's reports
         self.telemetry: TelemetryPublisher | None = None
         self.odometry: OdometryPublisher | None = None  # [ros2] publish_odometry
         self.status = StatusBuilder(
@@ -186,6 +192,9 @@ class Service:
             log_file=lambda: self.log_file,
             flightlog=lambda: None if self.flightlog is None else self.flightlog.status(),
             queries=self._query_stats,
+            mocap_source=lambda now: (
+                None if self.mocap_source is None else self.mocap_source.snapshot(now)
+            ),
         )
         self._servers: list[QueryServer] = []
         self._stop = asyncio.Event()
@@ -249,6 +258,7 @@ class Service:
         self.ingest = MocapIngest(
             self.session, cfg.mocap, on_sample=self._on_mocap, ros_namespace=ros_namespace_for(ns)
         )
+        self.mocap_source = MocapSourceWatch(self.session, ns)
         self.telemetry = TelemetryPublisher(self.session, ns)
         self.telemetry.start()
         if cfg.ros2.publish_odometry:
@@ -382,6 +392,8 @@ class Service:
         if self.ingest is not None:
             with contextlib.suppress(Exception):
                 await self.ingest.close()
+        if self.mocap_source is not None:
+            self.mocap_source.close()
         for srv in self._servers:
             srv.close()
         if self.telemetry is not None:

@@ -11,7 +11,10 @@ last safety event, watchdog trips), ``mocap`` (age, frozen, ingest counts, laten
 ``state``: writing / stopped / failed, the stop ``reason``, messages ``dropped``).
 
 ``<ns>/status`` (a query, :meth:`StatusBuilder.status`) adds ``estimator_stats``,
-``mocap_ingest``, ``counters`` (with ``px4_rejected``, ``px4_clock``), ``queries``
+``mocap_ingest``, ``mocap_source`` (the last record of ``companion mocap`` on
+``mocap/<ns>/source`` with its ``age_s``, or ``null``: the lab's system streaming or
+stalled, the body tracked or lost; telemetry's ``mocap.source`` is its brief),
+``counters`` (with ``px4_rejected``, ``px4_clock``), ``queries``
 (commands and status queries served and rate limited, per source), ``watchdog``,
 ``logging`` (the flight log in full:
 :meth:`companion.flightlog.FlightLogWriter.status`), ``prearm`` (the failing pre-arm checks on
@@ -118,6 +121,7 @@ class StatusBuilder:
         log_file: Callable[[], Path | None],
         flightlog: Callable[[], dict[str, Any] | None] = lambda: None,
         queries: Callable[[], dict[str, Any]] = dict,
+        mocap_source: Callable[[float], dict[str, Any] | None] = lambda _now: None,
     ) -> None:
         self.d = director
         self.link = link
@@ -130,6 +134,7 @@ class StatusBuilder:
         self._flightlog = flightlog  # companion.flightlog.FlightLogWriter.status()
         self._queries = queries  # served / rate-limited queries per queryable (row 28)
         self._mocap_cache: tuple[float, MocapStats | None] | None = None
+        self._mocap_source = mocap_source  # companion mocap's last record, with its age
 
     def mocap_stats(self, now: float) -> MocapStats | None:
         """The ingest's statistics, recomputed at most once a second (percentiles)."""
@@ -217,6 +222,8 @@ class StatusBuilder:
                 "accepted": None if ms is None else ms.accepted,
                 "rejected": None if ms is None else ms.rejected_total,
                 "latency_p50_ms": None if ms is None else ms.loop_latency_p50_s * 1e3,
+                # companion mocap's word on the lab's system (None: no bridge reports)
+                "source": _source_brief(self._mocap_source(now)),
             },
             "estimator": {
                 "mode": health.mode,
@@ -236,6 +243,7 @@ class StatusBuilder:
         log_file = self._log_file()
         msg.update(
             estimator_stats={k: getattr(st, k) for k in st.__dataclass_fields__},
+            mocap_source=self._mocap_source(now),
             mocap_ingest=None
             if ms is None
             else {
@@ -299,3 +307,10 @@ def _log_brief(st: dict[str, Any] | None) -> dict[str, Any] | None:
     if st is None:
         return None
     return {"state": st["state"], "reason": st["reason"], "dropped": st["dropped"]}
+
+
+def _source_brief(rec: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """Telemetry's view of the mocap bridge's last record: the system, its state, the age."""
+    if rec is None:
+        return None
+    return {k: rec.get(k) for k in ("system", "state", "fps", "age_s", "error") if k in rec}
