@@ -1,7 +1,7 @@
 """``make demo``: the default mission, flown by the real service in the simulator.
 
     .venv/bin/python -m sim.demo [--out reports/demo] [--controller paper] [--path rates]
-        [--vehicle quadro_xl] [--gains NAME] [--mocap-format bridge|rmw_zenoh]
+        [--vehicle quadro_xl] [--gains NAME] [--mocap-format bridge|rmw_zenoh|natnet]
 
 Starts ``python -m sim run`` (JSBSim + PX4-like autopilot + Zenoh mocap) and
 ``companion run --config config/companion-sim.toml`` (the service, over MAVSDK and Zenoh,
@@ -11,6 +11,12 @@ disarm. Afterwards it renders the flight log with ``companion report`` (pictures
 table, the log itself copied beside them), prints the RMSE scored against the service's
 estimate and against the simulator's truth (``python -m sim run --truth-log``), and ends
 every process it started. Exit code 0 only when the whole mission succeeded.
+
+``--mocap-format natnet`` (``make demo MOCAP_FORMAT=natnet``): the simulator streams its mocap
+as OptiTrack Motive does (``python -m sim run --mocap-format natnet``: NatNet 4.0, y-up, on
+127.0.0.1:1510) and ``companion mocap --system optitrack`` reads it with the ``motioncapture``
+package's client and puts it on Zenoh for the service: simulator -> NatNet -> bridge ->
+Zenoh -> service.
 
 ``--mocap-format rmw_zenoh`` (``make demo MOCAP_FORMAT=rmw_zenoh``): the simulator publishes
 its mocap as a ROS 2 driver on rmw_zenoh does (``python -m sim run --mocap-format
@@ -96,6 +102,28 @@ def _report_rmw(session: Any, ns: str, odometry: list[bytes]) -> bool:
     return True
 
 
+def natnet_bridge_args(service_config: Path) -> list[str]:
+    """``companion mocap`` between the simulator's NatNet stream (run.toml's ``[mocap]``
+    natnet_port and natnet_body, Motive's y-up frame) and the service: it listens where the
+    service's ``[zenoh] connect`` looks for mocap (run.toml's ``[zenoh] listen``) and
+    publishes on the service's ``[mocap] key``, told the mocap model's latency as a lab tells
+    it Motive's reported latency."""
+    from companion.service.config import load_service_config
+    from sim.scenario import load_conditions
+
+    run = tomllib.loads(RUN_TOML.read_text())
+    svc = load_service_config(service_config)
+    latency_ms = load_conditions(run.get("conditions", "paper")).mocap.latency_s * 1e3
+    return [
+        "--system", "optitrack", "--host", "127.0.0.1", "--interface-ip", "127.0.0.1",
+        "--port", str(run["mocap"].get("natnet_port", 1510)),
+        "--body", f"{run['mocap'].get('natnet_body', 'quad')}={svc.namespace}",
+        "--key", svc.mocap.key,
+        "--listen", run["zenoh"]["listen"],
+        "--latency-ms", f"{latency_ms:g}",
+    ]  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--out", default="reports/demo", help="report folder")
@@ -113,9 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--mocap-format",
         default="bridge",
-        choices=("bridge", "rmw_zenoh"),
+        choices=("bridge", "rmw_zenoh", "natnet"),
         help="bridge: CDR on mocap/quad/pose (as zenoh-bridge-ros2dds); rmw_zenoh: as a ROS 2 "
-        "driver on rmw_zenoh, and the service's odometry out to ROS 2 the same way",
+        "driver on rmw_zenoh, and the service's odometry out to ROS 2 the same way; natnet: "
+        "the simulator streams as OptiTrack Motive and companion mocap forwards it",
     )
     args = ap.parse_args(argv)
 
@@ -155,8 +184,12 @@ def main(argv: list[str] | None = None) -> int:
     sim_args += ["--truth-log", str(truth)]
     if rmw:
         sim_args += ["--mocap-format", "rmw_zenoh"]
+    bridge_args = None
+    if args.mocap_format == "natnet":
+        sim_args += ["--mocap-format", "natnet"]
+        bridge_args = natnet_bridge_args(cfg)
     odometry: list[bytes] = []
-    with shipped_stack(work, cfg, _say, sim_args=sim_args) as stack:
+    with shipped_stack(work, cfg, _say, sim_args=sim_args, bridge_args=bridge_args) as stack:
         session, state = stack.session, stack.state
         if rmw:
             odom_key = _odometry_key(cfg)
@@ -197,7 +230,9 @@ def main(argv: list[str] | None = None) -> int:
                 stack_sub.undeclare()
         except (TimeoutError, RuntimeError) as exc:
             _say(f"FAILED: {exc}")
-            for name in ("service.log", "sim.log"):
+            for name in ("service.log", "sim.log", "mocap.log"):
+                if not (work / name).exists():
+                    continue
                 tail = (work / name).read_text(errors="replace").splitlines()[-15:]
                 print(f"--- last lines of {name} ---\n" + "\n".join(tail), file=sys.stderr)
     # every process has ended here (the ExitStack stopped them)
@@ -208,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     log = out / logs[-1].name
     shutil.copy2(logs[-1], log)
-    for name in ("service.log", "sim.log", "truth.csv"):
+    for name in ("service.log", "sim.log", "mocap.log", "truth.csv"):
         if (work / name).exists():
             shutil.copy2(work / name, out / name)
     truth_args = ["--truth", str(out / "truth.csv")] if (out / "truth.csv").exists() else []

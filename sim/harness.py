@@ -514,6 +514,7 @@ class FlightStack:
         router: str | None = None,
         service_connect: str | None = None,
         client_session: Any = None,
+        natnet_bridge: bool = False,
     ) -> Flight:
         """A stack: the simulator (``frame``: what its mocap publishes in, ``yaw_deg``: the
         initial heading), the service (``controller``, ``command_path``, the ``control``,
@@ -532,7 +533,10 @@ class FlightStack:
         "client"``; ``zenoh_config``, ``sim_zenoh_config`` and ``client_zenoh_config`` are
         their client files, e.g. credentials), the mocap key is ``mocap/<namespace>/pose``;
         ``service_connect`` connects the service elsewhere (a proxy in front of the router);
-        ``client_session`` shares one open ground session between the stacks of a fleet."""
+        ``client_session`` shares one open ground session between the stacks of a fleet.
+        ``natnet_bridge`` (issue 26): the simulator streams its mocap as OptiTrack Motive does
+        (``--mocap-format natnet``, in ``frame``) and ``companion mocap --system optitrack``
+        (log ``mocap.log``) forwards it onto Zenoh where the simulator's publisher would be."""
         ports = Ports(zenoh_scheme=zenoh_scheme)
         zen: dict[str, TomlValue] = {"listen": [ports.service_endpoint()]}
         if router is not None:
@@ -571,6 +575,10 @@ class FlightStack:
                 },
             },
         )  # fmt: skip
+        natnet_port = free_udp_port() if natnet_bridge else 0
+        if natnet_bridge:
+            sim_args = [*(sim_args or []), "--mocap-format", "natnet"]
+            sim_args += ["--natnet-port", str(natnet_port), "--natnet-body", "quad"]
         sim = self._stack.enter_context(
             sim_process(
                 ports,
@@ -588,6 +596,17 @@ class FlightStack:
                 namespace=namespace if router is not None else None,
             )
         )
+        if natnet_bridge:
+            key = load_service_config(config).mocap.key
+            bridge = [
+                PY, "-m", "companion", "mocap", "--system", "optitrack",
+                "--host", "127.0.0.1", "--interface-ip", "127.0.0.1",
+                "--port", str(natnet_port), "--frame", frame,
+                "--body", f"quad={namespace}", "--key", key,
+                "--listen", tcp_endpoint(ports.zenoh_sim),
+                "--latency-ms", f"{TEST_MOCAP_LATENCY_S * 1e3:g}",
+            ]  # fmt: skip
+            self._stack.enter_context(managed_process(bridge, self.dir / "mocap.log"))
         svc = self._stack.enter_context(
             service_process(
                 config, self.dir / "service.log", env=env, fifo_priority=service_fifo_priority
@@ -637,6 +656,7 @@ def shipped_stack(
     service_fifo_priority: int | None = None,
     apply_px4: bool = True,
     sim_args: list[str] | None = None,
+    bridge_args: list[str] | None = None,
 ) -> Iterator[ShippedStack]:
     """The README's manual path: ``python -m sim run`` (no options: config/sim/run.toml) and
     ``companion run --config CONFIG`` (working directory ``work``: its flight logs go to
@@ -644,7 +664,10 @@ def shipped_stack(
     Uses the shipped (fixed) ports: one such stack at a time. ``service_fifo_priority``:
     the service on SCHED_FIFO, as the systemd unit runs it. ``apply_px4``: run
     ``companion px4 apply --yes`` between the two, as the README's path does (the simulator
-    starts with PX4's defaults, which the service refuses to take off with)."""
+    starts with PX4's defaults, which the service refuses to take off with). ``bridge_args``:
+    also ``companion mocap BRIDGE_ARGS`` (log ``work/mocap.log``), started before the service:
+    the simulator then streams its mocap in a vendor's protocol (``--mocap-format natnet``)
+    and the bridge puts it on Zenoh."""
     ports = Ports.shipped()
     with contextlib.ExitStack() as stack:
         say("starting the simulator (python -m sim run: PX4 v1.15's default parameters) ...")
@@ -665,6 +688,11 @@ def shipped_stack(
             (work / "px4-apply.log").write_text(done.stdout + done.stderr)
             if done.returncode != 0:
                 raise RuntimeError(f"companion px4 apply failed:\n{done.stdout}{done.stderr}")
+        if bridge_args is not None:
+            say(f"starting the mocap bridge (companion mocap {' '.join(bridge_args)}) ...")
+            stack.enter_context(
+                managed_process([PY, "-m", "companion", "mocap", *bridge_args], work / "mocap.log")
+            )
         say(f"starting the service (companion run --config {config}) ...")
         svc = stack.enter_context(
             managed_process(
