@@ -12,7 +12,7 @@ fleet's (peer, or a client of the router, with the router's TLS and credentials 
 
 What the vendors' clients do and we do not: the wire protocols, the systems' own units
 (libmotioncapture gives metres and unit quaternions for every system). What is ours, the
-glue (docs/mocap.md):
+glue (the README's "Mocap from the lab's own system"):
 
 * **Frames.** Each system's world frame is converted through :mod:`companion.frames`:
   Motive streams y-up unless its streaming pane says z-up (``--frame yup``, the default

@@ -290,3 +290,47 @@ def test_the_stack_flies_on_motive_through_the_bridge(stack: FlightStack) -> Non
     r = f.client.cmd("land")
     assert r["accepted"], r
     assert f.client.wait_state(("waiting", "ready"), 25.0) in ("waiting", "ready"), f.log_tail()
+
+
+def test_the_bridge_through_the_fleets_secured_router(tmp_path: Path) -> None:
+    """The bridge as the fleet's ``mocap`` user, a client of the shipped secured router
+    (router-secured.json5, its ACL): vehicle quad1 receives its pose and its source record;
+    quad2's credentials see neither (the per-vehicle ACL)."""
+    from tests.integration.fleet_rig import client_session, fleet_files, router_process
+
+    files = fleet_files(tmp_path / "fleet")
+    with router_process(files.router, tmp_path / "router.log") as (router, _):
+        args = [
+            PY, "-m", "companion", "mocap", "--system", "mock",
+            "--mock-bodies", "quad1(0.5,0,1,1,0,0,0)", "--body", "quad1",
+            "--mode", "client", "--connect", router,
+            "--zenoh-config", str(files.client("mocap")), "--status-period-s", "0.1",
+        ]  # fmt: skip
+        got: dict[str, list[str]] = {"quad1": [], "quad2": []}
+        lock = threading.Lock()
+
+        def on(user: str) -> Any:
+            def cb(s: Any) -> None:
+                with lock:
+                    got[user].append(str(s.key_expr))
+
+            return cb
+
+        with (
+            contextlib.closing(client_session(router, "quad1", files.passwords["quad1"])) as q1,
+            contextlib.closing(client_session(router, "quad2", files.passwords["quad2"])) as q2,
+        ):
+            subs = [
+                q.declare_subscriber(k, on(u))
+                for q, u in ((q1, "quad1"), (q2, "quad2"))
+                for k in ("mocap/quad1/pose", "mocap/quad1/source")
+            ]
+            with managed_process(args, tmp_path / "mocap.log"):
+                ok = wait_for(
+                    lambda: {"mocap/quad1/pose", "mocap/quad1/source"} <= set(got["quad1"]), 20.0
+                )
+                time.sleep(0.5)
+            for sub in subs:
+                sub.undeclare()
+    assert ok, (got["quad1"][-3:], _log(tmp_path))
+    assert got["quad2"] == [], got["quad2"][:3]
