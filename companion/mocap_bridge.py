@@ -34,6 +34,11 @@ glue (the README's "Mocap from the lab's own system"):
   ``--stale-after-s``), the body's tracking, frame rate, counts and the bridge's own
   latency. The service shows the last record and its age in its status (``mocap_source``),
   so ``companion status`` names the reason when the poses stop.
+* **Newest frames, every pose of them.** The vendor client drains the system's socket to
+  its newest frame at each ``waitForNextFrame``, so a bridge that falls behind skips whole
+  frames, never latency; its Zenoh publishers use congestion control ``BLOCK``, so every
+  pose of a frame it forwards is delivered (with ``DROP``, ``benchmarks.mocap_bridge`` lost
+  0.5 % of the poses of the third and fourth body of each frame on loopback).
 * **Connecting never hangs.** libmotioncapture's ``connect`` blocks, holding Python's GIL,
   until the system answers (forever, for OptiTrack and Vicon). Before calling it, the
   bridge checks that the system answers on its port (NatNet's ``NAT_CONNECT``, a TCP
@@ -120,7 +125,7 @@ def parse_body(text: str, key_template: str, topic_template: str) -> BodyRoute:
     try:
         key = key_template.format(ns=ns, body=name)
         topic = topic_template.format(ns=ns, body=name)
-    except (KeyError, IndexError, ValueError) as exc:
+    except (KeyError, IndexError, ValueError, AttributeError, TypeError) as exc:
         raise BridgeConfigError(f"--key/--topic template: {exc!r} (use {{ns}}, {{body}})") from None
     why = key_expr_error(key)
     if why:
@@ -415,7 +420,7 @@ class Publishers:
         self._node: RmwNode | None = None
         self._owned: list[Any] = []
         self.poses: dict[str, Any] = {}
-        cc = zenoh.CongestionControl.DROP  # a newer pose is worth more than a queued one
+        cc = zenoh.CongestionControl.BLOCK  # module docstring: frames are skipped, not poses
         try:
             if settings.format == "rmw_zenoh":
                 self._node = RmwNode(session, settings.domain_id, "companion_mocap")
