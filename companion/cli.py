@@ -64,7 +64,7 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
 
 
-def _zenoh_args(p: argparse.ArgumentParser) -> None:
+def _zenoh_args(p: argparse.ArgumentParser, *, reply_timeout: bool = True) -> None:
     p.add_argument(
         "--connect",
         action="append",
@@ -80,7 +80,8 @@ def _zenoh_args(p: argparse.ArgumentParser) -> None:
         help="Zenoh mode: peer (default) or client of a router (default with --zenoh-config: "
         "the file's)",
     )
-    p.add_argument("--timeout", type=float, default=5.0, help="reply timeout, s (default 5)")
+    if reply_timeout:
+        p.add_argument("--timeout", type=float, default=5.0, help="reply timeout, s (default 5)")
 
 
 class SessionError(Exception):
@@ -285,6 +286,17 @@ def _num(x: Any, fmt: str = ".2f") -> str:
     return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
 
 
+def _source_text(src: Any) -> str:
+    """The mocap bridge's word in the monitor: `` (optitrack stalled)``; nothing without one."""
+    if not isinstance(src, dict):
+        return ""
+    state = src.get("state", "?")
+    age = src.get("age_s")
+    if isinstance(age, (int, float)) and age > 2.0:
+        state = f"silent {age:.0f} s"  # the bridge itself stopped reporting
+    return f" ({src.get('system', '?')} {state})"
+
+
 def render_monitor(vehicles: dict[str, dict[str, Any]], alive: set[str], now: float) -> str:
     """The monitor's screen (plain text; the caller adds the ANSI cursor codes)."""
     lines = [
@@ -324,7 +336,7 @@ def render_monitor(vehicles: dict[str, dict[str, Any]], alive: set[str], now: fl
         )
         lines.append(
             f"   safety {safety.get('level', '-')} {','.join(safety.get('flags') or []) or ''}"
-            f"   mocap age {_num(mocap.get('age_s'), '.3f')} s"
+            f"   mocap age {_num(mocap.get('age_s'), '.3f')} s{_source_text(mocap.get('source'))}"
             f"   watchdog trips {safety.get('watchdog_trips', '-')}"
         )
         if safety.get("last_event"):
@@ -728,7 +740,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     from companion.mocap_bridge import add_arguments
 
-    add_arguments(p, _zenoh_args)
+    add_arguments(p, lambda q: _zenoh_args(q, reply_timeout=False))
     p.set_defaults(fn=cmd_mocap)
 
     p = sub.add_parser(

@@ -60,6 +60,23 @@ def test_monitor_screen_shows_each_vehicle() -> None:
     assert "[STALE 5.5 s]" in screen and "no token" in screen
 
 
+def test_monitor_names_the_mocap_source_and_a_silent_bridge() -> None:
+    base = {"state": "ready", "safety": {"level": "ok"}}
+    src = {"system": "optitrack", "state": "stalled", "fps": 0.0, "age_s": 0.3}
+    screen = render_monitor(
+        {
+            "a": {"rx": 10.0, "msg": {**base, "mocap": {"age_s": 0.9, "source": src}}},
+            "b": {"rx": 10.0, "msg": {**base, "mocap": {"source": {**src, "age_s": 7.0}}}},
+            "c": {"rx": 10.0, "msg": {**base, "mocap": {"age_s": 0.004, "source": None}}},
+        },
+        {"a", "b", "c"},
+        10.1,
+    )
+    assert "mocap age 0.900 s (optitrack stalled)" in screen
+    assert "(optitrack silent 7 s)" in screen  # the bridge itself stopped reporting
+    assert "mocap age 0.004 s   watchdog" in screen  # no bridge: nothing added
+
+
 def test_monitor_once_waits_for_every_vehicle_it_is_asked_about() -> None:
     """``monitor --once`` prints when every vehicle it watches has reported, not the first:
     through a router the second vehicle's telemetry may come 50 ms after the first's."""
