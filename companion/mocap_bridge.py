@@ -119,7 +119,9 @@ def parse_body(text: str, key_template: str, topic_template: str) -> BodyRoute:
     name, ns = name.strip(), (ns.strip() or name.strip())
     if not name:
         raise BridgeConfigError(f"--body {text!r}: the rigid body's name is empty")
-    why = key_expr_error(ns) or ("no wildcards or '/'" if ("*" in ns or "/" in ns) else None)
+    why = key_expr_error(ns) or (
+        "no wildcards, no '/' at its ends" if ("*" in ns or ns.strip("/") != ns) else None
+    )
     if why:
         raise BridgeConfigError(f"--body {text!r}: {ns!r} is not a vehicle namespace: {why}")
     try:

@@ -128,8 +128,8 @@ def test_templates_take_ns_and_body() -> None:
 @pytest.mark.parametrize(
     ("text", "words"),
     [
-        ("a/b", ["'a/b' is not a vehicle namespace", "no wildcards or '/'"]),
-        ("cf=q/1", ["'q/1' is not a vehicle namespace", "'/'"]),
+        ("a/", ["'a/' is not a vehicle namespace"]),
+        ("cf=q/", ["'q/' is not a vehicle namespace", "trailing slashes"]),
         ("*", ["'*' is not a vehicle namespace", "wildcards"]),
         ("cf=**", ["'**' is not a vehicle namespace", "wildcards"]),
         ("cf=a$*b", ["'a$*b' is not a vehicle namespace", "wildcards"]),
@@ -703,12 +703,17 @@ def test_an_unknown_system_is_a_usage_error(capsys: pytest.CaptureFixture[str]) 
     assert "--system" in capsys.readouterr().err
 
 
+def test_a_namespace_with_a_prefix_is_a_vehicle_of_the_lab() -> None:
+    r = parse_body("cf3=lab/quad3", KEY, TOPIC)
+    assert (r.namespace, r.key) == ("lab/quad3", "mocap/lab/quad3/pose")
+
+
 def test_a_bad_body_is_a_configuration_error(capsys: pytest.CaptureFixture[str]) -> None:
-    code = main(["mocap", "--system", "mock", "--body", "a/b", "--duration", "0.1"])
+    code = main(["mocap", "--system", "mock", "--body", "a/", "--duration", "0.1"])
     assert code == EXIT_CONFIG == 78
     err = capsys.readouterr().err
     assert "companion mocap: configuration error" in err
-    assert "'a/b' is not a vehicle namespace" in err
+    assert "'a/' is not a vehicle namespace" in err
 
 
 # --- sim.natnet's encoders ----------------------------------------------------------------
