@@ -37,6 +37,8 @@ bench: setup
 
 # make demo MOCAP_FORMAT=rmw_zenoh: mocap as a ROS 2 driver on rmw_zenoh sends it (no bridge),
 # the service's odometry out the same way; report in reports/demo-rmw_zenoh
+# make demo MOCAP_FORMAT=natnet: the simulator streams as OptiTrack Motive, companion mocap
+# forwards it onto Zenoh; report in reports/demo-natnet
 demo: setup
 	$(PY) -m sim.demo --out reports/demo$(if $(MOCAP_FORMAT),-$(MOCAP_FORMAT) --mocap-format $(MOCAP_FORMAT))
 
