@@ -5,7 +5,7 @@
         [--vehicle NAME] [--jobs N] [--scheduler tcp://HOST:8786] [--out DIR]
         [--results FILE]
 
-PAPER.md's claim is robustness; this measures it. Per controller and command path
+docs/paper.md's claim is robustness; this measures it. Per controller and command path
 (``paper/rates``, ``paper/actuators``, ``geometric/rates``, ``geometric/actuators``,
 ``px4/position``), the scenario (default ``eight-1.2``) is flown on held-out seeds with one
 thing changed at a time from the conditions file (:class:`sim.campaign.Variation`):

@@ -1,4 +1,4 @@
-"""The paper's experiments (PAPER.md section IV) reproduced in the lockstep simulator, on
+"""The paper's experiments (docs/paper.md section IV) reproduced in the lockstep simulator, on
 held-out seeds.
 
     .venv/bin/python -m benchmarks.paper [--out DIR] [--scenarios hover,eight-1.2,...]
@@ -35,7 +35,7 @@ a paired bootstrap interval. ``--budget`` flies the paper controller with each e
 switched off in turn (the error budget).
 
 RMSE is the root-mean-square 3-D position error of the true mocap body point against the
-scenario's reference over the scored window (PAPER-NOTES.md §6; hover after the first 5 s;
+scenario's reference over the scored window (docs/paper.md §6; hover after the first 5 s;
 the eights from 2 s after the path starts, past the analytic reference's step from rest to
 full speed). Pictures and a Markdown table go to DIR (default ``reports/paper``, from the
 first held-out seed), with box plots of every cell's per-seed RMSE

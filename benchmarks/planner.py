@@ -14,7 +14,7 @@ QP set-up updates, solves, plan construction). Two runs:
 
 Tracking: the plan sampled at 100 Hz against the reference position, after the first
 2 s (the start transient): root-mean-square of the 3-D error and per axis, and the
-maximum, in mm (PAPER-NOTES.md §6 reporting). Progress goes to stderr; the last stdout
+maximum, in mm (docs/paper.md §6 reporting). Progress goes to stderr; the last stdout
 line is the JSON result.
 """
 

@@ -57,7 +57,7 @@ GRAVITY_M_S2 = 9.80665
 class Motor:
     """One rotor (a ``[[motors]]`` table): position in body FLU and spin direction."""
 
-    number: int = integer(1, 16, "1", doc="PAPER.md eq. (3): 1 front, 2 back, 3 right, 4 left")
+    number: int = integer(1, 16, "1", doc="docs/paper.md eq. (3): 1 front, 2 back, 3 right, 4 left")
     x_flu_m: float = real(-3.0, 3.0, "m")
     y_flu_m: float = real(-3.0, 3.0, "m")
     spin: str = string(choices=("cw", "ccw"), doc="seen from above")
@@ -67,7 +67,7 @@ class Motor:
         """Sign of the reaction torque on the body about FLU z per unit ``c_Q w^2``.
 
         A rotor spinning clockwise seen from above pushes the body counter-clockwise
-        (positive about z up): PAPER.md eq. (3) rotors 1 and 2.
+        (positive about z up): docs/paper.md eq. (3) rotors 1 and 2.
         """
         return 1.0 if self.spin == "cw" else -1.0
 
@@ -101,7 +101,7 @@ class ThrustCurve:
 
 @settings
 class VehicleParams:
-    """What the controller is told about the vehicle (PAPER.md section II)."""
+    """What the controller is told about the vehicle (docs/paper.md section II)."""
 
     name: str = string()
     mass_kg: float = real(0.05, 50.0, "kg", lo_open=True)
@@ -195,7 +195,7 @@ def load_vehicle(path_or_name: str | Path) -> VehicleParams:
 
 @settings
 class PaperGains:
-    """Gains of the paper's controller (PAPER.md eqs. (5)-(31), PAPER-NOTES.md §1-3)."""
+    """Gains of the paper's controller (docs/paper.md eqs. (5)-(31), docs/paper.md §1-3)."""
 
     k0: Vec3 = vector(0.0, 50.0, "1/s", lo_open=True, doc="K0 = diag(k0): position cost")
     k: Vec3 = vector(0.0, 100.0, "1/s", lo_open=True, doc="K = diag(k): velocity-error gain")
@@ -377,7 +377,7 @@ def load_gains(path_or_name: str | Path = "default") -> GainSet:
 
 @settings
 class PlannerParams:
-    """MPC planner settings (PAPER.md eqs. (37)-(39), PAPER-NOTES.md §5).
+    """MPC planner settings (docs/paper.md eqs. (37)-(39), docs/paper.md §5).
 
     Weights are per state ``(p, v, a)``; bounds are per axis ``(x, y, z)`` and symmetric.
     Jerk bounds are hard; the velocity and acceleration bounds are hard too but widened,

@@ -79,7 +79,7 @@ Size cap, rotation, disk full (``[log]``, :class:`LogLimits`; checked after each
 
 ``companion report LOG`` turns a log into :class:`companion.report.FlightTrace` values
 (:func:`traces_from_log`): one per flown path (reference: the path's analytic position,
-e.g. the figure-eight of PAPER.md eq. (40)) and one per hover/goto hold of at least
+e.g. the figure-eight of docs/paper.md eq. (40)) and one per hover/goto hold of at least
 :data:`MIN_HOLD_S`; the "flown" position is the estimate.
 """
 

@@ -427,7 +427,7 @@ def task_geometry(
     task: Mapping[str, Any], p_from_enu_m: ArrayLike | None = None
 ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
     """The polyline and target of a task record (a ``/task`` log record or telemetry's
-    ``task``): a figure-eight path (PAPER.md eq. (40), one period at most of its duration),
+    ``task``): a figure-eight path (docs/paper.md eq. (40), one period at most of its duration),
     or the straight line from ``p_from_enu_m`` to a goto/take-off/approach target; the
     target point of every task that has one. ``(None, None)`` for idle or a record that
     does not parse."""

@@ -94,14 +94,14 @@ def cross(a: Vec3, b: Vec3) -> Vec3:
 
 
 def hat(w: Vec3) -> Mat3:
-    """Skew-symmetric matrix ``Q(w)`` of PAPER.md eq. (2): ``hat(a) @ b == cross(a, b)``."""
+    """Skew-symmetric matrix ``Q(w)`` of docs/paper.md eq. (2): ``hat(a) @ b == cross(a, b)``."""
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
 def vee(M: Mat3) -> Vec3:
     """Inverse of :func:`hat` (``Q^{-1}`` in the paper), of the skew part of ``M``.
 
-    PAPER-NOTES.md §3 reads ``Q^{-1}(M)`` as ``vee((M - M^T)/2)``; this does exactly that,
+    docs/paper.md §3 reads ``Q^{-1}(M)`` as ``vee((M - M^T)/2)``; this does exactly that,
     so it is exact for skew matrices and well defined for any ``M``.
     """
     S = 0.5 * (np.asarray(M) - np.asarray(M).T)

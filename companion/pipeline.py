@@ -6,7 +6,7 @@ in the paper's frames and SI units (:data:`companion.types.ControlCommand`):
 * ``rates``: :class:`~companion.types.RatesThrustCommand`, the body-rate setpoint (FLU)
   and the collective thrust (N);
 * ``actuators``: :class:`~companion.types.TorqueThrustCommand`, ``tau_d`` + thrust and the
-  rotor speeds the allocation (PAPER.md eqs. (3)-(4)) gives for them.
+  rotor speeds the allocation (docs/paper.md eqs. (3)-(4)) gives for them.
 
 Everything PX4-side (FRD, normalised thrust, motor outputs) is done by the PX4 boundary,
 :mod:`companion.io.px4`. The service (``companion.service``) and the lockstep simulator

@@ -1,7 +1,7 @@
 """Tracking metrics and the report pictures, shared by ``benchmarks.paper`` and
 ``companion report`` so a simulated benchmark and a logged flight are judged alike.
 
-Metric (PAPER-NOTES.md §6): the paper's "norm of the MSE" is reported as the
+Metric (docs/paper.md §6): the paper's "norm of the MSE" is reported as the
 root-mean-square of the 3-D position error, ``sqrt(mean(|x - x_ref|^2))``, in cm, over the
 scored window, with the per-axis RMS and the maximum 3-D error beside it.
 """
@@ -68,7 +68,7 @@ def markdown_table(traces: Sequence[FlightTrace]) -> str:
     lines.append("")
     lines.append(
         "RMSE is the root-mean-square of the 3-D position error over the scored window "
-        "(PAPER-NOTES.md §6); the paper reports 1.51 vs 4.14 cm (hover) and 3.37 vs 6.14 cm "
+        "(docs/paper.md §6); the paper reports 1.51 vs 4.14 cm (hover) and 3.37 vs 6.14 cm "
         "(figure-eight at 1.2 m/s) for its controller vs the geometric one."
     )
     return "\n".join(lines) + "\n"

@@ -31,7 +31,7 @@ class VehicleState:
     """Rigid-body state (true or estimated).
 
     ``R_enu_flu`` is the paper's ``R``; ``a_enu_m_s2`` is the kinematic acceleration
-    ``dv/dt`` (not specific force), used by PAPER-NOTES.md §2.
+    ``dv/dt`` (not specific force), used by docs/paper.md §2.
     """
 
     t_s: float

@@ -12,7 +12,7 @@ the disturbances into any model implementing :class:`DisturbanceTarget`
   The turbulence is a first-order Gauss-Markov (Ornstein-Uhlenbeck) process per axis in
   *time*, with standard deviation ``sigma`` and correlation time ``tau``, discretised
   exactly (``x' = a x + sigma sqrt(1 - a^2) n``, ``a = exp(-dt / tau)``), so unlike JSBSim's
-  Dryden model (which is driven by airspeed and freezes at hover, FACTS.md) it acts at hover.
+  Dryden model (which is driven by airspeed and freezes at hover, docs/facts.md) it acts at hover.
   It is the time-domain analogue of a Dryden spectrum with ``tau = L / V`` (Dryden's scale
   length over the mean wind).
 * a coloured-noise external force of the same kind (world ENU, N), which needs no drag,

@@ -22,7 +22,7 @@ Model (sources and assumptions):
   ``tau w' = w_cmd - w`` (``TrueVehicle.motor_time_constant_s``), discretised exactly for a
   command held over one physics step; thrust ``k_i c_T w_i^2`` along body +z (FLU) at the
   rotor hub (z = 0 of the geometric frame), reaction torque ``k_i c_Q w_i^2`` about body z
-  with the sign of PAPER.md eq. (3) (``Motor.yaw_sign``), ``k_i`` the motor efficiency.
+  with the sign of docs/paper.md eq. (3) (``Motor.yaw_sign``), ``k_i`` the motor efficiency.
   JSBSim runs FGPropagate first in each frame, so the forces computed in a frame belong to
   the state at its end: they use the rotor speed at the end of the physics step. Rotor
   commands are clipped to ``[0, rotor_speed_max_rad_s]`` (no idle speed here: the ESC map
@@ -100,7 +100,7 @@ _C_ECEF_NED0 = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
 
 
 class _QuietLogger(jsbsim.FGLogger):
-    """Drops every JSBSim log record (FACTS.md: set once per thread)."""
+    """Drops every JSBSim log record (docs/facts.md: set once per thread)."""
 
     def set_level(self, level: Any) -> None:
         pass
@@ -298,7 +298,7 @@ class JsbsimModel:
             fdm = jsbsim.FGFDMExec(root, None)
             fdm.set_debug_level(0)
             fdm.disable_output()
-            fdm.set_dt(self.physics_dt_s)  # FACTS.md: before load_model()
+            fdm.set_dt(self.physics_dt_s)  # docs/facts.md: before load_model()
             if not fdm.load_model("quadro_xl"):
                 raise RuntimeError("JSBSim failed to load the generated quadro_xl model")
         self._fdm = fdm

@@ -1,4 +1,4 @@
-"""The ideal rigid-body model: PAPER.md eqs. (1a)-(1d) with the rotor map of eq. (4),
+"""The ideal rigid-body model: docs/paper.md eqs. (1a)-(1d) with the rotor map of eq. (4),
 integrated with classic RK4. Shares :class:`sim.vehicle.PhysicsModel` with the JSBSim
 model so a test can swap them.
 

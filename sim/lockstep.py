@@ -249,7 +249,7 @@ def fly(
     boundary = Px4Boundary(nominal)
     px4 = _Px4Position(true_vehicle, inner, gains.px4_cascade) if is_px4 else None
     rate_ctrl = RateController(inner, nominal)
-    # as the paper compared (PAPER.md section IV-A): the geometric baseline (and the PX4
+    # as the paper compared (docs/paper.md section IV-A): the geometric baseline (and the PX4
     # user) get the figure-eight's analytic reference; otherwise everyone flies the plan
     if setup.comparison not in COMPARISONS:
         raise ValueError(f"comparison {setup.comparison!r} not in {COMPARISONS}")

@@ -60,7 +60,7 @@ class TrueVehicle:
 
     @classmethod
     def paper(cls, nominal: VehicleParams) -> TrueVehicle:
-        """The paper's experimental conditions (PAPER-NOTES.md §6, issue "Simulator")."""
+        """The paper's experimental conditions (docs/paper.md §6, issue "Simulator")."""
         return cls.from_nominal(
             nominal,
             mass_kg=1.588,

@@ -1,5 +1,5 @@
 """Filtered numerical derivative of a 3-vector, for the ``w_ref'`` / ``Omega_d'`` terms of the
-actuator-path torque laws (PAPER-NOTES.md §3: "a filtered numerical derivative is acceptable
+actuator-path torque laws (docs/paper.md §3: "a filtered numerical derivative is acceptable
 where documented"). Plain floats (the control hot path, see :mod:`companion.control._v3`).
 
 ``update(x, t)`` forms the backward difference ``(x - x_prev) / (t - t_prev)``, clamps each

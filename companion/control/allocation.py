@@ -1,4 +1,4 @@
-"""Rotor allocation: PAPER.md eqs. (3)-(4) and their inverse (PAPER-NOTES.md §4).
+"""Rotor allocation: docs/paper.md eqs. (3)-(4) and their inverse (docs/paper.md §4).
 
 The allocation matrix is built from the one motor table of the vehicle config
 (``[[motors]]``: position in body FLU and spin direction), so the numbering of eq. (3)
@@ -27,7 +27,7 @@ from companion.frames import Vec3
 
 
 def allocation_matrix(vehicle: VehicleParams) -> np.ndarray:
-    """The 4x4 matrix ``M`` of PAPER.md eq. (4) for the vehicle's motor table."""
+    """The 4x4 matrix ``M`` of docs/paper.md eq. (4) for the vehicle's motor table."""
     c_t, c_q = vehicle.c_T_N_s2, vehicle.c_Q_N_m_s2
     M = np.zeros((4, len(vehicle.motors)))
     for i, m in enumerate(vehicle.motors):
@@ -57,7 +57,7 @@ class Allocator:
        moves only as far as needed), otherwise roll/pitch is scaled down uniformly;
     2. yaw torque gets whatever margin is left (scaled down, never shifting thrust).
 
-    So thrust and roll/pitch come before yaw, as PAPER-NOTES.md §4 asks.
+    So thrust and roll/pitch come before yaw, as docs/paper.md §4 asks.
     """
 
     def __init__(self, vehicle: VehicleParams) -> None:

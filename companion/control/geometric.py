@@ -19,7 +19,7 @@ it keeps a steady offset, which is the paper's observation.
   (:class:`companion.control._derivative.FilteredDerivative`). Lee et al. use the exact
   ``Omega_d'``, which needs the snap of the trajectory and the measured jerk; the filtered
   difference stands in for it exactly as for the paper controller's ``w_ref'``
-  (``companion.control.paper``, PAPER-NOTES.md §3), with the same cutoff and clamp
+  (``companion.control.paper``, docs/paper.md §3), with the same cutoff and clamp
   (``config/gains/default.toml``; the loader keeps them matched)
 * ``e_R = vee(R_d^T R - R^T R_d)/2``, ``e_Omega = Omega - R^T R_d Omega_d``
 * torque ``M = J(-kR e_R - kOmega e_Omega) + Omega x J Omega``

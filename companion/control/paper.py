@@ -1,23 +1,23 @@
 """The paper's controller: backstepping position control with a disturbance observer and
-attitude control on SO(3) (PAPER.md section III, re-derived in PAPER-NOTES.md §1-3).
+attitude control on SO(3) (docs/paper.md section III, re-derived in docs/paper.md §1-3).
 
 World ENU, body FLU, SI units throughout. The controller knows only the nominal vehicle
 (``VehicleParams``: mass, inertia); everything else it must observe.
 
 One :meth:`PaperController.step`:
 
-1. position errors ``e_x = x - x_ref``, ``e_v = v - v_ref + 2 K0 e_x``   (PAPER.md eq. (7a))
-2. disturbance observer ``b_est' = m Kb e_v`` (PAPER.md eq. (11), PAPER-NOTES.md §1),
+1. position errors ``e_x = x - x_ref``, ``e_v = v - v_ref + 2 K0 e_x``   (docs/paper.md eq. (7a))
+2. disturbance observer ``b_est' = m Kb e_v`` (docs/paper.md eq. (11), docs/paper.md §1),
    bounded per axis (anti-windup) and frozen on the ground; with
    ``observer_freeze_when_limited`` also frozen while the commanded force of step 3 is
    tilt- or thrust-limited (conditional integration, a second anti-windup: the loop is open
    there, and what ``e_v`` would integrate is the saturation, not a disturbance)
-3. commanded force (PAPER.md eq. (9) with the sign of ``b_est`` corrected, PAPER-NOTES §1)::
+3. commanded force (docs/paper.md eq. (9) with the sign of ``b_est`` corrected, PAPER-NOTES §1)::
 
        F' = m g e3 - b_est + m a_ref - m 2K0 (v - v_ref) - m K e_v - m 2K0 e_x
 
    tilt-limited, ``T = |F'|``, ``r3_ref = F'/|F'|`` (eq. (12)), Gram-Schmidt (eq. (13))
-4. reference body rate from ``F''`` (PAPER-NOTES.md §2, the corrected eq. (29)-(31), with
+4. reference body rate from ``F''`` (docs/paper.md §2, the corrected eq. (29)-(31), with
    the planner's jerk and the observer rate). ``R_ref`` is built from the *limited* force,
    so ``F''`` is taken through the limit (chain rule, :func:`_limit_tilt_rate`): then
    ``w_ref`` is the rotation rate of ``R_ref`` as §2 requires, also on the tilt limit or at
@@ -25,16 +25,16 @@ One :meth:`PaperController.step`:
    reference rates of 100+ rad/s and tumbling in recoveries from large upsets
 5. SO(3) attitude control: ``e_R = vee((R_ref^T R - R^T R_ref)/2)``,
    ``w_d = w_ref - k_rot e_R`` (eq. (23)-(24)), and the torque of eq. (28)
-   ``tau_d = w x J w + J (w_d' - k_w e_w - 2 e_R)`` (PAPER-NOTES.md §3), with
+   ``tau_d = w x J w + J (w_d' - k_w e_w - 2 e_R)`` (docs/paper.md §3), with
    ``w_d' = w_ref' - k_rot e_R'``.
 
 ``w_ref'`` (actuator path only; the rates path sends ``w_d`` and never uses it): the paper
-assumes ``R_ref'' = 0``, i.e. ``w_ref' = 0``. PAPER-NOTES.md §3 allows a filtered numerical
+assumes ``R_ref'' = 0``, i.e. ``w_ref' = 0``. docs/paper.md §3 allows a filtered numerical
 derivative instead, and this controller uses one when ``omega_ref_rate_lpf_hz > 0``
 (``config/gains/*.toml``): the backward difference of ``w_ref`` between control steps,
 clamped to ``omega_ref_rate_max_rad_s2`` per component and low-passed at that cutoff
 (:class:`companion.control._derivative.FilteredDerivative`). Why it matters: ``w_ref``
-carries the feedback ``-m (2K0 + K)(a - a_ref)`` of ``F''`` (PAPER-NOTES.md §2); the
+carries the feedback ``-m (2K0 + K)(a - a_ref)`` of ``F''`` (docs/paper.md §2); the
 horizontal acceleration follows the tilt, so its derivative adds rate damping
 ``~ (2k0 + k) w`` to the torque loop, which with 50 ms motors is otherwise too lightly
 damped for the position gains the rates path carries (``config/gains/default.toml``).
@@ -70,7 +70,7 @@ def _limit_tilt(F: V, max_tilt_rad: float, min_thrust_N: float) -> V:
 def _limit_tilt_rate(F: V, F_dot: V, max_tilt_rad: float, min_thrust_N: float) -> V:
     """Time derivative of ``_limit_tilt(F)`` given ``F' = F_dot`` (chain rule, N/s).
 
-    ``R_ref`` is built from the *limited* force, so its rotation rate (PAPER-NOTES.md §2,
+    ``R_ref`` is built from the *limited* force, so its rotation rate (docs/paper.md §2,
     eq. (31)) must come from the derivative of the limited force: where the vertical part
     is held at ``min_thrust_N`` it does not move, and where the tilt is clamped only the
     direction of the horizontal part moves (its length follows the vertical part). Using
@@ -119,10 +119,10 @@ def _gram_schmidt(r3: V, R: M) -> M:
 
 
 def gram_schmidt_reference(r3_ref: Vec3, R_enu_flu: Mat3) -> Mat3:
-    """``R_ref`` with third column ``r3_ref`` and heading kept from ``R`` (PAPER.md eq. (13)).
+    """``R_ref`` with third column ``r3_ref`` and heading kept from ``R`` (docs/paper.md eq. (13)).
 
     ``r2_ref = normalize(r2 - (r2.r3_ref) r3_ref)``, ``r1_ref = r2_ref x r3_ref``
-    (equal to eqs. (13c-d) and always right-handed, PAPER-NOTES.md §1). If ``r2`` is
+    (equal to eqs. (13c-d) and always right-handed, docs/paper.md §1). If ``r2`` is
     parallel to ``r3_ref`` (a 90 deg roll), ``r1`` is projected instead.
     """
     r3 = (float(r3_ref[0]), float(r3_ref[1]), float(r3_ref[2]))
@@ -146,7 +146,7 @@ def attitude_error_rate(A: M, omega: V, omega_ref: V) -> V:
 
 
 def attitude_error(R_enu_flu: Mat3, R_ref_enu_flu: Mat3) -> Vec3:
-    """``e_R = vee((R_ref^T R - R^T R_ref) / 2)`` (PAPER-NOTES.md §3)."""
+    """``e_R = vee((R_ref^T R - R^T R_ref) / 2)`` (docs/paper.md §3)."""
     return vee(R_ref_enu_flu.T @ R_enu_flu)
 
 
@@ -160,7 +160,7 @@ def so3_attitude_control(
     J_diag: list[float],
     omega_ref_dot: V = (0.0, 0.0, 0.0),
 ) -> tuple[V, V]:
-    """The attitude controller on SO(3): ``(w_d, tau_d)`` (PAPER-NOTES.md §3).
+    """The attitude controller on SO(3): ``(w_d, tau_d)`` (docs/paper.md §3).
 
     * ``e_R = vee((R_ref^T R - R^T R_ref)/2)``, ``w_d = w_ref - k_rot e_R`` (eqs. (23)-(24));
     * ``tau_d = w x J w + J (w_d' - k_w e_w - 2 e_R)`` (eq. (28)) with ``e_w = w - w_d`` and
@@ -194,7 +194,7 @@ def so3_attitude_control(
 def lyapunov_position(
     e_x_enu_m: Vec3, e_v_enu_m_s: Vec3, e_b_enu_m_s2: Vec3, gains: PaperGains
 ) -> float:
-    """``V_pos2`` of PAPER.md eq. (10): ``|e_v|^2/2 + e_x^T K0 e_x + e_b^T Kb^-1 e_b / 2``.
+    """``V_pos2`` of docs/paper.md eq. (10): ``|e_v|^2/2 + e_x^T K0 e_x + e_b^T Kb^-1 e_b / 2``.
 
     ``e_v`` is the backstepping velocity error of eq. (7a); ``e_b = (b_est - b)/m``.
     """
@@ -206,7 +206,7 @@ def lyapunov_position(
 def lyapunov_attitude(
     R_enu_flu: Mat3, R_ref_enu_flu: Mat3, omega_flu_rad_s: Vec3, omega_d_flu_rad_s: Vec3
 ) -> float:
-    """``V_att`` of PAPER.md eq. (27): ``|e_w|^2/2 + 3 - tr(R R_ref^T)``."""
+    """``V_att`` of docs/paper.md eq. (27): ``|e_w|^2/2 + 3 - tr(R R_ref^T)``."""
     e_w = omega_flu_rad_s - omega_d_flu_rad_s
     return 0.5 * float(e_w @ e_w) + 3.0 - float(np.trace(R_enu_flu @ R_ref_enu_flu.T))
 
@@ -228,7 +228,7 @@ class PaperController:
         self._two_k0 = 2.0 * gains.k0
         self._k = gains.k.copy()
         self._kb = gains.kb.copy()
-        # coefficients of F' and F'' (PAPER-NOTES.md §1-2)
+        # coefficients of F' and F'' (docs/paper.md §1-2)
         self._c_ev = self.m * (
             self._two_k0 + self._k
         )  # on (v - v_ref) in F'; on (a - a_ref) in F''
@@ -241,7 +241,7 @@ class PaperController:
         self._b = [0.0, 0.0, 0.0]
         self._t_prev: float | None = None
         self._tan_max_tilt = math.tan(gains.max_tilt_rad)
-        # w_ref' (module docstring, PAPER-NOTES.md §3)
+        # w_ref' (module docstring, docs/paper.md §3)
         self._w_ref_rate = FilteredDerivative(
             gains.omega_ref_rate_lpf_hz, gains.omega_ref_rate_max_rad_s2 or math.inf
         )
@@ -252,7 +252,7 @@ class PaperController:
         return np.array(self._b)
 
     def velocity_error(self, state: VehicleState, ref: Reference) -> Vec3:
-        """``e_v = v - v_ref + 2 K0 e_x`` (PAPER.md eq. (7a)), for diagnostics and tests."""
+        """``e_v = v - v_ref + 2 K0 e_x`` (docs/paper.md eq. (7a)), for diagnostics and tests."""
         return np.asarray(
             state.v_enu_m_s - ref.v_enu_m_s + self._two_k0 * (state.p_enu_m - ref.p_enu_m)
         )
@@ -283,9 +283,9 @@ class PaperController:
 
         e_x = [p[i] - p_r[i] for i in range(3)]
         dv = [v[i] - v_r[i] for i in range(3)]
-        e_v = [dv[i] + two_k0[i] * e_x[i] for i in range(3)]  # PAPER.md eq. (7a)
+        e_v = [dv[i] + two_k0[i] * e_x[i] for i in range(3)]  # docs/paper.md eq. (7a)
 
-        # PAPER.md eq. (11): b_est' = m Kb e_v, bounded per axis, frozen on the ground;
+        # docs/paper.md eq. (11): b_est' = m Kb e_v, bounded per axis, frozen on the ground;
         # no integration into a bound (anti-windup). With observer_freeze_when_limited it is
         # also frozen while the commanded force is tilt- or thrust-limited (conditional
         # integration: the loop is open there, what it would integrate is not a disturbance).
@@ -307,7 +307,7 @@ class PaperController:
                 if abs(b[i]) >= b_max:
                     b_dot[i] = 0.0
 
-        # PAPER.md eq. (9) with -b_est (PAPER-NOTES.md §1), expanded:
+        # docs/paper.md eq. (9) with -b_est (docs/paper.md §1), expanded:
         # F' = m g e3 - b_est + m a_ref - m (2K0 + K)(v - v_ref) - 2 m (K K0 + K0) e_x
         F0: V = (
             m * a_r[0] - b[0] - c_ev[0] * dv[0] - c_ex[0] * e_x[0],
@@ -319,7 +319,7 @@ class PaperController:
         r3_ref = v3.scale(F, 1.0 / T)  # eq. (12)
         R_ref = _gram_schmidt(r3_ref, R)  # eq. (13)
 
-        # PAPER-NOTES.md §2: F'' = m j_ref - m (2K0 + K)(a - a_ref) - 2m (K K0 + K0)(v - v_ref)
+        # docs/paper.md §2: F'' = m j_ref - m (2K0 + K)(a - a_ref) - 2m (K K0 + K0)(v - v_ref)
         #                          - b_est'
         F_dot0: V = tuple(
             m * j_r[i] - c_ev[i] * (a[i] - a_r[i]) - c_ex[i] * dv[i] - b_dot[i] for i in range(3)
@@ -330,7 +330,7 @@ class PaperController:
         psi = math.atan2(R[1][0], R[0][0])
         omega_ref: V = (-h[1] / T, h[0] / T, g.k_yaw * wrap_angle(ref.yaw_enu_rad - psi))  # (31)
 
-        omega_ref_dot = self._w_ref_rate.update(omega_ref, t_s)  # PAPER-NOTES.md §3
+        omega_ref_dot = self._w_ref_rate.update(omega_ref, t_s)  # docs/paper.md §3
         omega_d, tau = so3_attitude_control(
             R_ref, omega_ref, R, w, g.k_rot, g.k_omega, self._J_diag, omega_ref_dot
         )

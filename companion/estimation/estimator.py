@@ -4,8 +4,8 @@ Pure (no I/O, no clock): time is the sample stamps and the ``t_s`` argument of
 :meth:`StateEstimator.estimate`, all on the receiver's monotonic clock. World ENU, body FLU,
 quaternions (w, x, y, z) as in :mod:`companion.frames`. Why it matters: with a filter on
 mocap alone and 8 ms of latency the paper controller's figure-eight error grows from 0.8 cm
-to 5 cm (FACTS.md, "Where tracking error comes from"); the controller also needs the
-kinematic acceleration ``a = dv/dt`` (PAPER-NOTES.md §2, ``F''``).
+to 5 cm (docs/facts.md, "Where tracking error comes from"); the controller also needs the
+kinematic acceleration ``a = dv/dt`` (docs/paper.md §2, ``F''``).
 
 This module owns the facade :class:`StateEstimator` (entry checks, mode switching, acting on
 the gate's verdicts, health, counters) and the types it exports. The float helpers are in

@@ -8,7 +8,8 @@ Command lines (world ENU, metres; angles in degrees, ENU: counter-clockwise from
     hover                               hold the current position (cancels a path); takes over
                                         a vehicle found armed at start-up
     path name=figure8 [speed=M_S] [duration=S] [center=X,Y,Z] [yaw=DEG]
-                                        fly to the path's start, then follow it (PAPER.md eq. (40))
+                                        fly to the path's start, then follow it
+                                        (docs/paper.md eq. (40))
     land                                descend in offboard and disarm (PX4 Land outside offboard)
     abort                               PX4 Hold now, PX4 Land after safety.hold_before_land_s
     kill                                stop the motors at once (also in the air)

@@ -5,7 +5,7 @@ MOCAP4ROS2, natnet_ros2, or :mod:`sim.mocap`) publishes ``geometry_msgs/msg/Pose
 on a key, by default ``mocap/<body>/pose``. This module
 
 1. declares a Zenoh subscriber and hands samples to the asyncio loop **without blocking
-   it** (FACTS.md: Zenoh callbacks run on a binding thread);
+   it** (docs/facts.md: Zenoh callbacks run on a binding thread);
 2. drops oversized payloads by length *before* copying them out of Zenoh, decodes the rest
    strictly with :mod:`companion.io.cdr`, and rejects, counting by reason, anything
    malformed, non-finite, with a non-unit quaternion, out of range, out of order or stale;

@@ -100,7 +100,7 @@ def effectiveness_matrix(vehicle: VehicleParams) -> np.ndarray:
     and thrust along FRD z (N, negative up), per unit normalised motor thrust (``f_max``).
 
     A rotor at FLU ``(x, y, 0)`` with thrust ``f`` along FLU +z gives the FLU torque
-    ``(y f, -x f, yaw_sign (c_Q / c_T) f)`` (PAPER.md eqs. (3)-(4)), converted to FRD.
+    ``(y f, -x f, yaw_sign (c_Q / c_T) f)`` (docs/paper.md eqs. (3)-(4)), converted to FRD.
     """
     f_max = vehicle.c_T_N_s2 * vehicle.rotor_speed_max_rad_s**2
     kappa = vehicle.c_Q_N_m_s2 / vehicle.c_T_N_s2

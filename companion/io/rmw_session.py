@@ -21,7 +21,7 @@ The key, token and attachment formats are :mod:`companion.io.rmw_zenoh`'s. rmw_z
 volatile publishers here are plain Zenoh publishers, which is what a volatile
 rmw_zenoh publisher is on the wire. rmw_zenoh picks congestion control DROP unless the
 QoS is reliable keep-all; callers choose it here (the simulator keeps BLOCK, which loses no
-sample when this VM stalls: FACTS.md).
+sample when this VM stalls: docs/facts.md).
 """
 
 from __future__ import annotations

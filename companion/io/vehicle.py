@@ -17,7 +17,7 @@ sync, own thread   2.4 %     0.22 / 1.11 ms       12 us / 0.06 ms      2.3 ms
 asyncio API        3.6 %     0.23 / 1.25 ms       254 us / 5.4 ms      2.3 ms
 =================  ========  ===================  ===================  =================
 
-(The p99 and max figures are this VM's scheduling floor, FACTS.md.) The asyncio API
+(The p99 and max figures are this VM's scheduling floor, docs/facts.md.) The asyncio API
 (``mavsdk.asyncio``) sends each setpoint through ``loop.run_in_executor``: twice the CPU
 and more latency for nothing, since ``set_attitude_rate`` never waits for the vehicle (it
 encodes and sends one datagram; MAVSDK's own thread re-sends it every 50 ms). So the
@@ -33,7 +33,7 @@ service uses the **sync API**:
   over: the IMU in batches (one loop wake-up per batch), the attitude and PX4's local
   position into slots read by the loop, state changes (mode, armed, landed, connection)
   with ``call_soon_threadsafe``. No callback ever calls MAVSDK (a blocking call there
-  deadlocks MAVSDK's callback thread, FACTS.md);
+  deadlocks MAVSDK's callback thread, docs/facts.md);
 * every sample of HIGHRES_IMU, ATTITUDE_QUATERNION and LOCAL_POSITION_NED is checked where
   it enters (fault row 26, :mod:`companion.io.px4`: finite, in range, a unit quaternion,
   stamps that neither go back nor jump, not frozen in flight); a rejected one is counted

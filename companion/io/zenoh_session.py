@@ -1,6 +1,6 @@
 """Deterministic Zenoh session configs: peer mode, explicit endpoints, no multicast scouting.
 
-FACTS.md (Zenoh): peer mode needs no router; with multicast scouting off, sessions find
+docs/facts.md (Zenoh): peer mode needs no router; with multicast scouting off, sessions find
 each other only through the ``listen``/``connect`` endpoints given here, so tests and
 services running side by side on one machine never cross-talk. One side listens on
 ``tcp/127.0.0.1:<port>``, the others connect to it; gossip scouting (through links that

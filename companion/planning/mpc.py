@@ -1,4 +1,4 @@
-"""MPC trajectory planner: PAPER.md eqs. (37)-(39), PAPER-NOTES.md §5, solved with PIQP.
+"""MPC trajectory planner: docs/paper.md eqs. (37)-(39), docs/paper.md §5, solved with PIQP.
 
 Model (per axis, world ENU, SI units): state ``z = [p, v, a]`` (m, m/s, m/s^2), input the
 jerk ``u`` (m/s^3) held constant over each step ``dt``, exactly discretised (eq. (37))::
@@ -12,18 +12,18 @@ Cost (eq. (38)) over the horizon of ``N`` steps, ``d[k] = z[k] - z_ref[k]``::
 
 (the paper counts ``k = 0..N`` inputs and ``d[N+1]``; here ``z[0]`` is the fixed start, so
 its cost is a constant and is dropped, and the ``N`` inputs span the ``N dt`` horizon, 1 s
-with the paper's 50 steps of 20 ms). Weight switching (PAPER-NOTES.md §5):
+with the paper's 50 steps of 20 ms). Weight switching (docs/paper.md §5):
 
 * **waypoint mode** (:meth:`MpcPlanner.set_waypoint`): ``Ls = 0``,
   ``Lt = waypoint_terminal_weights``, ``z_ref[N] = (p_wp, 0, 0)``;
 * **path mode** (:meth:`MpcPlanner.set_path`): ``Lt = 0``, ``Ls = path_stage_weights``;
   only the path's *positions* over the horizon are the reference (the velocity and
   acceleration references are zero, and zero-weighted by the shipped config), as in the
-  paper (PAPER.md section IV-A: "we only passed the position reference (40)").
+  paper (docs/paper.md section IV-A: "we only passed the position reference (40)").
 
 Bounds per axis: ``|u[k]| <= j_max`` (hard); ``|a[k]| <= a_max`` and ``|v[k]| <= v_max`` at
 every knot ``k = 1..N``. A start outside them makes the hard QP infeasible
-(``../shared/FACTS.md``), and so does a start inside them from which no jerk-limited
+(``docs/facts.md``), and so does a start inside them from which no jerk-limited
 trajectory stays inside (``v`` just below ``v_max`` with ``a > 0``). So, per axis and step:
 if the *recovery* trajectory of :func:`recovery_trajectory` from the start state (back into
 the box as fast as the jerk bound allows; from inside, stop accelerating without any knot

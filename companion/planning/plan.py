@@ -1,7 +1,7 @@
-"""The planner's output and its safe fallbacks (pure): PAPER.md eq. (37) per axis.
+"""The planner's output and its safe fallbacks (pure): docs/paper.md eq. (37) per axis.
 
 * :func:`discrete_model`: the exact jerk-input discretisation ``z[k+1] = A z[k] + B u[k]``
-  of ``z = [p, v, a]`` (PAPER.md eq. (37));
+  of ``z = [p, v, a]`` (docs/paper.md eq. (37));
 * :class:`Plan`: the piecewise-constant-jerk polynomial through the MPC's knots, sampled
   exactly at any time (:meth:`Plan.sample`: a 100 Hz controller between 50 Hz knots),
   shifted in time for a fallback (:meth:`Plan.shifted`);
@@ -29,7 +29,7 @@ FloatArray = NDArray[np.float64]
 
 
 def discrete_model(dt_s: float) -> tuple[FloatArray, FloatArray]:
-    """``A`` (3x3) and ``B`` (3,) of PAPER.md eq. (37) for ``z = [p, v, a]``, jerk input."""
+    """``A`` (3x3) and ``B`` (3,) of docs/paper.md eq. (37) for ``z = [p, v, a]``, jerk input."""
     dt = float(dt_s)
     A = np.array([[1.0, dt, dt * dt / 2.0], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
     B = np.array([dt**3 / 6.0, dt * dt / 2.0, dt])
@@ -177,7 +177,7 @@ class Plan:
     ``t_knots_s[k]`` (s) are the knot times (``M + 1``, increasing); ``p_enu_m``,
     ``v_enu_m_s`` and ``a_enu_m_s2`` the states at the knots, shape ``(M + 1, 3)``;
     ``j_enu_m_s3[k]`` the jerk on ``[t_k, t_{k+1})``, shape ``(M, 3)``. Between knots the
-    state is the exact cubic ``p + v tau + a tau^2/2 + j tau^3/6`` (PAPER.md eq. (37) in
+    state is the exact cubic ``p + v tau + a tau^2/2 + j tau^3/6`` (docs/paper.md eq. (37) in
     continuous time). Before the first knot the plan holds its first state; after the last
     knot it continues with zero jerk (the planner never lets that happen: its fallback
     extends a plan with a jerk-limited stop).

@@ -4,13 +4,13 @@ Pure functions of time (s) in world ENU metres. Every generator implements
 :class:`ReferenceSource`:
 
 * ``sample(t_s) -> Reference``: position, velocity, acceleration and jerk at ``t_s``
-  (what the Lee baseline is fed: PAPER.md section IV-A, "analytic solutions of the
+  (what the Lee baseline is fed: docs/paper.md section IV-A, "analytic solutions of the
   velocity and acceleration references");
 * ``position(t_s) -> p_enu_m`` and its vectorised form ``positions(t_s) -> (n, 3)``
-  (all the MPC planner is given in path mode: PAPER.md section IV-A, "we only passed
+  (all the MPC planner is given in path mode: docs/paper.md section IV-A, "we only passed
   the position reference (40)").
 
-The figure-eight (PAPER.md eqs. (40)-(41) with PAPER-NOTES.md §6's correction
+The figure-eight (docs/paper.md eqs. (40)-(41) with docs/paper.md §6's correction
 ``sigma' = V sqrt(sin^2 sigma + 1)``) is evaluated in closed form: ``sigma(t)`` is the
 Jacobi amplitude ``am(V t | m = -1)``, so ``sin sigma = sn``, ``cos sigma = cn`` and
 ``sigma' = V dn``; the derivatives are analytic (chain rule), not finite differences.
@@ -117,11 +117,11 @@ def _rot_z(angle_rad: float) -> FloatArray:
 
 
 class FigureEight:
-    """The eight-shape path of PAPER.md eq. (40), flown at constant speed ``V`` (eq. (41)).
+    """The eight-shape path of docs/paper.md eq. (40), flown at constant speed ``V`` (eq. (41)).
 
     ``P_d(t) = Rx(pi/6) Rz(pi/12) f(sigma(t)) + c`` with the lemniscate
     ``f(sigma) = (sin s cos s / (sin^2 s + 1), cos s / (sin^2 s + 1), 0)`` and
-    ``sigma' = V sqrt(sin^2 sigma + 1)`` (PAPER-NOTES.md §6: eq. (41) prints ``sin^2 t``).
+    ``sigma' = V sqrt(sin^2 sigma + 1)`` (docs/paper.md §6: eq. (41) prints ``sin^2 t``).
     Since ``|df/dsigma| = 1 / sqrt(sin^2 sigma + 1)``, the speed is exactly ``V``.
 
     Closed form: ``t(sigma) = F(sigma | -1) / V`` (elliptic integral of the first kind with
@@ -148,7 +148,7 @@ class FigureEight:
         yaw_enu_rad: constant yaw reference (rad, ENU).
     """
 
-    #: PAPER.md eq. (40): ``R_x(pi/6) R_z(pi/12)``.
+    #: docs/paper.md eq. (40): ``R_x(pi/6) R_z(pi/12)``.
     ROTATION: FloatArray = _rot_x(math.pi / 6.0) @ _rot_z(math.pi / 12.0)
 
     def __init__(
@@ -213,7 +213,7 @@ class FigureEight:
         tau = self._tau(t)
         s, c, d = self._sn_cn_dn(tau)
         V = self.speed_m_s
-        # sigma derivatives in time (PAPER-NOTES.md §6).
+        # sigma derivatives in time (docs/paper.md §6).
         s1 = V * d
         s2 = V * V * s * c
         s3 = V * V * (c * c - s * s) * s1

@@ -87,7 +87,7 @@ class ControlSettings:
     )
     analytic_reference_for_geometric: bool = boolean(
         file_default=True,
-        doc="feed the geometric controller the path's analytic reference (PAPER.md IV-A)",
+        doc="feed the geometric controller the path's analytic reference (docs/paper.md IV-A)",
     )
     trigger: str = string(
         choices=CONTROL_TRIGGERS,

@@ -1,6 +1,6 @@
 """The setpoint watchdog (a thread, not a task) and the systemd notifier.
 
-Why a thread: MAVSDK re-sends the last setpoint every 50 ms until replaced (FACTS.md), so
+Why a thread: MAVSDK re-sends the last setpoint every 50 ms until replaced (docs/facts.md), so
 a control loop that hangs -- blocked event loop, endless computation, deadlock -- leaves
 PX4 flying the last command forever; PX4's offboard-loss failsafe never fires. Anything
 running *on* the event loop hangs with it, so the watchdog is a plain thread: the control

@@ -5,7 +5,7 @@ controller (issue "Simulator" item 3):
 
 1. :class:`Mixer` — PX4's ``ControlAllocationPseudoInverse`` with
    ``ControlAllocationSequentialDesaturation`` in its default mode (``MC_AIRMODE = 0``):
-   the effectiveness matrix of the rotor layout (vehicle config ``[[motors]]``, PAPER.md
+   the effectiveness matrix of the rotor layout (vehicle config ``[[motors]]``, docs/paper.md
    eq. (3)) is pseudo-inverted and normalised the way PX4 normalises it, so a normalised
    collective thrust ``t`` puts every motor at ``t``; when motors saturate, thrust is only
    ever reduced, roll and pitch are desaturated next and yaw last (it gets whatever margin

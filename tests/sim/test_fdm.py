@@ -1,5 +1,5 @@
 """The JSBSim Quadro-XL model (sim/fdm.py): ground contact, hover, forces, motor lag,
-rotor signs of PAPER.md eq. (3), the closed inner loop, and agreement with the ideal model."""
+rotor signs of docs/paper.md eq. (3), the closed inner loop, and agreement with the ideal model."""
 
 from __future__ import annotations
 
@@ -191,7 +191,7 @@ def test_motor_lag_has_the_configured_time_constant(centred: TrueVehicle, tau_s:
 
 def test_differential_rotor_commands_turn_the_body_as_eq_3(centred: TrueVehicle) -> None:
     """Motor 4 faster -> +roll about FLU x; motor 2 faster -> +pitch about FLU y; motors 1, 2
-    faster -> +yaw about z up (PAPER.md eq. (3))."""
+    faster -> +yaw about z up (docs/paper.md eq. (3))."""
     nom = centred.nominal
     w_h = hover_speed(centred)
     J = np.asarray(centred.inertia_kg_m2)

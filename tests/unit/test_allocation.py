@@ -1,4 +1,4 @@
-"""Rotor allocation: PAPER.md eq. (4), its inverse and the saturation priorities."""
+"""Rotor allocation: docs/paper.md eq. (4), its inverse and the saturation priorities."""
 
 from __future__ import annotations
 

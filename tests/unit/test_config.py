@@ -33,7 +33,7 @@ def test_shipped_vehicle_is_the_papers_nominal_model() -> None:
     v = load_vehicle("quadro_xl")
     assert v.mass_kg == 1.5
     assert [m.number for m in v.motors] == [1, 2, 3, 4]
-    # PAPER.md eq. (3): 1 front, 2 back, 3 right, 4 left; 1 and 2 spin CW
+    # docs/paper.md eq. (3): 1 front, 2 back, 3 right, 4 left; 1 and 2 spin CW
     assert (v.motors[0].x_flu_m, v.motors[1].x_flu_m) == (0.30, -0.30)
     assert (v.motors[2].y_flu_m, v.motors[3].y_flu_m) == (-0.30, 0.30)
     assert [m.spin for m in v.motors] == ["cw", "cw", "ccw", "ccw"]

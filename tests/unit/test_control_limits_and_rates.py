@@ -1,5 +1,5 @@
 """The control-law details added with the tuning of issue "Simulator": the filtered
-``w_ref'`` / ``Omega_d'`` (PAPER-NOTES.md §3), the reference rate of a tilt-limited force
+``w_ref'`` / ``Omega_d'`` (docs/paper.md §3), the reference rate of a tilt-limited force
 (§2), observer anti-windup while the force is limited (§1), and the matched Lee settings."""
 
 from __future__ import annotations
@@ -109,7 +109,7 @@ def _clamped_state(t: float) -> tuple[VehicleState, Reference]:
 def test_reference_rate_is_the_rate_of_R_ref_on_the_tilt_limit(
     vehicle: VehicleParams, gains: GainSet, name: str
 ) -> None:
-    """PAPER-NOTES.md §2: w_ref is the rotation rate of R_ref, also while the tilt limit
+    """docs/paper.md §2: w_ref is the rotation rate of R_ref, also while the tilt limit
     shapes R_ref (the unlimited F'' there gives a wrong, much larger rate)."""
     g = dataclasses.replace(gains.paper, kb=np.zeros(3))
 

@@ -1,4 +1,4 @@
-"""The control core imports no I/O library (ARCHITECTURE.md, habit 1), and neither do the
+"""The control core imports no I/O library (docs/architecture.md, habit 1), and neither do the
 service's pure parts: its settings, the flight director and what it is built from, and the
 PX4 boundary."""
 

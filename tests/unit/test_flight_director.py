@@ -465,7 +465,7 @@ def test_path_checks_speed_and_fence_then_flies_to_its_start_and_along_it() -> N
     assert not r["accepted"] and "leaves the fence" in r["reason"]
     r = w.ask("path name=figure8 speed=1.2 duration=3")
     assert r["accepted"] and w.d.task.kind == "path_approach"
-    # PAPER.md eq. (40): the eight starts at Rx(pi/6) Rz(pi/12) (0, 1, 0) + c
+    # docs/paper.md eq. (40): the eight starts at Rx(pi/6) Rz(pi/12) (0, 1, 0) + c
     np.testing.assert_allclose(w.d.task.p_enu_m, [-0.258819, 0.836516, 1.5], atol=1e-5)
     for _ in range(1000):
         if w.d.task.kind == "path":

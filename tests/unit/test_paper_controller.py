@@ -1,4 +1,4 @@
-"""The paper controller (PAPER-NOTES.md §1-3) and the Lee baseline on the ideal model."""
+"""The paper controller (docs/paper.md §1-3) and the Lee baseline on the ideal model."""
 
 from __future__ import annotations
 
@@ -87,7 +87,7 @@ def test_gram_schmidt_keeps_heading_and_is_a_rotation() -> None:
 
 
 def test_reference_rate_is_the_derivative_of_R_ref(vehicle: VehicleParams, gains: GainSet) -> None:
-    """PAPER-NOTES.md §2: w_ref_1,2 from F'' equal the actual rotation rate of R_ref."""
+    """docs/paper.md §2: w_ref_1,2 from F'' equal the actual rotation rate of R_ref."""
     g = PaperGains(
         **{**{f: getattr(gains.paper, f) for f in gains.paper.__slots__}, "kb": np.zeros(3)}
     )
@@ -265,7 +265,7 @@ def test_converges_from_random_states_with_large_attitude_errors(
 def test_observer_removes_mass_error_and_unknown_force_lee_keeps_offset(
     vehicle: VehicleParams, gains: GainSet
 ) -> None:
-    """1.588 kg flown, 1.5 kg told, 0.36 N side force (PAPER-NOTES.md §1)."""
+    """1.588 kg flown, 1.5 kg told, 0.36 N side force (docs/paper.md §1)."""
     force = np.array([0.36, 0.0, 0.0])
     true = TrueVehicle.from_nominal(vehicle, mass_kg=1.588, motor_time_constant_s=0.0)
     ref = Reference(np.array([0.0, 0.0, 1.0]))

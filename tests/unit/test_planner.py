@@ -1,4 +1,4 @@
-"""MPC planner (PAPER.md eqs. (37)-(39), PAPER-NOTES.md §5): bounds, tracking, fallbacks."""
+"""MPC planner (docs/paper.md eqs. (37)-(39), docs/paper.md §5): bounds, tracking, fallbacks."""
 
 from __future__ import annotations
 
@@ -90,7 +90,7 @@ def test_plan_is_the_exact_piecewise_cubic_of_eq_37(shipped: PlannerParams) -> N
     planner.set_waypoint([1.0, 1.0, 1.5])
     plan = planner.step(0.0)
     A, B = discrete_model(DT)
-    # knots follow z[k+1] = A z[k] + B u[k] (PAPER.md eq. (37)), z[1] = A z0 + B u0 included
+    # knots follow z[k+1] = A z[k] + B u[k] (docs/paper.md eq. (37)), z[1] = A z0 + B u0 included
     for k in range(shipped.horizon_steps):
         for axis in range(3):
             z = np.array([plan.p_enu_m[k, axis], plan.v_enu_m_s[k, axis], plan.a_enu_m_s2[k, axis]])
@@ -298,7 +298,7 @@ def test_injected_failure_without_a_plan_hovers_at_rest(shipped: PlannerParams) 
 
 
 def test_start_outside_the_bounds_still_plans_and_returns_inside(shipped: PlannerParams) -> None:
-    # FACTS.md: the hard-constrained QP is infeasible from here.
+    # docs/facts.md: the hard-constrained QP is infeasible from here.
     v0 = np.array([4.0, -3.6, 2.6])  # bounds 3, 3, 2
     a0 = np.array([10.0, -9.0, -7.0])  # bounds 8, 8, 5
     planner = MpcPlanner(shipped)

@@ -1,4 +1,4 @@
-"""Reference generators: hover, the figure-eight of PAPER.md eqs. (40)-(41), sampled paths."""
+"""Reference generators: hover, the figure-eight of docs/paper.md eqs. (40)-(41), sampled paths."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ pytestmark = pytest.mark.unit
 
 
 def _lemniscate_from_sigma(sigma: np.ndarray, center: np.ndarray) -> np.ndarray:
-    """PAPER.md eq. (40) written out independently of the module under test."""
+    """docs/paper.md eq. (40) written out independently of the module under test."""
     c30, s30 = math.cos(math.pi / 6), math.sin(math.pi / 6)
     c15, s15 = math.cos(math.pi / 12), math.sin(math.pi / 12)
     Rx = np.array([[1, 0, 0], [0, c30, -s30], [0, s30, c30]])
@@ -45,7 +45,7 @@ def test_figure_eight_moves_at_exactly_v(speed: float) -> None:
 
 @pytest.mark.parametrize("speed", [1.2, 1.5])
 def test_figure_eight_matches_numerical_integration_of_eq_41(speed: float) -> None:
-    # PAPER-NOTES.md §6: sigma' = V sqrt(sin^2 sigma + 1), integrated numerically.
+    # docs/paper.md §6: sigma' = V sqrt(sin^2 sigma + 1), integrated numerically.
     center = np.array([0.3, -0.2, 1.2])
     sol = solve_ivp(
         lambda _t, s: speed * np.sqrt(np.sin(s) ** 2 + 1.0),
@@ -80,7 +80,7 @@ def test_figure_eight_derivatives_match_finite_differences() -> None:
 def test_figure_eight_peaks_match_paper_notes(
     speed: float, a_peak: float, j_peak: float, tilt_peak_deg: float
 ) -> None:
-    # PAPER-NOTES.md §6; tilt = angle of (a + g e3) from vertical.
+    # docs/paper.md §6; tilt = angle of (a + g e3) from vertical.
     ref = FigureEight(speed)
     t = np.linspace(0.0, ref.period_s, 40001)
     _, _, a, j = ref.derivatives(t)

@@ -6,13 +6,13 @@
   rotor geometry, c_T, c_Q, motor time constant, drag) and writes the result to a
   temporary directory before FGFDMExec.load_model(); nothing here is a second copy of
   the vehicle config. Units: JSBSim's own (structural frame x aft, y right, z up;
-  forces in lbf, moments in lbf*ft, see ../shared/FACTS.md).
+  forces in lbf, moments in lbf*ft, see docs/facts.md).
 
   Physics (one block per rotor and per contact from fragments.template.xml):
   * rotor speed: first-order lag tau w' = w_cmd - w, discretised exactly for a command
     held over one physics step (w += (1 - exp(-dt/tau)) (w_cmd - w));
   * thrust c_T w^2 along body -z (FRD) at the rotor hub, reaction torque c_Q w^2 about
-    body z with the sign of PAPER.md eq. (3) (a clockwise rotor turns the body
+    body z with the sign of docs/paper.md eq. (3) (a clockwise rotor turns the body
     counter-clockwise seen from above), both scaled by the rotor's efficiency;
   * linear body drag and linear rotor (induced) drag against the air-relative velocity,
     acting at the geometric centre (the rotor plane);
