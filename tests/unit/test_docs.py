@@ -41,7 +41,8 @@ def _tracked() -> list[Path]:
         text=True,
         check=True,
     ).stdout.split()
-    return [ROOT / p for p in out if (ROOT / p).is_file()]
+    # this file names the notes it looks for: it is the checker, not a citation
+    return [ROOT / p for p in out if (ROOT / p).is_file() and (ROOT / p) != Path(__file__)]
 
 
 def _inside(path: Path) -> bool:
@@ -75,7 +76,6 @@ def test_the_team_notes_outside_the_repository_are_not_cited() -> None:
     hits = [
         f"{f.relative_to(ROOT)}:{n}"
         for f in _tracked()
-        if f.name != Path(__file__).name
         for n, line in enumerate(f.read_text(errors="replace").splitlines(), 1)
         if gone.search(line)
     ]
