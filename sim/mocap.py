@@ -241,10 +241,8 @@ class MocapPublisher:
         self._zconf = zenoh_config
         self._source = source
         self.rmw_zenoh = rmw_zenoh
-        self.natnet = natnet
+        self.natnet = natnet  # its key is named when it has its port (start)
         self.key = key if rmw_zenoh is None else rmw_topic_key(rmw_zenoh)
-        if natnet is not None:
-            self.key = f"natnet udp/{natnet.host}:{natnet.command_port}"
         self.rate_hz = rate_hz
         self.model: MocapModelLike = model if model is not None else PerfectMocap()
         self.frame = MocapFrame(frame)
@@ -281,32 +279,14 @@ class MocapPublisher:
         """Open the session, declare the publisher and start publishing."""
         if self._thread is not None:
             raise RuntimeError("MocapPublisher already started")
-        if self.natnet is not None:  # Motive's protocol, no Zenoh (sim.natnet)
-            self.natnet.start()
-            self.key = f"natnet udp/{self.natnet.host}:{self.natnet.command_port}"
-            self._stop.clear()
-            self._t0 = time.monotonic()
-            self._thread = threading.Thread(target=self._run, name="sim-mocap", daemon=True)
-            self._thread.start()
-            return
-        if self._zconf is None:
+        if self.natnet is None and self._zconf is None:
             raise ValueError("MocapPublisher: a Zenoh config is needed unless natnet= is given")
-        self._session = zenoh.open(self._zconf)
         try:
-            r = self.rmw_zenoh
-            if r is None:
-                self._publisher = self._session.declare_publisher(
-                    self.key, congestion_control=self._cc, express=True
-                )
+            if self.natnet is not None:  # Motive's protocol, no Zenoh (sim.natnet)
+                self.natnet.start()
+                self.key = f"natnet udp/{self.natnet.host}:{self.natnet.command_port}"
             else:
-                self._node = RmwNode(self._session, r.domain_id, r.node_name, r.namespace)
-                self._publisher = self._node.publisher(
-                    r.topic,
-                    POSE_STAMPED,
-                    r.type_hash,
-                    qos=SENSOR_QOS,
-                    congestion_control=self._cc,
-                )
+                self._declare()
             self._stop.clear()
             self._t0 = time.monotonic()
             self._thread = threading.Thread(target=self._run, name="sim-mocap", daemon=True)
@@ -314,6 +294,24 @@ class MocapPublisher:
         except BaseException:
             self._release()
             raise
+
+    def _declare(self) -> None:
+        """The Zenoh session and the publisher (plain, or rmw_zenoh's with its node)."""
+        self._session = zenoh.open(self._zconf)
+        r = self.rmw_zenoh
+        if r is None:
+            self._publisher = self._session.declare_publisher(
+                self.key, congestion_control=self._cc, express=True
+            )
+        else:
+            self._node = RmwNode(self._session, r.domain_id, r.node_name, r.namespace)
+            self._publisher = self._node.publisher(
+                r.topic,
+                POSE_STAMPED,
+                r.type_hash,
+                qos=SENSOR_QOS,
+                congestion_control=self._cc,
+            )
 
     def stop(self) -> None:
         """Stop the thread, undeclare the publisher, close the session (idempotent)."""
