@@ -68,11 +68,12 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from companion.frames import MocapFrame, mocap_pose_to_enu_flu
+from companion.frames import MocapFrame, mocap_pose_to_enu_flu, quat_wxyz_to_xyzw
 from companion.io.cdr import PoseStampedMsg, encode_pose_stamped, stamp_from_seconds
 from companion.io.mocap import SOURCE_SCHEMA
 from companion.io.mocap import mocap_source_key as source_key
 from companion.keyexpr import key_expr_error
+from companion.mocap_config import MocapIngestConfig
 
 log = logging.getLogger(__name__)
 
@@ -92,8 +93,9 @@ DEFAULT_FRAME = {
     "vrpn": MocapFrame.ENU,
     "mock": MocapFrame.ENU,
 }
-QUAT_NORM_TOLERANCE = 0.01
-MAX_ABS_POSITION_M = 1000.0
+QUAT_NORM_TOLERANCE = 0.01  # |q| off 1 by more: rejected; closer: normalised, then sent
+#: the service's own bound on a coordinate (its [mocap] max_abs_position_m default)
+MAX_ABS_POSITION_M = MocapIngestConfig().max_abs_position_m
 
 
 class BridgeConfigError(ValueError):
@@ -269,18 +271,14 @@ class Forwarder:
                 c.rejected[why] = c.rejected.get(why, 0) + 1
                 c.tracked = False
                 continue
-            p_enu, q_enu = mocap_pose_to_enu_flu(self.frame, p, q)
+            p_enu_m, q_enu_flu = mocap_pose_to_enu_flu(self.frame, p, q)
+            x, y, z, w = quat_wxyz_to_xyzw(q_enu_flu)
             msg = PoseStampedMsg(
                 stamp_sec=sec,
                 stamp_nanosec=nanosec,
                 frame_id=self.settings.frame_id,
-                position_m=(float(p_enu[0]), float(p_enu[1]), float(p_enu[2])),
-                orientation_xyzw=(
-                    float(q_enu[1]),
-                    float(q_enu[2]),
-                    float(q_enu[3]),
-                    float(q_enu[0]),
-                ),
+                position_m=(float(p_enu_m[0]), float(p_enu_m[1]), float(p_enu_m[2])),
+                orientation_xyzw=(float(x), float(y), float(z), float(w)),
             )
             out.append((route, encode_pose_stamped(msg)))
             c.published += 1
@@ -472,7 +470,6 @@ class MocapBridge:
         realtime: Callable[[], float] = time.time,
     ) -> None:
         self.settings = settings
-        self._session = session
         self._client = client
         self._mono = clock
         self._realtime = realtime
@@ -481,7 +478,6 @@ class MocapBridge:
         self._rates = _Rates()
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._last_frame_mono = -math.inf
         self._t_start = clock()
         self._threads: list[threading.Thread] = []
         self.error: str | None = None
@@ -493,26 +489,25 @@ class MocapBridge:
             self._threads.append(t)
         return self
 
-    def stop(self) -> bool:
-        """Stop publishing; True when the reader thread ended too (it leaves the vendor
-        client at its next frame; with a stalled system it stays blocked there, a daemon
-        thread that publishes nothing more)."""
+    def stop(self) -> None:
+        """Stop publishing. The reader leaves the vendor client at its next frame; with a
+        stalled system it stays blocked there, a daemon thread that publishes nothing more."""
         self._stop.set()
         for t in self._threads:
             t.join(timeout=2.0 if t.name == "mocap-status" else 1.0)
         self._publish_status()  # the last word: stopped
         self.publishers.close()
-        return not any(t.is_alive() for t in self._threads)
 
-    @property
-    def running(self) -> bool:
-        return not self._stop.is_set() and all(t.is_alive() for t in self._threads)
+    def _last_frame_mono(self) -> float:
+        """Receipt time of the newest frame (-inf before any); the caller holds the lock."""
+        times = self._rates.frame_times
+        return times[-1] if times else -math.inf
 
     def state(self, now: float) -> str:
         if self._stop.is_set():
             return "stopped"
         with self._lock:
-            last = self._last_frame_mono
+            last = self._last_frame_mono()
         if last == -math.inf:
             return "waiting" if now - self._t_start < self.settings.stale_after_s else "stalled"
         return "streaming" if now - last <= self.settings.stale_after_s else "stalled"
@@ -529,7 +524,6 @@ class MocapBridge:
                     return
                 with self._lock:
                     out = self.forwarder.forward(bodies, stamp, t_rx_mono)
-                    self._last_frame_mono = t_rx_mono
                     self._rates.frames += 1
                     self._rates.frame_times.append(t_rx_mono)
                 for route, payload in out:
@@ -547,7 +541,7 @@ class MocapBridge:
         with self._lock:
             lat = sorted(self._rates.put_latency_s)
             p50 = lat[len(lat) // 2] * 1e3 if lat else None
-            last = self._last_frame_mono
+            last = self._last_frame_mono()
             counts = {k: dataclasses.replace(v, rejected=dict(v.rejected))
                       for k, v in self.forwarder.counts.items()}  # fmt: skip
             frames, fps = self._rates.frames, self._rates.fps(now)

@@ -67,6 +67,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import threading
@@ -314,8 +315,6 @@ class MocapSourceWatch:
         self._sub = session.declare_subscriber(self.key, self._on_sample)
 
     def _on_sample(self, sample: Any) -> None:
-        import json
-
         t = time.monotonic()
         try:
             if len(sample.payload) > MAX_SOURCE_RECORD_BYTES:
