@@ -57,7 +57,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -72,10 +71,9 @@ import psutil
 import zenoh
 
 from companion.io.cdr import CdrError, decode_pose_stamped
-from companion.io.zenoh_session import free_tcp_port, peer_config, tcp_endpoint
-from sim.natnet import NatNetServer, RigidBodyPose
+from companion.io.zenoh_session import LOOPBACK, free_tcp_port, peer_config, tcp_endpoint
+from sim.natnet import NatNetServer, RigidBodyPose, natnet_bridge_options
 
-LOOPBACK = "127.0.0.1"
 #: measuring starts this long after every body's first pose arrived
 WARMUP_S = 3.0
 #: poses of the window's frames that arrive this long after the window still count
@@ -85,13 +83,6 @@ START_TIMEOUT_S = 30.0
 #: frame k is sent as x = k % K_SPLIT, z = k // K_SPLIT (the bridge rejects |p| > 1000 m)
 K_SPLIT = 1000
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _free_udp_port() -> int:
-    """A UDP port of 127.0.0.1 the OS reports free right now (bind to 0, read, release)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((LOOPBACK, 0))
-        return int(s.getsockname()[1])
 
 
 def frame_poses(k: int, n_bodies: int) -> list[RigidBodyPose]:
@@ -348,7 +339,7 @@ def run(seconds: float, rate_hz: float, n_bodies: int, say: Any) -> dict[str, An
     server = NatNetServer(
         [(i + 1, n) for i, n in enumerate(names)],
         host=LOOPBACK,
-        command_port=_free_udp_port(),
+        command_port=0,
         data_port=0,
     )
     work = Path(tempfile.mkdtemp(prefix="companion-mocap-bench-"))
@@ -361,13 +352,12 @@ def run(seconds: float, rate_hz: float, n_bodies: int, say: Any) -> dict[str, An
         server.start()
         sender = Sender(server, n_bodies, rate_hz).start()
         budget_s = START_TIMEOUT_S + WARMUP_S + seconds + TAIL_S + 30.0  # a backstop only
-        body_args: list[str] = []
-        for b, ns in zip(names, namespaces, strict=True):
-            body_args += ["--body", f"{b}={ns}"]
-        argv = [sys.executable, "-m", "companion", "mocap", "--system", "optitrack",
-                "--host", LOOPBACK, "--interface-ip", LOOPBACK,
-                "--port", str(server.command_port), "--frame", "enu", *body_args,
-                "--listen", tcp_endpoint(zport), "--duration", f"{budget_s:g}"]  # fmt: skip
+        bodies = [f"{b}={ns}" for b, ns in zip(names, namespaces, strict=True)]
+        options = natnet_bridge_options(
+            server.command_port, bodies, tcp_endpoint(zport),
+            "--frame", "enu", "--duration", f"{budget_s:g}",
+        )  # fmt: skip
+        argv = [sys.executable, "-m", "companion", "mocap", *options]
         say(f"starting: {' '.join(argv[1:])}")
         bridge = BridgeProcess(argv, work / "bridge.log")
         _wait(bridge.forwarding.is_set, START_TIMEOUT_S, "'forwarding' from the bridge", bridge)

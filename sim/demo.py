@@ -48,6 +48,7 @@ from sim.harness import (
     shipped_stack,
     write_service_config,
 )
+from sim.natnet import natnet_bridge_options
 
 NS = "quad1"
 
@@ -114,14 +115,12 @@ def natnet_bridge_args(service_config: Path) -> list[str]:
     run = tomllib.loads(RUN_TOML.read_text())
     svc = load_service_config(service_config)
     latency_ms = load_conditions(run.get("conditions", "paper")).mocap.latency_s * 1e3
-    return [
-        "--system", "optitrack", "--host", "127.0.0.1", "--interface-ip", "127.0.0.1",
-        "--port", str(run["mocap"].get("natnet_port", 1510)),
-        "--body", f"{run['mocap'].get('natnet_body', 'quad')}={svc.namespace}",
-        "--key", svc.mocap.key,
-        "--listen", run["zenoh"]["listen"],
-        "--latency-ms", f"{latency_ms:g}",
-    ]  # fmt: skip
+    return natnet_bridge_options(
+        int(run["mocap"].get("natnet_port", 1510)),
+        [f"{run['mocap'].get('natnet_body', 'quad')}={svc.namespace}"],
+        run["zenoh"]["listen"],
+        "--key", svc.mocap.key, "--latency-ms", f"{latency_ms:g}",
+    )  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -47,6 +47,7 @@ from companion.px4_params import Px4Context, check
 from companion.service.config import load_service_config
 from sim.autopilot.runner import request_realtime
 from sim.control import ControlClient, ControlError
+from sim.natnet import natnet_bridge_options
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -598,14 +599,12 @@ class FlightStack:
         )
         if natnet_bridge:
             key = load_service_config(config).mocap.key
-            bridge = [
-                PY, "-m", "companion", "mocap", "--system", "optitrack",
-                "--host", "127.0.0.1", "--interface-ip", "127.0.0.1",
-                "--port", str(natnet_port), "--frame", frame,
-                "--body", f"quad={namespace}", "--key", key,
-                "--listen", tcp_endpoint(ports.zenoh_sim),
+            options = natnet_bridge_options(
+                natnet_port, [f"quad={namespace}"], tcp_endpoint(ports.zenoh_sim),
+                "--frame", frame, "--key", key,
                 "--latency-ms", f"{TEST_MOCAP_LATENCY_S * 1e3:g}",
-            ]  # fmt: skip
+            )  # fmt: skip
+            bridge = [PY, "-m", "companion", "mocap", *options]
             self._stack.enter_context(managed_process(bridge, self.dir / "mocap.log"))
         svc = self._stack.enter_context(
             service_process(

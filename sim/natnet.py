@@ -53,6 +53,8 @@ from dataclasses import dataclass
 
 log = logging.getLogger(__name__)
 
+LOOPBACK = "127.0.0.1"
+
 NAT_CONNECT = 0
 NAT_SERVERINFO = 1
 NAT_REQUEST = 2
@@ -157,7 +159,7 @@ class NatNetServer:
         self,
         bodies: Sequence[tuple[int, str]],
         *,
-        host: str = "127.0.0.1",
+        host: str = LOOPBACK,
         command_port: int = 1510,
         data_port: int = 0,
     ) -> None:
@@ -288,3 +290,17 @@ class NatNetServer:
         if message_id == NAT_REQUEST:
             return _packet(NAT_RESPONSE, struct.pack("<i", 0))
         return _packet(NAT_UNRECOGNIZED_REQUEST, b"")
+
+
+def natnet_bridge_options(
+    natnet_port: int, bodies: Sequence[str], listen: str, *extra: str
+) -> list[str]:
+    """``companion mocap``'s options for the simulator's NatNet stream on this host: the
+    OptiTrack client on 127.0.0.1 (``--interface-ip`` too: the data never leaves loopback),
+    each ``--body NAME=NS``, Zenoh listening on ``listen``, then ``extra``. The one place the
+    demo, the flight stack, the tests and the benchmark spell it."""
+    args = ["--system", "optitrack", "--host", LOOPBACK, "--interface-ip", LOOPBACK]
+    args += ["--port", str(natnet_port), "--listen", listen]
+    for b in bodies:
+        args += ["--body", b]
+    return [*args, *extra]
