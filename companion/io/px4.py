@@ -3,7 +3,7 @@
 The control core works in world ENU / body FLU, SI units (:mod:`companion.frames`); PX4
 and MAVLink in world NED / body FRD, with normalised thrust and motor outputs, and
 MAVSDK takes angles in degrees. This module is the one place those meet, used by the
-vehicle link (:mod:`companion.io.vehicle`), the service and the lockstep simulator:
+PX4 link (:mod:`companion.io.px4link`), the service and the lockstep simulator:
 
 outgoing
     :class:`Px4Boundary` turns one control step's command (:data:`~companion.types.ControlCommand`,
@@ -153,7 +153,7 @@ class Px4Boundary:
         self.vehicle = vehicle
         self._curve = vehicle.thrust_curve
         self._w_max = vehicle.rotor_speed_max_rad_s
-        self._torque_per_unit_frd = px4_allocation(vehicle).torque_per_unit_frd_N_m
+        self._torque_per_unit_frd: Vec3 = px4_allocation(vehicle).torque_per_unit_frd_N_m
 
     def thrust_norm(self, thrust_N: float) -> float:
         """PX4's normalised collective thrust (0..1) for ``thrust_N`` newtons."""

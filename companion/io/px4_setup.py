@@ -11,12 +11,26 @@ from __future__ import annotations
 
 import logging
 import sys
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Protocol
 
 from companion.px4_params import Finding, Px4Context, check, rules, values_to_apply
 
+if TYPE_CHECKING:
+    from mavsdk import Mavsdk
+
 log = logging.getLogger(__name__)
+
+
+class ParamApi(Protocol):
+    """What is used of MAVSDK's sync Param plugin (``mavsdk.plugins.param.Param``): each
+    call blocks until PX4 answered and raises when it refused or did not answer."""
+
+    def get_param_float(self, name: str) -> float: ...
+    def get_param_int(self, name: str) -> int: ...
+    def set_param_float(self, name: str, value: float) -> None: ...
+    def set_param_int(self, name: str, value: int) -> None: ...
+
 
 #: REAL32 parameters among the checked ones (the others are INT32): MAVSDK's Param plugin
 #: needs the type (get_param_float / get_param_int)
@@ -43,11 +57,11 @@ def _is_float(name: str) -> bool:
     return name in FLOAT_PARAMS
 
 
-def read_params(param: Any, names: list[str]) -> dict[str, float | None]:
+def read_params(param: ParamApi, names: list[str]) -> dict[str, float | None]:
     """Each parameter's value (``None``: PX4 has no such parameter or did not answer)."""
     out: dict[str, float | None] = {}
     for name in names:
-        getters = (param.get_param_float, param.get_param_int)
+        getters: tuple[Callable[[str], float], ...] = (param.get_param_float, param.get_param_int)
         if not _is_float(name):
             getters = getters[::-1]
         value: float | None = None
@@ -62,7 +76,7 @@ def read_params(param: Any, names: list[str]) -> dict[str, float | None]:
     return out
 
 
-def write_params(param: Any, values: Mapping[str, float]) -> dict[str, str]:
+def write_params(param: ParamApi, values: Mapping[str, float]) -> dict[str, str]:
     """Set each parameter; the error of each that failed ("" when it was set)."""
     out: dict[str, str] = {}
     for name, value in values.items():
@@ -77,12 +91,12 @@ def write_params(param: Any, values: Mapping[str, float]) -> dict[str, str]:
     return out
 
 
-def check_px4(param: Any, ctx: Px4Context) -> list[Finding]:
+def check_px4(param: ParamApi, ctx: Px4Context) -> list[Finding]:
     """Read every rule's parameter and judge it."""
     return check(read_params(param, [r.name for r in rules(ctx)]), ctx)
 
 
-def _connect(url: str, timeout_s: float) -> tuple[Any, Any]:
+def _connect(url: str, timeout_s: float) -> tuple[Mavsdk, ParamApi]:
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.param import Param
 

@@ -1,7 +1,7 @@
 """The service's inputs (pure): mocap and PX4's IMU into the estimator, and their freshness.
 
 Samples reach this class already checked at their ingest (:mod:`companion.io.mocap` for
-mocap: size, CDR, finite, unit quaternion, range, order, age; the vehicle link for the
+mocap: size, CDR, finite, unit quaternion, range, order, age; the PX4 link for the
 IMU), on the asyncio loop, in arrival order. It
 
 * keeps the newest mocap sample (the one place the service holds it: pre-arm and the
@@ -12,35 +12,23 @@ IMU), on the asyncio loop, in arrival order. It
   the jump the estimator measured (:attr:`StateEstimator.last_reset_jump_m`),
 * answers what the checks ask: the estimate now, the estimator's health, and how old the
   newest mocap pose and PX4's attitude and IMU are (:class:`VehicleView`: the vehicle
-  link's telemetry slots).
+  link's read side).
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
-from typing import Protocol
 
 from companion.estimation.estimator import EstimatorHealth, StateEstimator
-from companion.io.px4 import Px4Attitude
+from companion.io.px4link.protocol import Px4State
 from companion.service.config import SafetySettings
 from companion.service.safety import FrozenMocapDetector
 from companion.types import ImuSample, MocapSample, VehicleState
 
-
-class VehicleView(Protocol):
-    """What the director reads of PX4 (:class:`companion.io.vehicle.VehicleLink`)."""
-
-    connected: bool
-    armed: bool | None
-    flight_mode: str | None  # MAVSDK FlightMode name, e.g. "OFFBOARD"
-    landed_state: str | None  # "ON_GROUND", "IN_AIR", ...
-    attitude: Px4Attitude | None
-    last_imu: ImuSample | None
-    statustexts: deque[str]
-    px4_refusal: str  # a dangerous PX4 parameter is wrong ("" when all are as needed)
-    of_loss_timeout_s: float  # PX4's COM_OF_LOSS_T (as read; 1.0 s until then)
+#: What the director and the safety layer read of PX4: the PX4 link's read side
+#: (:class:`companion.io.px4link.protocol.Px4State`; modes and landed states as enums)
+VehicleView = Px4State
 
 
 @dataclass(frozen=True, slots=True)

@@ -62,11 +62,12 @@ from companion.io.mocap import (
     realtime_minus_monotonic_s,
 )
 from companion.io.px4 import Setpoint, StampLimits, actuator_path_refusal
+from companion.io.px4link.mavsdk_link import MavsdkLink, route_mavsdk_logs
+from companion.io.px4link.protocol import CommandFailed, FlightMode, Px4Link
 from companion.io.ratelimit import Verdict
 from companion.io.rmw_session import OdometryPublisher
 from companion.io.rmw_zenoh import ros_namespace_for
 from companion.io.telemetry import TelemetryPublisher
-from companion.io.vehicle import CommandFailed, VehicleLink, route_mavsdk_logs
 from companion.io.zenoh_session import session_config
 from companion.pipeline import ControlPipeline
 from companion.service.commands import CommandHandler, query_limiters
@@ -126,7 +127,7 @@ class Service:
             controller=c.controller,
             path=c.command_path,
         )
-        self.link = VehicleLink(
+        self.link: Px4Link = MavsdkLink(
             cfg.mavlink.url,
             imu_rate_hz=cfg.mavlink.imu_rate_for(c.command_path),
             attitude_rate_hz=cfg.mavlink.attitude_rate_hz,
@@ -443,7 +444,7 @@ class Service:
         link = self.link
         try:
             if action is Px4Action.ARM:
-                if link.flight_mode not in ("HOLD", None):
+                if link.flight_mode not in (FlightMode.HOLD, None):
                     # PX4 arms in its current mode and checks that mode's needs (modeCheck.cpp):
                     # after a flight it is back in the last one (UserModeIntention::onDisarm),
                     # e.g. Offboard, which needs a fresh setpoint. Hold first (accepted when
@@ -681,11 +682,11 @@ class Service:
         """PX4 forgets requested message rates when it reboots (or a request was lost):
         re-request them when the IMU arrives at less than half the configured rate."""
         # arrivals, accepted or not: a stream the ingest rejects (fault row 26) still comes
-        last_n, last_t, last_request = self.link.imu_arrived, time.monotonic(), -math.inf
+        last_n, last_t, last_request = self.link.counts.imu_arrived, time.monotonic(), -math.inf
         while True:
             await asyncio.sleep(IMU_RATE_WINDOW_S)
             now = time.monotonic()
-            n = self.link.imu_arrived
+            n = self.link.counts.imu_arrived
             rate = (n - last_n) / (now - last_t)
             last_n, last_t = n, now
             self.figures.imu_rate_hz = rate

@@ -33,6 +33,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from companion import frames
+from companion.io.px4link.protocol import Px4Link
 from companion.service.events import SAFETY_KINDS
 from companion.service.flight import FlightDirector
 from companion.service.lifecycle import STREAMING
@@ -40,23 +41,6 @@ from companion.service.lifecycle import STREAMING
 SCHEMA = "companion.telemetry/1"
 STATUS_EVENTS = 20
 MOCAP_STATS_EVERY_S = 1.0  # the ingest's percentiles are recomputed at most this often
-
-
-class LinkCounters(Protocol):
-    """The vehicle link's counters (:class:`companion.io.vehicle.VehicleLink`)."""
-
-    setpoints_sent: int
-    setpoint_errors: int
-    mocap_sent: int
-    imu_received: int
-
-    @property
-    def imu_rejected(self) -> Mapping[str, int]: ...  # dropped where they enter, by reason
-    @property
-    def px4_rejected(self) -> Mapping[str, Mapping[str, int]]: ...  # by stream and reason
-    @property
-    def stamp_events(self) -> Mapping[str, int]: ...  # PX4 restarts, re-anchored clocks
-    def px4_data_bad(self, now_s: float) -> tuple[float, str]: ...  # IMU/attitude all bad
 
 
 class TimerSummary(Protocol):
@@ -112,7 +96,7 @@ class StatusBuilder:
         self,
         director: FlightDirector,
         *,
-        link: LinkCounters,
+        link: Px4Link,
         figures: LinkFigures,
         control_timer: TimerSummary,
         planner_timer: TimerSummary,
@@ -241,6 +225,7 @@ class StatusBuilder:
         ms = self.mocap_stats(now)
         wd = self.watchdog
         log_file = self._log_file()
+        link = self.link.counts
         msg.update(
             estimator_stats={k: getattr(st, k) for k in st.__dataclass_fields__},
             mocap_source=self._mocap_source(now),
@@ -262,10 +247,10 @@ class StatusBuilder:
                 **d.counters,
                 "mocap_frozen_dropped": d.inputs.frozen_dropped,
                 "mocap_forwarded": self.figures.mocap_forwarded,
-                "setpoints_sent": self.link.setpoints_sent,
-                "setpoint_errors": self.link.setpoint_errors,
-                "mocap_sent": self.link.mocap_sent,
-                "imu_received": self.link.imu_received,
+                "setpoints_sent": link.setpoints_sent,
+                "setpoint_errors": link.setpoint_errors,
+                "mocap_sent": link.mocap_sent,
+                "imu_received": link.imu_received,
                 "imu_rejected": dict(self.link.imu_rejected),
                 "px4_rejected": self.link.px4_rejected,
                 "px4_clock": dict(self.link.stamp_events),

@@ -1,4 +1,4 @@
-"""companion.io.vehicle.BootClockMapper: PX4 boot-time stamps -> our monotonic clock."""
+"""companion.io.px4link.clock.BootClockMapper: PX4 boot-time stamps -> our monotonic clock."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import random
 
 import pytest
 
-from companion.io.vehicle import BootClockMapper
+from companion.io.px4link.clock import BootClockMapper
 
 pytestmark = pytest.mark.unit
 

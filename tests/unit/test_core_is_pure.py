@@ -33,6 +33,7 @@ FORBIDDEN = {"asyncio", "mavsdk", "zenoh", "socket", "threading", "pymavlink", "
 SETTINGS = [
     ROOT / "mocap_config.py",
     ROOT / "io" / "px4.py",
+    ROOT / "io" / "px4link" / "protocol.py",
     ROOT / "io" / "grammar.py",
     *(
         ROOT / "service" / f"{name}.py"

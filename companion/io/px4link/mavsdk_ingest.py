@@ -1,0 +1,281 @@
+"""PX4's telemetry streams as MAVSDK delivers them, checked where they enter (fault row 26).
+
+MAVSDK calls these callbacks on its own thread; they only check, convert and hand over,
+and never call MAVSDK (a blocking call there deadlocks MAVSDK's callback thread,
+docs/facts.md):
+
+* HIGHRES_IMU (``Telemetry.Imu``) in batches: one loop wake-up per batch, stamped on the
+  receiver's monotonic clock through :class:`BootClockMapper`;
+* ATTITUDE_QUATERNION and LOCAL_POSITION_NED into slots the loop reads (atomic reference
+  assignment).
+
+Every sample is checked (:mod:`companion.io.px4`: finite, in range, a unit quaternion,
+stamps that neither go back nor jump, not frozen in flight); a rejected one is counted by
+stream and reason (:attr:`TelemetryIngest.px4_rejected`) and never reaches the slots or
+the estimator, and :meth:`TelemetryIngest.px4_data_bad` says how long the IMU or attitude
+has delivered only rejected samples (the safety supervisor holds, then lands, on it).
+What MAVSDK does to them (its ``telemetry_impl.cpp``): no unit conversion of HIGHRES_IMU
+(``timestamp_us = time_usec``), ATTITUDE_QUATERNION's ``time_boot_ms`` times 1000 as
+``timestamp_us``, and LOCAL_POSITION_NED without its stamp; ``attitude_quaternion`` is fed
+by ATTITUDE_QUATERNION only (ATTITUDE fills MAVSDK's Euler angles).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from companion.io import px4
+from companion.io.px4 import (
+    STAMP_OK,
+    STAMP_REANCHOR,
+    STAMP_RESTART,
+    Px4Attitude,
+    Px4LocalPosition,
+    StampLimits,
+    StreamCheck,
+)
+from companion.io.px4link.clock import BootClockMapper, median
+from companion.types import ImuSample
+
+if TYPE_CHECKING:
+    from mavsdk.plugins.telemetry import Imu, PositionVelocityNed, Quaternion
+
+log = logging.getLogger(__name__)
+
+#: StreamCheck verdicts of an accepted sample
+_ACCEPTED = frozenset({STAMP_OK, STAMP_RESTART, STAMP_REANCHOR})
+
+
+class TelemetryIngest:
+    """The checks and hand-over of PX4's IMU, attitude and local position (module
+    docstring). ``attitude``, ``last_imu``, ``local_position``: the last sample of each
+    that passed; ``motion_expected`` (the vehicle flies) turns the frozen check on."""
+
+    IMU_QUEUE = 256
+
+    def __init__(
+        self,
+        *,
+        imu_gyro_max_rad_s: float,
+        imu_accel_max_m_s2: float,
+        stamp_limits: StampLimits | None,
+        quat_norm_tolerance: float,
+        position_max_m: float,
+        velocity_max_m_s: float,
+    ) -> None:
+        self.imu_gyro_max_rad_s = imu_gyro_max_rad_s
+        self.imu_accel_max_m_s2 = imu_accel_max_m_s2
+        self.quat_norm_tolerance = quat_norm_tolerance
+        self.position_max_m = position_max_m
+        self.velocity_max_m_s = velocity_max_m_s
+        self.motion_expected = False
+        # slots written by MAVSDK's thread (atomic reference assignment)
+        self.attitude: Px4Attitude | None = None
+        self.last_imu: ImuSample | None = None
+        self.local_position: Px4LocalPosition | None = None
+        # where accepted samples go (the loop): attach()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._deliver: Callable[[list[ImuSample]], None] | None = None
+        self._restarted: Callable[[int], None] | None = None
+        # IMU handoff
+        self._imu_lock = threading.Lock()
+        self._imu_pending: deque[ImuSample] = deque(maxlen=self.IMU_QUEUE)
+        self._imu_wake = False
+        self._imu_mapper = BootClockMapper()
+        self._imu_last_t = -math.inf
+        self.imu_received = 0  # accepted at the ingest
+        self.imu_arrived = 0  # every HIGHRES_IMU MAVSDK delivered, accepted or not
+        self.imu_dropped = 0
+        # the ingest checks of PX4's streams (fault row 26): the IMU's under _imu_lock, the
+        # attitude's and local position's under _data_lock (MAVSDK's thread writes, the
+        # loop reads their counts)
+        limits = stamp_limits or StampLimits()
+        self._imu_check = StreamCheck("imu", limits)
+        self._data_lock = threading.Lock()
+        self._att_check = StreamCheck("attitude", limits)
+        self._pos_check = StreamCheck("local_position", None)  # MAVSDK drops its stamp
+        # the IMU's lateness (fault row 12, under _imu_lock, taken once per sample anyway)
+        self._imu_delays: deque[float] = deque(maxlen=20)
+
+    def attach(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        deliver: Callable[[list[ImuSample]], None],
+        restarted: Callable[[int], None],
+    ) -> None:
+        """Hand accepted IMU batches to ``deliver`` and PX4 restarts (the IMU stamp, us) to
+        ``restarted``, both on ``loop``."""
+        self._loop, self._deliver, self._restarted = loop, deliver, restarted
+
+    # --- what the loop reads -----------------------------------------------------------------
+
+    @property
+    def imu_rejected(self) -> dict[str, int]:
+        """IMU samples dropped where they enter, by reason (:func:`px4.check_imu`,
+        :class:`px4.StreamCheck`)."""
+        with self._imu_lock:
+            return self._imu_check.counts()
+
+    @property
+    def px4_rejected(self) -> dict[str, dict[str, int]]:
+        """Samples of PX4's streams dropped where they enter, by stream and reason."""
+        with self._imu_lock:
+            imu = self._imu_check.counts()
+        with self._data_lock:
+            return {
+                "imu": imu,
+                "attitude": self._att_check.counts(),
+                "local_position": self._pos_check.counts(),
+            }
+
+    @property
+    def stamp_events(self) -> dict[str, int]:
+        """Clock events of the stamped streams: PX4 restarts seen and re-anchored clocks."""
+        with self._imu_lock:
+            gi = self._imu_check.gate
+            out = {"imu_restarts": 0 if gi is None else gi.restarts}
+            out["imu_reanchors"] = 0 if gi is None else gi.reanchors
+        with self._data_lock:
+            ga = self._att_check.gate
+            out["attitude_reanchors"] = 0 if ga is None else ga.reanchors
+        return out
+
+    def px4_data_bad(self, now_s: float) -> tuple[float, str]:
+        """How long (s) PX4's IMU or attitude has delivered only rejected samples (the
+        longer of the two; 0 when both are good) and what: e.g. ``"PX4 IMU data rejected
+        for 0.62 s (frozen)"``. A silent stream is not *bad*: its age says so."""
+        with self._imu_lock:
+            imu_s, imu_why = self._imu_check.bad_for_s(now_s), self._imu_check.last_reason
+        with self._data_lock:
+            att_s, att_why = self._att_check.bad_for_s(now_s), self._att_check.last_reason
+        if imu_s <= 0.0 and att_s <= 0.0:
+            return 0.0, ""
+        if imu_s >= att_s:
+            return imu_s, f"PX4 IMU data rejected for {imu_s:.2f} s ({imu_why})"
+        return att_s, f"PX4 attitude data rejected for {att_s:.2f} s ({att_why})"
+
+    def imu_bad_s(self, now_s: float) -> float:
+        """How long PX4's HIGHRES_IMU has delivered only rejected samples (s)."""
+        with self._imu_lock:
+            return self._imu_check.bad_for_s(now_s)
+
+    @property
+    def imu_delay_s(self) -> float:
+        """Median delay of the last 20 HIGHRES_IMU samples (0.1 s) beyond the smallest ever
+        seen (s): how late PX4's data arrives now (the PX4 -> companion direction)."""
+        return median(self._imu_delays, self._imu_lock)
+
+    # --- MAVSDK's thread -----------------------------------------------------------------------
+
+    def on_imu(self, imu: Imu, _ud: object) -> None:  # MAVSDK thread
+        try:
+            t_arrival = time.monotonic()
+            stamp_us = int(imu.timestamp_us)
+            a, w = imu.acceleration_frd, imu.angular_velocity_frd
+            gyro = (float(w.forward_rad_s), float(w.right_rad_s), float(w.down_rad_s))
+            accel = (float(a.forward_m_s2), float(a.right_m_s2), float(a.down_m_s2))
+            chk = self._imu_check
+            with self._imu_lock:
+                self.imu_arrived += 1
+                try:
+                    px4.check_imu(gyro, accel, self.imu_gyro_max_rad_s, self.imu_accel_max_m_s2)
+                except px4.ImuReject as exc:
+                    chk.reject(exc.reason, t_arrival)
+                    return
+                verdict = chk.admit(
+                    gyro + accel,
+                    stamp_us * 1e-6 if stamp_us > 0 else None,
+                    t_arrival,
+                    moving=self.motion_expected,
+                )
+            if verdict not in _ACCEPTED:
+                return
+            restarted = verdict == STAMP_RESTART
+            if restarted:  # boot time went back to near zero: the autopilot restarted
+                self._imu_mapper.reset()
+                self._imu_last_t = -math.inf
+            elif verdict == STAMP_REANCHOR:  # PX4's clock stepped for good: map it anew
+                self._imu_mapper.reset()
+            t = self._imu_mapper.map(stamp_us * 1e-6, t_arrival)
+            t = min(max(t, self._imu_last_t + 1e-6), t_arrival)  # monotonic, never future
+            self._imu_last_t = t
+            sample = px4.imu_from_px4(t, gyro, accel)
+            self.last_imu = sample
+            with self._imu_lock:
+                self._imu_delays.append(t_arrival - t)
+                self.imu_received += 1
+                if len(self._imu_pending) == self._imu_pending.maxlen:
+                    self.imu_dropped += 1
+                self._imu_pending.append(sample)
+                wake = not self._imu_wake
+                self._imu_wake = True
+            loop = self._loop
+            if loop is not None:
+                if restarted and self._restarted is not None:
+                    with contextlib.suppress(RuntimeError):
+                        loop.call_soon_threadsafe(self._restarted, stamp_us)
+                if wake:
+                    with contextlib.suppress(RuntimeError):
+                        loop.call_soon_threadsafe(self._drain_imu)
+        except Exception:
+            log.exception("imu callback")
+
+    def _drain_imu(self) -> None:  # the loop
+        with self._imu_lock:
+            batch = list(self._imu_pending)
+            self._imu_pending.clear()
+            self._imu_wake = False
+        if self._deliver is not None:
+            self._deliver(batch)
+
+    def on_attitude(self, q: Quaternion, _ud: object) -> None:  # MAVSDK thread
+        try:
+            t = time.monotonic()
+            qv = (float(q.w), float(q.x), float(q.y), float(q.z))
+            stamp_us = int(q.timestamp_us)
+            chk = self._att_check
+            with self._data_lock:  # checked here, where it enters
+                try:
+                    px4.check_attitude(qv, self.quat_norm_tolerance)
+                except px4.ImuReject as exc:
+                    chk.reject(exc.reason, t)
+                    return
+                verdict = chk.admit(
+                    qv, stamp_us * 1e-6 if stamp_us > 0 else None, t, moving=self.motion_expected
+                )
+            if verdict not in _ACCEPTED:
+                return
+            self.attitude = Px4Attitude(t, px4.q_enu_flu_from_px4(np.array(qv)))
+        except Exception:  # never raise into MAVSDK
+            log.exception("attitude callback")
+
+    def on_position(self, pv: PositionVelocityNed, _ud: object) -> None:  # MAVSDK thread
+        try:
+            t = time.monotonic()
+            p, v = pv.position, pv.velocity
+            p_ned = (float(p.north_m), float(p.east_m), float(p.down_m))
+            v_ned = (float(v.north_m_s), float(v.east_m_s), float(v.down_m_s))
+            chk = self._pos_check
+            with self._data_lock:
+                try:
+                    px4.check_local_position(
+                        p_ned, v_ned, self.position_max_m, self.velocity_max_m_s
+                    )
+                except px4.ImuReject as exc:
+                    chk.reject(exc.reason, t)
+                    return
+                verdict = chk.admit(p_ned + v_ned, None, t, moving=self.motion_expected)
+            if verdict in _ACCEPTED:
+                self.local_position = Px4LocalPosition(t, np.array(p_ned), np.array(v_ned))
+        except Exception:
+            log.exception("local position callback")
