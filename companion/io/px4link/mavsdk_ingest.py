@@ -7,7 +7,9 @@ docs/facts.md):
 * HIGHRES_IMU (``Telemetry.Imu``) in batches: one loop wake-up per batch, stamped on the
   receiver's monotonic clock through :class:`BootClockMapper`;
 * ATTITUDE_QUATERNION and LOCAL_POSITION_NED into slots the loop reads (atomic reference
-  assignment).
+  assignment);
+* TIMESYNC answers: the link's round trip (with the IMU's lateness, the link delay of
+  fault row 12).
 
 Every sample is checked (:mod:`companion.io.px4`: finite, in range, a unit quaternion,
 stamps that neither go back nor jump, not frozen in flight); a rejected one is counted by
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import threading
@@ -48,6 +51,7 @@ from companion.io.px4link.clock import BootClockMapper, median
 from companion.types import ImuSample
 
 if TYPE_CHECKING:
+    from mavsdk.plugins.mavlink_direct import MavlinkMessage
     from mavsdk.plugins.telemetry import Imu, PositionVelocityNed, Quaternion
 
 log = logging.getLogger(__name__)
@@ -104,8 +108,12 @@ class TelemetryIngest:
         self._data_lock = threading.Lock()
         self._att_check = StreamCheck("attitude", limits)
         self._pos_check = StreamCheck("local_position", None)  # MAVSDK drops its stamp
-        # the IMU's lateness (fault row 12, under _imu_lock, taken once per sample anyway)
+        # link delay (fault row 12): the IMU's lateness (under _imu_lock, taken once per
+        # sample anyway) and TIMESYNC round trips (under _delay_lock)
         self._imu_delays: deque[float] = deque(maxlen=20)
+        self._delay_lock = threading.Lock()
+        self._timesync_sent: deque[int] = deque(maxlen=20)
+        self._rtt: deque[float] = deque(maxlen=3)
 
     def attach(
         self,
@@ -175,6 +183,17 @@ class TelemetryIngest:
         seen (s): how late PX4's data arrives now (the PX4 -> companion direction)."""
         return median(self._imu_delays, self._imu_lock)
 
+    @property
+    def rtt_s(self) -> float:
+        """Median TIMESYNC round trip of the last 3 answers (s); NaN before any."""
+        return median(self._rtt, self._delay_lock)
+
+    def timesync_sent(self, ts1_ns: int) -> None:  # the loop
+        """A TIMESYNC request went with ``ts1`` = ``ts1_ns`` (our monotonic ns): PX4 answers
+        with it echoed, so :attr:`rtt_s` measures the round trip through the link."""
+        with self._delay_lock:
+            self._timesync_sent.append(ts1_ns)
+
     # --- MAVSDK's thread -----------------------------------------------------------------------
 
     def on_imu(self, imu: Imu, _ud: object) -> None:  # MAVSDK thread
@@ -229,6 +248,19 @@ class TelemetryIngest:
                         loop.call_soon_threadsafe(self._drain_imu)
         except Exception:
             log.exception("imu callback")
+
+    def on_timesync(self, msg: MavlinkMessage, _ud: object) -> None:  # MAVSDK thread
+        try:
+            t_ns = time.monotonic_ns()
+            fields = json.loads(msg.fields_json)
+            if int(fields.get("tc1", 0)) == 0:
+                return  # a request (from PX4), not an answer
+            ts1 = int(fields.get("ts1", -1))
+            with self._delay_lock:
+                if ts1 in self._timesync_sent:
+                    self._rtt.append((t_ns - ts1) * 1e-9)
+        except Exception:
+            log.exception("timesync callback")
 
     def _drain_imu(self) -> None:  # the loop
         with self._imu_lock:

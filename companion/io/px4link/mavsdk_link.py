@@ -2,42 +2,15 @@
 :class:`~companion.io.px4link.protocol.Px4Link`), used from one asyncio loop.
 
 Split by concern: this module holds the connection, PX4's state (mode, armed, landed,
-connection), the mode and arming commands, the link delay (TIMESYNC) and PX4's set-up
-(version, EKF origin, parameters); the telemetry streams and their checks are in
-:mod:`companion.io.px4link.mavsdk_ingest`, setpoints and mocap forwarding in
-:mod:`companion.io.px4link.mavsdk_send`, the clock mapping in
+connection), the TIMESYNC requests and PX4's set-up (version, EKF origin, parameters); the
+mode and arming commands are in :mod:`companion.io.px4link.mavsdk_commands`, the telemetry
+streams and their checks in :mod:`companion.io.px4link.mavsdk_ingest`, setpoints and mocap
+forwarding in :mod:`companion.io.px4link.mavsdk_send`, the clock mapping in
 :mod:`companion.io.px4link.clock`.
 
-Which MAVSDK API, by measurement (``.venv/bin/python -m benchmarks.mavsdk_api``, 100 Hz
-rate setpoints for 10 s to a pymavlink vehicle in another process, 2-core VM):
-
-=================  ========  ===================  ===================  =================
-variant            client    latency deadline ->  setpoint call on     loop lateness
-                   CPU       arrival p50 / p99    the loop p50 / max   p99
-=================  ========  ===================  ===================  =================
-sync, on the loop  1.8 %     0.14 / 0.94 ms       26 us / 3.8 ms       2.2 ms
-sync, own thread   2.4 %     0.22 / 1.11 ms       12 us / 0.06 ms      2.3 ms
-asyncio API        3.6 %     0.23 / 1.25 ms       254 us / 5.4 ms      2.3 ms
-=================  ========  ===================  ===================  =================
-
-(The p99 and max figures are this VM's scheduling floor, docs/facts.md.) The asyncio API
-(``mavsdk.asyncio``) sends each setpoint through ``loop.run_in_executor``: twice the CPU
-and more latency for nothing, since ``set_attitude_rate`` never waits for the vehicle (it
-encodes and sends one datagram; MAVSDK's own thread re-sends it every 50 ms). So the
-service uses the **sync API**:
-
-* setpoints (:meth:`MavsdkLink.send`) and mocap forwarding (:meth:`MavsdkLink.send_mocap`)
-  are called directly on the loop: fire-and-forget sends, 26 us (actuator setpoints also
-  through MavlinkDirect: :meth:`companion.io.px4link.mavsdk_send.SetpointSender.actuators`);
-* everything that waits for an answer (arm, disarm, kill, mode changes, message rates) uses
-  MAVSDK's ``*_async(callback)`` variants: nothing blocks, the callback resolves an
-  asyncio future through ``loop.call_soon_threadsafe``, bounded by ``command_timeout_s``;
-* subscriptions use sync callbacks (MAVSDK's thread) that only check, convert and hand
-  over (:mod:`companion.io.px4link.mavsdk_ingest`); state changes (mode, armed, landed,
-  connection) reach the loop with ``call_soon_threadsafe``. No callback ever calls MAVSDK
-  (a blocking call there deadlocks MAVSDK's callback thread, docs/facts.md);
-* the *blocking* calls exist only for the setpoint watchdog's own thread
-  (:meth:`MavsdkLink.hold_blocking`), which must work while the loop is stalled.
+The threading rules (which MAVSDK API, by measurement, and why: the sync API, with
+``*_async(callback)`` for whatever waits for an answer) are the package's:
+:mod:`companion.io.px4link`.
 
 Frames and units: every conversion (attitude and HIGHRES_IMU in, setpoints and mocap
 poses out) is done by the PX4 boundary, :mod:`companion.io.px4`; this package only moves
@@ -51,15 +24,14 @@ import asyncio
 import contextlib
 import json
 import logging
-import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, TypeVar
+from typing import TYPE_CHECKING
 
 from companion.io.px4 import Px4Attitude, Px4LocalPosition, Setpoint, StampLimits
-from companion.io.px4link.clock import median
+from companion.io.px4link.mavsdk_commands import MavsdkCommands, enum_name, set_if_pending
 from companion.io.px4link.mavsdk_ingest import TelemetryIngest
 from companion.io.px4link.protocol import (
     ChangeValue,
@@ -73,17 +45,14 @@ from companion.types import ImuSample, MocapSample
 
 if TYPE_CHECKING:
     from mavsdk import Mavsdk, System
-    from mavsdk.plugins.action import Action
     from mavsdk.plugins.info import Info
     from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
-    from mavsdk.plugins.offboard import Offboard
     from mavsdk.plugins.telemetry import Health, StatusText, Telemetry
 
     from companion.io.px4link.mavsdk_send import MocapForwarder, SetpointSender
 
 log = logging.getLogger(__name__)
 _mavsdk_log = logging.getLogger("mavsdk")
-_T = TypeVar("_T")
 
 #: the state PX4 reports through :meth:`MavsdkLink._changed` (attribute names)
 _STATE = frozenset({"connected", "armed", "flight_mode", "landed_state", "local_position_ok"})
@@ -115,16 +84,15 @@ class _Plugins:
 
     system: System
     telemetry: Telemetry
-    action: Action
-    offboard: Offboard
     direct: MavlinkDirect
+    commands: MavsdkCommands
     setpoints: SetpointSender
     mocap: MocapForwarder
     target_system: int
 
 
 class MavsdkLink:
-    """MAVSDK link to one autopilot (see the module docstring for the threading rules).
+    """MAVSDK link to one autopilot (its threading rules: :mod:`companion.io.px4link`).
 
     PX4's state (:class:`~companion.io.px4link.protocol.Px4State`) is updated on the loop
     (or atomically, for the telemetry slots) and read by the loop: ``connected``,
@@ -162,7 +130,6 @@ class MavsdkLink:
         self.mocap_forward = mocap_forward
         self.on_imu: Callable[[ImuSample], None] | None = None
         self.on_change: Callable[[str, ChangeValue], None] | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
         self._sdk: Mavsdk | None = None
         self._p: _Plugins | None = None
         self._ingest = TelemetryIngest(
@@ -181,10 +148,6 @@ class MavsdkLink:
         self.landed_state: LandedState | None = None
         self.local_position_ok: bool | None = None
         self.statustexts: deque[str] = deque(maxlen=50)
-        # link delay (fault row 12): TIMESYNC round trips (under _delay_lock)
-        self._delay_lock = threading.Lock()
-        self._timesync_sent: deque[int] = deque(maxlen=20)
-        self._rtt: deque[float] = deque(maxlen=3)
         # PX4 set-up (companion.io.px4_setup): the EKF origin PX4 reported back
         # (GPS_GLOBAL_ORIGIN: lat deg, lon deg, alt m) and the parameter check's verdict
         self.ekf_origin: tuple[float, float, float] | None = None
@@ -272,14 +235,13 @@ class MavsdkLink:
         from companion.io.px4link.mavsdk_send import MocapForwarder, SetpointSender
 
         loop = asyncio.get_running_loop()
-        self._loop = loop
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         sdk = self._sdk = Mavsdk(cfg)
         sdk.add_any_connection(self.url)
         fut: asyncio.Future[System | None] = loop.create_future()
 
         def found(system: System | None) -> None:  # MAVSDK thread
-            loop.call_soon_threadsafe(_set_if_pending, fut, system)
+            loop.call_soon_threadsafe(set_if_pending, fut, system)
 
         handle = sdk.first_autopilot_async(timeout_s, found)
         try:
@@ -296,9 +258,14 @@ class MavsdkLink:
         self._p = p = _Plugins(
             system=system,
             telemetry=Telemetry(system),
-            action=Action(system),
-            offboard=offboard,
             direct=direct,
+            commands=MavsdkCommands(
+                loop,
+                Action(system),
+                offboard,
+                self.command_timeout_s,
+                lambda: self._sdk is not None,
+            ),
             setpoints=SetpointSender(offboard, direct, target),
             mocap=MocapForwarder(Mocap(system), self.mocap_forward),
             target_system=target,
@@ -322,7 +289,7 @@ class MavsdkLink:
         ):
             name = set_rate.__name__
             try:
-                result = await self._call_async(set_rate, rate)
+                result = await p.commands.call(set_rate, rate)
                 if result != TelemetryResult.SUCCESS:
                     log.warning("%s(%s) -> %s", name, rate, result)
             except CommandFailed as exc:
@@ -344,17 +311,17 @@ class MavsdkLink:
         p.system.subscribe_is_connected(lambda c, _ud: post("connected", bool(c)))
         tel.subscribe_armed(lambda a, _ud: post("armed", bool(a)))
         tel.subscribe_flight_mode(
-            lambda m, _ud: post("flight_mode", FlightMode.from_name(_enum_name(m)))
+            lambda m, _ud: post("flight_mode", FlightMode.from_name(enum_name(m)))
         )
         tel.subscribe_landed_state(
-            lambda s, _ud: post("landed_state", LandedState.from_name(_enum_name(s)))
+            lambda s, _ud: post("landed_state", LandedState.from_name(enum_name(s)))
         )
         tel.subscribe_health(health)
         tel.subscribe_status_text(status_text)
         tel.subscribe_attitude_quaternion(ingest.on_attitude)
         tel.subscribe_imu(ingest.on_imu)
         tel.subscribe_position_velocity_ned(ingest.on_position)
-        p.direct.subscribe_message("TIMESYNC", self._on_timesync)
+        p.direct.subscribe_message("TIMESYNC", ingest.on_timesync)
         p.direct.subscribe_message("GPS_GLOBAL_ORIGIN", self._on_origin)
 
     def _deliver_imu(self, batch: list[ImuSample]) -> None:  # the loop
@@ -398,28 +365,13 @@ class MavsdkLink:
             p, "TIMESYNC", 1, {"tc1": 0, "ts1": ts1, "target_system": p.target_system,
                                "target_component": 1},
         )  # fmt: skip
-        with self._delay_lock:
-            self._timesync_sent.append(ts1)
+        self._ingest.timesync_sent(ts1)
         with contextlib.suppress(Exception):
             p.direct.send_message(msg)
 
-    def _on_timesync(self, msg: MavlinkMessage, _ud: object) -> None:  # MAVSDK thread
-        try:
-            t_ns = time.monotonic_ns()
-            fields = json.loads(msg.fields_json)
-            if int(fields.get("tc1", 0)) == 0:
-                return  # a request (from PX4), not an answer
-            ts1 = int(fields.get("ts1", -1))
-            with self._delay_lock:
-                if ts1 in self._timesync_sent:
-                    self._rtt.append((t_ns - ts1) * 1e-9)
-        except Exception:
-            log.exception("timesync callback")
-
     @property
     def rtt_s(self) -> float:
-        """Median TIMESYNC round trip of the last 3 answers (s); NaN before any."""
-        return median(self._rtt, self._delay_lock)
+        return self._ingest.rtt_s
 
     # --- PX4 set-up --------------------------------------------------------------------------
 
@@ -492,65 +444,34 @@ class MavsdkLink:
 
         return mavlink_message(name, p.target_system, target_component, fields)
 
-    # --- commands (non-blocking: *_async + future) -----------------------------------------
+    # --- mode and arming commands (mavsdk_commands) -----------------------------------------
 
-    async def _call_async(self, fn: Callable[..., object], *args: object) -> object:
-        loop = self._loop
-        if loop is None or self._sdk is None:
-            raise CommandFailed("no autopilot link")
-        fut: asyncio.Future[object] = loop.create_future()
-
-        def done(result: object, _ud: object) -> None:  # MAVSDK thread
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(_set_if_pending, fut, result)
-
-        fn(*args, done)
-        try:
-            return await asyncio.wait_for(fut, self.command_timeout_s)
-        except TimeoutError:
-            raise CommandFailed(f"{getattr(fn, '__name__', fn)}: no answer") from None
-
-    async def _action(self, name: str, pick: Callable[[Action], Callable[..., object]]) -> None:
-        from mavsdk.plugins.action import ActionResult
-
-        p = self._p
-        if p is None:
+    def _commands(self, name: str) -> MavsdkCommands:
+        if self._p is None:
             raise CommandFailed(f"{name}: no autopilot link")
-        result = await self._call_async(pick(p.action))
-        if result != ActionResult.SUCCESS:
-            raise CommandFailed(f"{name}: {_enum_name(result)}")
+        return self._p.commands
 
     async def arm(self) -> None:
-        await self._action("arm", lambda a: a.arm_async)
+        await self._commands("arm").arm()
 
     async def disarm(self) -> None:
-        await self._action("disarm", lambda a: a.disarm_async)
+        await self._commands("disarm").disarm()
 
     async def kill(self) -> None:
-        await self._action("kill", lambda a: a.kill_async)
+        await self._commands("kill").kill()
 
     async def hold(self) -> None:
-        await self._action("hold", lambda a: a.hold_async)
+        await self._commands("hold").hold()
 
     async def land(self) -> None:
-        await self._action("land", lambda a: a.land_async)
-
-    async def _offboard(self, name: str, pick: Callable[[Offboard], Callable[..., object]]) -> None:
-        from mavsdk.plugins.offboard import OffboardResult
-
-        p = self._p
-        if p is None:
-            raise CommandFailed(f"{name}: no autopilot link")
-        result = await self._call_async(pick(p.offboard))
-        if result != OffboardResult.SUCCESS:
-            raise CommandFailed(f"{name}: {_enum_name(result)}")
+        await self._commands("land").land()
 
     async def offboard_start(self) -> None:
-        await self._offboard("offboard start", lambda o: o.start_async)
+        await self._commands("offboard start").offboard_start()
 
     async def offboard_stop(self) -> None:
         """Stop MAVSDK's setpoint re-sending and ask PX4 for Hold."""
-        await self._offboard("offboard stop", lambda o: o.stop_async)
+        await self._commands("offboard stop").offboard_stop()
 
     # --- setpoints and mocap (direct, non-waiting sends: mavsdk_send) -------------------------
 
@@ -571,37 +492,14 @@ class MavsdkLink:
     # --- blocking calls: only for the setpoint watchdog's thread ---------------------------
 
     def hold_blocking(self) -> str:
-        """Stop offboard (MAVSDK stops re-sending, PX4 gets Hold); else Hold; else Land.
+        """Stop offboard (MAVSDK stops re-sending, PX4 gets Hold); else Hold; else Land
+        (:meth:`MavsdkCommands.hold_blocking`).
 
         Blocking: call from a thread of its own, never from the loop or a MAVSDK callback.
         The caller must make sure no new setpoint is sent afterwards (a new setpoint would
         restart MAVSDK's re-sending): :class:`companion.service.watchdog.SetpointWatchdog`
         gates every send.
-        Returns what succeeded (``"offboard_stop"``, ``"hold"``, ``"land"``) or raises
-        :class:`CommandFailed`.
         """
-        p = self._p
-        if p is None:
+        if self._p is None:
             raise CommandFailed("no autopilot link")
-        errors = []
-        try:
-            p.offboard.stop()
-            return "offboard_stop"
-        except Exception as exc:
-            errors.append(f"offboard stop: {exc}")
-        for name, call in (("hold", p.action.hold), ("land", p.action.land)):
-            try:
-                call()
-                return name
-            except Exception as exc:
-                errors.append(f"{name}: {exc}")
-        raise CommandFailed("; ".join(errors))
-
-
-def _set_if_pending(fut: asyncio.Future[_T], value: _T) -> None:
-    if not fut.done():
-        fut.set_result(value)
-
-
-def _enum_name(value: object) -> str:
-    return str(getattr(value, "name", value))
+        return self._p.commands.hold_blocking()
