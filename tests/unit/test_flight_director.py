@@ -52,6 +52,12 @@ class FakeVehicle:
     px4_refusal: str = ""  # PX4's parameters as `companion px4 apply` leaves them
     of_loss_timeout_s: float = 1.0
 
+    def px4_data_bad(self, now_s: float) -> tuple[float, str]:
+        return 0.0, ""  # PX4's streams all good
+
+    def imu_bad_s(self, now_s: float) -> float:
+        return 0.0
+
 
 class World:
     """Runs the director's ticks at their rates against a vehicle that tracks perfectly."""
@@ -419,7 +425,7 @@ def test_bad_px4_imu_hands_attitude_to_px4_on_either_path(path: str) -> None:
     normal = SetpointKind.RATES if path == "rates" else SetpointKind.ACTUATORS
     assert w.sent[-1][2].kind is normal
     bad_since: list[float | None] = [None]
-    w.vehicle.imu_bad_s = lambda now: 0.0 if bad_since[0] is None else now - bad_since[0]  # type: ignore[attr-defined]
+    w.vehicle.imu_bad_s = lambda now: 0.0 if bad_since[0] is None else now - bad_since[0]  # type: ignore[method-assign]
     bad_since[0] = w.t
     w.run(0.5 * w.cfg.estimator.imu_timeout_s)
     assert not w.d.imu_degraded and w.sent[-1][2].kind is normal  # not yet
