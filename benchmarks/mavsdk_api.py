@@ -20,7 +20,7 @@ Each setpoint carries its sequence number in the thrust field, so the receiver's
 time is matched to the deadline that produced it. Printed per variant: client CPU (% of one
 core, process time over wall time, MAVSDK's own threads included), latency deadline ->
 arrival (p50/p99/max, ms), loop lateness p99 and the duration of the call on the loop.
-The last line is JSON. Results on this machine are in :mod:`companion.io.vehicle`.
+The last line is JSON. Results on this machine are in :mod:`companion.io.px4link`.
 """
 
 from __future__ import annotations

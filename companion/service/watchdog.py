@@ -10,7 +10,7 @@ loop calls :meth:`SetpointWatchdog.kick` every tick; when the kicks stop for lon
 1. closes the send gate (:meth:`SetpointWatchdog.send`), so no late setpoint restarts
    MAVSDK's re-sending, and
 2. calls ``on_trip()`` -- the service passes
-   :meth:`companion.io.vehicle.VehicleLink.hold_blocking`: MAVSDK's *sync* (blocking)
+   :meth:`companion.io.px4link.protocol.Px4Link.hold_blocking`: MAVSDK's *sync* (blocking)
    ``offboard.stop()`` (stops the re-sending and commands PX4 Hold), falling back to
    ``action.hold()`` and ``action.land()``. Blocking calls are fine here: this is neither
    the loop nor a MAVSDK callback.
