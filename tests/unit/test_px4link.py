@@ -289,3 +289,67 @@ def test_parameters_are_read_by_their_type_and_the_other_when_px4_says_wrong_typ
         "COM_OF_LOSS_T": "",
         "MAV_1_MODE": "denied",
     }
+
+
+# --- commands ----------------------------------------------------------------------------------
+
+
+class _Action:
+    """MAVSDK's Action and Offboard plugins: ``*_async(callback)`` answer from another
+    thread (as MAVSDK's does), or never; the blocking calls fail as told."""
+
+    def __init__(self, answer: object | None, failing: frozenset[str] = frozenset()) -> None:
+        self.answer = answer
+        self.failing = failing
+        self.called: list[str] = []
+
+    def __getattr__(self, name: str) -> Any:
+        import threading
+
+        def call(*args: Any) -> None:
+            self.called.append(name)
+            if name.endswith("_async"):
+                if self.answer is not None:
+                    threading.Thread(target=args[-1], args=(self.answer, None)).start()
+            elif name in self.failing:
+                raise RuntimeError(f"{name} failed")
+
+        call.__name__ = name  # as a bound method of MAVSDK's is named
+        return call
+
+
+def _commands(plugin: _Action, timeout_s: float = 1.0) -> Any:
+    from companion.io.px4link.mavsdk_commands import MavsdkCommands
+
+    return MavsdkCommands(asyncio.get_running_loop(), plugin, plugin, timeout_s, lambda: True)
+
+
+def test_a_command_succeeds_or_says_why_not() -> None:
+    from mavsdk.plugins.action import ActionResult
+    from mavsdk.plugins.offboard import OffboardResult
+
+    async def run() -> None:
+        await _commands(_Action(ActionResult.SUCCESS)).arm()
+        await _commands(_Action(OffboardResult.SUCCESS)).offboard_start()
+        with pytest.raises(CommandFailed, match=r"^land: COMMAND_DENIED$"):
+            await _commands(_Action(ActionResult.COMMAND_DENIED)).land()
+        with pytest.raises(CommandFailed, match=r"^offboard stop: NO_SETPOINT_SET$"):
+            await _commands(_Action(OffboardResult.NO_SETPOINT_SET)).offboard_stop()
+        with pytest.raises(CommandFailed, match=r"^kill_async: no answer$"):
+            await _commands(_Action(None), timeout_s=0.05).kill()
+
+    asyncio.run(run())
+
+
+def test_the_watchdogs_hold_falls_back_to_hold_then_land() -> None:
+    async def run() -> None:
+        ok = _Action(None)
+        assert _commands(ok).hold_blocking() == "offboard_stop" and ok.called == ["stop"]
+        no_offboard = _Action(None, frozenset({"stop"}))
+        assert _commands(no_offboard).hold_blocking() == "hold"
+        only_land = _Action(None, frozenset({"stop", "hold"}))
+        assert _commands(only_land).hold_blocking() == "land"
+        with pytest.raises(CommandFailed, match="offboard stop: stop failed; hold: hold failed"):
+            _commands(_Action(None, frozenset({"stop", "hold", "land"}))).hold_blocking()
+
+    asyncio.run(run())

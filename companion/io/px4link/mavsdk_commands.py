@@ -62,11 +62,16 @@ class MavsdkCommands:
         timeout_s: float,
         alive: Callable[[], bool],
     ) -> None:
+        from mavsdk.plugins.action import ActionResult
+        from mavsdk.plugins.offboard import OffboardResult
+
         self.loop = loop
         self.action = action
         self.offboard = offboard
         self.timeout_s = timeout_s
         self.alive = alive
+        self._action_ok = ActionResult.SUCCESS
+        self._offboard_ok = OffboardResult.SUCCESS
 
     async def call(self, fn: Callable[..., object], *args: object) -> object:
         """:func:`call_async` with this link's timeout, while MAVSDK is open."""
@@ -74,41 +79,32 @@ class MavsdkCommands:
             raise CommandFailed("no autopilot link")
         return await call_async(self.loop, fn, self.timeout_s, *args)
 
-    async def _action(self, name: str, fn: Callable[..., object]) -> None:
-        from mavsdk.plugins.action import ActionResult
-
+    async def _command(self, name: str, fn: Callable[..., object], success: object) -> None:
         result = await self.call(fn)
-        if result != ActionResult.SUCCESS:
-            raise CommandFailed(f"{name}: {enum_name(result)}")
-
-    async def _offboard(self, name: str, fn: Callable[..., object]) -> None:
-        from mavsdk.plugins.offboard import OffboardResult
-
-        result = await self.call(fn)
-        if result != OffboardResult.SUCCESS:
+        if result != success:
             raise CommandFailed(f"{name}: {enum_name(result)}")
 
     async def arm(self) -> None:
-        await self._action("arm", self.action.arm_async)
+        await self._command("arm", self.action.arm_async, self._action_ok)
 
     async def disarm(self) -> None:
-        await self._action("disarm", self.action.disarm_async)
+        await self._command("disarm", self.action.disarm_async, self._action_ok)
 
     async def kill(self) -> None:
-        await self._action("kill", self.action.kill_async)
+        await self._command("kill", self.action.kill_async, self._action_ok)
 
     async def hold(self) -> None:
-        await self._action("hold", self.action.hold_async)
+        await self._command("hold", self.action.hold_async, self._action_ok)
 
     async def land(self) -> None:
-        await self._action("land", self.action.land_async)
+        await self._command("land", self.action.land_async, self._action_ok)
 
     async def offboard_start(self) -> None:
-        await self._offboard("offboard start", self.offboard.start_async)
+        await self._command("offboard start", self.offboard.start_async, self._offboard_ok)
 
     async def offboard_stop(self) -> None:
         """Stop MAVSDK's setpoint re-sending and ask PX4 for Hold."""
-        await self._offboard("offboard stop", self.offboard.stop_async)
+        await self._command("offboard stop", self.offboard.stop_async, self._offboard_ok)
 
     def hold_blocking(self) -> str:
         """Stop offboard (MAVSDK stops re-sending, PX4 gets Hold); else Hold; else Land.

@@ -23,14 +23,23 @@ import enum
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Protocol, Self, runtime_checkable
 
 from companion.io.px4 import Px4Attitude, Px4LocalPosition, Setpoint
 from companion.px4_params import Finding, Px4Context
 from companion.types import ImuSample, MocapSample
 
 
-class FlightMode(enum.StrEnum):
+class _MavsdkNamed(enum.StrEnum):
+    """An enum of MAVSDK's with the member names as values, and ``UNKNOWN``."""
+
+    @classmethod
+    def from_name(cls, name: str) -> Self:
+        """The member named ``name`` (``UNKNOWN`` for a name this enum does not have)."""
+        return cls.__members__.get(name, cls["UNKNOWN"])
+
+
+class FlightMode(_MavsdkNamed):
     """PX4's flight mode as MAVSDK reports it (``Telemetry.FlightMode``, same names)."""
 
     UNKNOWN = "UNKNOWN"
@@ -49,13 +58,8 @@ class FlightMode(enum.StrEnum):
     STABILIZED = "STABILIZED"
     RATTITUDE = "RATTITUDE"
 
-    @classmethod
-    def from_name(cls, name: str) -> FlightMode:
-        """The mode named ``name`` (:attr:`UNKNOWN` for a name this enum does not have)."""
-        return cls.__members__.get(name, cls.UNKNOWN)
 
-
-class LandedState(enum.StrEnum):
+class LandedState(_MavsdkNamed):
     """PX4's landed state as MAVSDK reports it (``Telemetry.LandedState``, same names)."""
 
     UNKNOWN = "UNKNOWN"
@@ -63,11 +67,6 @@ class LandedState(enum.StrEnum):
     IN_AIR = "IN_AIR"
     TAKING_OFF = "TAKING_OFF"
     LANDING = "LANDING"
-
-    @classmethod
-    def from_name(cls, name: str) -> LandedState:
-        """The state named ``name`` (:attr:`UNKNOWN` for a name this enum does not have)."""
-        return cls.__members__.get(name, cls.UNKNOWN)
 
 
 class CommandFailed(RuntimeError):
