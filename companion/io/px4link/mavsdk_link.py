@@ -26,7 +26,7 @@ import json
 import logging
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -204,18 +204,16 @@ class MavsdkLink:
 
     @property
     def counts(self) -> LinkCounts:
-        p, ing = self._p, self._ingest
-        if p is None:
-            return LinkCounts(
-                imu_arrived=ing.imu_arrived,
-                imu_received=ing.imu_received,
-                imu_dropped=ing.imu_dropped,
-            )
+        ing, p = self._ingest, self._p
+        imu = {
+            "imu_arrived": ing.imu_arrived,
+            "imu_received": ing.imu_received,
+            "imu_dropped": ing.imu_dropped,
+        }
+        if p is None:  # nothing sent yet
+            return LinkCounts(**imu)
         sp, mc = p.setpoints.counts, p.mocap.counts
-        return LinkCounts(
-            sp.sent, sp.errors, mc.sent, mc.errors, ing.imu_arrived, ing.imu_received,
-            ing.imu_dropped,
-        )  # fmt: skip
+        return LinkCounts(sp.sent, sp.errors, mc.sent, mc.errors, **imu)
 
     # --- connection -----------------------------------------------------------------------
 
@@ -361,10 +359,8 @@ class MavsdkLink:
         if p is None:
             return
         ts1 = time.monotonic_ns()
-        msg = self._message(
-            p, "TIMESYNC", 1, {"tc1": 0, "ts1": ts1, "target_system": p.target_system,
-                               "target_component": 1},
-        )  # fmt: skip
+        fields = {"tc1": 0, "ts1": ts1, "target_system": p.target_system, "target_component": 1}
+        msg = self._message(p, "TIMESYNC", 1, fields)
         self._ingest.timesync_sent(ts1)
         with contextlib.suppress(Exception):
             p.direct.send_message(msg)
@@ -438,7 +434,7 @@ class MavsdkLink:
 
     @staticmethod
     def _message(
-        p: _Plugins, name: str, target_component: int, fields: dict[str, object]
+        p: _Plugins, name: str, target_component: int, fields: Mapping[str, object]
     ) -> MavlinkMessage:
         from companion.io.px4link.mavsdk_send import mavlink_message
 

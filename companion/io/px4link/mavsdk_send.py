@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
 from mavsdk.plugins.mocap import (
@@ -46,7 +46,7 @@ LOGGED_ERRORS = 5
 
 
 def mavlink_message(
-    name: str, target_system: int, target_component: int, fields: dict[str, object]
+    name: str, target_system: int, target_component: int, fields: Mapping[str, object]
 ) -> MavlinkMessage:
     """A MAVLink message for MavlinkDirect (from this system and component: MAVSDK's)."""
     return MavlinkMessage(name, 0, 0, target_system, target_component, json.dumps(fields))
