@@ -225,7 +225,7 @@ class StatusBuilder:
         ms = self.mocap_stats(now)
         wd = self.watchdog
         log_file = self._log_file()
-        link = self.link.counts
+        link_counts = self.link.counts
         msg.update(
             estimator_stats={k: getattr(st, k) for k in st.__dataclass_fields__},
             mocap_source=self._mocap_source(now),
@@ -247,10 +247,10 @@ class StatusBuilder:
                 **d.counters,
                 "mocap_frozen_dropped": d.inputs.frozen_dropped,
                 "mocap_forwarded": self.figures.mocap_forwarded,
-                "setpoints_sent": link.setpoints_sent,
-                "setpoint_errors": link.setpoint_errors,
-                "mocap_sent": link.mocap_sent,
-                "imu_received": link.imu_received,
+                "setpoints_sent": link_counts.setpoints_sent,
+                "setpoint_errors": link_counts.setpoint_errors,
+                "mocap_sent": link_counts.mocap_sent,
+                "imu_received": link_counts.imu_received,
                 "imu_rejected": dict(self.link.imu_rejected),
                 "px4_rejected": self.link.px4_rejected,
                 "px4_clock": dict(self.link.stamp_events),

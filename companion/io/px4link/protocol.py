@@ -102,8 +102,8 @@ class Signal(Protocol):
 class Px4State(Protocol):
     """What the flight director and the safety layer read of PX4 (the link's read side).
 
-    PX4 reports the first six (read-only here); the service's PX4 set-up writes the last
-    two (:meth:`companion.service.runtime.Service._px4_setup`)."""
+    PX4 reports the properties (read-only here); the service's PX4 set-up writes the two
+    attributes (:meth:`companion.service.runtime.Service._px4_setup`)."""
 
     @property
     def connected(self) -> bool: ...
