@@ -62,6 +62,7 @@ from companion.io.mocap import (
     realtime_minus_monotonic_s,
 )
 from companion.io.px4 import Setpoint, StampLimits, actuator_path_refusal
+from companion.io.px4link.mavsdk_ingest import IngestLimits
 from companion.io.px4link.mavsdk_link import MavsdkLink, route_mavsdk_logs
 from companion.io.px4link.protocol import CommandFailed, FlightMode, Px4Link
 from companion.io.ratelimit import Verdict
@@ -133,15 +134,17 @@ class Service:
             attitude_rate_hz=cfg.mavlink.attitude_rate_hz,
             command_timeout_s=cfg.mavlink.command_timeout_s,
             mocap_forward=cfg.mavlink.mocap_forward,
-            imu_gyro_max_rad_s=cfg.mavlink.imu_gyro_max_rad_s,
-            imu_accel_max_m_s2=cfg.mavlink.imu_accel_max_m_s2,
-            stamp_limits=StampLimits(
-                cfg.mavlink.px4_stamp_max_jump_s, cfg.mavlink.px4_stamp_confirm_samples
+            limits=IngestLimits(
+                imu_gyro_max_rad_s=cfg.mavlink.imu_gyro_max_rad_s,
+                imu_accel_max_m_s2=cfg.mavlink.imu_accel_max_m_s2,
+                stamps=StampLimits(
+                    cfg.mavlink.px4_stamp_max_jump_s, cfg.mavlink.px4_stamp_confirm_samples
+                ),
+                quat_norm_tolerance=cfg.mavlink.px4_quat_norm_tolerance,
+                position_max_m=cfg.mavlink.px4_position_max_m,
+                velocity_max_m_s=cfg.mavlink.px4_velocity_max_m_s,
+                frozen_check=cfg.mavlink.px4_frozen_check,
             ),
-            quat_norm_tolerance=cfg.mavlink.px4_quat_norm_tolerance,
-            position_max_m=cfg.mavlink.px4_position_max_m,
-            velocity_max_m_s=cfg.mavlink.px4_velocity_max_m_s,
-            frozen_check=cfg.mavlink.px4_frozen_check,
         )
         self.inputs = Inputs(pipeline.estimator, s, self.link)
         self.watchdog = SetpointWatchdog(

@@ -15,8 +15,8 @@ import pytest
 from mavsdk.plugins import telemetry as mavsdk_telemetry
 
 from companion.io.jsonfmt import dumps
-from companion.io.px4 import Setpoint, SetpointKind
-from companion.io.px4link.mavsdk_ingest import TelemetryIngest
+from companion.io.px4 import Setpoint, SetpointKind, q_enu_flu_from_px4
+from companion.io.px4link.mavsdk_ingest import IngestLimits, TelemetryIngest
 from companion.io.px4link.mavsdk_link import MavsdkLink
 from companion.io.px4link.mavsdk_send import MocapForwarder, SendCounts, SetpointSender
 from companion.io.px4link.protocol import (
@@ -132,7 +132,7 @@ def test_state_changes_reach_the_service_once() -> None:
 
 
 def test_motion_expected_follows_the_frozen_check_setting() -> None:
-    on, off = MavsdkLink(URL), MavsdkLink(URL, frozen_check=False)
+    on, off = MavsdkLink(URL), MavsdkLink(URL, limits=IngestLimits(frozen_check=False))
     on.motion_expected = off.motion_expected = True
     assert on.motion_expected and not off.motion_expected
 
@@ -224,10 +224,7 @@ def _imu(stamp_us: int, gyro_x: float = 0.01) -> SimpleNamespace:
 
 
 def test_the_ingest_hands_checked_imu_samples_to_the_loop_in_one_batch() -> None:
-    ingest = TelemetryIngest(
-        imu_gyro_max_rad_s=35.0, imu_accel_max_m_s2=160.0, stamp_limits=None,
-        quat_norm_tolerance=0.01, position_max_m=1000.0, velocity_max_m_s=50.0,
-    )  # fmt: skip
+    ingest = TelemetryIngest(IngestLimits())
     got: list[list[ImuSample]] = []
 
     async def run() -> None:
@@ -353,3 +350,30 @@ def test_the_watchdogs_hold_falls_back_to_hold_then_land() -> None:
             _commands(_Action(None, frozenset({"stop", "hold", "land"}))).hold_blocking()
 
     asyncio.run(run())
+
+
+def test_the_ingest_keeps_only_checked_attitudes_and_positions() -> None:
+    ingest = TelemetryIngest(IngestLimits(position_max_m=100.0))
+    q = SimpleNamespace(w=1.0, x=0.0, y=0.0, z=0.0, timestamp_us=1_000_000)
+    ingest.on_attitude(SimpleNamespace(w=2.0, x=0.0, y=0.0, z=0.0, timestamp_us=990_000), None)
+    assert ingest.attitude is None
+    ingest.on_attitude(q, None)
+    assert ingest.attitude is not None
+    expected = q_enu_flu_from_px4(np.array([1.0, 0.0, 0.0, 0.0]))  # in the paper's frames
+    assert ingest.attitude.q_enu_flu == pytest.approx(expected)
+
+    def pv(north_m: float) -> SimpleNamespace:
+        return SimpleNamespace(
+            position=SimpleNamespace(north_m=north_m, east_m=0.0, down_m=-1.0),
+            velocity=SimpleNamespace(north_m_s=0.0, east_m_s=0.0, down_m_s=0.0),
+        )
+
+    ingest.on_position(pv(500.0), None)
+    assert ingest.local_position is None
+    ingest.on_position(pv(5.0), None)
+    assert ingest.local_position is not None and ingest.local_position.p_ned_m[0] == 5.0
+    assert ingest.px4_rejected == {
+        "imu": {},
+        "attitude": {"quaternion_norm": 1},
+        "local_position": {"out_of_range": 1},
+    }

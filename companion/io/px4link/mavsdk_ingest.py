@@ -33,6 +33,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -60,29 +61,34 @@ log = logging.getLogger(__name__)
 _ACCEPTED = frozenset({STAMP_OK, STAMP_RESTART, STAMP_REANCHOR})
 
 
+@dataclass(frozen=True, slots=True)
+class IngestLimits:
+    """What a sample of PX4's streams must be to pass (``[mavlink] imu_*`` and ``px4_*``)."""
+
+    imu_gyro_max_rad_s: float = 35.0  # the IMU's full scale
+    imu_accel_max_m_s2: float = 160.0
+    stamps: StampLimits = field(default_factory=StampLimits)  # the IMU's, the attitude's
+    quat_norm_tolerance: float = 0.01  # the attitude quaternion's norm, +- 1
+    position_max_m: float = 1000.0  # the local position, from the EKF origin, per axis
+    velocity_max_m_s: float = 50.0
+    frozen_check: bool = True  # in flight, a sample repeating the last one is frozen
+
+
+def _stamp_s(stamp_us: int) -> float | None:
+    """A MAVSDK stamp (us) in s; ``None`` when it has none (0)."""
+    return stamp_us * 1e-6 if stamp_us > 0 else None
+
+
 class TelemetryIngest:
     """The checks and hand-over of PX4's IMU, attitude and local position (module
     docstring). ``attitude``, ``last_imu``, ``local_position``: the last sample of each
-    that passed; ``motion_expected`` (the vehicle flies) turns the frozen check on."""
+    that passed; :attr:`motion_expected` (the vehicle flies) turns the frozen check on."""
 
     IMU_QUEUE = 256
 
-    def __init__(
-        self,
-        *,
-        imu_gyro_max_rad_s: float,
-        imu_accel_max_m_s2: float,
-        stamp_limits: StampLimits | None,
-        quat_norm_tolerance: float,
-        position_max_m: float,
-        velocity_max_m_s: float,
-    ) -> None:
-        self.imu_gyro_max_rad_s = imu_gyro_max_rad_s
-        self.imu_accel_max_m_s2 = imu_accel_max_m_s2
-        self.quat_norm_tolerance = quat_norm_tolerance
-        self.position_max_m = position_max_m
-        self.velocity_max_m_s = velocity_max_m_s
-        self.motion_expected = False
+    def __init__(self, limits: IngestLimits) -> None:
+        self.limits = limits
+        self._moving = False
         # slots written by MAVSDK's thread (atomic reference assignment)
         self.attitude: Px4Attitude | None = None
         self.last_imu: ImuSample | None = None
@@ -103,10 +109,9 @@ class TelemetryIngest:
         # the ingest checks of PX4's streams (fault row 26): the IMU's under _imu_lock, the
         # attitude's and local position's under _data_lock (MAVSDK's thread writes, the
         # loop reads their counts)
-        limits = stamp_limits or StampLimits()
-        self._imu_check = StreamCheck("imu", limits)
+        self._imu_check = StreamCheck("imu", limits.stamps)
         self._data_lock = threading.Lock()
-        self._att_check = StreamCheck("attitude", limits)
+        self._att_check = StreamCheck("attitude", limits.stamps)
         self._pos_check = StreamCheck("local_position", None)  # MAVSDK drops its stamp
         # link delay (fault row 12): the IMU's lateness (under _imu_lock, taken once per
         # sample anyway) and TIMESYNC round trips (under _delay_lock)
@@ -124,6 +129,16 @@ class TelemetryIngest:
         """Hand accepted IMU batches to ``deliver`` and PX4 restarts (the IMU stamp, us) to
         ``restarted``, both on ``loop``."""
         self._loop, self._deliver, self._restarted = loop, deliver, restarted
+
+    @property
+    def motion_expected(self) -> bool:
+        return self._moving
+
+    @motion_expected.setter
+    def motion_expected(self, flying: bool) -> None:
+        """The vehicle flies (set by the service): the frozen checks run, unless
+        :attr:`IngestLimits.frozen_check` is off."""
+        self._moving = bool(flying) and self.limits.frozen_check
 
     # --- what the loop reads -----------------------------------------------------------------
 
@@ -196,6 +211,23 @@ class TelemetryIngest:
 
     # --- MAVSDK's thread -----------------------------------------------------------------------
 
+    def _verdict(
+        self,
+        chk: StreamCheck,
+        check_values: Callable[[], None],
+        values: tuple[float, ...],
+        stamp_s: float | None,
+        arrival_s: float,
+    ) -> str:
+        """One sample through its stream's checks (the caller holds the stream's lock):
+        the value check (:mod:`companion.io.px4`), then the stamp and frozen checks
+        (:meth:`StreamCheck.admit`); the verdict, counted."""
+        try:
+            check_values()
+        except px4.ImuReject as exc:
+            return chk.reject(exc.reason, arrival_s)
+        return chk.admit(values, stamp_s, arrival_s, moving=self._moving)
+
     def on_imu(self, imu: Imu, _ud: object) -> None:  # MAVSDK thread
         try:
             t_arrival = time.monotonic()
@@ -203,19 +235,17 @@ class TelemetryIngest:
             a, w = imu.acceleration_frd, imu.angular_velocity_frd
             gyro = (float(w.forward_rad_s), float(w.right_rad_s), float(w.down_rad_s))
             accel = (float(a.forward_m_s2), float(a.right_m_s2), float(a.down_m_s2))
-            chk = self._imu_check
+            lim = self.limits
             with self._imu_lock:
                 self.imu_arrived += 1
-                try:
-                    px4.check_imu(gyro, accel, self.imu_gyro_max_rad_s, self.imu_accel_max_m_s2)
-                except px4.ImuReject as exc:
-                    chk.reject(exc.reason, t_arrival)
-                    return
-                verdict = chk.admit(
+                verdict = self._verdict(
+                    self._imu_check,
+                    lambda: px4.check_imu(
+                        gyro, accel, lim.imu_gyro_max_rad_s, lim.imu_accel_max_m_s2
+                    ),
                     gyro + accel,
-                    stamp_us * 1e-6 if stamp_us > 0 else None,
+                    _stamp_s(stamp_us),
                     t_arrival,
-                    moving=self.motion_expected,
                 )
             if verdict not in _ACCEPTED:
                 return
@@ -275,15 +305,14 @@ class TelemetryIngest:
             t = time.monotonic()
             qv = (float(q.w), float(q.x), float(q.y), float(q.z))
             stamp_us = int(q.timestamp_us)
-            chk = self._att_check
+            tol = self.limits.quat_norm_tolerance
             with self._data_lock:  # checked here, where it enters
-                try:
-                    px4.check_attitude(qv, self.quat_norm_tolerance)
-                except px4.ImuReject as exc:
-                    chk.reject(exc.reason, t)
-                    return
-                verdict = chk.admit(
-                    qv, stamp_us * 1e-6 if stamp_us > 0 else None, t, moving=self.motion_expected
+                verdict = self._verdict(
+                    self._att_check,
+                    lambda: px4.check_attitude(qv, tol),
+                    qv,
+                    _stamp_s(stamp_us),
+                    t,
                 )
             if verdict not in _ACCEPTED:
                 return
@@ -297,16 +326,17 @@ class TelemetryIngest:
             p, v = pv.position, pv.velocity
             p_ned = (float(p.north_m), float(p.east_m), float(p.down_m))
             v_ned = (float(v.north_m_s), float(v.east_m_s), float(v.down_m_s))
-            chk = self._pos_check
+            lim = self.limits
             with self._data_lock:
-                try:
-                    px4.check_local_position(
-                        p_ned, v_ned, self.position_max_m, self.velocity_max_m_s
-                    )
-                except px4.ImuReject as exc:
-                    chk.reject(exc.reason, t)
-                    return
-                verdict = chk.admit(p_ned + v_ned, None, t, moving=self.motion_expected)
+                verdict = self._verdict(
+                    self._pos_check,
+                    lambda: px4.check_local_position(
+                        p_ned, v_ned, lim.position_max_m, lim.velocity_max_m_s
+                    ),
+                    p_ned + v_ned,
+                    None,  # MAVSDK drops LOCAL_POSITION_NED's stamp
+                    t,
+                )
             if verdict in _ACCEPTED:
                 self.local_position = Px4LocalPosition(t, np.array(p_ned), np.array(v_ned))
         except Exception:

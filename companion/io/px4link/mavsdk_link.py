@@ -30,9 +30,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from companion.io.px4 import Px4Attitude, Px4LocalPosition, Setpoint, StampLimits
+from companion.io.px4 import Px4Attitude, Px4LocalPosition, Setpoint
 from companion.io.px4link.mavsdk_commands import MavsdkCommands, enum_name, set_if_pending
-from companion.io.px4link.mavsdk_ingest import TelemetryIngest
+from companion.io.px4link.mavsdk_ingest import IngestLimits, TelemetryIngest
 from companion.io.px4link.protocol import (
     ChangeValue,
     CommandFailed,
@@ -99,7 +99,8 @@ class MavsdkLink:
     ``armed``, ``flight_mode``, ``landed_state``, ``local_position_ok``, ``attitude``,
     ``last_imu``, ``local_position``: each the last sample that passed the ingest checks.
     ``motion_expected`` (set by the service: the vehicle flies) turns the frozen-value
-    check on, unless ``frozen_check`` is off.
+    check on, unless ``limits.frozen_check`` is off (:class:`IngestLimits`: what PX4's
+    samples must be to pass).
 
     Hooks (set by the service, called on the loop): ``on_imu(ImuSample)``,
     ``on_change(name, value)`` for ``connected``, ``armed``, ``flight_mode``,
@@ -114,16 +115,9 @@ class MavsdkLink:
         attitude_rate_hz: float = 50.0,
         command_timeout_s: float = 3.0,
         mocap_forward: str = "vision_position_estimate",
-        imu_gyro_max_rad_s: float = 35.0,
-        imu_accel_max_m_s2: float = 160.0,
-        stamp_limits: StampLimits | None = None,
-        quat_norm_tolerance: float = 0.01,
-        position_max_m: float = 1000.0,
-        velocity_max_m_s: float = 50.0,
-        frozen_check: bool = True,
+        limits: IngestLimits | None = None,
     ) -> None:
         self.url = url
-        self.frozen_check = frozen_check
         self.imu_rate_hz = imu_rate_hz
         self.attitude_rate_hz = attitude_rate_hz
         self.command_timeout_s = command_timeout_s
@@ -132,14 +126,7 @@ class MavsdkLink:
         self.on_change: Callable[[str, ChangeValue], None] | None = None
         self._sdk: Mavsdk | None = None
         self._p: _Plugins | None = None
-        self._ingest = TelemetryIngest(
-            imu_gyro_max_rad_s=imu_gyro_max_rad_s,
-            imu_accel_max_m_s2=imu_accel_max_m_s2,
-            stamp_limits=stamp_limits,
-            quat_norm_tolerance=quat_norm_tolerance,
-            position_max_m=position_max_m,
-            velocity_max_m_s=velocity_max_m_s,
-        )
+        self._ingest = TelemetryIngest(limits or IngestLimits())
         # state (loop side)
         self.connected = False
         self.armed: bool | None = None
@@ -166,7 +153,7 @@ class MavsdkLink:
 
     @motion_expected.setter
     def motion_expected(self, flying: bool) -> None:
-        self._ingest.motion_expected = bool(flying) and self.frozen_check
+        self._ingest.motion_expected = flying
 
     @property
     def attitude(self) -> Px4Attitude | None:
