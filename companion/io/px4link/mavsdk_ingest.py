@@ -68,7 +68,7 @@ class IngestLimits:
     imu_gyro_max_rad_s: float = 35.0  # the IMU's full scale
     imu_accel_max_m_s2: float = 160.0
     stamps: StampLimits = field(default_factory=StampLimits)  # the IMU's, the attitude's
-    quat_norm_tolerance: float = 0.01  # the attitude quaternion's norm, +- 1
+    quat_norm_tolerance: float = 0.01  # how far the attitude quaternion's norm may be off 1
     position_max_m: float = 1000.0  # the local position, from the EKF origin, per axis
     velocity_max_m_s: float = 50.0
     frozen_check: bool = True  # in flight, a sample repeating the last one is frozen
