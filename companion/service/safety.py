@@ -18,17 +18,19 @@
   to ``max_body_rate_rad_s``, thrust to ``[thrust_min, thrust_max]`` in flight, motor
   outputs to [0, 1].
 * :class:`SafetySupervisor` -- the in-flight rules with their persistence timers, turned
-  into one :class:`Decision` per evaluation: ``suspend`` (hold on the estimate), ``resume``,
-  ``land`` (PX4 Land), ``abort`` (PX4 Hold, then Land).
+  into one :class:`Decision` per evaluation, whose :class:`SafetyAction` is ``suspend``
+  (hold on the estimate), ``resume``, ``land`` (PX4 Land) or ``abort`` (PX4 Hold, then
+  Land): every rule yields a candidate, the most severe wins (the enum's order).
 
 Thresholds: :class:`companion.service.config.SafetySettings` (``[safety]``).
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -333,15 +335,78 @@ class SupervisorInputs:
     px4_data_bad_why: str = ""
 
 
+class SafetyAction(enum.StrEnum):
+    """What the supervisor asks of the flight, **declared least severe first**: when several
+    rules fire in one evaluation the most severe action wins (:func:`most_severe`), as in
+    PX4's failsafe framework, whose ``FailsafeBase::Action`` enum (None, Warn, fallbacks,
+    Hold, RTL, Land, Descend, Disarm, Terminate) is ordered the same way ("actions further
+    down take precedence", ``src/modules/commander/failsafe/framework.h``).
+
+    ``ABORT`` (PX4 Hold at once, then Land) outranks ``LAND``: its rules say the service's
+    own outputs or its frame cannot be trusted (non-finite commands, attitude divergence,
+    tilt, body rate, fence), so PX4 must stop flying them now; ``LAND`` rules say the
+    vehicle can no longer be kept where it is (mocap lost, thrust saturated, PX4's data
+    bad). ``SUSPEND`` (hold on the estimate) outranks ``RESUME``: a reason to hold keeps the
+    vehicle held."""
+
+    NONE = ""
+    RESUME = "resume"
+    SUSPEND = "suspend"
+    LAND = "land"
+    ABORT = "abort"
+
+    @property
+    def severity(self) -> int:
+        """The rank in the declaration order (``NONE`` = 0)."""
+        return _SEVERITY[self]
+
+
+_SEVERITY = {a: i for i, a in enumerate(SafetyAction)}
+
+
+@dataclass(frozen=True, slots=True)
+class Candidate:
+    """One rule's verdict: the action it asks for and why."""
+
+    action: SafetyAction
+    reason: str
+
+
+def most_severe(candidates: Iterable[Candidate]) -> Candidate:
+    """The most severe candidate; among equally severe ones the first (the rules' order,
+    :data:`SafetySupervisor.RULES`, decides which reason is given)."""
+    return max(candidates, key=lambda c: c.action.severity, default=_NOTHING)
+
+
+_NOTHING = Candidate(SafetyAction.NONE, "")
+
+
 @dataclass(frozen=True, slots=True)
 class Decision:
-    """``level``: ok | degraded | holding | failsafe; ``action``: "" | suspend | resume |
-    land | abort; ``flags``: the active conditions."""
+    """``level``: ok | degraded | holding | failsafe; ``action``: what to do
+    (:class:`SafetyAction`, ``NONE`` is falsy); ``flags``: the active conditions."""
 
     level: str
-    action: str = ""
+    action: SafetyAction = SafetyAction.NONE
     reason: str = ""
     flags: tuple[str, ...] = field(default_factory=tuple)
+
+
+@dataclass(frozen=True, slots=True)
+class _Measures:
+    """One evaluation's persistence times (s) and the active flags, read by the rules."""
+
+    flags: tuple[str, ...]
+    fresh_for_s: float  # mocap fresh and not frozen this long
+    tilt_s: float
+    rate_s: float
+    fence_s: float
+    divergence_s: float
+    saturated_s: float
+    px4_good_for_s: float  # PX4's data not rejected this long
+
+
+_Rule = Callable[["SafetySupervisor", SupervisorInputs, _Measures], Candidate | None]
 
 
 class SafetySupervisor:
@@ -368,6 +433,10 @@ class SafetySupervisor:
       hold on); still bad after ``px4_data_land_after_s``: ``land`` (the autopilot is
       suspect); in SUSPENDED, ``resume`` needs PX4's data good for
       ``px4_data_resume_after_s`` as well as fresh mocap.
+
+    Each rule (:data:`RULES`) yields a candidate action; the most severe wins
+    (:class:`SafetyAction` gives the order), the first listed among equals. In SUSPENDED a
+    ``suspend`` is already in effect: the decision is to stay held (no action).
     """
 
     def __init__(self, s: SafetySettings, fence: Fence) -> None:
@@ -382,6 +451,26 @@ class SafetySupervisor:
         self._px4_bad_seen_s = -math.inf  # the last evaluation with PX4 data bad
 
     def evaluate(self, x: SupervisorInputs) -> Decision:
+        m = self._measure(x)
+        fl = m.flags
+        if x.state not in CONTROLLING:
+            return Decision("degraded" if fl else "ok", flags=fl)
+        win = most_severe(c for rule in self.RULES if (c := rule(self, x, m)) is not None)
+        action, suspended = win.action, x.state is State.SUSPENDED
+        if action is SafetyAction.SUSPEND and suspended:
+            action = SafetyAction.NONE  # held already: stay so
+        if action in (SafetyAction.LAND, SafetyAction.ABORT):
+            return Decision("failsafe", action, win.reason, fl)
+        if action is SafetyAction.SUSPEND:
+            return Decision("holding", action, win.reason, fl)
+        if action is SafetyAction.RESUME:
+            return Decision("degraded", action, win.reason, fl)
+        if suspended:
+            return Decision("holding", flags=fl)
+        return Decision("degraded" if fl else "ok", flags=fl)
+
+    def _measure(self, x: SupervisorInputs) -> _Measures:
+        """Update the persistence timers and collect the flags (in every state)."""
         s = self.s
         flags: list[str] = []
         now = x.now_s
@@ -442,41 +531,92 @@ class SafetySupervisor:
         if x.px4_data_bad_s > 0.0:
             self._px4_bad_seen_s = now
             flags.append("px4_data_rejected")
-        px4_good_for = now - self._px4_bad_seen_s
-        fl = tuple(flags)
-        if not controlling:
-            return Decision("degraded" if fl else "ok", flags=fl)
+        return _Measures(
+            tuple(flags),
+            fresh_for,
+            tilt_t,
+            rate_t,
+            fence_t,
+            div_t,
+            sat_t,
+            now - self._px4_bad_seen_s,
+        )
 
-        # failsafes, most severe first
-        if x.nonfinite_streak >= s.max_nonfinite_outputs:
-            return Decision("failsafe", "abort", f"{x.nonfinite_streak} non-finite commands", fl)
-        if div_t >= s.divergence_s and "attitude_divergence" in flags:
-            return Decision("failsafe", "abort", "mocap attitude diverges from PX4's", fl)
-        if tilt_t > s.limit_persist_s:
-            return Decision("failsafe", "abort", "tilt limit exceeded", fl)
-        if rate_t > s.limit_persist_s:
-            return Decision("failsafe", "abort", "body rate limit exceeded", fl)
-        if fence_t > s.limit_persist_s:
-            return Decision("failsafe", "abort", "outside the fence", fl)
-        if x.mocap_age_s > s.mocap_land_after_s:
-            return Decision("failsafe", "land", f"mocap lost for {x.mocap_age_s:.2f} s", fl)
-        if s.saturation_land_after_s > 0.0 and sat_t >= s.saturation_land_after_s:
-            return Decision("failsafe", "land", f"thrust saturated for {sat_t:.1f} s", fl)
-        bad = x.px4_data_bad_s
-        if bad >= s.px4_data_hold_after_s:
-            why = x.px4_data_bad_why or f"PX4 data rejected for {bad:.2f} s"
-            if bad >= s.px4_data_land_after_s:
-                return Decision("failsafe", "land", why, fl)
-            if x.mocap_age_s > s.mocap_stale_s:
-                return Decision("failsafe", "land", f"{why}, and mocap stale", fl)
-            if x.state is not State.SUSPENDED:
-                return Decision("holding", "suspend", why, fl)
-            return Decision("holding", flags=fl)
-        if x.state is State.SUSPENDED:
-            if fresh_for >= s.mocap_resume_after_s and px4_good_for >= s.px4_data_resume_after_s:
-                return Decision("degraded", "resume", "mocap and PX4 data good again", fl)
-            return Decision("holding", flags=fl)
-        if x.mocap_age_s > s.mocap_hold_after_s:
+    # --- the rules (each a candidate action, or None) ------------------------------------
+
+    def _nonfinite(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
+        if x.nonfinite_streak >= self.s.max_nonfinite_outputs:
+            return Candidate(SafetyAction.ABORT, f"{x.nonfinite_streak} non-finite commands")
+        return None
+
+    def _divergence(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
+        if m.divergence_s >= self.s.divergence_s and "attitude_divergence" in m.flags:
+            return Candidate(SafetyAction.ABORT, "mocap attitude diverges from PX4's")
+        return None
+
+    def _tilt_limit(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
+        if m.tilt_s > self.s.limit_persist_s:
+            return Candidate(SafetyAction.ABORT, "tilt limit exceeded")
+        return None
+
+    def _rate_limit(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
+        if m.rate_s > self.s.limit_persist_s:
+            return Candidate(SafetyAction.ABORT, "body rate limit exceeded")
+        return None
+
+    def _outside_fence(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
+        if m.fence_s > self.s.limit_persist_s:
+            return Candidate(SafetyAction.ABORT, "outside the fence")
+        return None
+
+    def _mocap_lost(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
+        if x.mocap_age_s > self.s.mocap_land_after_s:
+            return Candidate(SafetyAction.LAND, f"mocap lost for {x.mocap_age_s:.2f} s")
+        return None
+
+    def _thrust_saturated(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
+        after = self.s.saturation_land_after_s
+        if after > 0.0 and m.saturated_s >= after:
+            return Candidate(SafetyAction.LAND, f"thrust saturated for {m.saturated_s:.1f} s")
+        return None
+
+    def _px4_data_bad(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
+        s, bad = self.s, x.px4_data_bad_s
+        if bad < s.px4_data_hold_after_s:
+            return None
+        why = x.px4_data_bad_why or f"PX4 data rejected for {bad:.2f} s"
+        if bad >= s.px4_data_land_after_s:
+            return Candidate(SafetyAction.LAND, why)
+        if x.mocap_age_s > s.mocap_stale_s:
+            return Candidate(SafetyAction.LAND, f"{why}, and mocap stale")
+        return Candidate(SafetyAction.SUSPEND, why)
+
+    def _inputs_good_again(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
+        s = self.s
+        if (
+            x.state is State.SUSPENDED
+            and m.fresh_for_s >= s.mocap_resume_after_s
+            and m.px4_good_for_s >= s.px4_data_resume_after_s
+        ):
+            return Candidate(SafetyAction.RESUME, "mocap and PX4 data good again")
+        return None
+
+    def _mocap_stale(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
+        if x.mocap_age_s > self.s.mocap_hold_after_s:
             why = "mocap frozen" if x.mocap_frozen else f"mocap stale for {x.mocap_age_s:.2f} s"
-            return Decision("holding", "suspend", why, fl)
-        return Decision("degraded" if fl else "ok", flags=fl)
+            return Candidate(SafetyAction.SUSPEND, why)
+        return None
+
+    #: every in-flight rule; the order names the reason among equally severe candidates
+    RULES: tuple[_Rule, ...] = (
+        _nonfinite,
+        _divergence,
+        _tilt_limit,
+        _rate_limit,
+        _outside_fence,
+        _mocap_lost,
+        _thrust_saturated,
+        _px4_data_bad,
+        _inputs_good_again,
+        _mocap_stale,
+    )
