@@ -19,6 +19,11 @@ WARNING_KINDS = frozenset(
 SAFETY_KINDS = frozenset({"safety", "failsafe", "watchdog", "vehicle_failsafe"})
 
 
+def mode_record(kind: str, old: str, new: str, reason: str) -> dict[str, str]:
+    """A ``/mode`` flight-log record (state changes, safety levels, commands, events)."""
+    return {"kind": kind, "old": old, "new": new, "reason": reason}
+
+
 class EventLog:
     """A bounded list of ``{"t_s", "kind", "text"}`` records."""
 

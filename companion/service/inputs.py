@@ -42,6 +42,14 @@ class VehicleView(Protocol):
     px4_refusal: str  # a dangerous PX4 parameter is wrong ("" when all are as needed)
     of_loss_timeout_s: float  # PX4's COM_OF_LOSS_T (as read; 1.0 s until then)
 
+    def px4_data_bad(self, now_s: float) -> tuple[float, str]:
+        """How long (s) PX4's IMU or attitude has delivered only rejected samples, and what."""
+        ...
+
+    def imu_bad_s(self, now_s: float) -> float:
+        """How long (s) PX4's IMU has delivered only rejected samples."""
+        ...
+
 
 @dataclass(frozen=True, slots=True)
 class MocapIntake:

@@ -71,10 +71,10 @@ from companion.io.zenoh_session import session_config
 from companion.pipeline import ControlPipeline
 from companion.service.commands import CommandHandler, query_limiters
 from companion.service.config import ServiceConfig
-from companion.service.events import WARNING_KINDS, EventLog
+from companion.service.events import WARNING_KINDS, EventLog, mode_record
 from companion.service.flight import FlightDirector, Px4Action
 from companion.service.inputs import Inputs
-from companion.service.lifecycle import CONTROLLING, STREAMING, Transition
+from companion.service.lifecycle import Transition
 from companion.service.status import LinkFigures, StatusBuilder
 from companion.service.timing import EventTicker, LoopTimer, run_periodic
 from companion.service.watchdog import SetpointWatchdog, SystemdNotifier
@@ -158,7 +158,7 @@ class Service:
             act=self._act,
             send=self._send,
             log=self._log,
-            on_transition=self._on_transition,
+            effectors=self,
         )
         self.commands = CommandHandler(self.director)
         self.control_timer = LoopTimer(1.0 / c.control_rate_hz)
@@ -401,7 +401,9 @@ class Service:
         if self.odometry is not None:
             self.odometry.close()
         if self.flightlog is not None:
-            self._log("/mode", time.monotonic(), _mode("event", "", "stopped", "service stopped"))
+            self._log(
+                "/mode", time.monotonic(), mode_record("event", "", "stopped", "service stopped")
+            )
             with contextlib.suppress(Exception):
                 self.flightlog.close()
         self.notifier.close()
@@ -541,16 +543,22 @@ class Service:
 
     def _on_event(self, kind: str, text: str, t_s: float) -> None:
         log.log(logging.WARNING if kind in WARNING_KINDS else logging.INFO, "%s: %s", kind, text)
-        self._log("/mode", t_s, _mode("event", kind, text, ""))
+        self._log("/mode", t_s, mode_record("event", kind, text, ""))
 
-    def _on_transition(self, tr: Transition) -> None:
-        log.info("state %s -> %s (%s)", tr.old.value, tr.new.value, tr.reason)
+    # --- what the director's states switch (companion.service.director.context.Effectors)
+
+    def arm_watchdog(self) -> None:
+        self.watchdog.arm()
+
+    def disarm_watchdog(self) -> None:
+        self.watchdog.disarm()
+
+    def expect_motion(self, flying: bool) -> None:
         # in the air: a PX4 sample repeating its stream's last values exactly is frozen
-        self.link.motion_expected = tr.new in CONTROLLING
-        if tr.new in STREAMING and tr.old not in STREAMING:
-            self.watchdog.arm()
-        elif tr.new not in STREAMING:
-            self.watchdog.disarm()
+        self.link.motion_expected = flying
+
+    def state_entered(self, tr: Transition) -> None:
+        log.info("state %s -> %s (%s)", tr.old.value, tr.new.value, tr.reason)
         self.notifier.status(tr.new.value)
 
     # =========================================================================================
@@ -745,8 +753,3 @@ def _same_origin(got: tuple[float, float, float] | None, want: tuple[float, floa
     if got is None:
         return False
     return abs(got[0] - want[0]) < 1e-6 and abs(got[1] - want[1]) < 1e-6
-
-
-def _mode(kind: str, old: str, new: str, reason: str) -> dict[str, str]:
-    """A ``/mode`` flight-log record."""
-    return {"kind": kind, "old": old, "new": new, "reason": reason}

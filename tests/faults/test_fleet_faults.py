@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 from companion.service.config import load_service_config
-from companion.service.flight import PATH_LEAD_S
+from companion.service.director.flying import PATH_LEAD_S
 from sim.harness import Flight, wait_for
 from tests.faults.conftest import Row
 from tests.faults.fault_tools import Recorder, event_after, modes_since

@@ -40,7 +40,7 @@ from companion.io.cdr import PoseStampedMsg, encode_pose_stamped, stamp_from_sec
 from companion.io.mocap import default_key
 from companion.io.zenoh_session import peer_config, tcp_endpoint
 from companion.service.config import load_service_config
-from companion.service.flight import PATH_LEAD_S
+from companion.service.director.flying import PATH_LEAD_S
 from sim.harness import Flight, FlightStack, fly_up, wait_for
 from tests.faults.fault_tools import Recorder, event_after, first
 

@@ -35,7 +35,7 @@ import zenoh
 from companion.io.zenoh_session import config_mode, session_config
 from companion.section import ConfigError
 from companion.service.config import load_service_config
-from companion.service.flight import PATH_LEAD_S
+from companion.service.director.flying import PATH_LEAD_S
 from sim.harness import PY, ROOT, Flight, wait_for, write_service_config
 from tests.faults.fault_tools import Recorder
 from tests.integration import fleet_rig as fr

@@ -22,12 +22,9 @@ from companion.io.px4 import Px4Attitude, Setpoint, SetpointKind
 from companion.pipeline import ControlPipeline
 from companion.service.commands import CommandHandler
 from companion.service.config import ServiceConfig, load_service_config
+from companion.service.director.flying import OFFBOARD_RETRY_S
 from companion.service.events import EventLog
-from companion.service.flight import (
-    OFFBOARD_RETRY_S,
-    FlightDirector,
-    Px4Action,
-)
+from companion.service.flight import FlightDirector, Px4Action
 from companion.service.inputs import Inputs
 from companion.service.lifecycle import CONTROLLING, State
 from companion.types import ImuSample, MocapSample
@@ -51,6 +48,12 @@ class FakeVehicle:
     statustexts: deque[str] = field(default_factory=deque)
     px4_refusal: str = ""  # PX4's parameters as `companion px4 apply` leaves them
     of_loss_timeout_s: float = 1.0
+
+    def px4_data_bad(self, now_s: float) -> tuple[float, str]:
+        return 0.0, ""  # every PX4 sample accepted at the ingest
+
+    def imu_bad_s(self, now_s: float) -> float:
+        return 0.0
 
 
 class World:
@@ -419,7 +422,7 @@ def test_bad_px4_imu_hands_attitude_to_px4_on_either_path(path: str) -> None:
     normal = SetpointKind.RATES if path == "rates" else SetpointKind.ACTUATORS
     assert w.sent[-1][2].kind is normal
     bad_since: list[float | None] = [None]
-    w.vehicle.imu_bad_s = lambda now: 0.0 if bad_since[0] is None else now - bad_since[0]  # type: ignore[attr-defined]
+    w.vehicle.imu_bad_s = lambda now: 0.0 if bad_since[0] is None else now - bad_since[0]  # type: ignore[method-assign]
     bad_since[0] = w.t
     w.run(0.5 * w.cfg.estimator.imu_timeout_s)
     assert not w.d.imu_degraded and w.sent[-1][2].kind is normal  # not yet
