@@ -32,6 +32,10 @@ States and what the service does in each::
 Every disarm ends in WAITING (then READY once inputs are fresh again). Setpoints are sent
 only in :data:`STREAMING` states; the setpoint watchdog is armed in those too.
 
+This module is the picture of the lifecycle; what each state does (its entry and exit
+effects, its ticks, its answers to PX4) is that state's object in
+:mod:`companion.service.director`, driven by :class:`companion.service.flight.FlightDirector`.
+
 Commands accepted per state (anything else is rejected with the reason):
 
 =============  =========================================================================

@@ -3,7 +3,8 @@
 A :class:`Task` is what the vehicle does while the lifecycle is in TAKEOFF / FLYING /
 LANDING: hold a point (``takeoff``, ``hover``, ``goto``), fly to a path's start
 (``path_approach``), follow a path (``path``), or descend (``landing``). The flight director
-(:mod:`companion.service.flight`) turns a task into planner calls
+(:mod:`companion.service.flight`, its states' shared
+:class:`~companion.service.director.context.Flight`) turns a task into planner calls
 (:meth:`companion.pipeline.ControlPipeline.set_waypoint` / ``set_path``) and checks its
 completion here: :class:`Arrival` (at a point, or settled near it) and :class:`Landing`
 (settle, descend on a :class:`LandingRamp`, touch down).

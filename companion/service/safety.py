@@ -554,19 +554,15 @@ class SafetySupervisor:
             return Candidate(SafetyAction.ABORT, "mocap attitude diverges from PX4's")
         return None
 
-    def _tilt_limit(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
-        if m.tilt_s > self.s.limit_persist_s:
-            return Candidate(SafetyAction.ABORT, "tilt limit exceeded")
-        return None
-
-    def _rate_limit(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
-        if m.rate_s > self.s.limit_persist_s:
-            return Candidate(SafetyAction.ABORT, "body rate limit exceeded")
-        return None
-
-    def _outside_fence(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
-        if m.fence_s > self.s.limit_persist_s:
-            return Candidate(SafetyAction.ABORT, "outside the fence")
+    def _limits(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
+        """Tilt, body rate and the fence, each beyond its limit for ``limit_persist_s``."""
+        for held_s, why in (
+            (m.tilt_s, "tilt limit exceeded"),
+            (m.rate_s, "body rate limit exceeded"),
+            (m.fence_s, "outside the fence"),
+        ):
+            if held_s > self.s.limit_persist_s:
+                return Candidate(SafetyAction.ABORT, why)
         return None
 
     def _mocap_lost(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
@@ -611,9 +607,7 @@ class SafetySupervisor:
     RULES: tuple[_Rule, ...] = (
         _nonfinite,
         _divergence,
-        _tilt_limit,
-        _rate_limit,
-        _outside_fence,
+        _limits,
         _mocap_lost,
         _thrust_saturated,
         _px4_data_bad,

@@ -26,7 +26,7 @@ from companion.service.director.flying import OFFBOARD_RETRY_S
 from companion.service.events import EventLog
 from companion.service.flight import FlightDirector, Px4Action
 from companion.service.inputs import Inputs
-from companion.service.lifecycle import CONTROLLING, State
+from companion.service.lifecycle import CONTROLLING, State, Transition
 from companion.types import ImuSample, MocapSample
 
 pytestmark = pytest.mark.unit
@@ -56,10 +56,34 @@ class FakeVehicle:
         return 0.0
 
 
+class RecordingEffectors:
+    """The runtime's :class:`Effectors`, recorded: what each transition switched."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, object]] = []
+
+    def arm_watchdog(self) -> None:
+        self.calls.append(("arm_watchdog", None))
+
+    def disarm_watchdog(self) -> None:
+        self.calls.append(("disarm_watchdog", None))
+
+    def expect_motion(self, flying: bool) -> None:
+        self.calls.append(("expect_motion", flying))
+
+    def state_entered(self, tr: Transition) -> None:
+        self.calls.append(("state", tr.new))
+
+
 class World:
     """Runs the director's ticks at their rates against a vehicle that tracks perfectly."""
 
-    def __init__(self, cfg: ServiceConfig | None = None, path: str = "rates") -> None:
+    def __init__(
+        self,
+        cfg: ServiceConfig | None = None,
+        path: str = "rates",
+        effectors: RecordingEffectors | None = None,
+    ) -> None:
         cfg = cfg or load_service_config()
         cfg = replace(cfg, control=replace(cfg.control, command_path=path))
         self.cfg = cfg
@@ -80,6 +104,7 @@ class World:
             act=self.actions.append,
             send=self._send,
             log=lambda topic, t, payload: self.log.append((topic, t, payload)),
+            effectors=effectors,
         )
         self.commands = CommandHandler(self.d)
         self.t = 100.0
@@ -191,6 +216,53 @@ def test_takeoff_goto_land_touchdown_and_disarm(path: str) -> None:
     w.vehicle.armed = False
     w.d.on_vehicle_change("armed", False, w.t)
     assert w.d.state is State.WAITING and w.d.task.kind == "idle"
+
+
+def test_states_switch_the_watchdog_and_motion_on_entry_and_exit() -> None:
+    """The watchdog watches from the first streaming state (PRESTREAM) to the last
+    (TOUCHDOWN), and the link expects motion from TAKEOFF to LANDING: each switched once,
+    on entry and on exit, and every transition is announced after its effects."""
+    rec = RecordingEffectors()
+    w = World(effectors=rec)
+    w.fly_up()
+    assert w.ask("land")["accepted"]
+    w.run_until(State.TOUCHDOWN, 10.0)
+    w.vehicle.armed = False
+    w.d.on_vehicle_change("armed", False, w.t)
+    assert rec.calls == [
+        ("state", State.WAITING),
+        ("state", State.READY),
+        ("state", State.ARMING),
+        ("arm_watchdog", None),
+        ("state", State.PRESTREAM),
+        ("state", State.STARTING),
+        ("expect_motion", True),
+        ("state", State.TAKEOFF),
+        ("state", State.FLYING),
+        ("state", State.LANDING),
+        ("expect_motion", False),
+        ("state", State.TOUCHDOWN),
+        ("disarm_watchdog", None),
+        ("state", State.WAITING),
+    ]
+
+
+def test_a_take_over_flies_from_prestream_and_goes_to_flying() -> None:
+    """``hover`` on a vehicle found armed: PRESTREAM entered from EXTERNAL streams the
+    controller's setpoints (not idle ones) and offboard leads to FLYING, not TAKEOFF."""
+    w = World()
+    w.p = np.array([0.0, 0.0, 1.0])
+    w.vehicle.armed, w.vehicle.landed_state = True, "IN_AIR"
+    w.d.connected(True, w.t)
+    w.run(1.0)
+    assert w.d.state is State.EXTERNAL
+    assert w.ask("hover")["accepted"] and w.d.state is State.PRESTREAM
+    w.run(0.5)
+    pre = [sp for _, st, sp in w.sent if st is State.PRESTREAM]
+    assert pre and all(sp.thrust_norm > 0.2 for sp in pre[5:])  # the controller's thrust
+    w.run_until(State.STARTING, 2.0)
+    w.answer(Px4Action.OFFBOARD_START)
+    assert w.d.state is State.FLYING and w.d.task.params.get("takeover")
 
 
 def test_landing_starts_from_the_plan_not_the_offset_estimate() -> None:

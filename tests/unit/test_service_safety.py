@@ -14,12 +14,15 @@ from companion.io.px4 import Setpoint, SetpointKind
 from companion.service.config import load_service_config
 from companion.service.lifecycle import State
 from companion.service.safety import (
+    Candidate,
     Fence,
     FrozenMocapDetector,
     OutputGuard,
+    SafetyAction,
     SafetySupervisor,
     SupervisorInputs,
     attitude_disagreement,
+    most_severe,
     prearm_failures,
 )
 from companion.types import ImuSample, MocapSample, VehicleState
@@ -370,3 +373,62 @@ def test_saturation_with_brief_dips_still_counts_as_sustained() -> None:
     for k in range(int(hold * 50) + 2):  # 50 Hz, every tenth demand just below the limit
         d = sup.evaluate(_inputs(k / 50, thrust_saturated=k % 10 != 5))
     assert d is not None and d.action == "land", d
+
+
+# --- precedence of the supervisor's actions ------------------------------------------------------
+
+
+def test_actions_are_declared_least_severe_first() -> None:
+    """As PX4's failsafe framework's Action enum: the later member takes precedence."""
+    A = SafetyAction
+    assert list(A) == [A.NONE, A.RESUME, A.SUSPEND, A.LAND, A.ABORT]
+    assert [a.severity for a in A] == list(range(len(A)))
+    assert not A.NONE and A.NONE == ""  # "no action" is falsy, as the director reads it
+
+
+def test_the_most_severe_candidate_wins_and_the_first_among_equals() -> None:
+    A = SafetyAction
+    land, abort = Candidate(A.LAND, "mocap lost"), Candidate(A.ABORT, "tilt")
+    assert most_severe([land, abort]) is abort
+    assert most_severe([abort, land]) is abort  # not the order of the rules
+    first, second = Candidate(A.LAND, "first"), Candidate(A.LAND, "second")
+    assert most_severe([Candidate(A.SUSPEND, "x"), first, second]) is first
+    assert most_severe([]).action is A.NONE
+
+
+def test_an_abort_outranks_a_land_that_fires_with_it() -> None:
+    sup = SafetySupervisor(S, FENCE)
+    d = sup.evaluate(_inputs(0.0, mocap_age_s=S.mocap_land_after_s + 0.1, nonfinite_streak=99))
+    assert d.action is SafetyAction.ABORT and d.level == "failsafe"
+    assert "non-finite" in d.reason and "mocap_stale" in d.flags
+
+
+def test_a_land_outranks_a_suspend_that_fires_with_it() -> None:
+    """PX4's data bad long enough to hold (suspend) while mocap is lost (land): land, and
+    the reason is the first land rule's (mocap lost)."""
+    sup = SafetySupervisor(S, FENCE)
+    bad = S.px4_data_hold_after_s + 0.01
+    d = sup.evaluate(_inputs(0.0, mocap_age_s=S.mocap_land_after_s + 0.1, px4_data_bad_s=bad))
+    assert d.action is SafetyAction.LAND and d.reason.startswith("mocap lost")
+
+
+def test_in_suspended_a_reason_to_hold_outranks_resume() -> None:
+    """Suspended on bad PX4 data with mocap fresh: while PX4's data stays bad there is no
+    resume, and the suspend in effect is not asked again (no action, level holding)."""
+    sup = SafetySupervisor(S, FENCE)
+    bad = S.px4_data_hold_after_s + 0.01
+    t = 0.0
+    while t < S.mocap_resume_after_s + S.px4_data_resume_after_s + 0.5:
+        d = sup.evaluate(_inputs(t, state=State.SUSPENDED, px4_data_bad_s=bad))
+        assert d.action is SafetyAction.NONE and d.level == "holding", (t, d)
+        t += 0.02
+    t0 = t  # PX4's data good again: resume once it stayed so
+    while t < t0 + S.px4_data_resume_after_s + 0.05:
+        d = sup.evaluate(_inputs(t, state=State.SUSPENDED))
+        t += 0.02
+    assert d.action is SafetyAction.RESUME and d.level == "degraded"
+
+
+def test_every_rule_is_listed_once() -> None:
+    rules = SafetySupervisor.RULES
+    assert len(set(rules)) == len(rules)
