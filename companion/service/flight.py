@@ -102,7 +102,7 @@ class FlightDirector:
             effectors=NoEffectors() if effectors is None else effectors,
             on_change=self._on_transition,
         )
-        self.f = f
+        self.flight = f
         self.cfg = cfg
         self.pipeline = pipeline
         self.inputs = inputs
@@ -152,30 +152,30 @@ class FlightDirector:
 
     @property
     def task(self) -> Task:
-        return self.f.task
+        return self.flight.task
 
     @property
     def last_estimate(self) -> VehicleState | None:
-        return self.f.last_estimate
+        return self.flight.last_estimate
 
     @property
     def imu_degraded(self) -> bool:
         """PX4's IMU data is bad (fault row 26): attitude setpoints
         (:class:`~companion.service.director.context.ImuSwitch`)."""
-        return self.f.imu.degraded
+        return self.flight.imu.degraded
 
     def airborne(self) -> bool:
         return self.lifecycle.state in CONTROLLING or self.vehicle.landed_state == "IN_AIR"
 
     def prearm(self, now: float) -> list[str]:
         """The failing pre-arm checks (``[]``: may take off)."""
-        return self.f.prearm(now)
+        return self.flight.prearm(now)
 
     def event(self, kind: str, text: str, now: float) -> None:
-        self.f.event(kind, text, now)
+        self.flight.event(kind, text, now)
 
     def log_mode(self, kind: str, old: str, new: str, reason: str, now: float) -> None:
-        self.f.log_mode(kind, old, new, reason, now)
+        self.flight.log_mode(kind, old, new, reason, now)
 
     def _behaviour(self) -> Behaviour:
         return self._states[self.lifecycle.state]
@@ -183,10 +183,10 @@ class FlightDirector:
     def _on_transition(self, tr: Transition) -> None:
         text = f"{tr.old.value} -> {tr.new.value}: {tr.reason}"
         self.events.add("state", text, tr.t_s, sink=False)
-        self.f.log_mode("state", tr.old.value, tr.new.value, tr.reason, tr.t_s)
+        self.flight.log_mode("state", tr.old.value, tr.new.value, tr.reason, tr.t_s)
         self._states[tr.old].on_exit(tr)
         self._states[tr.new].on_enter(tr)
-        self.f.effectors.state_entered(tr)
+        self.flight.effectors.state_entered(tr)
 
     # =========================================================================================
     # the periodic ticks
@@ -196,9 +196,9 @@ class FlightDirector:
         """The control tick (100 Hz): estimate, and in a streaming state compute, guard and
         send this tick's setpoint."""
         est = self.inputs.estimate(now)
-        self.f.last_estimate = est
+        self.flight.last_estimate = est
         if est is not None:
-            self.f.log(
+            self.flight.log(
                 "/estimate",
                 now,
                 {
@@ -224,7 +224,7 @@ class FlightDirector:
         st = self.lifecycle.state
         # PX4's IMU / attitude rejected at the ingest (fault row 26)
         bad_s, bad_why = v.px4_data_bad(now)
-        switched = self.f.imu.update(v.imu_bad_s(now), now)
+        switched = self.flight.imu.update(v.imu_bad_s(now), now)
         if switched:
             self.event("link", switched, now)
         x = SupervisorInputs(
@@ -232,7 +232,7 @@ class FlightDirector:
             state=st,
             mocap_age_s=mocap_age,
             mocap_frozen=self.inputs.frozen.frozen,
-            estimate=self.f.last_estimate,
+            estimate=self.flight.last_estimate,
             mocap_q_enu_flu=None if mocap is None else mocap.q_enu_flu,
             px4_q_enu_flu=None if att is None else att.q_enu_flu,
             px4_attitude_age_s=att_age,
@@ -264,7 +264,7 @@ class FlightDirector:
         if not d.action:
             return
         self.event("safety", f"{d.action}: {d.reason}", now)
-        est = self.f.last_estimate
+        est = self.flight.last_estimate
         if d.action is SafetyAction.SUSPEND and est is not None:
             self._suspended.suspend(now, d.reason, est)
         elif d.action is SafetyAction.RESUME:
@@ -285,7 +285,7 @@ class FlightDirector:
             and self.vehicle.armed is False
             and lc.time_in_state(now) > 1.0
         ):
-            self.f.go(State.WAITING, now, "disarmed")
+            self.flight.go(State.WAITING, now, "disarmed")
             return
         self._behaviour().tick(now)
 
@@ -304,15 +304,15 @@ class FlightDirector:
         self._prestream.take_over(est, now)
 
     def hover(self, est: VehicleState, now: float) -> None:
-        self.f.hover_here(now, est)
+        self.flight.hover_here(now, est)
 
     def goto(self, target_enu_m: np.ndarray, yaw_enu_rad: float | None, now: float) -> None:
-        yaw = self.f.task.yaw_enu_rad if yaw_enu_rad is None else yaw_enu_rad
-        self.f.fly(Task("goto", now, target_enu_m, yaw))
+        yaw = self.flight.task.yaw_enu_rad if yaw_enu_rad is None else yaw_enu_rad
+        self.flight.fly(Task("goto", now, target_enu_m, yaw))
 
     def fly_path(self, eight: FigureEight, params: dict[str, Any], now: float) -> None:
         """Fly to the path's start (then FLYING's tick starts the path there)."""
-        self.f.fly(
+        self.flight.fly(
             Task("path_approach", now, eight.position(0.0), eight.yaw_enu_rad, eight, params)
         )
 
@@ -321,8 +321,8 @@ class FlightDirector:
         self._landing.start(now, reason)
 
     def kill(self, now: float) -> None:
-        self.f.go(State.KILLED, now, "kill command")
-        self.f.act(Px4Action.KILL)
+        self.flight.go(State.KILLED, now, "kill command")
+        self.flight.act(Px4Action.KILL)
 
     # =========================================================================================
     # failsafes
@@ -376,7 +376,7 @@ class FlightDirector:
         self.event("estimator_reset", f"estimator reset to the mocap pose ({jump_m:.3f} m)", now)
         if jump_m <= ESTIMATOR_JUMP_REPLAN_M or self.lifecycle.state not in CONTROLLING:
             return
-        f = self.f
+        f = self.flight
         f.resets_in_flight += 1
         if f.resets_in_flight > self.cfg.safety.max_estimator_resets_in_flight:
             self.abort(
@@ -415,7 +415,7 @@ class FlightDirector:
             self.events.add("px4", str(value), now, sink=False)
         elif name == "restart":
             self.event("px4_restart", "autopilot rebooted (IMU time went back)", now)
-            self.f.act(Px4Action.REQUEST_RATES)
+            self.flight.act(Px4Action.REQUEST_RATES)
             if st in STREAMING or st in (State.PX4_HOLD, State.PX4_LAND, State.EXTERNAL):
                 self.vehicle_failsafe("autopilot rebooted", now)
         elif name == "flight_mode":
@@ -425,11 +425,11 @@ class FlightDirector:
                 self._behaviour().on_flight_mode(value, now)
         elif name == "armed":
             if value and st in (State.WAITING, State.READY, State.DISCONNECTED):
-                self.f.go(State.EXTERNAL, now, "armed by someone else")
+                self.flight.go(State.EXTERNAL, now, "armed by someone else")
             elif not value and (
                 (self.lifecycle.armed and st is not State.ARMING) or st is State.KILLED
             ):
-                self.f.go(State.WAITING, now, "disarmed")
+                self.flight.go(State.WAITING, now, "disarmed")
         elif name == "connected":
             self.event(
                 "link", "PX4 link up" if value else "PX4 link lost (no heartbeat for 3 s)", now
@@ -438,9 +438,9 @@ class FlightDirector:
     def connected(self, armed: bool, now: float) -> None:
         """The autopilot link is up: a restarted service never takes over an armed vehicle."""
         if armed:
-            self.f.go(State.EXTERNAL, now, "vehicle already armed at connection")
+            self.flight.go(State.EXTERNAL, now, "vehicle already armed at connection")
         else:
-            self.f.go(State.WAITING, now, "autopilot connected")
+            self.flight.go(State.WAITING, now, "autopilot connected")
 
     def stopping(self, now: float) -> bool:
         """The service stops: when it was flying, PX4 Hold (stops MAVSDK's re-sending), then
