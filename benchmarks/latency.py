@@ -42,8 +42,8 @@ from typing import Any
 import numpy as np
 import psutil
 
-from companion.flightlog import read_flight_log
 from companion.io.commands import get_status, send_command, takeoff_when_ready
+from companion.log.reader import read_flight_log
 from sim.demo import wait_until
 from sim.harness import UNIT_FIFO_PRIORITY, shipped_stack, write_service_config
 

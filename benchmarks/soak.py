@@ -71,7 +71,9 @@ import numpy as np
 import psutil
 from scipy import stats as _st
 
-from companion.flightlog import MIB, flight_files, read_truth_csv
+from companion.log.reader import flight_files
+from companion.log.writer import MIB
+from companion.report import read_truth_csv
 from companion.service.config import load_service_config
 from sim.harness import COMPANION_SIM, Flight, FlightStack, fly_up
 

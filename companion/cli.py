@@ -474,14 +474,8 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from companion.flightlog import (
-        flight_files,
-        read_flight_logs,
-        read_truth_csv,
-        traces_from_log,
-        with_truth,
-    )
-    from companion.report import write_report
+    from companion.log.reader import flight_files, read_flight_logs
+    from companion.report import read_truth_csv, traces_from_log, with_truth, write_report
 
     path = Path(args.log)
     if not path.is_file():

@@ -1,6 +1,6 @@
 """Foxglove's well-known messages, as JSON, from the service's poses, tasks and fence (pure).
 
-Used by the flight log (:class:`companion.flightlog.FlightLogWriter`, through
+Used by the flight log (:class:`companion.log.writer.FlightLogWriter`, through
 :class:`LogDeriver`, in the writer thread) and by the live server
 (:mod:`companion.foxglove_live`), so a log and a live view carry the same messages.
 
@@ -517,7 +517,7 @@ class LogDeriver:
       ``path`` replaced at each task; deleted when the vehicle is idle).
 
     A rotated file gets its scene from the ``/session`` and ``/task`` records the writer
-    repeats at the start of every file (``companion.flightlog.LATCHED_TOPICS``).
+    repeats at the start of every file (``companion.log.schema.LATCHED_TOPICS``).
     :meth:`derive` never raises: a record it cannot use is counted in :attr:`errors` (and
     logged once); the record itself is logged as it is.
     """

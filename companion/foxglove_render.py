@@ -135,7 +135,7 @@ def render(log: Path, out: Path, bodies: int = 6) -> dict[str, int]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from companion.flightlog import read_flight_log
+    from companion.log.reader import read_flight_log
 
     data = read_flight_log(log)
     if len(transforms(data)[0]) == 0:

@@ -6,7 +6,7 @@ A CSV of ``t_mono_s,x_enu_m,y_enu_m,z_enu_m``: the true position of the mocap bo
 physics tick the logger samples, stamped with the tick's ``time.monotonic()`` (Linux's
 CLOCK_MONOTONIC, the clock of the service's flight-log ``t_s`` on the same host). Lines are
 flushed every second, so a killed run keeps all but the last second.
-``companion report LOG --truth FILE`` (:func:`companion.flightlog.read_truth_csv`) scores
+``companion report LOG --truth FILE`` (:func:`companion.report.read_truth_csv`) scores
 the flight against it.
 """
 

@@ -513,7 +513,7 @@ class CommandSettings:
     )
 
 
-#: ``[log] when_full`` (companion.flightlog.WHEN_FULL, which this module does not import)
+#: ``[log] when_full`` (companion.log.writer.WHEN_FULL, which this module does not import)
 LOG_WHEN_FULL = ("delete_oldest", "stop")
 
 
@@ -530,7 +530,7 @@ class LogSettings:
         doc="MCAP flight logs (relative to the working directory); '' (None): no flight log",
     )
     flush_interval_s: float = real(0.05, 10.0, "s", file_default=1.0)
-    # size cap and disk full (companion.flightlog: "Size cap, rotation, disk full")
+    # size cap and disk full (companion/log/writer.py: "Size cap, rotation, disk full")
     max_file_mb: float = real(
         1.0,
         1e6,

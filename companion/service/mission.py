@@ -42,7 +42,7 @@ class Task:
     params: dict[str, Any] = field(default_factory=dict)
 
     def log_record(self) -> dict[str, Any]:
-        """The ``/task`` flight-log payload (companion.flightlog)."""
+        """The ``/task`` flight-log payload (companion.records.TaskRecord)."""
         rec: dict[str, Any] = {"kind": self.kind, "yaw_enu_rad": self.yaw_enu_rad}
         if self.p_enu_m is not None:
             rec["p_enu_m"] = np.asarray(self.p_enu_m, dtype=float).tolist()

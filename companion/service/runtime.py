@@ -52,7 +52,6 @@ from typing import Any
 
 import zenoh
 
-from companion.flightlog import FlightLogWriter, LogLimits, log_path
 from companion.io.commands import QueryServer, cmd_key, status_key
 from companion.io.jsonfmt import dumps
 from companion.io.mocap import (
@@ -68,7 +67,9 @@ from companion.io.rmw_zenoh import ros_namespace_for
 from companion.io.telemetry import TelemetryPublisher
 from companion.io.vehicle import CommandFailed, VehicleLink, route_mavsdk_logs
 from companion.io.zenoh_session import session_config
+from companion.log.writer import FlightLogWriter, LogLimits, log_path
 from companion.pipeline import ControlPipeline
+from companion.records import LogRecord, MocapRecord, ModeRecord, SessionRecord, TimingRecord
 from companion.service.commands import CommandHandler, query_limiters
 from companion.service.config import ServiceConfig
 from companion.service.events import WARNING_KINDS, EventLog
@@ -230,6 +231,19 @@ class Service:
         ns = cfg.namespace
         if cfg.log.dir is not None:
             self.log_file = log_path(cfg.log.dir, ns)
+            session = SessionRecord(
+                t_s=time.monotonic(),
+                namespace=ns,
+                controller=cfg.control.controller,
+                command_path=cfg.control.command_path,
+                vehicle=cfg.vehicle.name,
+                config=cfg.source,
+                start_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                # the log's Foxglove scene (companion.foxglove_msgs): fence box, body
+                fence_min_enu_m=dumps(cfg.safety.fence_min_enu_m),
+                fence_max_enu_m=dumps(cfg.safety.fence_max_enu_m),
+                arm_length_m=repr(cfg.vehicle.arm_length_m),
+            )
             self.flightlog = FlightLogWriter(
                 self.log_file,
                 flush_interval_s=cfg.log.flush_interval_s,
@@ -240,21 +254,10 @@ class Service:
                     min_free_mb=cfg.log.min_free_mb,
                     retry_s=cfg.log.retry_s,
                 ),
-                metadata={
-                    "namespace": ns,
-                    "controller": cfg.control.controller,
-                    "command_path": cfg.control.command_path,
-                    "vehicle": cfg.vehicle.name,
-                    "config": cfg.source,
-                    "start_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                    # the log's Foxglove scene (companion.foxglove_msgs): fence box, body
-                    "fence_min_enu_m": dumps(cfg.safety.fence_min_enu_m),
-                    "fence_max_enu_m": dumps(cfg.safety.fence_max_enu_m),
-                    "arm_length_m": repr(cfg.vehicle.arm_length_m),
-                },
+                metadata=session.metadata(),
             )
             self.flightlog.start()
-            self._log("/session", time.monotonic(), dict(self.flightlog.metadata))
+            self._record(session)
         self.ingest = MocapIngest(
             self.session, cfg.mocap, on_sample=self._on_mocap, ros_namespace=ros_namespace_for(ns)
         )
@@ -401,7 +404,15 @@ class Service:
         if self.odometry is not None:
             self.odometry.close()
         if self.flightlog is not None:
-            self._log("/mode", time.monotonic(), _mode("event", "", "stopped", "service stopped"))
+            self._record(
+                ModeRecord(
+                    t_s=time.monotonic(),
+                    kind="event",
+                    old="",
+                    new="stopped",
+                    reason="service stopped",
+                )
+            )
             with contextlib.suppress(Exception):
                 self.flightlog.close()
         self.notifier.close()
@@ -539,9 +550,13 @@ class Service:
         if self.flightlog is not None:
             self.flightlog.write(topic, t_s, payload)
 
+    def _record(self, rec: LogRecord) -> None:
+        """One typed record into the flight log (:mod:`companion.records`)."""
+        self._log(rec.TOPIC, rec.t_s, rec.as_dict())
+
     def _on_event(self, kind: str, text: str, t_s: float) -> None:
         log.log(logging.WARNING if kind in WARNING_KINDS else logging.INFO, "%s: %s", kind, text)
-        self._log("/mode", t_s, _mode("event", kind, text, ""))
+        self._record(ModeRecord(t_s=t_s, kind="event", old=kind, new=text, reason=""))
 
     def _on_transition(self, tr: Transition) -> None:
         log.info("state %s -> %s (%s)", tr.old.value, tr.new.value, tr.reason)
@@ -569,15 +584,14 @@ class Service:
                 self.ticker.fire(now)
             if self.link.send_mocap(sample):
                 self.figures.mocap_forwarded += 1
-        self._log(
-            "/mocap",
-            sample.t_s,
-            {
-                "t_arrival_s": now,
-                "p_enu_m": sample.p_enu_m,
-                "q_enu_flu": sample.q_enu_flu,
-                "used": r.fused,
-            },
+        self._record(
+            MocapRecord(
+                t_s=sample.t_s,
+                t_arrival_s=now,
+                p_enu_m=sample.p_enu_m,
+                q_enu_flu=sample.q_enu_flu,
+                used=r.fused,
+            )
         )
 
     def _on_imu(self, sample: ImuSample) -> None:
@@ -641,10 +655,13 @@ class Service:
                 wd.last_trip_silence_s, wd.last_trip_result, wd.last_trip_s, now
             )
         self.director.control(now)
-        self._log(
-            "/timing",
-            now,
-            {"lateness_s": now - deadline, "missed": missed, "compute_s": time.perf_counter() - c0},
+        self._record(
+            TimingRecord(
+                t_s=now,
+                lateness_s=now - deadline,
+                missed=missed,
+                compute_s=time.perf_counter() - c0,
+            )
         )
 
     async def _telemetry_loop(self) -> None:
@@ -714,7 +731,7 @@ class Service:
             self.director.on_link_delay(delay, time.monotonic())
 
     async def _flightlog_loop(self) -> None:
-        """Watches the flight-log writer (1 Hz; companion.flightlog): an event when logging
+        """Watches the flight-log writer (1 Hz; companion.log.writer): an event when logging
         stops (disk full, a cap, a write error: the writer retries), resumes, or the writer
         thread dies. The vehicle flies on in every case; ``status`` has ``logging``."""
         last = "writing"
@@ -745,8 +762,3 @@ def _same_origin(got: tuple[float, float, float] | None, want: tuple[float, floa
     if got is None:
         return False
     return abs(got[0] - want[0]) < 1e-6 and abs(got[1] - want[1]) < 1e-6
-
-
-def _mode(kind: str, old: str, new: str, reason: str) -> dict[str, str]:
-    """A ``/mode`` flight-log record."""
-    return {"kind": kind, "old": old, "new": new, "reason": reason}

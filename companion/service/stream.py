@@ -5,7 +5,8 @@ The flight director says what to stream (:meth:`SetpointStream.fly`: the control
 computes the command (:class:`companion.pipeline.ControlPipeline`, SI, paper frames),
 turns it into PX4's setpoint (:class:`companion.io.px4.Px4Boundary`), checks it
 (:class:`companion.service.safety.OutputGuard`) and hands it to ``send`` (the vehicle link
-behind the setpoint watchdog's gate), logging ``/reference`` and ``/command``.
+behind the setpoint watchdog's gate), logging ``/reference`` and ``/command``
+(:class:`companion.records.ReferenceRecord`, :class:`~companion.records.CommandRecord`).
 
 On a slow link the rates path sends attitude setpoints instead (PX4 closes attitude and
 rates on board) and the controller runs ``slow_link_predict_s`` ahead with its
@@ -19,6 +20,7 @@ from typing import Any
 
 from companion.io.px4 import Px4Boundary, Setpoint
 from companion.pipeline import ControlPipeline, ControlStep
+from companion.records import CommandRecord, ReferenceRecord
 from companion.service.config import ServiceConfig
 from companion.service.safety import OutputGuard, Persist
 from companion.types import AttitudeThrustCommand, ControlCommand, VehicleState
@@ -86,17 +88,15 @@ class SetpointStream:
         self.last_step = step
         self.last_thrust_N = step.output.thrust_N
         r = step.reference
-        self._log(
-            "/reference",
-            now,
-            {
-                "p_enu_m": r.p_enu_m,
-                "v_enu_m_s": r.v_enu_m_s,
-                "a_enu_m_s2": r.a_enu_m_s2,
-                "j_enu_m_s3": r.j_enu_m_s3,
-                "yaw_enu_rad": r.yaw_enu_rad,
-            },
+        rec = ReferenceRecord(
+            t_s=now,
+            p_enu_m=r.p_enu_m,
+            v_enu_m_s=r.v_enu_m_s,
+            a_enu_m_s2=r.a_enu_m_s2,
+            j_enu_m_s3=r.j_enu_m_s3,
+            yaw_enu_rad=r.yaw_enu_rad,
         )
+        self._log(rec.TOPIC, now, rec.as_dict())
         self._out(now, command, in_flight=True)
 
     def collective(self, now: float, thrust_N: float, *, in_flight: bool = False) -> None:
@@ -116,17 +116,15 @@ class SetpointStream:
         else:
             self._counters["setpoints_gated"] += 1
         out = raw if sp is None else sp
-        self._log(
-            "/command",
-            now,
-            {
-                "path": self.cfg.control.command_path,
-                "sent": sent,
-                "omega_sp_frd_rad_s": out.omega_frd_rad_s,
-                "thrust_norm": out.thrust_norm,
-                "torque_norm_frd": out.torque_norm_frd,
-            },
+        rec = CommandRecord(
+            t_s=now,
+            path=self.cfg.control.command_path,
+            sent=sent,
+            omega_sp_frd_rad_s=out.omega_frd_rad_s,
+            thrust_norm=out.thrust_norm,
+            torque_norm_frd=out.torque_norm_frd,
         )
+        self._log(rec.TOPIC, now, rec.as_dict())
 
 
 class SlowLinkSwitch:

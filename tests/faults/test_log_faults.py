@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.flightlog import flight_files, read_flight_log
+from companion.log.reader import flight_files, read_flight_log
 from sim.harness import Flight, FlightStack, fly_up, wait_for
 
 pytestmark = [pytest.mark.timeout(120)]

@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.flightlog import read_flight_log, traces_from_log
 from companion.io.zenoh_session import tcp_endpoint
+from companion.log.reader import read_flight_log
+from companion.report import traces_from_log
 from sim.harness import PY, ROOT, Flight, FlightStack, fly_up, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(150)]

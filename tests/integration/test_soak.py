@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from benchmarks.soak import soak
-from companion.flightlog import CHANNELS
+from companion.log.schema import CHANNELS
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 

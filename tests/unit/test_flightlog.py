@@ -1,8 +1,9 @@
-"""Flight log round trip (companion.flightlog): MCAP written by the thread, read back,
+"""Flight log round trip (companion.log, companion.report): MCAP written by the thread, read back,
 torn files tolerated, and report traces that score a known error."""
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import time
@@ -11,13 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.flightlog import (
-    TOPICS,
-    FlightLogWriter,
-    read_flight_log,
-    traces_from_log,
-)
+from companion.log.reader import read_flight_log
+from companion.log.schema import CHANNELS
+from companion.log.writer import FlightLogWriter
 from companion.planning.references import FigureEight
+from companion.records import LOG_RECORDS
+from companion.report import traces_from_log
 from companion.service.mission import Task
 
 pytestmark = pytest.mark.unit
@@ -109,6 +109,8 @@ def test_a_killed_writer_leaves_a_file_readable_up_to_the_last_flush(tmp_path: P
 
 
 def test_every_topic_has_a_json_schema() -> None:
-    for topic, (name, props) in TOPICS.items():
+    for topic in LOG_RECORDS:
+        name, schema = CHANNELS[topic]
+        props = json.loads(schema)["properties"]
         assert topic.startswith("/") and name.startswith("companion.")
         assert "t_s" in props

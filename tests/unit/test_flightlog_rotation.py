@@ -1,4 +1,4 @@
-"""Flight-log size cap and disk full (companion.flightlog): rotation into whole MCAP files
+"""Flight-log size cap and disk full (companion.log.writer): rotation into whole MCAP files
 under ``max_file_bytes``, the flight's cap over its files (delete the oldest, or stop), a
 stop below ``min_free_bytes`` and on a write error (EFBIG, made by RLIMIT_FSIZE), resumed
 in a new file; every file readable alone and the set read back as one flight."""
@@ -16,15 +16,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from companion.flightlog import (
-    CHANNELS,
-    MIB,
-    FlightLogWriter,
-    LogLimits,
-    flight_files,
-    read_flight_log,
-    read_flight_logs,
-)
+from companion.log.reader import flight_files, read_flight_log, read_flight_logs
+from companion.log.schema import CHANNELS
+from companion.log.writer import MIB, FlightLogWriter, LogLimits
 from companion.section import ConfigError
 from companion.service.config import load_service_config
 
@@ -277,7 +271,7 @@ def test_report_reads_every_file_of_a_rotated_flight(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from companion.cli import main
-    from companion.flightlog import traces_from_log
+    from companion.report import traces_from_log
 
     first = tmp_path / "q-20260101-000000.mcap"
     w = _writer(first, LogLimits(max_file_bytes=256 * KIB, max_total_bytes=0, min_free_bytes=0))

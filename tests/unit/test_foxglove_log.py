@@ -1,4 +1,4 @@
-"""The flight log's Foxglove channels (companion.foxglove_msgs, companion.flightlog): an MCAP
+"""The flight log's Foxglove channels (companion.foxglove_msgs, companion.log): an MCAP
 reader finds the well-known schemas by name and encoding, the transforms decode to the
 logged estimate, the scene holds the fence box and the task's path, and every message
 parses field by field against the Foxglove SDK's own protobuf descriptors."""
@@ -18,8 +18,9 @@ from mcap.reader import make_reader
 
 from companion import foxglove_msgs as fm
 from companion import frames
-from companion.flightlog import FlightLogWriter, read_flight_log
 from companion.foxglove_live import parse_namespaces
+from companion.log.reader import read_flight_log
+from companion.log.writer import FlightLogWriter
 from companion.planning.references import FigureEight
 from companion.service.mission import Task
 
@@ -325,7 +326,7 @@ def test_companion_foxglove_refuses_a_bad_namespace_with_exit_64(
 
 
 def test_every_rotated_file_shows_the_fence_path_and_vehicle_on_its_own(tmp_path: Path) -> None:
-    from companion.flightlog import MIN_FILE_BYTES, LogLimits
+    from companion.log.writer import MIN_FILE_BYTES, LogLimits
 
     meta = {"fence_min_enu_m": json.dumps(FENCE_LO), "fence_max_enu_m": json.dumps(FENCE_HI)}
     w = FlightLogWriter(

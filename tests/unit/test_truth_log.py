@@ -9,9 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.flightlog import read_truth_csv, with_truth
 from companion.frames import R_from_euler_zyx
-from companion.report import FlightTrace
+from companion.report import FlightTrace, read_truth_csv, with_truth
 from companion.types import VehicleState
 from sim.truth import HEADER, TruthLogger
 

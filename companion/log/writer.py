@@ -1,42 +1,15 @@
-"""The flight log: MCAP with JSON messages (JSON-schema'd, so Foxglove plots every field),
-written by a thread, flushed and fsync'ed every ``flush_interval_s``; and its reader.
+"""The flight log's writer: MCAP with JSON messages (:mod:`companion.log.schema`), written by a
+thread, flushed and fsync'ed every ``flush_interval_s``.
 
 File: ``<log.dir>/<namespace>-<UTC YYYYmmdd-HHMMSS>.mcap``. Each message's ``log_time`` is
 the receiver's monotonic time mapped to UNIX time at start-up (so ordering never jumps with
 the wall clock); every payload also carries ``t_s``, the monotonic seconds the service uses
-everywhere. Topics (world ENU / body FLU unless a name says FRD; SI units):
-
-==============  ==========================================================================
-``/session``    once: namespace, controller, command path, vehicle, config file, start time
-``/estimate``   each control tick: ``p_enu_m``, ``v_enu_m_s``, ``q_enu_flu`` (w, x, y, z),
-                ``omega_flu_rad_s``, ``a_enu_m_s2``
-``/reference``  each control tick: ``p_enu_m``, ``v_enu_m_s``, ``a_enu_m_s2``,
-                ``j_enu_m_s3``, ``yaw_enu_rad``
-``/command``    each control tick: ``path``, ``omega_sp_frd_rad_s``, ``thrust_norm``,
-                ``torque_norm_frd``, ``sent`` (false: gated by the watchdog or non-finite)
-``/mocap``      each mocap sample: ``p_enu_m``, ``q_enu_flu``, ``t_arrival_s``, ``used``
-``/timing``     each control tick: ``lateness_s`` (wake-up - deadline), ``compute_s``,
-                ``missed`` (deadlines skipped before this tick)
-``/mode``       every change: ``kind`` (state, px4_mode, armed, landed, safety, command,
-                event), ``old``, ``new``, ``reason``
-``/task``       each task start: ``kind`` (takeoff, hover, goto, path_approach, path,
-                landing, idle) and its parameters (path: ``name``, ``speed_m_s``,
-                ``duration_s``, ``center_enu_m``, ``yaw_enu_rad``, ``start_t_s``)
-==============  ==========================================================================
-
-Foxglove's 3-D panel (:mod:`companion.foxglove_msgs`, well-known schemas as JSON): the writer
-thread derives from the records above, at :data:`companion.foxglove_msgs.POSE_RATE_HZ`,
-``/tf`` (``foxglove.FrameTransform`` world -> base_link, the estimate), ``/pose/estimate``,
-``/pose/mocap``, ``/pose/reference`` (``foxglove.PoseInFrame``) and, on change,
-``/scene/path`` (the task's path), ``/scene/fence`` (the ``[safety]`` fence box, from
-``/session``) and ``/scene/vehicle`` (``foxglove.SceneUpdate``): a log dropped into Foxglove
-shows the vehicle, its path and its fence with no setup. ``python -m
-companion.foxglove_render LOG`` draws the same scene with matplotlib.
+everywhere.
 
 Crash safety: the writer finishes the MCAP chunk in progress, flushes and ``fsync``s every
 ``flush_interval_s`` (1 s), so a SIGKILL loses at most that much. A killed run's file has
-no summary or footer; :func:`read_flight_log` streams it record by record and stops
-cleanly at the torn end (``truncated = True``).
+no summary or footer; :func:`companion.log.reader.read_flight_log` streams it record by record
+and stops cleanly at the torn end (``truncated = True``).
 
 Memory: mcap's ``Writer`` keeps one ``ChunkIndex`` per finished chunk (with an offset per
 channel) for the file's summary section, so a chunk per second costs about 1.3 KB of RAM
@@ -52,10 +25,10 @@ Size cap, rotation, disk full (``[log]``, :class:`LogLimits`; checked after each
   and the flight goes on in ``<name>-002.mcap``, ``-003`` ...; each file is a whole MCAP
   with every schema and channel registered again, the ``session`` metadata, and the last
   record of each :data:`LATCHED_TOPICS` topic (and the Foxglove scene) written again at
-  its start, so it opens on its own (:func:`read_flight_log`); :func:`flight_files` finds
-  a flight's files and :func:`read_flight_logs` reads them as one (``companion report``
-  does). Names: 3-digit parts; a clash of two flights started in the same second gets an
-  unpadded ``-2`` from :func:`log_path` instead.
+  its start, so it opens on its own; :func:`companion.log.reader.flight_files` finds
+  a flight's files and :func:`~companion.log.reader.read_flight_logs` reads them as one
+  (``companion report`` does). Names: 3-digit parts; a clash of two flights started in
+  the same second gets an unpadded ``-2`` from :func:`log_path` instead.
 * **cap over the flight's files** (``max_total_mb``; other flights' files are never
   touched): ``when_full = "delete_oldest"`` deletes this flight's oldest files (the
   newest minutes survive, as PX4's logger deletes its oldest logs for space:
@@ -76,19 +49,12 @@ Size cap, rotation, disk full (``[log]``, :class:`LogLimits`; checked after each
   (:mod:`companion.service.status`, ``Service._flightlog_loop``).
 * No room for the first file at start-up: the service starts (and flies) with logging
   stopped, retried as above.
-
-``companion report LOG`` turns a log into :class:`companion.report.FlightTrace` values
-(:func:`traces_from_log`): one per flown path (reference: the path's analytic position,
-e.g. the figure-eight of docs/paper.md eq. (40)) and one per hover/goto hold of at least
-:data:`MIN_HOLD_S`; the "flown" position is the estimate.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
-import glob
-import json
 import logging
 import math
 import os
@@ -96,134 +62,16 @@ import re
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from companion.foxglove_msgs import LOG_TOPICS, LogDeriver, schema_bytes
+from companion.foxglove_msgs import LogDeriver
 from companion.io.jsonfmt import dumps
-from companion.planning.references import FigureEight
-from companion.report import FlightTrace
+from companion.log.schema import CHANNELS, LATCHED_TOPICS
 
 log = logging.getLogger(__name__)
-
-#: hover/goto holds shorter than this are not turned into report traces
-MIN_HOLD_S = 4.0
-#: a hold's first part (settling) is not scored: min(HOLD_SETTLE_S, half the hold)
-HOLD_SETTLE_S = 5.0
-
-_NUM = {"type": "number"}
-_VEC = {"type": "array", "items": {"type": "number"}}
-_STR = {"type": "string"}
-_BOOL = {"type": "boolean"}
-_INT = {"type": "integer"}
-
-#: topic -> (schema name, JSON-schema properties)
-TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
-    "/session": (
-        "companion.Session",
-        {
-            "t_s": _NUM,
-            "namespace": _STR,
-            "controller": _STR,
-            "command_path": _STR,
-            "vehicle": _STR,
-            "config": _STR,
-            "start_utc": _STR,
-            # JSON text of [x, y, z] (MCAP metadata values are strings): the Foxglove scene
-            "fence_min_enu_m": _STR,
-            "fence_max_enu_m": _STR,
-            "arm_length_m": _STR,
-        },
-    ),
-    "/estimate": (
-        "companion.Estimate",
-        {
-            "t_s": _NUM,
-            "p_enu_m": _VEC,
-            "v_enu_m_s": _VEC,
-            "q_enu_flu": _VEC,
-            "omega_flu_rad_s": _VEC,
-            "a_enu_m_s2": _VEC,
-        },
-    ),
-    "/reference": (
-        "companion.Reference",
-        {
-            "t_s": _NUM,
-            "p_enu_m": _VEC,
-            "v_enu_m_s": _VEC,
-            "a_enu_m_s2": _VEC,
-            "j_enu_m_s3": _VEC,
-            "yaw_enu_rad": _NUM,
-        },
-    ),
-    "/command": (
-        "companion.Command",
-        {
-            "t_s": _NUM,
-            "path": _STR,
-            "omega_sp_frd_rad_s": _VEC,
-            "thrust_norm": _NUM,
-            "torque_norm_frd": _VEC,
-            "sent": _BOOL,
-        },
-    ),
-    "/mocap": (
-        "companion.Mocap",
-        {"t_s": _NUM, "t_arrival_s": _NUM, "p_enu_m": _VEC, "q_enu_flu": _VEC, "used": _BOOL},
-    ),
-    "/timing": (
-        "companion.Timing",
-        {"t_s": _NUM, "lateness_s": _NUM, "compute_s": _NUM, "missed": _INT},
-    ),
-    "/mode": (
-        "companion.ModeChange",
-        {"t_s": _NUM, "kind": _STR, "old": _STR, "new": _STR, "reason": _STR},
-    ),
-    "/task": (
-        "companion.Task",
-        {
-            "t_s": _NUM,
-            "kind": _STR,
-            "name": _STR,
-            "p_enu_m": _VEC,
-            "yaw_enu_rad": _NUM,
-            "speed_m_s": _NUM,
-            "duration_s": _NUM,
-            "center_enu_m": _VEC,
-            "start_t_s": _NUM,
-        },
-    ),
-}
-
-
-def _schema(name: str, props: dict[str, Any]) -> bytes:
-    return json.dumps(
-        {
-            "$schema": "https://json-schema.org/draft/2020-12/schema",
-            "title": name,
-            "type": "object",
-            "properties": props,
-        }
-    ).encode()
-
-
-#: every channel of a log file: topic -> (schema name, JSON Schema bytes); the service's own
-#: JSON topics, then Foxglove's well-known ones (all "json" messages, "jsonschema" schemas)
-CHANNELS: dict[str, tuple[str, bytes]] = {
-    **{topic: (name, _schema(name, props)) for topic, (name, props) in TOPICS.items()},
-    **{topic: (name, schema_bytes(name)) for topic, name in LOG_TOPICS.items()},
-}
-
-
-#: topics whose last message opens every later file of the flight again, so a rotated or
-#: resumed file is readable on its own (who flew what, and the task in progress);
-#: :func:`read_flight_logs` drops the repeats
-LATCHED_TOPICS: frozenset[str] = frozenset({"/session", "/task"})
 
 MIB = 1 << 20
 #: ``[log] when_full``: the flight's files reach ``max_total_mb``
@@ -532,6 +380,7 @@ class FlightLogWriter:
             self._writer, self._fh, self.path = None, fh, path
             self._channels = {}
             writer = Writer(fh, compression=CompressionType.ZSTD)
+            # the library name every log so far carries (the format is unchanged)
             writer.start(profile="", library="companion.flightlog")
             for topic, (name, schema) in CHANNELS.items():
                 sid = writer.register_schema(name, "jsonschema", schema)
@@ -763,228 +612,3 @@ def log_path(directory: Path, namespace: str) -> Path:
         n += 1
         path = directory / f"{safe}-{stamp}-{n}.mcap"
     return path
-
-
-# --- reading ------------------------------------------------------------------------------------
-
-
-@dataclass
-class FlightLogData:
-    path: Path
-    metadata: dict[str, str]
-    messages: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
-    truncated: bool = False
-    error: str = ""
-    files: list[Path] = field(default_factory=list)  # read_flight_logs: the files read
-
-    def topic(self, name: str) -> list[dict[str, Any]]:
-        return self.messages.get(name, [])
-
-    @property
-    def last_t_s(self) -> float:
-        ts = [m["t_s"] for msgs in self.messages.values() for m in msgs[-1:] if "t_s" in m]
-        return max(ts) if ts else math.nan
-
-    def array(self, topic: str, key: str) -> tuple[np.ndarray, np.ndarray]:
-        """(t_s, values) of one vector/number field of a topic, rows without it skipped."""
-        rows = [(m["t_s"], m[key]) for m in self.topic(topic) if m.get(key) is not None]
-        if not rows:
-            return np.empty(0), np.empty((0, 3))
-        t = np.array([r[0] for r in rows], dtype=float)
-        v = np.array([r[1] for r in rows], dtype=float)
-        return t, v
-
-
-def read_flight_log(path: str | Path) -> FlightLogData:
-    """Read every message of a flight log; a torn end (killed writer) is tolerated."""
-    from mcap.records import Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
-
-    p = Path(path)
-    data = FlightLogData(path=p, metadata={})
-    channels: dict[int, str] = {}
-    with open(p, "rb") as fh:
-        reader = StreamReader(fh, skip_magic=False)
-        try:
-            for rec in reader.records:
-                if isinstance(rec, Channel):
-                    channels[rec.id] = rec.topic
-                elif isinstance(rec, Message):
-                    topic = channels.get(rec.channel_id)
-                    if topic is None:
-                        continue
-                    try:
-                        obj = json.loads(rec.data)
-                    except ValueError:
-                        continue
-                    data.messages.setdefault(topic, []).append(obj)
-                elif isinstance(rec, Metadata) and rec.name == "session":
-                    data.metadata.update(rec.metadata)
-                elif isinstance(rec, Schema):
-                    pass
-        except Exception as exc:  # EndOfFile, struct.error, zstd errors at the torn end
-            data.truncated = True
-            data.error = f"{type(exc).__name__}: {exc}"
-    return data
-
-
-def flight_files(path: str | Path) -> list[Path]:
-    """All files of the flight ``path`` belongs to, in order: ``<stem>.mcap`` then its
-    rotations ``<stem>-002.mcap``, ``-003`` ... (whichever are still on disk: the cap may
-    have deleted the first ones). ``path`` may be any of them."""
-    p = Path(path)
-    m = re.fullmatch(r"(.+)-(\d{3})", p.stem)
-    stem = m.group(1) if m else p.stem
-    first = p.with_name(f"{stem}.mcap")
-    parts = []
-    for q in p.parent.glob(f"{glob.escape(stem)}-[0-9][0-9][0-9].mcap"):
-        n = re.fullmatch(rf"{re.escape(stem)}-(\d{{3}})", q.stem)
-        if n is not None:
-            parts.append((int(n.group(1)), q))
-    out = ([first] if first.is_file() else []) + [q for _, q in sorted(parts)]
-    return out or [p]
-
-
-def read_flight_logs(paths: Sequence[str | Path]) -> FlightLogData:
-    """The files of one flight (:func:`flight_files`) read as one log: messages in file
-    order, the latched repeats (:data:`LATCHED_TOPICS`) that open each later file
-    dropped; ``truncated`` when any file is, ``error`` names each such file."""
-    if not paths:
-        raise ValueError("read_flight_logs: no files")
-    parts = [read_flight_log(p) for p in paths]
-    out = FlightLogData(path=parts[0].path, metadata={}, files=[d.path for d in parts])
-    seen: dict[str, set[float]] = {t: set() for t in LATCHED_TOPICS}
-    errors = []
-    for d in parts:
-        for k, v in d.metadata.items():
-            out.metadata.setdefault(k, v)
-        for topic, msgs in d.messages.items():
-            dst = out.messages.setdefault(topic, [])
-            if topic in seen:
-                for msg in msgs:
-                    t = float(msg.get("t_s", math.nan))
-                    if t not in seen[topic]:
-                        seen[topic].add(t)
-                        dst.append(msg)
-            else:
-                dst.extend(msgs)
-        if d.truncated:
-            out.truncated = True
-            errors.append(f"{d.path.name}: {d.error}")
-    out.error = "; ".join(errors)
-    return out
-
-
-def _segments(data: FlightLogData) -> list[tuple[dict[str, Any], float]]:
-    """Each task record with the time it ended (next task, or the log's end)."""
-    tasks = sorted(data.topic("/task"), key=lambda m: m["t_s"])
-    t_end = data.last_t_s
-    out = []
-    for i, task in enumerate(tasks):
-        end = tasks[i + 1]["t_s"] if i + 1 < len(tasks) else t_end
-        out.append((task, float(end)))
-    return out
-
-
-def read_truth_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """A ground-truth track: a CSV ``t_mono_s,x_enu_m,y_enu_m,z_enu_m`` on the service's
-    monotonic clock (the simulator's ``--truth-log``, or a second tracking system mapped to
-    it); returns (t (n,), p_enu_m (n, 3)) sorted by time. Raises ``ValueError`` when the
-    file has another header or fewer than two finite rows."""
-    text = Path(path).read_text().splitlines()
-    if not text or text[0].strip() != "t_mono_s,x_enu_m,y_enu_m,z_enu_m":
-        raise ValueError(f"{path}: not a truth log (header t_mono_s,x_enu_m,y_enu_m,z_enu_m)")
-    rows = []
-    for line in text[1:]:
-        parts = line.split(",")
-        if len(parts) != 4:
-            continue  # a line cut short by a killed writer
-        try:
-            v = [float(x) for x in parts]
-        except ValueError:
-            continue
-        if all(math.isfinite(x) for x in v):
-            rows.append(v)
-    if len(rows) < 2:
-        raise ValueError(f"{path}: fewer than two rows of truth")
-    a = np.asarray(rows, dtype=float)
-    a = a[np.argsort(a[:, 0], kind="stable")]
-    return a[:, 0], a[:, 1:4]
-
-
-def with_truth(
-    trace: FlightTrace, t0_s: float, truth: tuple[np.ndarray, np.ndarray]
-) -> FlightTrace:
-    """``trace`` (times relative to ``t0_s``) scored against the truth instead of the
-    estimate: the truth interpolated at the trace's times; NaN where the truth does not
-    cover them (the metrics then say so with an infinite RMSE)."""
-    t_truth, p_truth = truth
-    t = trace.t_s + t0_s
-    inside = (t >= t_truth[0]) & (t <= t_truth[-1])
-    p = np.full((t.size, 3), np.nan)
-    for k in range(3):
-        p[inside, k] = np.interp(t[inside], t_truth, p_truth[:, k])
-    return replace(trace, p_enu_m=p, path=f"{trace.path}, truth")
-
-
-def traces_from_log(data: FlightLogData) -> list[FlightTrace]:
-    """Report traces of a log (module docstring); estimate vs the task's reference. Each
-    trace's ``extra["t0_s"]`` holds its time origin on the log's monotonic clock."""
-    t_est, p_est = data.array("/estimate", "p_enu_m")
-    if t_est.size == 0:
-        return []
-    controller = data.metadata.get("controller", "?")
-    cmd_path = data.metadata.get("command_path", "?")
-    traces: list[FlightTrace] = []
-    for task, t_end in _segments(data):
-        kind = task.get("kind")
-        if kind == "path" and task.get("name") == "figure8":
-            t0 = float(task.get("start_t_s", task["t_s"]))
-            duration = float(task["duration_s"])
-            end = min(t_end, t0 + duration)
-            mask = (t_est >= t0) & (t_est <= end)
-            if np.count_nonzero(mask) < 10:
-                continue
-            eight = FigureEight(
-                float(task["speed_m_s"]),
-                np.asarray(task["center_enu_m"], dtype=float),
-                start_time_s=t0,
-                duration_s=duration,
-                yaw_enu_rad=float(task.get("yaw_enu_rad") or 0.0),
-            )
-            t = t_est[mask]
-            traces.append(
-                FlightTrace(
-                    scenario=f"eight-{float(task['speed_m_s']):g}",
-                    controller=controller,
-                    path=cmd_path,
-                    t_s=t - t0,
-                    p_enu_m=p_est[mask],
-                    p_ref_enu_m=eight.positions(t),
-                    score_from_s=0.0,
-                    score_until_s=end - t0,
-                    extra={"t0_s": np.asarray(t0)},
-                )
-            )
-        elif kind in ("hover", "goto") and task.get("p_enu_m") is not None:
-            t0 = float(task["t_s"])
-            if t_end - t0 < MIN_HOLD_S:
-                continue
-            mask = (t_est >= t0) & (t_est < t_end)  # the next task starts at t_end
-            if np.count_nonzero(mask) < 10:
-                continue
-            target = np.asarray(task["p_enu_m"], dtype=float)
-            t = t_est[mask]
-            traces.append(
-                FlightTrace(
-                    scenario="hover",
-                    controller=controller,
-                    path=cmd_path,
-                    t_s=t - t0,
-                    p_enu_m=p_est[mask],
-                    p_ref_enu_m=np.tile(target, (t.size, 1)),
-                    score_from_s=min(HOLD_SETTLE_S, 0.5 * (t_end - t0)),
-                    extra={"t0_s": np.asarray(t0)},
-                )
-            )
-    return traces
