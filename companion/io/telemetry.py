@@ -6,27 +6,10 @@ Keys (``<ns>`` = ``[vehicle] namespace``)::
                      network drops telemetry, it never blocks the control loop)
     <ns>/alive       liveliness token, declared while the service runs
 
-Telemetry message (JSON object; world ENU / body FLU, SI units; ``null`` when unknown)::
-
-    {"schema": "companion.telemetry/1", "ns": "quad1", "t_s": <monotonic s>,
-     "state": "flying", "state_age_s": 3.2, "task": {"kind": "path", ...},
-     "px4": {"connected": true, "armed": true, "mode": "OFFBOARD", "landed": "IN_AIR",
-             "attitude_age_s": 0.01, "imu_age_s": 0.004},
-     "pose": {"p_enu_m": [x, y, z], "v_enu_m_s": [...], "q_enu_flu": [w, x, y, z],
-              "rpy_deg": [roll, pitch, yaw]},
-     "reference": {"p_enu_m": [...], "v_enu_m_s": [...], "yaw_enu_rad": 0.0},
-     "error": {"p_enu_m": [...], "norm_m": 0.02},
-     "command": {"path": "rates", "omega_sp_frd_rad_s": [...], "thrust_norm": 0.55,
-                 "torque_norm_frd": [...]},
-     "timing": {"control": {...}, "planner": {...}},   # see companion.service.timing
-     "safety": {"level": "ok"|"degraded"|"holding"|"failsafe", "flags": ["mocap_stale"],
-                "last_event": "...", "watchdog_trips": 0},
-     "mocap": {"age_s": 0.004, "accepted": 1234, "rejected": 0, "frozen": false,
-               "latency_p50_ms": 0.6,
-               "source": {"system": "optitrack", "state": "streaming", "fps": 120.0,
-                          "age_s": 0.2}},   # companion mocap's last word; null: none
-     "estimator": {"mode": "inertial", "healthy": true, "position_std_m": 0.0004},
-     "planner": {"status": "...", "fallback_count": 0, "solve_time_ms": 0.5}}
+Telemetry message: :class:`companion.records.Telemetry` as JSON (world ENU / body FLU, SI
+units; ``null`` when unknown), schema ``companion.telemetry/1``; the listener hands its
+subscriber the decoded JSON object (:meth:`companion.records.Telemetry.parse` reads it
+typed).
 """
 
 from __future__ import annotations
@@ -40,10 +23,9 @@ from typing import Any
 import zenoh
 
 from companion.io.jsonfmt import dumps
+from companion.records import Telemetry
 
 log = logging.getLogger(__name__)
-
-SCHEMA = "companion.telemetry/1"
 
 
 def telemetry_key(namespace: str) -> str:
@@ -73,12 +55,12 @@ class TelemetryPublisher:
         )
         self._token = self._session.liveliness().declare_token(alive_key(self.namespace))
 
-    def publish(self, message: dict[str, Any]) -> None:
+    def publish(self, message: Telemetry) -> None:
         pub = self._publisher
         if pub is None:
             return
         try:
-            pub.put(dumps(message))
+            pub.put(dumps(message.as_dict()))
             self.published += 1
         except Exception:
             self.errors += 1

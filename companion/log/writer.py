@@ -70,6 +70,7 @@ from typing import Any
 from companion.foxglove_msgs import LogDeriver
 from companion.io.jsonfmt import dumps
 from companion.log.schema import CHANNELS, LATCHED_TOPICS
+from companion.records import LogStatus
 
 log = logging.getLogger(__name__)
 
@@ -244,35 +245,35 @@ class FlightLogWriter:
         """This flight's files still on disk, oldest first (the one being written last)."""
         return [p for p, _ in self._files]
 
-    def status(self) -> dict[str, Any]:
-        """The ``logging`` block of the service's status (JSON-able; any thread)."""
+    def status(self) -> LogStatus:
+        """The ``logging`` block of the service's status (any thread)."""
         s = self.stats
         state = s.state if self.alive or s.state in ("closed", "starting") else "failed"
         reason = s.reason
         if state == "failed" and not reason:
             reason = f"writer thread ended: {self.error!r}"
         files = list(self._files)
-        return {
-            "state": state,
-            "reason": reason,
-            "stopped_since_s": s.stopped_since_s,
-            "file": str(self.path) if state == "writing" else None,
-            "files": len(files),
-            "first_file": str(files[0][0]) if files else None,
-            "bytes": s.bytes_written,
-            "bytes_on_disk": sum(n for _, n in files),
-            "written": s.written,
-            "dropped": s.dropped + s.dropped_stopped,
-            "dropped_stopped": s.dropped_stopped,
-            "errors": s.errors,
-            "stops": s.stops,
-            "resumes": s.resumes,
-            "rotations": s.rotations,
-            "deleted": s.deleted,
-            "free_mb": s.free_bytes / MIB if s.free_bytes >= 0 else None,
-            "max_file_mb": self.limits.max_file_bytes / MIB,
-            "max_total_mb": self.limits.max_total_bytes / MIB,
-        }
+        return LogStatus(
+            state=state,
+            reason=reason,
+            stopped_since_s=s.stopped_since_s,
+            file=str(self.path) if state == "writing" else None,
+            files=len(files),
+            first_file=str(files[0][0]) if files else None,
+            bytes=s.bytes_written,
+            bytes_on_disk=sum(n for _, n in files),
+            written=s.written,
+            dropped=s.dropped + s.dropped_stopped,
+            dropped_stopped=s.dropped_stopped,
+            errors=s.errors,
+            stops=s.stops,
+            resumes=s.resumes,
+            rotations=s.rotations,
+            deleted=s.deleted,
+            free_mb=s.free_bytes / MIB if s.free_bytes >= 0 else None,
+            max_file_mb=self.limits.max_file_bytes / MIB,
+            max_total_mb=self.limits.max_total_bytes / MIB,
+        )
 
     def close(self) -> None:
         """Stop the thread, write what is queued, finish the file (summary + footer)."""

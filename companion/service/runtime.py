@@ -628,7 +628,7 @@ class Service:
         }
 
     def _on_status_query(self, payload: bytes) -> str:
-        return dumps(self.status.status(time.monotonic()))
+        return dumps(self.status.status(time.monotonic()).as_dict())
 
     def _ingest_stats(self) -> MocapIngestStats | None:
         return None if self.ingest is None else self.ingest.stats()
@@ -741,18 +741,18 @@ class Service:
             if fl is None:
                 continue
             st = fl.status()
-            state = st["state"]
+            state = st.state
             if state != last:
                 now = time.monotonic()
                 if state == "stopped":
-                    self.events.add("error", f"flight log stopped: {st['reason']}", now)
+                    self.events.add("error", f"flight log stopped: {st.reason}", now)
                 elif state == "failed":
-                    self.events.add("error", f"flight log writer died: {st['reason']}", now)
+                    self.events.add("error", f"flight log writer died: {st.reason}", now)
                 elif state == "writing" and last == "stopped":
                     self.events.add(
                         "log",
-                        f"flight log resumed in {Path(str(st['file'])).name} "
-                        f"({st['dropped_stopped']} messages lost while stopped)",
+                        f"flight log resumed in {Path(str(st.file)).name} "
+                        f"({st.dropped_stopped} messages lost while stopped)",
                         now,
                     )
             last = state

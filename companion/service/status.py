@@ -1,4 +1,6 @@
-"""The service's telemetry and status messages (pure): what the parts know, as JSON-able dicts.
+"""The service's telemetry and status messages (pure): what the parts know, as the typed
+records of :mod:`companion.records` (:class:`~companion.records.Telemetry`,
+:class:`~companion.records.Status`; ``as_dict()`` is the JSON sent).
 
 ``<ns>/telemetry`` (20 Hz, :meth:`StatusBuilder.telemetry`, schema
 ``companion.telemetry/1``): ``state``, ``state_age_s``, ``task``, ``px4`` (connected,
@@ -33,11 +35,26 @@ from typing import Any, Protocol
 import numpy as np
 
 from companion import frames
+from companion.records import (
+    CommandTelemetry,
+    ConfigStatus,
+    ErrorTelemetry,
+    EstimatorTelemetry,
+    LogStatus,
+    MocapIngestStatus,
+    MocapTelemetry,
+    PoseTelemetry,
+    Px4Telemetry,
+    ReferenceTelemetry,
+    SafetyTelemetry,
+    Status,
+    Telemetry,
+    WatchdogStatus,
+)
 from companion.service.events import SAFETY_KINDS
 from companion.service.flight import FlightDirector
 from companion.service.lifecycle import STREAMING
 
-SCHEMA = "companion.telemetry/1"
 STATUS_EVENTS = 20
 MOCAP_STATS_EVERY_S = 1.0  # the ingest's percentiles are recomputed at most this often
 
@@ -119,7 +136,7 @@ class StatusBuilder:
         watchdog: WatchdogFigures,
         mocap_stats: Callable[[], MocapStats | None],
         log_file: Callable[[], Path | None],
-        flightlog: Callable[[], dict[str, Any] | None] = lambda: None,
+        flightlog: Callable[[], LogStatus | None] = lambda: None,
         queries: Callable[[], dict[str, Any]] = dict,
         mocap_source: Callable[[float], dict[str, Any] | None] = lambda _now: None,
     ) -> None:
@@ -142,122 +159,122 @@ class StatusBuilder:
             self._mocap_cache = (now, self._mocap_stats())
         return self._mocap_cache[1]
 
-    def _px4(self, now: float) -> dict[str, Any]:
+    def _px4(self, now: float) -> Px4Telemetry:
         d = self.d
         v = d.vehicle
         _, att_age, imu_age = d.inputs.ages(now)
-        return {
-            "connected": v.connected,
-            "armed": v.armed,
-            "mode": v.flight_mode,
-            "landed": v.landed_state,
-            "attitude_age_s": att_age,
-            "imu_age_s": imu_age,
-            "imu_rate_hz": self.figures.imu_rate_hz,
-            "link_delay_s": self.figures.delay_s,  # TIMESYNC round trip (or 2 x IMU lateness)
-            "slow_link": d.slow_link.slow,  # rates path on attitude setpoints
+        return Px4Telemetry(
+            connected=v.connected,
+            armed=v.armed,
+            mode=v.flight_mode,
+            landed=v.landed_state,
+            attitude_age_s=att_age,
+            imu_age_s=imu_age,
+            imu_rate_hz=self.figures.imu_rate_hz,
+            link_delay_s=self.figures.delay_s,  # TIMESYNC round trip (or 2 x IMU lateness)
+            slow_link=d.slow_link.slow,  # rates path on attitude setpoints
             # samples dropped at the ingest, by stream and reason (fault row 26), and how
             # long the IMU or attitude has delivered only dropped ones
-            "rejected": self.link.px4_rejected,
-            "data_bad_s": self.link.px4_data_bad(now)[0],
-            "imu_degraded": d.imu_degraded,  # IMU bad: attitude setpoints, PX4 closes attitude
-        }
+            rejected=self.link.px4_rejected,
+            data_bad_s=self.link.px4_data_bad(now)[0],
+            imu_degraded=d.imu_degraded,  # IMU bad: attitude setpoints, PX4 closes attitude
+        )
 
-    def telemetry(self, now: float) -> dict[str, Any]:
+    def telemetry(self, now: float) -> Telemetry:
         d = self.d
         est = d.last_estimate
         step = d.stream.last_step
         sp = d.stream.last_setpoint
         pose = ref = err = None
         if est is not None:
-            pose = {
-                "t_s": est.t_s,  # the estimate's own time (monotonic s): scoring against truth
-                "p_enu_m": est.p_enu_m,
-                "v_enu_m_s": est.v_enu_m_s,
-                "q_enu_flu": est.quaternion(),
-                "rpy_deg": np.degrees(frames.euler_zyx_from_R(est.R_enu_flu)),
-            }
+            pose = PoseTelemetry(
+                t_s=est.t_s,  # the estimate's own time (monotonic s): scoring against truth
+                p_enu_m=est.p_enu_m,
+                v_enu_m_s=est.v_enu_m_s,
+                q_enu_flu=est.quaternion(),
+                rpy_deg=np.degrees(frames.euler_zyx_from_R(est.R_enu_flu)),
+            )
         if step is not None and d.state in STREAMING:
             r = step.reference
-            ref = {"p_enu_m": r.p_enu_m, "v_enu_m_s": r.v_enu_m_s, "yaw_enu_rad": r.yaw_enu_rad}
+            ref = ReferenceTelemetry(
+                p_enu_m=r.p_enu_m, v_enu_m_s=r.v_enu_m_s, yaw_enu_rad=r.yaw_enu_rad
+            )
             if est is not None:
                 e = est.p_enu_m - r.p_enu_m
-                err = {"p_enu_m": e, "norm_m": float(np.linalg.norm(e))}
+                err = ErrorTelemetry(p_enu_m=e, norm_m=float(np.linalg.norm(e)))
         health = d.inputs.health(now)
         ms = self.mocap_stats(now)
-        return {
-            "schema": SCHEMA,
-            "ns": d.cfg.namespace,
-            "t_s": now,
-            "state": d.state.value,
-            "state_age_s": d.lifecycle.time_in_state(now),
-            "task": d.task.telemetry(now),
-            "px4": self._px4(now),
-            "pose": pose,
-            "reference": ref,
-            "error": err,
-            "command": None
+        log_status = self._flightlog()
+        return Telemetry(
+            ns=d.cfg.namespace,
+            t_s=now,
+            state=d.state.value,
+            state_age_s=d.lifecycle.time_in_state(now),
+            task=d.task.telemetry(now),
+            px4=self._px4(now),
+            pose=pose,
+            reference=ref,
+            error=err,
+            command=None
             if sp is None
-            else {
-                "path": d.cfg.control.command_path,
-                "omega_sp_frd_rad_s": sp.omega_frd_rad_s,
-                "thrust_norm": sp.thrust_norm,
-                "torque_norm_frd": sp.torque_norm_frd,
-            },
-            "timing": {
+            else CommandTelemetry(
+                path=d.cfg.control.command_path,
+                omega_sp_frd_rad_s=sp.omega_frd_rad_s,
+                thrust_norm=sp.thrust_norm,
+                torque_norm_frd=sp.torque_norm_frd,
+            ),
+            timing={
                 "control": self.control_timer.summary(),
                 "planner": self.planner_timer.summary(),
             },
-            "safety": {
-                "level": d.decision.level,
-                "flags": list(d.decision.flags),
-                "last_event": d.events.last_text(SAFETY_KINDS),
-                "watchdog_trips": self.watchdog.trips,
-            },
-            "mocap": {
-                "age_s": d.pipeline.estimator.age_of_last_mocap_s(now),
-                "frozen": d.inputs.frozen.frozen,
+            safety=SafetyTelemetry(
+                level=d.decision.level,
+                flags=list(d.decision.flags),
+                last_event=d.events.last_text(SAFETY_KINDS),
+                watchdog_trips=self.watchdog.trips,
+            ),
+            mocap=MocapTelemetry(
+                age_s=d.pipeline.estimator.age_of_last_mocap_s(now),
+                frozen=d.inputs.frozen.frozen,
                 # the sample stamp (monotonic s) at which the frozen detector fired
-                "frozen_since_s": d.inputs.frozen.frozen_since_s,
-                "accepted": None if ms is None else ms.accepted,
-                "rejected": None if ms is None else ms.rejected_total,
-                "latency_p50_ms": None if ms is None else ms.loop_latency_p50_s * 1e3,
+                frozen_since_s=d.inputs.frozen.frozen_since_s,
+                accepted=None if ms is None else ms.accepted,
+                rejected=None if ms is None else ms.rejected_total,
+                latency_p50_ms=None if ms is None else ms.loop_latency_p50_s * 1e3,
                 # companion mocap's word on the lab's system (None: no bridge reports)
-                "source": _source_brief(self._mocap_source(now)),
-            },
-            "estimator": {
-                "mode": health.mode,
-                "healthy": health.ok,
-                "position_std_m": health.position_std_m,
-            },
-            "planner": d.pipeline.planner.telemetry(),
-            "log": _log_brief(self._flightlog()),
-        }
+                source=_source_brief(self._mocap_source(now)),
+            ),
+            estimator=EstimatorTelemetry(
+                mode=health.mode, healthy=health.ok, position_std_m=health.position_std_m
+            ),
+            planner=d.pipeline.planner.telemetry(),
+            log=None if log_status is None else log_status.brief(),
+        )
 
-    def status(self, now: float) -> dict[str, Any]:
+    def status(self, now: float) -> Status:
         d = self.d
-        msg = self.telemetry(now)
         st = d.pipeline.estimator.stats
         ms = self.mocap_stats(now)
         wd = self.watchdog
         log_file = self._log_file()
-        msg.update(
+        return Status(
+            telemetry=self.telemetry(now),
             estimator_stats={k: getattr(st, k) for k in st.__dataclass_fields__},
             mocap_source=self._mocap_source(now),
             mocap_ingest=None
             if ms is None
-            else {
-                "received": ms.received,
-                "accepted": ms.accepted,
-                "rejected": ms.rejected,
-                "queue_dropped": ms.queue_dropped,
-                "loop_latency_p99_ms": ms.loop_latency_p99_s * 1e3,
+            else MocapIngestStatus(
+                received=ms.received,
+                accepted=ms.accepted,
+                rejected=ms.rejected,
+                queue_dropped=ms.queue_dropped,
+                loop_latency_p99_ms=ms.loop_latency_p99_s * 1e3,
                 # the key subscribed to; format rmw_zenoh: sequence gaps, ROS publishers
-                "key": getattr(ms, "key", ""),
-                "seq_lost": getattr(ms, "seq_lost", 0),
-                "seq_repeated": getattr(ms, "seq_repeated", 0),
-                "ros_publishers": getattr(ms, "publishers", None),
-            },
+                key=getattr(ms, "key", ""),
+                seq_lost=getattr(ms, "seq_lost", 0),
+                seq_repeated=getattr(ms, "seq_repeated", 0),
+                ros_publishers=getattr(ms, "publishers", None),
+            ),
             counters={
                 **d.counters,
                 "mocap_frozen_dropped": d.inputs.frozen_dropped,
@@ -273,40 +290,32 @@ class StatusBuilder:
                 "frozen_detections": d.inputs.frozen.detections,
                 "task_restarts": dict(self.figures.task_restarts),
             },
-            watchdog={
-                "trips": wd.trips,
-                "bound_s": wd.bound_s,
-                "last_trip_silence_s": wd.last_trip_silence_s,
-                "last_trip_result": wd.last_trip_result,
-                "host_stalls": wd.host_stalls,
-                "last_host_stall_s": wd.last_host_stall_s,
-            },
+            watchdog=WatchdogStatus(
+                trips=wd.trips,
+                bound_s=wd.bound_s,
+                last_trip_silence_s=wd.last_trip_silence_s,
+                last_trip_result=wd.last_trip_result,
+                host_stalls=wd.host_stalls,
+                last_host_stall_s=wd.last_host_stall_s,
+            ),
             prearm=d.prearm(now) if not d.lifecycle.armed else [],
             events=d.events.last(STATUS_EVENTS),
             logging=self._flightlog(),
             queries=self._queries(),
-            config={
-                "source": d.cfg.source,
-                "vehicle": d.cfg.vehicle.name,
-                "controller": d.cfg.control.controller,
-                "command_path": d.cfg.control.command_path,
-                "control_rate_hz": d.cfg.control.control_rate_hz,
-                "planner_rate_hz": d.cfg.control.planner_rate_hz,
-                "log_file": str(log_file) if log_file else None,
+            config=ConfigStatus(
+                source=d.cfg.source,
+                vehicle=d.cfg.vehicle.name,
+                controller=d.cfg.control.controller,
+                command_path=d.cfg.control.command_path,
+                control_rate_hz=d.cfg.control.control_rate_hz,
+                planner_rate_hz=d.cfg.control.planner_rate_hz,
+                log_file=str(log_file) if log_file else None,
                 # the ground's 3-D view (companion foxglove): fence box, body size
-                "fence_min_enu_m": d.cfg.safety.fence_min_enu_m,
-                "fence_max_enu_m": d.cfg.safety.fence_max_enu_m,
-                "arm_length_m": d.cfg.vehicle.arm_length_m,
-            },
+                fence_min_enu_m=d.cfg.safety.fence_min_enu_m,
+                fence_max_enu_m=d.cfg.safety.fence_max_enu_m,
+                arm_length_m=d.cfg.vehicle.arm_length_m,
+            ),
         )
-        return msg
-
-
-def _log_brief(st: dict[str, Any] | None) -> dict[str, Any] | None:
-    """Telemetry's ``log``: is the flight log being written, why not, what was lost."""
-    if st is None:
-        return None
-    return {"state": st["state"], "reason": st["reason"], "dropped": st["dropped"]}
 
 
 def _source_brief(rec: Mapping[str, Any] | None) -> dict[str, Any] | None:

@@ -151,10 +151,10 @@ def test_total_cap_with_stop_keeps_the_first_files_and_says_why(tmp_path: Path) 
     ts = _feed(w, 10.0, until=lambda: w.stats.state == "stopped")
     time.sleep(0.2)
     st = w.status()
-    assert st["state"] == "stopped" and st["reason"].startswith("log cap reached"), st
+    assert st.state == "stopped" and st.reason.startswith("log cap reached"), st
     _feed(w, 0.3, t0=5000.0)
     time.sleep(0.3)
-    assert w.status()["dropped_stopped"] > 0
+    assert w.status().dropped_stopped > 0
     w.close()
     files = flight_files(first)
     assert files[0] == first and w.stats.deleted == 0
@@ -176,12 +176,12 @@ def test_low_free_space_stops_whole_and_resumes_in_a_new_file(tmp_path: Path) ->
     )
     before = _feed(w, 5.0, until=lambda: w.stats.state == "stopped")
     st = w.status()
-    assert st["state"] == "stopped" and "disk almost full: 10.0 MiB free" in st["reason"], st
-    assert st["file"] is None
+    assert st.state == "stopped" and "disk almost full: 10.0 MiB free" in st.reason, st
+    assert st.file is None
     _feed(w, 0.5, t0=2000.0)  # dropped: nowhere to write
     free["bytes"] = 50 * MIB + 512 * KIB  # not enough yet (1 MiB above the minimum)
     time.sleep(0.5)
-    assert w.status()["state"] == "stopped"
+    assert w.status().state == "stopped"
     free["bytes"] = 500 * MIB
     after = _feed(w, 5.0, t0=3000.0, until=lambda: w.stats.state == "writing")
     after += _feed(w, 0.3, t0=4000.0)
@@ -223,8 +223,8 @@ def test_write_error_cuts_the_file_back_seals_it_and_resumes(tmp_path: Path) -> 
     with _file_size_limit(300 * KIB) as lift:
         before = _feed(w, 10.0, until=lambda: w.stats.state == "stopped")
         st = w.status()
-        assert st["state"] == "stopped", st
-        assert st["reason"].startswith("disk full (EFBIG: File too large) writing f.mcap"), st
+        assert st.state == "stopped", st
+        assert st.reason.startswith("disk full (EFBIG: File too large) writing f.mcap"), st
         lift()
         _feed(w, 5.0, t0=3000.0, until=lambda: w.stats.state == "writing")
     after = _feed(w, 0.3, t0=4000.0)
