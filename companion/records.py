@@ -288,6 +288,12 @@ class ModeRecord(LogRecord):
     new: str
     reason: str
 
+    @classmethod
+    def event(cls, t_s: float, kind: str, text: str, reason: str = "") -> ModeRecord:
+        """An event's record: ``kind`` "event", the event's kind in ``old``, its text in
+        ``new`` (:class:`companion.service.events.EventLog`)."""
+        return cls(t_s=t_s, kind="event", old=kind, new=text, reason=reason)
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class TaskRecord(LogRecord):

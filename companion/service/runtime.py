@@ -231,19 +231,7 @@ class Service:
         ns = cfg.namespace
         if cfg.log.dir is not None:
             self.log_file = log_path(cfg.log.dir, ns)
-            session = SessionRecord(
-                t_s=time.monotonic(),
-                namespace=ns,
-                controller=cfg.control.controller,
-                command_path=cfg.control.command_path,
-                vehicle=cfg.vehicle.name,
-                config=cfg.source,
-                start_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                # the log's Foxglove scene (companion.foxglove_msgs): fence box, body
-                fence_min_enu_m=dumps(cfg.safety.fence_min_enu_m),
-                fence_max_enu_m=dumps(cfg.safety.fence_max_enu_m),
-                arm_length_m=repr(cfg.vehicle.arm_length_m),
-            )
+            session = _session_record(cfg, time.monotonic())
             self.flightlog = FlightLogWriter(
                 self.log_file,
                 flush_interval_s=cfg.log.flush_interval_s,
@@ -404,15 +392,7 @@ class Service:
         if self.odometry is not None:
             self.odometry.close()
         if self.flightlog is not None:
-            self._record(
-                ModeRecord(
-                    t_s=time.monotonic(),
-                    kind="event",
-                    old="",
-                    new="stopped",
-                    reason="service stopped",
-                )
-            )
+            self._record(ModeRecord.event(time.monotonic(), "", "stopped", "service stopped"))
             with contextlib.suppress(Exception):
                 self.flightlog.close()
         self.notifier.close()
@@ -556,7 +536,7 @@ class Service:
 
     def _on_event(self, kind: str, text: str, t_s: float) -> None:
         log.log(logging.WARNING if kind in WARNING_KINDS else logging.INFO, "%s: %s", kind, text)
-        self._record(ModeRecord(t_s=t_s, kind="event", old=kind, new=text, reason=""))
+        self._record(ModeRecord.event(t_s, kind, text))
 
     def _on_transition(self, tr: Transition) -> None:
         log.info("state %s -> %s (%s)", tr.old.value, tr.new.value, tr.reason)
@@ -762,3 +742,20 @@ def _same_origin(got: tuple[float, float, float] | None, want: tuple[float, floa
     if got is None:
         return False
     return abs(got[0] - want[0]) < 1e-6 and abs(got[1] - want[1]) < 1e-6
+
+
+def _session_record(cfg: ServiceConfig, t_s: float) -> SessionRecord:
+    """The flight log's ``/session`` (also each file's ``session`` metadata)."""
+    return SessionRecord(
+        t_s=t_s,
+        namespace=cfg.namespace,
+        controller=cfg.control.controller,
+        command_path=cfg.control.command_path,
+        vehicle=cfg.vehicle.name,
+        config=cfg.source,
+        start_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        # the log's Foxglove scene (companion.foxglove_msgs): fence box, body
+        fence_min_enu_m=dumps(cfg.safety.fence_min_enu_m),
+        fence_max_enu_m=dumps(cfg.safety.fence_max_enu_m),
+        arm_length_m=repr(cfg.vehicle.arm_length_m),
+    )

@@ -16,6 +16,7 @@ import pytest
 
 from companion.io.zenoh_session import tcp_endpoint
 from companion.log.reader import read_flight_log
+from companion.records import Status, Telemetry
 from companion.report import traces_from_log
 from sim.harness import PY, ROOT, Flight, FlightStack, fly_up, wait_for
 
@@ -51,13 +52,15 @@ def _fly_mission(f: Flight, speed_m_s: float = 1.2) -> dict[str, Any]:
     errors = []
     t_end = time.monotonic() + EIGHT_S + 2.0
     while time.monotonic() < t_end:
-        tm = c.last()
-        if tm and tm.get("error") and tm["task"]["kind"] == "path":
-            errors.append(tm["error"]["norm_m"])
+        last = c.last()
+        tm = None if last is None else Telemetry.parse(last)
+        if tm is not None and tm.error is not None and tm.task["kind"] == "path":
+            errors.append(tm.error.norm_m)
         time.sleep(0.05)
     assert wait_for(lambda: (c.last() or {}).get("task", {}).get("kind") == "hover", 5.0)
-    mid = c.status()
-    assert mid is not None
+    mid_json = c.status()
+    assert mid_json is not None
+    mid = Status.parse(mid_json)
     r = c.cmd("land")
     assert r["accepted"], r
     assert c.wait_state(("waiting", "ready"), 25.0) in ("waiting", "ready"), f.log_tail()
@@ -69,7 +72,7 @@ def _fly_mission(f: Flight, speed_m_s: float = 1.2) -> dict[str, Any]:
     assert R[2, 2] > np.cos(np.radians(15.0)), "the vehicle did not land upright"
     end = c.status()
     assert end is not None
-    texts = [e["text"] for e in end["events"]]
+    texts = [e["text"] for e in Status.parse(end).events]
     # a nominal flight: landed by the service in offboard, no safety action, no PX4 failsafe
     assert "landing -> touchdown: touchdown" in " | ".join(texts), texts
     assert not any(k in t for t in texts for k in ("abort", "px4_hold", "failsafe")), texts
@@ -104,12 +107,11 @@ def test_full_mission(stack: FlightStack, controller: str, command_path: str) ->
     out = _fly_mission(f, speed)
     errors = np.asarray(out["errors"])
     assert errors.size > 50
-    timing = out["status"]["timing"]["control"]
-    assert timing["ticks"] > 1000
-    assert out["status"]["config"]["controller"] == controller
-    assert out["status"]["config"]["command_path"] == command_path
-    assert out["status"]["counters"]["setpoints_sent"] > 1000
-    assert out["status"]["counters"]["vehicle_failsafes"] == 0
+    status: Status = out["status"]
+    assert status.telemetry.timing["control"]["ticks"] > 1000
+    assert (status.config.controller, status.config.command_path) == (controller, command_path)
+    assert status.counters["setpoints_sent"] > 1000
+    assert status.counters["vehicle_failsafes"] == 0
     traces = _log_traces(f)
     eight = [t for t in traces if t.scenario == f"eight-{speed:g}"]
     assert len(eight) == 1
@@ -129,7 +131,7 @@ def test_the_x500_tuned_by_companion_tune_flies_the_mission_with_the_service(
     with the service."""
     f = stack.make("paper", "rates", vehicle="x500", gains=ROOT / "config/gains/x500.toml")
     out = _fly_mission(f, 1.2)
-    assert out["status"]["config"]["vehicle"] == "x500"
+    assert out["status"].config.vehicle == "x500"
     traces = _log_traces(f)
     [eight] = [t for t in traces if t.scenario == "eight-1.2"]
     m = eight.metrics()
