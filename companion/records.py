@@ -8,7 +8,8 @@ consumers (``companion report``, the tests) read logged objects back with
 (:func:`json_schema`), so a field is declared once. Frames and units are in the names
 (world ENU / body FLU unless a name says FRD; SI units); vectors are numpy arrays when
 built by the service, and come back from :meth:`LogRecord.parse` as float arrays
-(a ``null`` element, a logged NaN, reads as NaN; a ``null`` scalar as None).
+(a ``null`` element, a NaN sent, reads as NaN; so does a ``null`` float field, while an
+optional field's ``null`` reads as None).
 """
 
 from __future__ import annotations
@@ -141,8 +142,8 @@ def _record_type(hint: Any) -> type[Record] | None:
 
 
 def _coerce(hint: Any, value: Any) -> Any:
-    if value is None:  # a NaN logged as null, or an unknown value
-        return None
+    if value is None:  # JSON null: a NaN or infinity sent (a float), or an unknown value
+        return math.nan if hint is float else None
     if _is_vector(hint):
         return np.array([math.nan if x is None else x for x in value], dtype=float)
     rec = _record_type(hint)

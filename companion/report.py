@@ -241,7 +241,7 @@ def traces_from_log(data: FlightLogData) -> list[FlightTrace]:
                 np.asarray(task.center_enu_m, dtype=float),
                 start_time_s=t0,
                 duration_s=duration,
-                yaw_enu_rad=task.yaw_enu_rad or 0.0,
+                yaw_enu_rad=task.yaw_enu_rad if math.isfinite(task.yaw_enu_rad) else 0.0,
             )
             t = t_est[mask]
             traces.append(

@@ -16,7 +16,13 @@ from companion.log.reader import read_flight_log
 from companion.log.schema import CHANNELS
 from companion.log.writer import FlightLogWriter
 from companion.planning.references import FigureEight
-from companion.records import LOG_RECORDS
+from companion.records import (
+    LOG_RECORDS,
+    CommandRecord,
+    EstimateRecord,
+    ModeRecord,
+    TimingRecord,
+)
 from companion.report import traces_from_log
 from companion.service.mission import Task
 
@@ -32,23 +38,19 @@ def _fly(writer: FlightLogWriter, t0: float, offset_m: np.ndarray) -> FigureEigh
     for k in range(int(9.5 * 100)):
         t = t0 + k / 100
         p = hover_p + 0.01 if t < t0 + 5.0 else eight.position(t) + offset_m
-        writer.write(
-            "/estimate",
-            t,
-            {
-                "p_enu_m": p,
-                "v_enu_m_s": np.zeros(3),
-                "q_enu_flu": np.array([1.0, 0, 0, 0]),
-                "omega_flu_rad_s": np.zeros(3),
-                "a_enu_m_s2": np.zeros(3),
-            },
+        est = EstimateRecord(
+            t_s=t,
+            p_enu_m=p,
+            v_enu_m_s=np.zeros(3),
+            q_enu_flu=np.array([1.0, 0, 0, 0]),
+            omega_flu_rad_s=np.zeros(3),
+            a_enu_m_s2=np.zeros(3),
         )
-        writer.write("/timing", t, {"lateness_s": 1e-4, "compute_s": 2e-4, "missed": 0})
-    writer.write(
-        "/mode",
-        t0 + 9.5,
-        {"kind": "state", "old": "flying", "new": "landing", "reason": "land command"},
-    )
+        writer.write(est.TOPIC, t, est.as_dict())
+        timing = TimingRecord(t_s=t, lateness_s=1e-4, compute_s=2e-4, missed=0)
+        writer.write(timing.TOPIC, t, timing.as_dict())
+    mode = ModeRecord(t_s=t0 + 9.5, kind="state", old="flying", new="landing", reason="land")
+    writer.write(mode.TOPIC, mode.t_s, mode.as_dict())
     return eight
 
 
@@ -77,7 +79,11 @@ def test_round_trip_and_report_traces(tmp_path: Path) -> None:
     assert data.metadata["controller"] == "paper"
     assert len(data.topic("/estimate")) == 950 and len(data.topic("/timing")) == 950
     assert data.topic("/command")[0]["omega_sp_frd_rad_s"][0] is None  # NaN -> null
-    assert data.topic("/mode")[-1]["new"] == "landing"
+    assert math.isnan(data.records(CommandRecord)[0].omega_sp_frd_rad_s[0])
+    assert data.records(ModeRecord)[-1].new == "landing"
+    assert data.records(TimingRecord)[0] == TimingRecord(
+        t_s=100.0, lateness_s=1e-4, compute_s=2e-4, missed=0
+    )
     traces = traces_from_log(data)
     kinds = sorted(t.scenario for t in traces)
     assert kinds == ["eight-1.2", "hover"]

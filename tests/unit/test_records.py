@@ -91,6 +91,13 @@ def test_an_event_is_logged_as_a_mode_record() -> None:
     }
 
 
+def test_a_null_float_is_nan_and_a_null_optional_none() -> None:
+    t = TimingRecord.parse({"t_s": 1.0, "lateness_s": None, "missed": 0, "compute_s": 0.0})
+    assert math.isnan(t.lateness_s)
+    task = TaskRecord.parse({"t_s": 1.0, "kind": "path", "speed_m_s": None})
+    assert task.speed_m_s is None
+
+
 def test_parse_needs_every_field_without_a_default() -> None:
     with pytest.raises(KeyError, match="new"):
         ModeRecord.parse({"t_s": 0.0, "kind": "state", "old": "idle", "reason": ""})
