@@ -1,15 +1,17 @@
-"""Typed records that cross a boundary: the flight log's channels (:mod:`companion.log`).
+"""Typed records that cross a boundary: the flight log's channels (:mod:`companion.log`),
+``<ns>/telemetry`` and ``<ns>/status`` (:mod:`companion.service.status`,
+:mod:`companion.io.telemetry`).
 
-One frozen, slotted dataclass per record. Producers build them and hand
-:meth:`LogRecord.as_dict` to the writer: exactly the JSON object each channel has always
-carried, fields in declaration order, ``t_s`` (the service's monotonic seconds) last;
-consumers (``companion report``, the tests) read logged objects back with
-:meth:`LogRecord.parse`. Each channel's JSON Schema is derived from its dataclass
-(:func:`json_schema`), so a field is declared once. Frames and units are in the names
-(world ENU / body FLU unless a name says FRD; SI units); vectors are numpy arrays when
-built by the service, and come back from :meth:`LogRecord.parse` as float arrays
-(a ``null`` element, a NaN sent, reads as NaN; so does a ``null`` float field, while an
-optional field's ``null`` reads as None).
+One frozen, slotted dataclass per record (a block of telemetry or status is a record of
+its own). Producers build them; :meth:`Record.as_dict` is exactly the JSON object each
+has always been (fields in declaration order; a log record's ``t_s``, the service's
+monotonic seconds, last, where the writer has always put it); consumers (``companion
+report``, the tests) read received or logged objects back with :meth:`Record.parse`. Each
+log channel's JSON Schema is derived from its dataclass (:func:`json_schema`), so a field
+is declared once. Frames and units are in the names (world ENU / body FLU unless a name
+says FRD; SI units); vectors are numpy arrays when built by the service, and come back
+from :meth:`Record.parse` as float arrays (a ``null`` element, a NaN sent, reads as NaN;
+so does a ``null`` float field, while an optional field's ``null`` reads as None).
 """
 
 from __future__ import annotations
