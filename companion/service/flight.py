@@ -43,6 +43,7 @@ import numpy as np
 from companion.io.px4 import Setpoint
 from companion.pipeline import ControlPipeline
 from companion.planning.references import FigureEight
+from companion.records import EstimateRecord
 from companion.service.config import ServiceConfig
 from companion.service.director.context import (
     Behaviour,
@@ -198,16 +199,15 @@ class FlightDirector:
         est = self.inputs.estimate(now)
         self.flight.last_estimate = est
         if est is not None:
-            self.flight.log(
-                "/estimate",
-                now,
-                {
-                    "p_enu_m": est.p_enu_m,
-                    "v_enu_m_s": est.v_enu_m_s,
-                    "q_enu_flu": est.quaternion(),
-                    "omega_flu_rad_s": est.omega_flu_rad_s,
-                    "a_enu_m_s2": est.a_enu_m_s2,
-                },
+            self.flight.record(
+                EstimateRecord(
+                    t_s=now,
+                    p_enu_m=est.p_enu_m,
+                    v_enu_m_s=est.v_enu_m_s,
+                    q_enu_flu=est.quaternion(),
+                    omega_flu_rad_s=est.omega_flu_rad_s,
+                    a_enu_m_s2=est.a_enu_m_s2,
+                )
             )
         self._behaviour().control(now, est)
 

@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.frames import Vec3
 from companion.planning.references import FigureEight
+from companion.records import TaskRecord
 from companion.service.config import MissionSettings
 from companion.types import VehicleState
 
@@ -42,24 +43,27 @@ class Task:
     path: FigureEight | None = None  # path_approach (the path to follow next) and path
     params: dict[str, Any] = field(default_factory=dict)
 
-    def log_record(self) -> dict[str, Any]:
-        """The ``/task`` flight-log payload (companion.flightlog)."""
-        rec: dict[str, Any] = {"kind": self.kind, "yaw_enu_rad": self.yaw_enu_rad}
-        if self.p_enu_m is not None:
-            rec["p_enu_m"] = np.asarray(self.p_enu_m, dtype=float).tolist()
-        if self.path is not None and self.kind == "path":
-            rec.update(
-                name="figure8",
-                speed_m_s=self.path.speed_m_s,
-                duration_s=self.path.duration_s,
-                center_enu_m=self.path.center_enu_m.tolist(),
-                start_t_s=self.path.start_time_s,
-            )
-        rec.update(self.params)
-        return rec
+    def log_record(self) -> TaskRecord:
+        """The ``/task`` flight-log record, logged when the task starts."""
+        p = None if self.p_enu_m is None else np.asarray(self.p_enu_m, dtype=float).tolist()
+        path = self.path if self.kind == "path" else None
+        return TaskRecord(
+            t_s=self.t_start_s,
+            kind=self.kind,
+            yaw_enu_rad=self.yaw_enu_rad,
+            p_enu_m=p,
+            name=None if path is None else "figure8",
+            speed_m_s=None if path is None else path.speed_m_s,
+            duration_s=None if path is None else path.duration_s,
+            center_enu_m=None if path is None else path.center_enu_m.tolist(),
+            start_t_s=None if path is None else path.start_time_s,
+            params=dict(self.params),
+        )
 
     def telemetry(self, now_s: float) -> dict[str, Any]:
-        out = self.log_record()
+        """Telemetry's ``task``: the ``/task`` record's fields (no ``t_s``) and its age."""
+        out = self.log_record().as_dict()
+        del out["t_s"]
         out["age_s"] = now_s - self.t_start_s
         return out
 

@@ -1,8 +1,9 @@
-"""Flight log round trip (companion.flightlog): MCAP written by the thread, read back,
+"""Flight log round trip (companion.log, companion.report): MCAP written by the thread, read back,
 torn files tolerated, and report traces that score a known error."""
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import time
@@ -11,13 +12,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.flightlog import (
-    TOPICS,
-    FlightLogWriter,
-    read_flight_log,
-    traces_from_log,
-)
+from companion.log.reader import read_flight_log
+from companion.log.schema import CHANNELS
+from companion.log.writer import FlightLogWriter
 from companion.planning.references import FigureEight
+from companion.records import (
+    LOG_RECORDS,
+    CommandRecord,
+    EstimateRecord,
+    ModeRecord,
+    TimingRecord,
+)
+from companion.report import traces_from_log
 from companion.service.mission import Task
 
 pytestmark = pytest.mark.unit
@@ -26,29 +32,25 @@ pytestmark = pytest.mark.unit
 def _fly(writer: FlightLogWriter, t0: float, offset_m: np.ndarray) -> FigureEight:
     """Log a 3 s hover task then a 4 s figure-eight flown with a constant offset."""
     hover_p = np.array([0.0, 0.0, 1.0])
-    writer.write("/task", t0, Task("hover", t0, hover_p).log_record())
+    writer.write("/task", t0, Task("hover", t0, hover_p).log_record().as_dict())
     eight = FigureEight(1.2, (0.0, 0.0, 1.0), start_time_s=t0 + 5.0, duration_s=4.0)
-    writer.write("/task", t0 + 5.0, Task("path", t0 + 5.0, None, 0.0, eight).log_record())
+    writer.write("/task", t0 + 5.0, Task("path", t0 + 5.0, None, 0.0, eight).log_record().as_dict())
     for k in range(int(9.5 * 100)):
         t = t0 + k / 100
         p = hover_p + 0.01 if t < t0 + 5.0 else eight.position(t) + offset_m
-        writer.write(
-            "/estimate",
-            t,
-            {
-                "p_enu_m": p,
-                "v_enu_m_s": np.zeros(3),
-                "q_enu_flu": np.array([1.0, 0, 0, 0]),
-                "omega_flu_rad_s": np.zeros(3),
-                "a_enu_m_s2": np.zeros(3),
-            },
+        est = EstimateRecord(
+            t_s=t,
+            p_enu_m=p,
+            v_enu_m_s=np.zeros(3),
+            q_enu_flu=np.array([1.0, 0, 0, 0]),
+            omega_flu_rad_s=np.zeros(3),
+            a_enu_m_s2=np.zeros(3),
         )
-        writer.write("/timing", t, {"lateness_s": 1e-4, "compute_s": 2e-4, "missed": 0})
-    writer.write(
-        "/mode",
-        t0 + 9.5,
-        {"kind": "state", "old": "flying", "new": "landing", "reason": "land command"},
-    )
+        writer.write(est.TOPIC, t, est.as_dict())
+        timing = TimingRecord(t_s=t, lateness_s=1e-4, compute_s=2e-4, missed=0)
+        writer.write(timing.TOPIC, t, timing.as_dict())
+    mode = ModeRecord(t_s=t0 + 9.5, kind="state", old="flying", new="landing", reason="land")
+    writer.write(mode.TOPIC, mode.t_s, mode.as_dict())
     return eight
 
 
@@ -77,7 +79,11 @@ def test_round_trip_and_report_traces(tmp_path: Path) -> None:
     assert data.metadata["controller"] == "paper"
     assert len(data.topic("/estimate")) == 950 and len(data.topic("/timing")) == 950
     assert data.topic("/command")[0]["omega_sp_frd_rad_s"][0] is None  # NaN -> null
-    assert data.topic("/mode")[-1]["new"] == "landing"
+    assert math.isnan(data.records(CommandRecord)[0].omega_sp_frd_rad_s[0])
+    assert data.records(ModeRecord)[-1].new == "landing"
+    assert data.records(TimingRecord)[0] == TimingRecord(
+        t_s=100.0, lateness_s=1e-4, compute_s=2e-4, missed=0
+    )
     traces = traces_from_log(data)
     kinds = sorted(t.scenario for t in traces)
     assert kinds == ["eight-1.2", "hover"]
@@ -109,6 +115,8 @@ def test_a_killed_writer_leaves_a_file_readable_up_to_the_last_flush(tmp_path: P
 
 
 def test_every_topic_has_a_json_schema() -> None:
-    for topic, (name, props) in TOPICS.items():
+    for topic in LOG_RECORDS:
+        name, schema = CHANNELS[topic]
+        props = json.loads(schema)["properties"]
         assert topic.startswith("/") and name.startswith("companion.")
         assert "t_s" in props

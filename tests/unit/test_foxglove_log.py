@@ -1,4 +1,4 @@
-"""The flight log's Foxglove channels (companion.foxglove_msgs, companion.flightlog): an MCAP
+"""The flight log's Foxglove channels (companion.foxglove_msgs, companion.log): an MCAP
 reader finds the well-known schemas by name and encoding, the transforms decode to the
 logged estimate, the scene holds the fence box and the task's path, and every message
 parses field by field against the Foxglove SDK's own protobuf descriptors."""
@@ -18,8 +18,9 @@ from mcap.reader import make_reader
 
 from companion import foxglove_msgs as fm
 from companion import frames
-from companion.flightlog import FlightLogWriter, read_flight_log
 from companion.foxglove_live import parse_namespaces
+from companion.log.reader import read_flight_log
+from companion.log.writer import FlightLogWriter
 from companion.planning.references import FigureEight
 from companion.service.mission import Task
 
@@ -54,9 +55,11 @@ def _write_flight(path: Path) -> tuple[FigureEight, float]:
     )
     w.start()
     w.write("/session", T0, dict(w.metadata))
-    w.write("/task", T0 + 0.5, Task("hover", T0 + 0.5, np.array([0.0, 0.0, 1.0])).log_record())
+    w.write(
+        "/task", T0 + 0.5, Task("hover", T0 + 0.5, np.array([0.0, 0.0, 1.0])).log_record().as_dict()
+    )
     eight = FigureEight(1.2, (0.0, 0.0, 1.2), start_time_s=T0 + 2.0, duration_s=4.0)
-    w.write("/task", T0 + 2.0, Task("path", T0 + 2.0, None, 0.0, eight).log_record())
+    w.write("/task", T0 + 2.0, Task("path", T0 + 2.0, None, 0.0, eight).log_record().as_dict())
     t_end = T0 + 6.0
     for k in range(int(6.0 * EST_HZ)):
         t = T0 + k / EST_HZ
@@ -75,7 +78,7 @@ def _write_flight(path: Path) -> tuple[FigureEight, float]:
     for k in range(int(6.0 * MOCAP_HZ)):
         t = T0 + k / MOCAP_HZ
         w.write("/mocap", t, {"p_enu_m": _p(t), "q_enu_flu": _q_yaw(0.0), "used": True})
-    w.write("/task", t_end, Task("idle", t_end).log_record())
+    w.write("/task", t_end, Task("idle", t_end).log_record().as_dict())
     w.close()
     return eight, t_end
 
@@ -325,7 +328,7 @@ def test_companion_foxglove_refuses_a_bad_namespace_with_exit_64(
 
 
 def test_every_rotated_file_shows_the_fence_path_and_vehicle_on_its_own(tmp_path: Path) -> None:
-    from companion.flightlog import MIN_FILE_BYTES, LogLimits
+    from companion.log.writer import MIN_FILE_BYTES, LogLimits
 
     meta = {"fence_min_enu_m": json.dumps(FENCE_LO), "fence_max_enu_m": json.dumps(FENCE_HI)}
     w = FlightLogWriter(
@@ -336,7 +339,7 @@ def test_every_rotated_file_shows_the_fence_path_and_vehicle_on_its_own(tmp_path
     )
     w.start()
     w.write("/session", T0, dict(meta))
-    w.write("/task", T0, Task("goto", T0, np.array([1.0, 0.0, 1.0])).log_record())
+    w.write("/task", T0, Task("goto", T0, np.array([1.0, 0.0, 1.0])).log_record().as_dict())
     rng = np.random.default_rng(3)
     k = 0
     # random data compresses badly: a few thousand records fill a file; each batch is

@@ -27,8 +27,9 @@ from typing import Any, Protocol
 from companion import frames
 from companion.io.px4 import Setpoint
 from companion.pipeline import ControlPipeline
+from companion.records import LogRecord, ModeRecord
 from companion.service.config import ServiceConfig
-from companion.service.events import EventLog, mode_record
+from companion.service.events import EventLog
 from companion.service.inputs import Inputs, VehicleView
 from companion.service.lifecycle import CONTROLLING, STREAMING, Lifecycle, State, Transition
 from companion.service.mission import Arrival, Landing, Task
@@ -172,8 +173,12 @@ class Flight:
     def event(self, kind: str, text: str, now: float) -> None:
         self.events.add(kind, text, now)
 
+    def record(self, rec: LogRecord) -> None:
+        """One typed record into the flight log (:mod:`companion.records`)."""
+        self.log(rec.TOPIC, rec.t_s, rec.as_dict())
+
     def log_mode(self, kind: str, old: str, new: str, reason: str, now: float) -> None:
-        self.log("/mode", now, mode_record(kind, old, new, reason))
+        self.record(ModeRecord(t_s=now, kind=kind, old=old, new=new, reason=reason))
 
     def go(self, new: State, now: float, reason: str) -> None:
         self.lifecycle.go(new, now, reason)
@@ -184,7 +189,7 @@ class Flight:
     def set_task(self, task: Task) -> None:
         self.task = task
         self.arrival.reset()
-        self.log("/task", task.t_start_s, task.log_record())
+        self.record(task.log_record())
 
     def fly(self, task: Task) -> None:
         """Make ``task`` the task and the planner's target at once (a point to hold)."""
