@@ -20,7 +20,9 @@ Defaults: ``default=`` is what a file that omits the key gets, and the dataclass
 constructor keeps the argument required (the service settings, which only their loader
 builds, had required constructor arguments before their declarations moved here, and
 keep them). Neither: the key is required. Rules between keys (``thrust_max >
-thrust_min``) stay explicit in the loaders, after :func:`load`.
+thrust_min``) live in the class's ``__post_init__``, which raises
+:class:`companion.section.RuleError`: they hold for ``dataclasses.replace`` as for a file,
+where :func:`load` (and :func:`build`) report them naming the file and the dotted key.
 
 ``key=`` names the TOML key when it differs from the field (``max_tilt_deg`` for
 ``max_tilt_rad``) and ``convert=`` maps the file's value to the field's (``math.radians``,
@@ -39,6 +41,8 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any, Literal, TypeVar, dataclass_transform
 
 import numpy as np
+
+from companion.section import RuleError
 
 if TYPE_CHECKING:
     from companion.section import Section
@@ -349,12 +353,22 @@ def read_fields(cls: type, section: Section, **given: Any) -> dict[str, Any]:
     return values
 
 
+def build(cls: type[T], section: Section, **values: Any) -> T:
+    """``cls(**values)``, a broken rule between keys (:class:`RuleError` from its
+    ``__post_init__``) reported on ``section``: the file and the table's dotted key."""
+    try:
+        return cls(**values)
+    except RuleError as broken:
+        raise section.rule_error(broken) from None
+
+
 def load(cls: type[T], section: Section, **given: Any) -> T:
     """Build ``cls`` from ``section``: the declared fields read from it, the others from
-    ``given``; then reject the keys nobody read (``section.done()``)."""
-    obj = cls(**read_fields(cls, section, **given))
+    ``given``; the keys nobody read are rejected (``section.done()``), then the class's
+    rules between keys are checked (:func:`build`)."""
+    values = read_fields(cls, section, **given)
     section.done()
-    return obj
+    return build(cls, section, **values)
 
 
 def load_each(cls: type[T], section: Section, name: str) -> tuple[T, ...]:

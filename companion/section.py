@@ -8,6 +8,11 @@ A problem raises :class:`ConfigError` naming the file, the dotted key, the value
 allowed range. Which keys a file has is declared once, on the settings dataclasses
 (:mod:`companion.params`), and read through these accessors.
 
+A rule between keys (``thrust_max > thrust_min``) is checked by the settings class that
+holds the keys, on construction: it raises :class:`RuleError`, which names its key for any
+table prefix; the loader re-raises it through :meth:`Section.rule_error`, naming the file
+and the dotted key as every other error does.
+
 A file may extend another: ``extends = "other.toml"`` (:meth:`Section.from_file`).
 
 Pure: reads files, nothing else.
@@ -18,10 +23,15 @@ from __future__ import annotations
 import difflib
 import math
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+#: How a rule's message spells a key: ``name -> "safety.thrust_max"`` (a file's table) or
+#: ``name -> "SafetySettings.thrust_max"`` (a settings object built in code).
+KeyName = Callable[[str], str]
 
 
 class ConfigError(ValueError):
@@ -31,6 +41,24 @@ class ConfigError(ValueError):
         self.source = source
         self.key = key
         super().__init__(f"{source}: {message}")
+
+
+class RuleError(ConfigError):
+    """A rule between keys broken, raised by the ``__post_init__`` of the settings class
+    that holds the keys (so ``dataclasses.replace`` cannot build a broken object).
+
+    ``name``: the key (in the class's table) the error is reported on; ``message``: the
+    text, given how keys are spelled. Built in code, keys are spelled ``Class.field``; a
+    loader re-raises it with its table's dotted keys and file (:meth:`Section.rule_error`).
+    """
+
+    def __init__(self, owner: object, name: str, message: Callable[[KeyName], str]) -> None:
+        cls = type(owner).__name__
+        self.name = name
+        self.message = message
+        self.source = cls
+        self.key = f"{cls}.{name}"
+        ValueError.__init__(self, message(lambda key: f"{cls}.{key}"))
 
 
 #: Top-level key naming the file a config file extends (see :meth:`Section.from_file`).
@@ -98,6 +126,10 @@ class Section:
     def error(self, name: str, message: str) -> ConfigError:
         """A :class:`ConfigError` about key ``name``, naming the file it came from."""
         return ConfigError(self.source_of(name), self.key(name), message)
+
+    def rule_error(self, broken: RuleError) -> ConfigError:
+        """``broken`` reported on this table: its keys dotted, the file of its key named."""
+        return self.error(broken.name, broken.message(self.key))
 
     def _get(self, name: str, default: Any = None, required: bool = True) -> Any:
         self._used.add(name)

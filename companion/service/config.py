@@ -8,7 +8,9 @@ the dotted key, e.g.::
     config/companion.toml: safety.mocap_hold_after_s: 0.05 must be > safety.mocap_stale_s
         = 0.15 (s): the service would hold before noticing
 
-Rules between keys are checked here, after each table is read. Every threshold of the
+Rules between keys are checked by the class that holds the keys, on construction
+(``__post_init__`` raising :class:`companion.section.RuleError`), so a
+``dataclasses.replace`` cannot build a settings object the file could not. Every threshold of the
 safety supervisor lives here (``[safety]``) so the fault matrix (issue 6) can tighten or
 loosen each one without code changes. The meaning of each key is commented in the shipped
 ``config/companion.toml``.
@@ -19,8 +21,10 @@ keys are checked by :mod:`companion.keyexpr`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -52,7 +56,7 @@ from companion.params import (
     vector,
 )
 from companion.pipeline import COMMAND_PATHS, CONTROLLER_NAMES
-from companion.section import ConfigError, Section
+from companion.section import ConfigError, RuleError, Section
 
 DEFAULT_CONFIG = CONFIG_DIR / "companion.toml"
 MOCAP_FORWARD_MODES = ("vision_position_estimate", "odometry", "off")
@@ -61,9 +65,28 @@ ZENOH_MODES = ("peer", "client")
 FENCE_GOTO_ACTIONS = ("clamp", "refuse")
 CONTROL_TRIGGERS = ("clock", "mocap")
 
-# The settings classes below are built by load_service_config only. Keys with
-# file_default= may be left out of the file, but their constructor arguments stay
-# required, as they were before the declarations moved onto the fields.
+# The settings classes below are built by load_service_config (and by tests, with
+# dataclasses.replace). Keys with file_default= may be left out of the file, but their
+# constructor arguments stay required, as they were before the declarations moved onto
+# the fields.
+
+
+def _check_namespace(owner: object, ns: str) -> None:
+    """The vehicle's namespace is a Zenoh key prefix (``[vehicle] namespace``)."""
+    if not ns or any(c in ns for c in "*$?# ") or ns.startswith("/") or ns.endswith("/"):
+        raise RuleError(
+            owner,
+            "namespace",
+            lambda k: (
+                f"{k('namespace')}: {ns!r} is not a Zenoh key prefix "
+                "(no wildcards, spaces, '/' ends)"
+            ),
+        )
+    why = key_expr_error(ns)
+    if why is not None:
+        raise RuleError(
+            owner, "namespace", lambda k: f"{k('namespace')}: {ns!r} is not a Zenoh key: {why}"
+        )
 
 
 @settings
@@ -75,6 +98,9 @@ class _VehicleFiles:
     gains: str = string(default="default", doc="config/gains/<gains>.toml or a .toml path")
     planner: str = string(default="planner", doc="config/<planner>.toml or a .toml path")
     estimator: str = string(default="estimator", doc="config/<estimator>.toml or a .toml path")
+
+    def __post_init__(self) -> None:
+        _check_namespace(self, self.namespace)
 
 
 @settings
@@ -111,6 +137,14 @@ class ControlSettings:
         default=0.045,
         doc="in that mode the controller runs on the estimate and reference this far ahead",
     )
+
+    def __post_init__(self) -> None:
+        if self.planner_rate_hz > self.control_rate_hz:
+            raise RuleError(
+                self,
+                "planner_rate_hz",
+                lambda k: f"{k('planner_rate_hz')}: must not exceed {k('control_rate_hz')}",
+            )
 
 
 @settings
@@ -220,6 +254,17 @@ class MavlinkSettings:
         "IMU, which can repeat itself in a converged hover)",
     )
 
+    def __post_init__(self) -> None:
+        url = self.url
+        if url.startswith("udpin://:") or "://" not in url:
+            raise RuleError(
+                self,
+                "url",
+                lambda k: (
+                    f"{k('url')}: {url!r}: use udpin://0.0.0.0:PORT (MAVSDK rejects udpin://:PORT)"
+                ),
+            )
+
     def imu_rate_for(self, command_path: str) -> float:
         """The HIGHRES_IMU rate the service requests for ``command_path``."""
         return self.imu_rate_actuators_hz if command_path == "actuators" else self.imu_rate_hz
@@ -251,6 +296,42 @@ class ZenohSettings:
         doc="client mode: wait this long for the router at start-up, then exit 1 (systemd "
         "restarts the service); once connected, a lost router is reconnected to for good",
     )
+
+    def __post_init__(self) -> None:
+        not_locators = [
+            n for n in ("listen", "connect") if not all("/" in e for e in getattr(self, n))
+        ]
+        if not_locators:
+            name = not_locators[0]
+            endpoints = list(getattr(self, name))
+            raise RuleError(
+                self,
+                name,
+                lambda k: (
+                    f"{k(name)}: {endpoints!r} must be a list of Zenoh locators "
+                    "such as 'tcp/127.0.0.1:7447'"
+                ),
+            )
+        if self.mode == "client":
+            listen = list(self.listen)
+            if listen:
+                raise RuleError(
+                    self,
+                    "listen",
+                    lambda k: (
+                        f"{k('listen')}: {listen!r}: a Zenoh client does not listen "
+                        '(mode = "client" connects to a router); set listen = []'
+                    ),
+                )
+            if not self.connect and self.config_file is None:
+                raise RuleError(
+                    self,
+                    "connect",
+                    lambda k: (
+                        f'{k("connect")}: mode = "client" needs the router\'s endpoint, '
+                        'e.g. ["tcp/HOST:7447"]'
+                    ),
+                )
 
 
 @settings
@@ -318,6 +399,16 @@ class MissionSettings:
         doc="default centre of `path name=figure8`",
     )
     figure8_yaw_enu_rad: float = degrees(-180.0, 180.0, key="figure8_yaw_enu_deg", file_default=0.0)
+
+    def __post_init__(self) -> None:
+        if self.takeoff_altitude_m > self.max_takeoff_altitude_m:
+            raise RuleError(
+                self,
+                "takeoff_altitude_m",
+                lambda k: (
+                    f"{k('takeoff_altitude_m')}: must not exceed {k('max_takeoff_altitude_m')}"
+                ),
+            )
 
 
 @settings
@@ -479,6 +570,53 @@ class SafetySettings:
         0.0, 30.0, "s", default=1.0, doc="good again this long: resume (as after mocap)"
     )
 
+    def __post_init__(self) -> None:
+        lo, hi = self.prearm_height_range_m
+        if not hi > lo:
+            raise RuleError(
+                self,
+                "prearm_height_range_m",
+                lambda k: (
+                    f"{k('prearm_height_range_m')}: [{lo}, {hi}] must be [low, high] "
+                    "with high > low"
+                ),
+            )
+        out_of_order = [o for o in _SAFETY_ORDER if getattr(self, o[1]) <= getattr(self, o[0])]
+        if out_of_order:
+            lo_key, hi_key, why = out_of_order[0]
+            lo_s, hi_s = getattr(self, lo_key), getattr(self, hi_key)
+            raise RuleError(
+                self,
+                hi_key,
+                lambda k: f"{k(hi_key)}: {hi_s} must be > {k(lo_key)} = {lo_s} (s): {why}",
+            )
+        if not np.all(self.fence_max_enu_m > self.fence_min_enu_m):
+            raise RuleError(
+                self,
+                "fence_max_enu_m",
+                lambda k: (
+                    f"{k('fence_max_enu_m')}: must exceed {k('fence_min_enu_m')} on every axis"
+                ),
+            )
+        if self.thrust_max <= self.thrust_min:
+            raise RuleError(
+                self, "thrust_max", lambda k: f"{k('thrust_max')}: must exceed {k('thrust_min')}"
+            )
+        if self.abort_body_rate_rad_s < self.max_body_rate_rad_s:
+            raise RuleError(
+                self,
+                "abort_body_rate_rad_s",
+                lambda k: f"{k('abort_body_rate_rad_s')}: must be >= {k('max_body_rate_rad_s')}",
+            )
+
+
+#: ``(earlier, later, why)``: a later stage of a failsafe must come after the earlier one
+_SAFETY_ORDER = (
+    ("mocap_stale_s", "mocap_hold_after_s", "the service would hold before noticing"),
+    ("mocap_hold_after_s", "mocap_land_after_s", "it would land before holding"),
+    ("px4_data_hold_after_s", "px4_data_land_after_s", "it would land before holding"),
+)
+
 
 @settings
 class TelemetrySettings:
@@ -566,6 +704,18 @@ class LogSettings:
         doc="logging stopped (disk full, write error): look for room this often",
     )
 
+    def __post_init__(self) -> None:
+        total, file = self.max_total_mb, self.max_file_mb
+        if 0 < total < 2 * file:
+            raise RuleError(
+                self,
+                "max_total_mb",
+                lambda k: (
+                    f"{k('max_total_mb')}: {total:g} MiB must be at least twice "
+                    f"{k('max_file_mb')} ({file:g} MiB), or 0 for no cap"
+                ),
+            )
+
 
 @settings
 class DebugSettings:
@@ -610,9 +760,8 @@ class ServiceConfig:
     #: [commands] (optional): rate limits of the command and status queries
     commands: CommandSettings
 
-
-def _err(s: Section, name: str, message: str) -> ConfigError:
-    return s.error(name, f"{s.key(name)}: {message}")
+    def __post_init__(self) -> None:
+        _check_namespace(self, self.namespace)
 
 
 def _resolve(s: Section, name: str, value: str) -> str | Path:
@@ -624,13 +773,16 @@ def _resolve(s: Section, name: str, value: str) -> str | Path:
     return value
 
 
-def _load_part(s: Section, name: str, value: str, loader: object) -> object:
+_Part = TypeVar("_Part")
+
+
+def _load_part(s: Section, name: str, value: str, loader: Callable[[str | Path], _Part]) -> _Part:
     try:
-        return loader(_resolve(s, name, value))  # type: ignore[operator]
+        return loader(_resolve(s, name, value))
     except ConfigError:
         raise
     except FileNotFoundError:
-        raise _err(s, name, f"{value!r}: file not found") from None
+        raise s.error(name, f"{s.key(name)}: {value!r}: file not found") from None
 
 
 def _optional_table(s: Section, name: str) -> Section:
@@ -646,32 +798,13 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
 
     v = s.table("vehicle")
     files = load(_VehicleFiles, v)
-    ns = files.namespace
-    if not ns or any(c in ns for c in "*$?# ") or ns.startswith("/") or ns.endswith("/"):
-        raise _err(
-            v, "namespace", f"{ns!r} is not a Zenoh key prefix (no wildcards, spaces, '/' ends)"
-        )
-    why = key_expr_error(ns)
-    if why is not None:
-        raise _err(v, "namespace", f"{ns!r} is not a Zenoh key: {why}")
     vehicle = _load_part(v, "model", files.model, load_vehicle)
     gains = _load_part(v, "gains", files.gains, load_gains)
     planner = _load_part(v, "planner", files.planner, load_planner)
     estimator = _load_part(v, "estimator", files.estimator, load_estimator)
-
-    c = s.table("control")
-    control = load(ControlSettings, c)
-    if control.planner_rate_hz > control.control_rate_hz:
-        raise _err(c, "planner_rate_hz", "must not exceed control.control_rate_hz")
-
-    m = s.table("mavlink")
-    mavlink = load(MavlinkSettings, m)
-    url = mavlink.url
-    if url.startswith("udpin://:") or "://" not in url:
-        raise _err(m, "url", f"{url!r}: use udpin://0.0.0.0:PORT (MAVSDK rejects udpin://:PORT)")
-
+    control = load(ControlSettings, s.table("control"))
+    mavlink = load(MavlinkSettings, s.table("mavlink"))
     mocap = MocapIngestConfig.from_section(s.table("mocap"))
-
     z = s.table("zenoh")
     cfg_file = read_field(ZenohSettings, z, "config_file")
     zenoh_settings = load(
@@ -679,70 +812,10 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
         z,
         config_file=(Path(_resolve(z, "config_file", cfg_file)) if cfg_file else None),
     )
-    for name in ("listen", "connect"):
-        endpoints = getattr(zenoh_settings, name)
-        if not all("/" in e for e in endpoints):
-            raise _err(
-                z,
-                name,
-                f"{list(endpoints)!r} must be a list of Zenoh locators such as "
-                "'tcp/127.0.0.1:7447'",
-            )
-    if zenoh_settings.mode == "client":
-        if zenoh_settings.listen:
-            raise _err(
-                z,
-                "listen",
-                f"{list(zenoh_settings.listen)!r}: a Zenoh client does not listen (mode = "
-                '"client" connects to a router); set listen = []',
-            )
-        if not zenoh_settings.connect and zenoh_settings.config_file is None:
-            raise _err(
-                z, "connect", 'mode = "client" needs the router\'s endpoint, e.g. ["tcp/HOST:7447"]'
-            )
-
-    mi = s.table("mission")
-    mission = load(MissionSettings, mi)
-    if mission.takeoff_altitude_m > mission.max_takeoff_altitude_m:
-        raise _err(mi, "takeoff_altitude_m", "must not exceed mission.max_takeoff_altitude_m")
-
-    sa = s.table("safety")
-    safety = load(SafetySettings, sa)
-    lo, hi = safety.prearm_height_range_m
-    if not hi > lo:
-        raise _err(sa, "prearm_height_range_m", f"[{lo}, {hi}] must be [low, high] with high > low")
-    order = [
-        ("mocap_stale_s", "mocap_hold_after_s", "the service would hold before noticing"),
-        ("mocap_hold_after_s", "mocap_land_after_s", "it would land before holding"),
-    ]
-    order.append(("px4_data_hold_after_s", "px4_data_land_after_s", "it would land before holding"))
-    for lo_key, hi_key, why in order:
-        if getattr(safety, hi_key) <= getattr(safety, lo_key):
-            raise _err(
-                sa,
-                hi_key,
-                f"{getattr(safety, hi_key)} must be > safety.{lo_key} = "
-                f"{getattr(safety, lo_key)} (s): {why}",
-            )
-    if not np.all(safety.fence_max_enu_m > safety.fence_min_enu_m):
-        raise _err(sa, "fence_max_enu_m", "must exceed safety.fence_min_enu_m on every axis")
-    if safety.thrust_max <= safety.thrust_min:
-        raise _err(sa, "thrust_max", "must exceed safety.thrust_min")
-    if safety.abort_body_rate_rad_s < safety.max_body_rate_rad_s:
-        raise _err(sa, "abort_body_rate_rad_s", "must be >= safety.max_body_rate_rad_s")
-
+    mission = load(MissionSettings, s.table("mission"))
+    safety = load(SafetySettings, s.table("safety"))
     telemetry = load(TelemetrySettings, s.table("telemetry"))
-
-    lg = s.table("log")
-    log = load(LogSettings, lg)
-    if 0 < log.max_total_mb < 2 * log.max_file_mb:
-        raise _err(
-            lg,
-            "max_total_mb",
-            f"{log.max_total_mb:g} MiB must be at least twice log.max_file_mb "
-            f"({log.max_file_mb:g} MiB), or 0 for no cap",
-        )
-
+    log = load(LogSettings, s.table("log"))
     debug = load(DebugSettings, _optional_table(s, "debug"))
     ros2 = Ros2Settings.from_section(_optional_table(s, "ros2"))
     commands = load(CommandSettings, _optional_table(s, "commands"))
@@ -750,11 +823,11 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
     s.done()
     return ServiceConfig(
         source=str(path),
-        namespace=ns,
-        vehicle=vehicle,  # type: ignore[arg-type]
-        gains=gains,  # type: ignore[arg-type]
-        planner=planner,  # type: ignore[arg-type]
-        estimator=estimator,  # type: ignore[arg-type]
+        namespace=files.namespace,
+        vehicle=vehicle,
+        gains=gains,
+        planner=planner,
+        estimator=estimator,
         mocap=mocap,
         control=control,
         mavlink=mavlink,
