@@ -16,6 +16,10 @@ file, the dotted key, the value and the allowed range, e.g.::
     config/vehicles/quadro_xl.toml: mass_kg = -1.5 is out of range;
         allowed 0.05 < mass_kg <= 50.0 (kg)
 
+Rules between keys (``rotor_speed_max_rad_s > rotor_speed_min_rad_s``) are checked by the
+class that holds the keys, on construction (:class:`companion.section.RuleError`), so they
+hold for ``dataclasses.replace`` as for a file.
+
 Files are read with :class:`companion.section.Section`; any file may start from another
 one: ``extends = "companion.toml"`` (see :meth:`companion.section.Section.from_file`).
 """
@@ -33,6 +37,7 @@ import numpy as np
 from companion.frames import Vec3
 from companion.params import (
     boolean,
+    build,
     degrees,
     integer,
     load,
@@ -42,7 +47,7 @@ from companion.params import (
     string,
     vector,
 )
-from companion.section import Section
+from companion.section import RuleError, Section
 
 #: Repository root's ``config/`` folder (the default search location).
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
@@ -137,35 +142,54 @@ class VehicleParams:
     def weight_N(self) -> float:
         return self.mass_kg * GRAVITY_M_S2
 
+    def __post_init__(self) -> None:
+        w_min, w_max = self.rotor_speed_min_rad_s, self.rotor_speed_max_rad_s
+        if w_max <= w_min:
+            raise RuleError(
+                self,
+                "rotor_speed_max_rad_s",
+                lambda k: (
+                    f"{k('rotor_speed_max_rad_s')} = {w_max} must exceed "
+                    f"{k('rotor_speed_min_rad_s')} = {w_min} (rad/s)"
+                ),
+            )
+        arm = self.arm_length_m
+        off_arm = [
+            m for m in self.motors if abs(math.hypot(m.x_flu_m, m.y_flu_m) - arm) > 0.01 * arm
+        ]
+        if off_arm:
+            motor = off_arm[0]
+            distance = math.hypot(motor.x_flu_m, motor.y_flu_m)
+            raise RuleError(
+                self,
+                "motors",
+                lambda k: (
+                    f"motor {motor.number} sits {distance:.4f} m from the centre "
+                    f"but arm_length_m = {arm}; they must agree within 1 %"
+                ),
+            )
+        numbers = sorted(m.number for m in self.motors)
+        if numbers != list(range(1, len(self.motors) + 1)) or len(self.motors) != 4:
+            raise RuleError(
+                self, "motors", lambda k: f"expected motors numbered 1..4, got {numbers}"
+            )
+        thrust_N, weight_N = self.thrust_curve.max_thrust_N, self.weight_N
+        if thrust_N < 1.2 * weight_N:
+            raise RuleError(
+                self,
+                "rotor_speed_max_rad_s",
+                lambda k: (
+                    f"maximum thrust {thrust_N:.2f} N (4 c_T w_max^2) is below 1.2 x the "
+                    f"weight {weight_N:.2f} N: the vehicle could not fly"
+                ),
+            )
+
     @classmethod
     def from_section(cls, s: Section) -> VehicleParams:
         v = read_fields(cls, s)
-        w_min, w_max = v["rotor_speed_min_rad_s"], v["rotor_speed_max_rad_s"]
-        if w_max <= w_min:
-            raise s.error(
-                "rotor_speed_max_rad_s",
-                f"{s.key('rotor_speed_max_rad_s')} = {w_max} must exceed "
-                f"{s.key('rotor_speed_min_rad_s')} = {w_min} (rad/s)",
-            )
-        arm = v["arm_length_m"]
-        motors = []
-        for m in s.tables("motors"):
-            motor = load(Motor, m)
-            distance = math.hypot(motor.x_flu_m, motor.y_flu_m)
-            if abs(distance - arm) > 0.01 * arm:
-                raise m.error(
-                    "x_flu_m",
-                    f"motor {motor.number} sits {distance:.4f} m from the centre "
-                    f"but arm_length_m = {arm}; they must agree within 1 %",
-                )
-            motors.append(motor)
-        numbers = sorted(mm.number for mm in motors)
-        if numbers != list(range(1, len(motors) + 1)) or len(motors) != 4:
-            raise s.error("motors", f"expected motors numbered 1..4, got {numbers}")
-        motors.sort(key=lambda mm: mm.number)
-        curve = load(
-            ThrustCurve, s.table("thrust_curve"), max_thrust_N=4.0 * v["c_T_N_s2"] * w_max**2
-        )
+        motors = sorted((load(Motor, m) for m in s.tables("motors")), key=lambda m: m.number)
+        max_thrust_N = 4.0 * v["c_T_N_s2"] * v["rotor_speed_max_rad_s"] ** 2
+        curve = load(ThrustCurve, s.table("thrust_curve"), max_thrust_N=max_thrust_N)
         px4 = s.optional_table("px4")
         px4_params: list[tuple[str, float]] = []
         if px4 is not None:
@@ -175,14 +199,9 @@ class VehicleParams:
                 px4_params.append((name, px4.number(name, -1e9, 1e9, "PX4 units")))
             px4.done()
         s.done()
-        mass = v["mass_kg"]
-        if curve.max_thrust_N < 1.2 * mass * GRAVITY_M_S2:
-            raise s.error(
-                "rotor_speed_max_rad_s",
-                f"maximum thrust {curve.max_thrust_N:.2f} N (4 c_T w_max^2) is below 1.2 x the "
-                f"weight {mass * GRAVITY_M_S2:.2f} N: the vehicle could not fly",
-            )
-        return cls(**v, motors=tuple(motors), thrust_curve=curve, px4_params=tuple(px4_params))
+        return build(
+            cls, s, **v, motors=tuple(motors), thrust_curve=curve, px4_params=tuple(px4_params)
+        )
 
 
 def load_vehicle(path_or_name: str | Path) -> VehicleParams:
@@ -411,18 +430,28 @@ class PlannerParams:
         default=True, doc="skip PIQP on an axis whose unconstrained optimum is feasible"
     )
 
+    def __post_init__(self) -> None:
+        unweighted = [
+            name
+            for name in ("path_stage_weights", "waypoint_terminal_weights")
+            if getattr(self, name)[0] <= 0.0
+        ]
+        if unweighted:
+            name = unweighted[0]
+            weight = float(getattr(self, name)[0])
+            raise RuleError(
+                self,
+                name,
+                lambda k: (
+                    f"{k(name)}[0] = {weight!r} is out of range; the position weight "
+                    "must be > 0 (per m^2), or the planner would ignore its target"
+                ),
+            )
+
 
 def load_planner(path_or_name: str | Path = "planner") -> PlannerParams:
     s = Section.from_file(_resolve(path_or_name, ""))
-    p = s.table("planner")
-    params = load(PlannerParams, p)
-    for key in ("path_stage_weights", "waypoint_terminal_weights"):
-        if getattr(params, key)[0] <= 0.0:
-            raise p.error(
-                key,
-                f"{p.key(key)}[0] = {float(getattr(params, key)[0])!r} is out of range; the "
-                "position weight must be > 0 (per m^2), or the planner would ignore its target",
-            )
+    params = load(PlannerParams, s.table("planner"))
     s.done()
     return params
 
@@ -525,7 +554,7 @@ class EstimatorParams:
         4, 100000, "samples", doc="ring buffer for delay compensation"
     )
     max_extrapolation_s: float = real(0.0, 2.0, "s", doc="prediction horizon clamp for estimate(t)")
-    # outputs (0 or >= 0.1 Hz, see load_estimator)
+    # outputs (0 or >= 0.1 Hz, see __post_init__)
     accel_lpf_hz: float = real(
         0.0,
         500.0,
@@ -545,6 +574,15 @@ class EstimatorParams:
     max_position_std_m: float = real(
         0.0, 10.0, "m", lo_open=True, doc="health not ok above this position 1-sigma"
     )
+
+    def __post_init__(self) -> None:
+        too_low = [k for k in ("accel_lpf_hz", "rate_lpf_hz") if 0.0 < getattr(self, k) < 0.1]
+        if too_low:
+            name = too_low[0]
+            value = getattr(self, name)
+            raise RuleError(
+                self, name, lambda k: f"{k(name)} = {value} must be 0 (off) or >= 0.1 (Hz)"
+            )
 
 
 # keys the estimator no longer reads: each input is checked once, where it enters
@@ -566,9 +604,5 @@ def load_estimator(path_or_name: str | Path = "estimator") -> EstimatorParams:
         if e.has(key):
             raise e.error(key, f"{e.key(key)} has moved: {where}")
     params = load(EstimatorParams, e)
-    for key in ("accel_lpf_hz", "rate_lpf_hz"):
-        value = getattr(params, key)
-        if 0.0 < value < 0.1:
-            raise e.error(key, f"{e.key(key)} = {value} must be 0 (off) or >= 0.1 (Hz)")
     s.done()
     return params
