@@ -34,7 +34,7 @@ from companion.io.rmw_zenoh import (
 )
 from companion.keyexpr import key_expr_error
 from companion.params import check_fields, integer, load, read_field, real, settings, string
-from companion.section import Section
+from companion.section import RuleError, Section
 
 DEFAULT_BODY = "quad"
 
@@ -139,15 +139,23 @@ class MocapIngestConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        why = key_expr_error(self.key)
+        key = self.key
+        why = key_expr_error(key)
         if why is not None:
-            raise ValueError(f"MocapIngestConfig.key = {self.key!r} is not a Zenoh key: {why}")
-        why = ros_name_error(self.topic)
-        if why is not None:
-            raise ValueError(f"MocapIngestConfig.topic: {why}")
-        why = type_hash_error(self.type_hash, allow_any=True)
-        if why is not None:
-            raise ValueError(f"MocapIngestConfig.type_hash: {why}")
+            raise RuleError(
+                self, "key", lambda k: f"{k('key')} = {key!r} is not a Zenoh key: {why}"
+            )
+        not_ros = [
+            (name, why)
+            for name, why in (
+                ("topic", ros_name_error(self.topic)),
+                ("type_hash", type_hash_error(self.type_hash, allow_any=True)),
+            )
+            if why is not None
+        ]
+        if not_ros:
+            name, reason = not_ros[0]
+            raise RuleError(self, name, lambda k: f"{k(name)}: {reason}")
 
     @property
     def subscribe_key(self) -> str:
@@ -162,30 +170,16 @@ class MocapIngestConfig:
 
         Keys: ``body`` (default ``quad``), ``key`` (default ``mocap/<body>/pose``) and the
         declared fields above (``frame_id`` for ``expected_frame_id``). With ``format =
-        "rmw_zenoh"``, ``topic`` and ``type_hash`` are checked here (naming the key), and
-        ``body``/``key`` are read but not used (module docstring).
+        "rmw_zenoh"``, ``body``/``key`` are read but not used (module docstring); the
+        rmw_zenoh keys given with ``format = "bridge"`` are refused.
         """
         fmt = read_field(cls, s, "format")
-        if fmt is MocapFormat.BRIDGE:
-            given = [k for k in RMW_ZENOH_KEYS if s.has(k)]
-            if given:
-                raise s.error(
-                    given[0],
-                    f"{s.key(given[0])} is read with format = 'rmw_zenoh' only; "
-                    f"{s.key('format')} is 'bridge' (set format = 'rmw_zenoh')",
-                )
-        else:
-            topic = read_field(cls, s, "topic")
-            why = ros_name_error(topic)
-            if why is not None:
-                raise s.error("topic", f"{s.key('topic')}: {why}")
-            type_hash = read_field(cls, s, "type_hash")
-            why = type_hash_error(type_hash, allow_any=True)
-            if why is not None:
-                raise s.error("type_hash", f"{s.key('type_hash')}: {why}")
+        given = [k for k in RMW_ZENOH_KEYS if s.has(k)]
+        if fmt is MocapFormat.BRIDGE and given:
+            raise s.error(
+                given[0],
+                f"{s.key(given[0])} is read with format = 'rmw_zenoh' only; "
+                f"{s.key('format')} is 'bridge' (set format = 'rmw_zenoh')",
+            )
         body = s.string("body", default=DEFAULT_BODY)  # only names the default key
-        key = read_field(cls, s, "key", default=default_key(body))
-        why = key_expr_error(key)
-        if why is not None:
-            raise s.error("key", f"{s.key('key')} = {key!r} is not a Zenoh key: {why}")
-        return load(cls, s, key=key)
+        return load(cls, s, key=read_field(cls, s, "key", default=default_key(body)))

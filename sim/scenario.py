@@ -15,7 +15,7 @@ import numpy as np
 from companion.config import CONFIG_DIR, VehicleParams
 from companion.params import degrees, integer, load, read_field, real, settings, string, vector
 from companion.planning.references import FigureEight, Hover, ReferenceSource
-from companion.section import ConfigError, Section
+from companion.section import RuleError, Section
 from sim.disturbances import DisturbanceConfig
 from sim.imu_model import ImuErrors
 from sim.mocap_model import MocapConfig
@@ -283,6 +283,10 @@ class Scenario:
     reference: ReferenceSource  # [reference]
     reference_kind: str = string(choices=REFERENCE_KINDS, key="kind", doc="[reference] kind")
 
+    def __post_init__(self) -> None:
+        if self.start_p_enu_m[2] <= 0.0:
+            raise RuleError(self, "start.p_enu_m", lambda k: "scenarios start in the air (z > 0)")
+
     def with_duration(self, duration_s: float) -> Scenario:
         """A shortened copy (tests): the scoring window is clipped to the new end."""
         return replace(
@@ -333,8 +337,6 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
         reference=reference,
         reference_kind=kind,
     )
-    if start.p_enu_m[2] <= 0.0:
-        raise ConfigError(str(p), "start.p_enu_m", "scenarios start in the air (z > 0)")
     return scenario
 
 

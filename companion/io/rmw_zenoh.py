@@ -85,11 +85,11 @@ from companion.params import (
     check_fields,
     integer,
     load,
-    read_field,
     real,
     settings,
     string,
 )
+from companion.section import RuleError
 
 if TYPE_CHECKING:
     from companion.section import Section
@@ -558,22 +558,18 @@ class Ros2Settings:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        if self.topic:
-            why = ros_name_error(self.topic)
-            if why is not None:
-                raise ValueError(f"Ros2Settings.topic: {why}")
-        for name in ("frame_id", "child_frame_id"):
-            if "\x00" in getattr(self, name):
-                raise ValueError(f"Ros2Settings.{name} holds a NUL character")
+        why = None if not self.topic else ros_name_error(self.topic)
+        if why is not None:
+            raise RuleError(self, "topic", lambda k: f"{k('topic')}: {why}")
+        with_nul = [n for n in ("frame_id", "child_frame_id") if "\x00" in getattr(self, n)]
+        if with_nul:
+            name = with_nul[0]
+            raise RuleError(self, name, lambda k: f"{k(name)} holds a NUL character")
 
     @classmethod
     def from_section(cls, s: Section) -> Ros2Settings:
         """Read ``[ros2]``; a topic that is not a fully qualified ROS name is refused
         naming the key, as are unknown keys (:meth:`Section.done`)."""
-        topic = read_field(cls, s, "topic")
-        why = None if not topic else ros_name_error(topic)
-        if why is not None:
-            raise s.error("topic", f"{s.key('topic')}: {why}")
         return load(cls, s)
 
     def topic_for(self, namespace: str) -> str:

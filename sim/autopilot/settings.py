@@ -24,7 +24,7 @@ from companion.params import (
     string,
     vector,
 )
-from companion.section import Section
+from companion.section import RuleError, Section
 from sim.imu_model import ImuErrors
 
 MODELS = ("auto", "ideal", "jsbsim")
@@ -106,7 +106,11 @@ class AutopilotConfig:
     def __post_init__(self) -> None:
         check_fields(self)
         if self.position_control_rate_hz > self.physics_rate_hz:
-            raise ValueError("position_control_rate_hz must be 10 Hz .. physics_rate_hz")
+            raise RuleError(
+                self,
+                "position_control_rate_hz",
+                lambda k: f"{k('position_control_rate_hz')} must be 10 Hz .. physics_rate_hz",
+            )
 
 
 def load_autopilot_config(path_or_name: str | Path = "autopilot") -> AutopilotConfig:
