@@ -241,7 +241,7 @@ MIN_FILE_BYTES = 256 * 1024
 @dataclass(frozen=True)
 class LogLimits:
     """How big one flight's log may grow (module docstring, "Size cap, rotation, disk
-    full"); ``[log]`` in the service config (:class:`companion.service.config.LogSettings`)."""
+    full"); ``[log]`` in the service config (:class:`companion.service.settings.LogSettings`)."""
 
     max_file_bytes: int = 100 * MIB  #: rotate before a file would pass this (0: never)
     max_total_bytes: int = 2048 * MIB  #: cap over the flight's files (0: none)

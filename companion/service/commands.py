@@ -31,9 +31,9 @@ import numpy as np
 from companion.io.grammar import Command, CommandError, CommandReply, parse_command
 from companion.io.ratelimit import SourceLimiter, Verdict
 from companion.planning.references import FigureEight
-from companion.service.config import CommandSettings
 from companion.service.flight import FlightDirector
 from companion.service.lifecycle import State, accepts
+from companion.service.settings import CommandSettings
 from companion.types import VehicleState
 
 log = logging.getLogger("companion.service")

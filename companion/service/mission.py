@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.frames import Vec3
 from companion.planning.references import FigureEight
-from companion.service.config import MissionSettings
+from companion.service.settings import MissionSettings
 from companion.types import VehicleState
 
 LANDING_SETTLE_MAX_S = 3.0  # `land`: hover at most this long for the vehicle to slow down

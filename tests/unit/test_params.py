@@ -16,6 +16,7 @@ import pytest
 import companion.config
 import companion.mocap_config
 import companion.service.config
+import companion.service.settings
 import sim.__main__
 import sim.autopilot.rate_control
 import sim.autopilot.settings
@@ -40,7 +41,8 @@ from companion.params import (
     vector,
 )
 from companion.section import ConfigError, Section
-from companion.service.config import SafetySettings, TelemetrySettings, load_service_config
+from companion.service.config import load_service_config
+from companion.service.settings import SafetySettings, TelemetrySettings
 from sim.autopilot.settings import AutopilotConfig
 from sim.mocap_model import MocapConfig
 
@@ -50,6 +52,7 @@ MODULES = [
     companion.config,
     companion.mocap_config,
     companion.service.config,
+    companion.service.settings,
     sim.__main__,
     sim.autopilot.rate_control,
     sim.autopilot.settings,
