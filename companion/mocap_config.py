@@ -86,19 +86,26 @@ class MocapIngestConfig:
         choices=[m.value for m in MocapFormat],
         default="bridge",
         convert=MocapFormat,
-        doc="bridge: CDR on `key` (zenoh-bridge-ros2dds); rmw_zenoh: a ROS 2 driver on "
-        "rmw_zenoh (domain_id, topic, type_hash)",
+        doc="bridge: CDR PoseStamped on `key` (zenoh-bridge-ros2dds's form); rmw_zenoh: from "
+        "a ROS 2 driver on rmw_zenoh_cpp, no bridge (key "
+        "<domain_id>/<topic>/geometry_msgs::msg::dds_::PoseStamped_/<hash>; `body` and "
+        "`key` unused), with domain_id, topic and type_hash",
     )
-    domain_id: int = integer(0, MAX_DOMAIN_ID, "ROS_DOMAIN_ID", default=0, doc="rmw_zenoh")
-    topic: str = string(default=DEFAULT_TOPIC, doc="rmw_zenoh: the fully qualified ROS topic")
+    domain_id: int = integer(
+        0, MAX_DOMAIN_ID, "ROS_DOMAIN_ID", default=0, doc="rmw_zenoh: ROS_DOMAIN_ID of the driver"
+    )
+    topic: str = string(
+        default=DEFAULT_TOPIC, doc="rmw_zenoh: its PoseStamped topic, fully qualified"
+    )
     type_hash: str = string(
-        default=POSE_STAMPED_TYPE_HASH, doc="rmw_zenoh: RIHS01_... to match, or '*' for any"
+        default=POSE_STAMPED_TYPE_HASH,
+        doc="rmw_zenoh: RIHS01_... to match (default: PoseStamped's), or * for any",
     )
     frame: MocapFrame = string(
         choices=[m.value for m in MocapFrame],
         default="enu",
         convert=MocapFrame,
-        doc="frame the mocap system reports in",
+        doc="frame the mocap system reports in: enu | ned | yup",
     )
     expected_frame_id: str | None = string(
         default="",
@@ -107,7 +114,12 @@ class MocapIngestConfig:
         doc="header.frame_id to require; '' (None): accept any",
     )
     stamp_mode: StampMode = string(
-        choices=[m.value for m in StampMode], default="realtime", convert=StampMode
+        choices=[m.value for m in StampMode],
+        default="realtime",
+        convert=StampMode,
+        doc="realtime: header stamps on CLOCK_REALTIME (same host / NTP / PTP); estimate: the"
+        " sender's clock is unrelated, its offset is estimated from the arrivals "
+        "(min-filter)",
     )
     min_latency_s: float = real(0.0, 1.0, "s", default=0.0, doc="estimate mode: known minimum")
     offset_window_s: float = real(

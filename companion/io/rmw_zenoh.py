@@ -549,11 +549,18 @@ class Ros2Settings:
     the way an rmw_zenoh publisher does (:class:`companion.io.rmw_session.OdometryPublisher`),
     so rviz and ``ros2 topic echo`` (on ``RMW_IMPLEMENTATION=rmw_zenoh_cpp``) see it."""
 
-    publish_odometry: bool = boolean(default=False, doc="publish the estimate as Odometry")
-    domain_id: int = integer(0, MAX_DOMAIN_ID, "ROS_DOMAIN_ID", default=0)
-    topic: str = string(default="", doc="fully qualified topic; '' = /<namespace>/odom")
-    frame_id: str = string(default="world", doc="header.frame_id: the world (ENU) frame")
-    child_frame_id: str = string(default="base_link", doc="the body (FLU) frame")
+    publish_odometry: bool = boolean(
+        default=False,
+        doc="publish the estimate as nav_msgs/msg/Odometry (rviz, `ros2 topic echo` on rmw_zenoh)",
+    )
+    domain_id: int = integer(0, MAX_DOMAIN_ID, "ROS_DOMAIN_ID", default=0, doc="ROS_DOMAIN_ID")
+    topic: str = string(default="", doc='fully qualified topic; "" = /<namespace>/odom')
+    frame_id: str = string(
+        default="world", doc="header.frame_id: the world frame (ENU, as REP-103)"
+    )
+    child_frame_id: str = string(
+        default="base_link", doc="the body frame (FLU); the twist is given in it"
+    )
     rate_hz: float = real(1.0, 200.0, "Hz", default=50.0, doc="odometry messages per second")
 
     def __post_init__(self) -> None:

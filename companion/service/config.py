@@ -38,6 +38,7 @@ from companion.io.rmw_zenoh import Ros2Settings
 from companion.mocap_config import MocapIngestConfig
 from companion.params import load, read_field
 from companion.section import ConfigError, Section
+from companion.service.safety_settings import SafetySettings
 from companion.service.settings import (
     CommandSettings,
     ControlSettings,
@@ -45,7 +46,6 @@ from companion.service.settings import (
     LogSettings,
     MavlinkSettings,
     MissionSettings,
-    SafetySettings,
     SystemdSettings,
     TelemetrySettings,
     VehicleFiles,

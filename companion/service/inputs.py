@@ -25,7 +25,7 @@ from typing import Protocol
 from companion.estimation.estimator import EstimatorHealth, StateEstimator
 from companion.io.px4 import Px4Attitude
 from companion.service.safety import FrozenMocapDetector
-from companion.service.settings import SafetySettings
+from companion.service.safety_settings import SafetySettings
 from companion.types import ImuSample, MocapSample, VehicleState
 
 

@@ -21,7 +21,7 @@
   into one :class:`Decision` per evaluation: ``suspend`` (hold on the estimate), ``resume``,
   ``land`` (PX4 Land), ``abort`` (PX4 Hold, then Land).
 
-Thresholds: :class:`companion.service.settings.SafetySettings` (``[safety]``).
+Thresholds: :class:`companion.service.safety_settings.SafetySettings` (``[safety]``).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from companion.config import GRAVITY_M_S2
 from companion.frames import Quat, Vec3
 from companion.io.px4 import Setpoint
 from companion.service.lifecycle import CONTROLLING, State
-from companion.service.settings import SafetySettings
+from companion.service.safety_settings import SafetySettings
 from companion.types import ImuSample, MocapSample, VehicleState
 
 # --- attitude agreement ------------------------------------------------------------------

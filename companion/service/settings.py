@@ -5,8 +5,8 @@ keys, on construction (:class:`companion.section.RuleError`), so a
 ``dataclasses.replace`` cannot build a table the file could not. Read together by
 :func:`companion.service.config.load_service_config`.
 
-Every threshold of the safety supervisor lives here (``[safety]``) so the fault matrix
-(issue 6) can tighten or loosen each one without code changes. The comments of the shipped
+``[safety]``, every threshold of the safety supervisor, is in
+:mod:`companion.service.safety_settings`. The comments of the shipped
 ``config/companion.toml`` are generated from the fields' ``doc=`` (:mod:`companion.config_doc`).
 
 Pure: no I/O library is imported (:mod:`companion.service.safety` relies on it); Zenoh
@@ -16,8 +16,6 @@ keys are checked by :mod:`companion.keyexpr`.
 from __future__ import annotations
 
 from pathlib import Path
-
-import numpy as np
 
 from companion.frames import Vec3
 from companion.keyexpr import key_expr_error
@@ -37,7 +35,6 @@ from companion.section import RuleError
 MOCAP_FORWARD_MODES = ("vision_position_estimate", "odometry", "off")
 #: ``[zenoh] mode`` (companion.io.zenoh_session.SESSION_MODES, which this module does not import)
 ZENOH_MODES = ("peer", "client")
-FENCE_GOTO_ACTIONS = ("clamp", "refuse")
 CONTROL_TRIGGERS = ("clock", "mocap")
 
 # The settings classes below are built by load_service_config (and by tests, with
@@ -68,8 +65,11 @@ def check_namespace(owner: object, ns: str) -> None:
 class VehicleFiles:
     """``[vehicle]``: the namespace and the files of what the controller is told."""
 
-    namespace: str = string(doc="Zenoh key prefix: <namespace>/cmd, /status, /telemetry")
-    model: str = string(default="quadro_xl", doc="config/vehicles/<model>.toml or a .toml path")
+    namespace: str = string(doc="Zenoh key prefix: <namespace>/cmd, /status, /telemetry, /alive")
+    model: str = string(
+        default="quadro_xl",
+        doc="what the controller is told: config/vehicles/<model>.toml (or a .toml path)",
+    )
     gains: str = string(default="default", doc="config/gains/<gains>.toml or a .toml path")
     planner: str = string(default="planner", doc="config/<planner>.toml or a .toml path")
     estimator: str = string(default="estimator", doc="config/<estimator>.toml or a .toml path")
@@ -80,22 +80,39 @@ class VehicleFiles:
 
 @settings
 class ControlSettings:
-    controller: str = string(choices=CONTROLLER_NAMES, file_default="paper")
-    command_path: str = string(choices=COMMAND_PATHS, file_default="rates")
-    control_rate_hz: float = real(10.0, 1000.0, "Hz", file_default=100.0)
+    controller: str = string(
+        choices=CONTROLLER_NAMES, file_default="paper", doc="paper | geometric (Lee et al.)"
+    )
+    command_path: str = string(
+        choices=COMMAND_PATHS,
+        file_default="rates",
+        doc="rates: body rates + thrust (SET_ATTITUDE_TARGET, any PX4); actuators: per-motor "
+        "outputs (SET_ACTUATOR_CONTROL_TARGET): PX4 1.13 or older, or the simulator only "
+        "(PX4 1.14 removed it)",
+    )
+    control_rate_hz: float = real(
+        10.0,
+        1000.0,
+        "Hz",
+        file_default=100.0,
+        doc='trigger = "mocap": the lowest control rate (the clock fallback)',
+    )
     planner_rate_hz: float = real(
         1.0, 500.0, "Hz", file_default=50.0, doc="at most control_rate_hz"
     )
     analytic_reference_for_geometric: bool = boolean(
         file_default=True,
-        doc="feed the geometric controller the path's analytic reference (docs/paper.md IV-A)",
+        doc="feed the geometric controller the path's analytic reference, as the paper fed "
+        "Lee the eight's analytic derivatives (docs/paper.md IV-A)",
     )
     trigger: str = string(
         choices=CONTROL_TRIGGERS,
         default="mocap",
-        doc="mocap: the controller runs right after each fused mocap sample, and on the "
-        "clock at control_rate_hz while mocap is late (never less often); clock: on "
-        "absolute deadlines at control_rate_hz alone (benchmarks.latency)",
+        doc="mocap: the controller runs right after each fused mocap sample (at the mocap's "
+        "rate), on the control_rate_hz clock while mocap is late (never less often); the "
+        "setpoint leaves ~1 ms after the pose arrives (benchmarks.latency, README); "
+        "clock: absolute deadlines at control_rate_hz alone (a sample waits up to one "
+        "period for the next tick)",
     )
     slow_link_rtt_s: float = real(
         0.0,
@@ -125,24 +142,31 @@ class ControlSettings:
 @settings
 class MavlinkSettings:
     url: str = string(
-        file_default="udpin://0.0.0.0:14540", doc="MAVSDK connection URL (udpin://0.0.0.0:PORT)"
+        file_default="udpin://0.0.0.0:14540",
+        doc="MAVSDK connection URL, udpin://0.0.0.0:PORT (PX4 SITL's offboard link); "
+        "serial:///dev/ttyS1:921600 on a vehicle",
     )
     connect_timeout_s: float = real(
         0.1,
         3600.0,
         "s",
         file_default=30.0,
-        doc="wait this long for an autopilot at start-up (then exit 3)",
+        doc="no autopilot within this at start-up: exit code 3",
     )
     command_timeout_s: float = real(
         0.1,
         30.0,
         "s",
         file_default=3.0,
-        doc="an arm/mode/land command without an answer fails after this",
+        doc="arm / mode / land without an answer after this: the command failed",
     )
     imu_rate_hz: float = real(
-        10.0, 1000.0, "Hz", file_default=100.0, doc="HIGHRES_IMU rate requested from PX4"
+        10.0,
+        1000.0,
+        "Hz",
+        file_default=100.0,
+        doc="HIGHRES_IMU rate requested from PX4 (the estimator fuses it; 200 Hz costs the "
+        "service ~6 % of a core more, measured)",
     )
     imu_rate_actuators_hz: float = real(
         10.0,
@@ -154,24 +178,32 @@ class MavlinkSettings:
         "lockstep's actuator path diverges)",
     )
     attitude_rate_hz: float = real(
-        5.0, 500.0, "Hz", file_default=50.0, doc="ATTITUDE_QUATERNION rate requested from PX4"
+        5.0,
+        500.0,
+        "Hz",
+        file_default=50.0,
+        doc="ATTITUDE_QUATERNION rate requested from PX4 (pre-arm and in-flight attitude "
+        "agreement)",
     )
     imu_gyro_max_rad_s: float = real(
         1.0,
         100.0,
         "rad/s",
         file_default=35.0,
-        doc="an IMU sample with a gyro component above this (the sensor's full scale) is dropped",
+        doc="an IMU sample with a gyro component above this (the sensor's full scale, 2000 "
+        "deg/s), or non-finite, is dropped where it enters (counted in status)",
     )
     imu_accel_max_m_s2: float = real(
         10.0,
         2000.0,
         "m/s^2",
         file_default=160.0,
-        doc="an IMU sample with a specific-force component above this is dropped",
+        doc="... with a specific-force component above this (16 g) is dropped",
     )
     mocap_forward: str = string(
-        choices=MOCAP_FORWARD_MODES, file_default="vision_position_estimate"
+        choices=MOCAP_FORWARD_MODES,
+        file_default="vision_position_estimate",
+        doc="each mocap pose to PX4 (NED/FRD): vision_position_estimate | odometry | off",
     )
     # PX4 as the service needs it (companion.px4_params; `companion px4 check` / `apply`)
     ekf_origin_lat_deg: float = real(
@@ -180,16 +212,25 @@ class MavlinkSettings:
         "deg",
         default=47.397742,
         doc="EKF global origin sent at start (SET_GPS_GLOBAL_ORIGIN): PX4's Hold needs a "
-        "global position, which a mocap-only vehicle has only once its origin is set",
+        "global position, which a mocap-only vehicle has only once its origin is set "
+        "(default: PX4 SITL's origin)",
     )
     ekf_origin_lon_deg: float = real(-180.0, 180.0, "deg", default=8.545594)
     ekf_origin_alt_m: float = real(-1000.0, 10000.0, "m", default=488.0)
     px4_instance: int = integer(
-        0, 2, "index", default=1, doc="the MAVLink instance (MAV_<i>_*) the companion is wired to"
+        0,
+        2,
+        "index",
+        default=1,
+        doc="the MAVLink instance (MAV_<i>_*) the companion is wired to (TELEM2 = 1)",
     )
-    px4_has_rc: bool = boolean(default=False, doc="the vehicle has an RC transmitter")
+    px4_has_rc: bool = boolean(
+        default=False,
+        doc="the vehicle has an RC transmitter; without one `px4 apply` disables stick input "
+        "(COM_RC_IN_MODE = 4)",
+    )
     px4_ev_delay_ms: float = real(
-        0.0, 300.0, "ms", default=10.0, doc="the mocap delay EKF2_EV_DELAY must match"
+        0.0, 300.0, "ms", default=10.0, doc="the mocap delay EKF2_EV_DELAY must match (+- 20 ms)"
     )
     px4_param_check: str = string(
         choices=("refuse", "warn"),
@@ -225,8 +266,9 @@ class MavlinkSettings:
     px4_frozen_check: bool = boolean(
         default=True,
         doc="in the air, a sample repeating its stream's last values to the last bit is "
-        "frozen and dropped (every real sensor has noise; false for a noise-free simulated "
-        "IMU, which can repeat itself in a converged hover)",
+        "frozen and dropped (every real sensor has noise; false for a noise-free "
+        "simulated IMU, which can repeat itself in a converged hover: sim run --without "
+        "imu_noise)",
     )
 
     def __post_init__(self) -> None:
@@ -247,8 +289,14 @@ class MavlinkSettings:
 
 @settings
 class ZenohSettings:
-    listen: tuple[str, ...] = strings(file_default=[], doc="Zenoh locators, tcp/HOST:PORT")
-    connect: tuple[str, ...] = strings(file_default=[], doc="Zenoh locators, tcp/HOST:PORT")
+    listen: tuple[str, ...] = strings(
+        file_default=[],
+        doc="Zenoh locators, tcp/HOST:PORT: where `companion cmd/monitor` and the mocap "
+        "bridge connect",
+    )
+    connect: tuple[str, ...] = strings(
+        file_default=[], doc="Zenoh locators, tcp/HOST:PORT, to connect to"
+    )
     #: a path relative to the config file, "" = none (None); resolved by the loader
     config_file: Path | None = string(
         file_default="",
@@ -259,9 +307,9 @@ class ZenohSettings:
         choices=ZENOH_MODES,
         default="peer",
         doc="peer: vehicles, ground stations and the mocap bridge meet directly (the vehicle "
-        "listens); client: the session connects to a Zenoh router (connect = the router, "
-        "listen = []), as every vehicle of a fleet does (companion.io.zenoh_session); a "
-        "config_file must name the same mode or none",
+        "listens); client: one vehicle of a fleet, a client of a Zenoh router (listen = "
+        '[], connect = ["tcp/ROUTER:7447"]; config/fleet/, companion.io.zenoh_session); a'
+        " config_file must name the same mode or none",
     )
     connect_timeout_s: float = real(
         0.0,
@@ -312,11 +360,19 @@ class ZenohSettings:
 @settings
 class MissionSettings:
     takeoff_altitude_m: float = real(
-        0.2, 20.0, "m", file_default=1.0, doc="default `takeoff` height above the take-off point"
+        0.2,
+        20.0,
+        "m",
+        file_default=1.0,
+        doc="`takeoff` without an altitude: this high above the take-off point",
     )
     max_takeoff_altitude_m: float = real(0.2, 50.0, "m", file_default=3.0)
     arrival_tolerance_m: float = real(
-        0.01, 2.0, "m", file_default=0.1, doc="a goto/take-off is done within this distance ..."
+        0.01,
+        2.0,
+        "m",
+        file_default=0.1,
+        doc="a take-off or goto has arrived within this distance ...",
     )
     arrival_speed_m_s: float = real(
         0.01, 2.0, "m/s", file_default=0.15, doc="... and below this speed"
@@ -326,11 +382,17 @@ class MissionSettings:
         5.0,
         "m",
         file_default=0.3,
-        doc="or: slower than that for arrival_settle_s within this",
+        doc="or: slower than arrival_speed_m_s within this distance ...",
     )
-    arrival_settle_s: float = real(0.0, 30.0, "s", file_default=1.0)
+    arrival_settle_s: float = real(
+        0.0,
+        30.0,
+        "s",
+        file_default=1.0,
+        doc="... for this long (a controller without integral keeps an offset)",
+    )
     land_speed_m_s: float = real(
-        0.05, 3.0, "m/s", file_default=0.5, doc="descent rate of `land` (offboard)"
+        0.05, 3.0, "m/s", file_default=0.5, doc="`land`: descent in offboard at this rate"
     )
     touchdown_height_m: float = real(
         0.0,
@@ -340,29 +402,37 @@ class MissionSettings:
         doc="below this height above the take-off point: touchdown",
     )
     spool_down_s: float = real(
-        0.0, 5.0, "s", file_default=0.5, doc="thrust ramp to zero at touchdown"
+        0.0,
+        5.0,
+        "s",
+        file_default=0.5,
+        doc="at touchdown the thrust ramps to zero over this, then disarm",
     )
     disarm_timeout_s: float = real(
         0.5,
         60.0,
         "s",
         file_default=5.0,
-        doc="touchdown -> disarmed; after it PX4 Land is asked to finish",
+        doc="touchdown, not disarmed after this: PX4 Land is asked to finish",
     )
     prestream_s: float = real(
         1.0,
         10.0,
         "s",
         file_default=1.2,
-        doc="idle setpoints streamed before offboard is requested (PX4 v1.15 needs only one "
-        "newer than COM_OF_LOSS_T; older PX4 documentation asks > 1 s, which this keeps)",
+        doc="setpoints streamed before offboard is requested (PX4 v1.15 needs only one newer "
+        "than COM_OF_LOSS_T; older PX4 documentation asks > 1 s, which this keeps)",
     )
     offboard_start_timeout_s: float = real(0.5, 30.0, "s", file_default=5.0)
     takeoff_timeout_s: float = real(
         1.0, 120.0, "s", file_default=15.0, doc="take-off must reach its height within this"
     )
     path_approach_timeout_s: float = real(
-        1.0, 120.0, "s", file_default=15.0, doc="flying to a path's start point"
+        1.0,
+        120.0,
+        "s",
+        file_default=15.0,
+        doc="`path`: time allowed to reach the path's start point",
     )
     path_max_speed_m_s: float = real(0.05, 10.0, "m/s", file_default=2.0)
     path_max_duration_s: float = real(1.0, 3600.0, "s", file_default=600.0)
@@ -371,7 +441,8 @@ class MissionSettings:
         1e3,
         "m",
         file_default=[0.0, 0.0, 1.017037],
-        doc="default centre of `path name=figure8`",
+        doc="default centre of `path name=figure8`: docs/paper.md eq. (40)'s c; the eight "
+        "starts at 1.5 m",
     )
     figure8_yaw_enu_rad: float = degrees(-180.0, 180.0, key="figure8_yaw_enu_deg", file_default=0.0)
 
@@ -387,215 +458,8 @@ class MissionSettings:
 
 
 @settings
-class SafetySettings:
-    # mocap freshness (age of the last accepted sample, receiver monotonic clock)
-    mocap_stale_s: float = real(
-        0.01, 5.0, "s", file_default=0.15, doc="flagged stale (task continues on the estimate)"
-    )
-    mocap_hold_after_s: float = real(
-        0.01, 10.0, "s", file_default=0.5, doc="suspend the task, hold on the estimate"
-    )
-    mocap_land_after_s: float = real(0.02, 30.0, "s", file_default=2.0, doc="still stale: PX4 Land")
-    mocap_resume_after_s: float = real(
-        0.0, 10.0, "s", file_default=0.2, doc="fresh again for this long: resume"
-    )
-    mocap_frozen_after_s: float = real(
-        0.02,
-        10.0,
-        "s",
-        file_default=0.2,
-        doc="identical poses for this long, vehicle moving: frozen",
-    )
-    frozen_gyro_rad_s: float = real(
-        0.0,
-        10.0,
-        "rad/s",
-        file_default=0.03,
-        doc="|gyro| above this: PX4's IMU says the vehicle moves",
-    )
-    frozen_accel_m_s2: float = real(
-        0.0, 50.0, "m/s^2", file_default=0.3, doc="||f| - g| above this: moving"
-    )
-    # pre-arm and in-flight attitude agreement, mocap vs PX4
-    prearm_tilt_tolerance_rad: float = degrees(
-        0.5, 180.0, key="prearm_tilt_tolerance_deg", file_default=10.0
-    )
-    prearm_yaw_tolerance_rad: float = degrees(
-        0.5,
-        180.0,
-        key="prearm_yaw_tolerance_deg",
-        file_default=20.0,
-        doc="180 deg disables the yaw part (PX4 fuses vision yaw)",
-    )
-    divergence_tilt_rad: float = degrees(
-        1.0, 180.0, key="divergence_tilt_deg", file_default=20.0, doc="in flight"
-    )
-    divergence_yaw_rad: float = degrees(1.0, 180.0, key="divergence_yaw_deg", file_default=30.0)
-    divergence_s: float = real(
-        0.0,
-        10.0,
-        "s",
-        file_default=0.2,
-        doc="disagreement for this long in flight: hold then land",
-    )
-    prearm_height_range_m: tuple[float, float] = vector(
-        -1e4,
-        1e4,
-        "m",
-        length=2,
-        as_tuple=True,
-        file_default=[-0.1, 0.5],
-        doc="on the ground before take-off the mocap height must lie in [low, high] (the "
-        "mocap origin on the floor, z up: a NED/ENU mix-up flips the sign of the height)",
-    )
-    max_estimator_resets_in_flight: int = integer(
-        0,
-        100,
-        "resets",
-        file_default=1,
-        doc="estimator resets that moved the estimate by more than 0.25 m (a moved mocap "
-        "frame, a re-identified body, a frame mix-up) tolerated in one flight; one more aborts",
-    )
-    # limits
-    max_tilt_rad: float = degrees(
-        5.0,
-        89.0,
-        key="max_tilt_deg",
-        file_default=60.0,
-        doc="attitude (estimate) beyond this for limit_persist_s: abort",
-    )
-    max_body_rate_rad_s: float = real(
-        0.1, 50.0, "rad/s", file_default=6.0, doc="commanded rates are clamped to this"
-    )
-    abort_body_rate_rad_s: float = real(
-        0.1,
-        100.0,
-        "rad/s",
-        file_default=12.0,
-        doc="measured rate beyond this for limit_persist_s: abort",
-    )
-    limit_persist_s: float = real(0.0, 10.0, "s", file_default=0.3)
-    thrust_min: float = real(
-        0.0,
-        1.0,
-        "1",
-        file_default=0.05,
-        doc="commanded normalised thrust clamped into [min, max] in flight",
-    )
-    thrust_max: float = real(0.0, 1.0, "1", file_default=0.95)
-    max_nonfinite_outputs: int = integer(
-        1, 1000, "commands", file_default=5, doc="consecutive non-finite commands before abort"
-    )
-    saturation_land_after_s: float = real(
-        0.0,
-        60.0,
-        "s",
-        file_default=1.5,
-        doc="thrust demand at thrust_max (or a motor at full output) this long in flight: "
-        "land (more mass than the motors carry, a weak rotor; 0 disables)",
-    )
-    # local geofence (world ENU box)
-    fence_min_enu_m: Vec3 = vector(-1e4, 1e4, "m", file_default=[-3.0, -3.0, -0.2])
-    fence_max_enu_m: Vec3 = vector(-1e4, 1e4, "m", file_default=[3.0, 3.0, 3.0])
-    fence_margin_m: float = real(
-        0.0, 10.0, "m", file_default=0.3, doc="estimate further outside than this: abort"
-    )
-    fence_goto: str = string(choices=FENCE_GOTO_ACTIONS, file_default="refuse")
-    # link, watchdog, failsafe sequence
-    px4_telemetry_timeout_s: float = real(
-        0.05,
-        10.0,
-        "s",
-        file_default=0.5,
-        doc="PX4 attitude/IMU older than this: not flowing",
-    )
-    setpoint_watchdog_s: float = real(
-        0.02,
-        5.0,
-        "s",
-        file_default=0.2,
-        doc="control loop silent this long: the watchdog thread holds",
-    )
-    setpoint_watchdog_stall_grace_s: float = real(
-        0.0,
-        1.0,
-        "s",
-        file_default=0.1,
-        doc="the watchdog thread itself woke late (the whole process was stalled): the loop "
-        "gets this plus the lateness after the stall before the trip (0: trip at once)",
-    )
-    watchdog_then_land: bool = boolean(file_default=True)
-    hold_before_land_s: float = real(
-        0.0, 60.0, "s", file_default=2.0, doc="abort: PX4 Hold for this long, then PX4 Land"
-    )
-    # bad data from PX4 (every sample of its IMU or attitude dropped at the ingest, while
-    # they keep coming: fault row 26)
-    px4_data_hold_after_s: float = real(
-        0.05,
-        10.0,
-        "s",
-        default=0.5,
-        doc="suspend the task and hold on the estimate (mocap only); with mocap stale too: "
-        "PX4 Land",
-    )
-    px4_data_land_after_s: float = real(
-        0.1, 600.0, "s", default=5.0, doc="still bad: PX4 Land (the autopilot is suspect)"
-    )
-    px4_data_resume_after_s: float = real(
-        0.0, 30.0, "s", default=1.0, doc="good again this long: resume (as after mocap)"
-    )
-
-    def __post_init__(self) -> None:
-        lo, hi = self.prearm_height_range_m
-        if not hi > lo:
-            raise RuleError(
-                self,
-                "prearm_height_range_m",
-                lambda k: (
-                    f"{k('prearm_height_range_m')}: [{lo}, {hi}] must be [low, high] "
-                    "with high > low"
-                ),
-            )
-        out_of_order = [o for o in _SAFETY_ORDER if getattr(self, o[1]) <= getattr(self, o[0])]
-        if out_of_order:
-            lo_key, hi_key, why = out_of_order[0]
-            lo_s, hi_s = getattr(self, lo_key), getattr(self, hi_key)
-            raise RuleError(
-                self,
-                hi_key,
-                lambda k: f"{k(hi_key)}: {hi_s} must be > {k(lo_key)} = {lo_s} (s): {why}",
-            )
-        if not np.all(self.fence_max_enu_m > self.fence_min_enu_m):
-            raise RuleError(
-                self,
-                "fence_max_enu_m",
-                lambda k: (
-                    f"{k('fence_max_enu_m')}: must exceed {k('fence_min_enu_m')} on every axis"
-                ),
-            )
-        if self.thrust_max <= self.thrust_min:
-            raise RuleError(
-                self, "thrust_max", lambda k: f"{k('thrust_max')}: must exceed {k('thrust_min')}"
-            )
-        if self.abort_body_rate_rad_s < self.max_body_rate_rad_s:
-            raise RuleError(
-                self,
-                "abort_body_rate_rad_s",
-                lambda k: f"{k('abort_body_rate_rad_s')}: must be >= {k('max_body_rate_rad_s')}",
-            )
-
-
-#: ``(earlier, later, why)``: a later stage of a failsafe must come after the earlier one
-_SAFETY_ORDER = (
-    ("mocap_stale_s", "mocap_hold_after_s", "the service would hold before noticing"),
-    ("mocap_hold_after_s", "mocap_land_after_s", "it would land before holding"),
-    ("px4_data_hold_after_s", "px4_data_land_after_s", "it would land before holding"),
-)
-
-
-@settings
 class TelemetrySettings:
-    rate_hz: float = real(0.5, 200.0, "Hz", file_default=20.0)
+    rate_hz: float = real(0.5, 200.0, "Hz", file_default=20.0, doc="<namespace>/telemetry JSON")
 
 
 @settings
@@ -610,7 +474,9 @@ class CommandSettings:
     total_rate_hz: float = real(
         0.1, 10000.0, "1/s", default=100.0, doc="commands from all sources together"
     )
-    total_burst: int = integer(1, 100000, "commands", default=200)
+    total_burst: int = integer(
+        1, 100000, "commands", default=200, doc="... in a burst (bounds forged ids)"
+    )
     status_rate_hz: float = real(0.1, 1000.0, "1/s", default=20.0, doc="status per source")
     status_burst: int = integer(1, 10000, "queries", default=40)
     status_total_rate_hz: float = real(
@@ -640,9 +506,15 @@ class LogSettings:
     dir: Path | None = string(
         file_default="logs",
         convert=_absolute_or_none,
-        doc="MCAP flight logs (relative to the working directory); '' (None): no flight log",
+        doc='MCAP flight logs (relative to the working directory); "" (None): no flight log',
     )
-    flush_interval_s: float = real(0.05, 10.0, "s", file_default=1.0)
+    flush_interval_s: float = real(
+        0.05,
+        10.0,
+        "s",
+        file_default=1.0,
+        doc="chunk + fsync period: a crash loses at most this much",
+    )
     # size cap and disk full (companion.flightlog: "Size cap, rotation, disk full")
     max_file_mb: float = real(
         1.0,
@@ -662,14 +534,16 @@ class LogSettings:
     when_full: str = string(
         choices=LOG_WHEN_FULL,
         file_default="delete_oldest",
-        doc="at max_total_mb: delete the flight's oldest file (keep the newest), or stop logging",
+        doc="at max_total_mb: delete_oldest (of this flight's files, keep the newest) | stop "
+        "(logging)",
     )
     min_free_mb: float = real(
         0.0,
         1e6,
         "MiB",
         file_default=50.0,
-        doc="less free space on the log's disk: stop logging (resume with 1 MiB more)",
+        doc="less free space on the log's disk: stop logging, resume with 1 MiB more (PX4's "
+        "logger refuses to log when its SD card is this full)",
     )
     retry_s: float = real(
         0.5,
@@ -695,13 +569,13 @@ class LogSettings:
 @settings
 class DebugSettings:
     enable_stall_command: bool = boolean(
-        file_default=False, doc="`debug-stall S`: block the control loop S seconds"
+        file_default=False, doc="`debug-stall S` blocks the control loop S seconds"
     )
     enable_raise_command: bool = boolean(
-        file_default=False, doc="`debug-raise`: raise inside the control task"
+        file_default=False, doc="`debug-raise` raises inside the control task"
     )
     enable_planner_fault_command: bool = boolean(
-        default=False, doc="`debug-planner KIND N`: planner failures"
+        default=False, doc="`debug-planner fail|nan|infeasible N`: planner failures"
     )
 
 
@@ -709,4 +583,6 @@ class DebugSettings:
 class SystemdSettings:
     """``[systemd]`` (optional)."""
 
-    notify: bool = boolean(default=True, doc="READY=1 / WATCHDOG=1 on $NOTIFY_SOCKET")
+    notify: bool = boolean(
+        default=True, doc="READY=1 / WATCHDOG=1 on $NOTIFY_SOCKET when it is set"
+    )

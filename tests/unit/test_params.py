@@ -16,6 +16,7 @@ import pytest
 import companion.config
 import companion.mocap_config
 import companion.service.config
+import companion.service.safety_settings
 import companion.service.settings
 import sim.__main__
 import sim.autopilot.rate_control
@@ -42,7 +43,8 @@ from companion.params import (
 )
 from companion.section import ConfigError, Section
 from companion.service.config import load_service_config
-from companion.service.settings import SafetySettings, TelemetrySettings
+from companion.service.safety_settings import SafetySettings
+from companion.service.settings import TelemetrySettings
 from sim.autopilot.settings import AutopilotConfig
 from sim.mocap_model import MocapConfig
 
@@ -52,6 +54,7 @@ MODULES = [
     companion.config,
     companion.mocap_config,
     companion.service.config,
+    companion.service.safety_settings,
     companion.service.settings,
     sim.__main__,
     sim.autopilot.rate_control,
