@@ -33,7 +33,16 @@ from companion.io.rmw_zenoh import (
     type_hash_error,
 )
 from companion.keyexpr import key_expr_error
-from companion.params import check_fields, integer, load, read_field, real, settings, string
+from companion.params import (
+    Param,
+    check_fields,
+    integer,
+    load,
+    read_field,
+    real,
+    settings,
+    string,
+)
 from companion.section import RuleError, Section
 
 DEFAULT_BODY = "quad"
@@ -46,6 +55,9 @@ def default_key(body: str = DEFAULT_BODY) -> str:
 
 #: The default ROS 2 topic of format ``rmw_zenoh`` (vrpn_mocap's ``/vrpn_mocap/<body>/pose``).
 DEFAULT_TOPIC = f"/vrpn_mocap/{DEFAULT_BODY}/pose"
+#: ``[mocap] body``: no field of its own, it only names the default key
+#: (:meth:`MocapIngestConfig.from_section`).
+BODY_KEY = Param("string", default=DEFAULT_BODY, doc="key mocap/<body>/pose unless `key` is given")
 #: The keys of ``[mocap]`` that only format ``rmw_zenoh`` reads.
 RMW_ZENOH_KEYS = ("domain_id", "topic", "type_hash")
 
@@ -193,5 +205,5 @@ class MocapIngestConfig:
                 f"{s.key(given[0])} is read with format = 'rmw_zenoh' only; "
                 f"{s.key('format')} is 'bridge' (set format = 'rmw_zenoh')",
             )
-        body = s.string("body", default=DEFAULT_BODY)  # only names the default key
+        body = BODY_KEY.read(s, "body")
         return load(cls, s, key=read_field(cls, s, "key", default=default_key(body)))

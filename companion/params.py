@@ -325,6 +325,11 @@ def declared(cls: type) -> Iterator[tuple[str, Param]]:
             yield f.name, param
 
 
+def file_keys(cls: type) -> dict[str, Param]:
+    """The declaration of each key a file holds for dataclass ``cls``, by TOML key."""
+    return {p.key or name: p for name, p in declared(cls) if p.in_file}
+
+
 def param_of(cls: type, name: str) -> Param:
     """The declaration of field ``name`` of ``cls``."""
     for field_name, param in declared(cls):

@@ -222,7 +222,7 @@ class MavlinkSettings:
         2,
         "index",
         default=1,
-        doc="the MAVLink instance (MAV_<i>_*) the companion is wired to (TELEM2 = 1)",
+        doc="MAV_<i>_* instance of the companion's link (TELEM2 = 1)",
     )
     px4_has_rc: bool = boolean(
         default=False,
@@ -421,7 +421,7 @@ class MissionSettings:
         "s",
         file_default=1.2,
         doc="setpoints streamed before offboard is requested (PX4 v1.15 needs only one newer "
-        "than COM_OF_LOSS_T; older PX4 documentation asks > 1 s, which this keeps)",
+        "than COM_OF_LOSS_T; older PX4 documentation asks for more than 1 s, which this keeps)",
     )
     offboard_start_timeout_s: float = real(0.5, 30.0, "s", file_default=5.0)
     takeoff_timeout_s: float = real(
