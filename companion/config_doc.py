@@ -22,23 +22,9 @@ import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from companion.io.rmw_zenoh import Ros2Settings
-from companion.mocap_config import BODY_KEY, MocapIngestConfig
+from companion.mocap_config import BODY_KEY
 from companion.params import file_keys
-from companion.service.config import DEFAULT_CONFIG
-from companion.service.safety_settings import SafetySettings
-from companion.service.settings import (
-    CommandSettings,
-    ControlSettings,
-    DebugSettings,
-    LogSettings,
-    MavlinkSettings,
-    MissionSettings,
-    SystemdSettings,
-    TelemetrySettings,
-    VehicleFiles,
-    ZenohSettings,
-)
+from companion.service.config import DEFAULT_CONFIG, TABLES
 
 #: Comments start in this column (0-based) when the ``key = value`` before them is shorter.
 COLUMN = 31
@@ -53,22 +39,7 @@ _CONTINUED = re.compile(r"^\s+#")
 def service_docs() -> dict[str, dict[str, str]]:
     """The doc of every key of each table of the service config (:func:`load_service_config
     <companion.service.config.load_service_config>`), by table and TOML key."""
-    tables: dict[str, type] = {
-        "vehicle": VehicleFiles,
-        "control": ControlSettings,
-        "mavlink": MavlinkSettings,
-        "mocap": MocapIngestConfig,
-        "zenoh": ZenohSettings,
-        "mission": MissionSettings,
-        "safety": SafetySettings,
-        "telemetry": TelemetrySettings,
-        "commands": CommandSettings,
-        "ros2": Ros2Settings,
-        "log": LogSettings,
-        "debug": DebugSettings,
-        "systemd": SystemdSettings,
-    }
-    docs = {name: {k: p.doc for k, p in file_keys(cls).items()} for name, cls in tables.items()}
+    docs = {name: {k: p.doc for k, p in file_keys(cls).items()} for name, cls in TABLES.items()}
     docs["mocap"]["body"] = BODY_KEY.doc
     return docs
 

@@ -83,6 +83,25 @@ class ServiceConfig:
         check_namespace(self, self.namespace)
 
 
+#: The settings class of each table of the file (:mod:`companion.config_doc` writes the
+#: comments of their keys).
+TABLES: dict[str, type] = {
+    "vehicle": VehicleFiles,
+    "control": ControlSettings,
+    "mavlink": MavlinkSettings,
+    "mocap": MocapIngestConfig,
+    "zenoh": ZenohSettings,
+    "mission": MissionSettings,
+    "safety": SafetySettings,
+    "telemetry": TelemetrySettings,
+    "commands": CommandSettings,
+    "ros2": Ros2Settings,
+    "log": LogSettings,
+    "debug": DebugSettings,
+    "systemd": SystemdSettings,
+}
+
+
 def _resolve(s: Section, name: str, value: str) -> str | Path:
     """A ``.toml`` path is taken relative to the config file the key is in; a bare name is
     looked up in the project's ``config/`` folders by the loaders."""
