@@ -12,8 +12,8 @@ The tables, their keys and the rules between keys are declared in
 :mod:`companion.service.settings`; this module reads the file, its parts (the vehicle,
 gain, planner and estimator files) and builds :class:`ServiceConfig`.
 
-Pure: no I/O library is imported (:mod:`companion.service.safety` relies on it); Zenoh
-keys are checked by :mod:`companion.keyexpr`.
+Pure: it reads files, and no I/O library is imported (:mod:`companion.service.safety`
+relies on it).
 """
 
 from __future__ import annotations
