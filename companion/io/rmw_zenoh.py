@@ -75,7 +75,7 @@ import enum
 import re
 import struct
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Final
+from typing import Final
 
 import xxhash
 
@@ -89,10 +89,7 @@ from companion.params import (
     settings,
     string,
 )
-from companion.section import RuleError
-
-if TYPE_CHECKING:
-    from companion.section import Section
+from companion.section import RuleError, Section
 
 #: The liveliness tokens' admin space (``liveliness_utils.cpp`` ``ADMIN_SPACE``).
 ADMIN_SPACE: Final = "@ros2_lv"
