@@ -190,18 +190,25 @@ class VehicleParams:
         motors = sorted((load(Motor, m) for m in s.tables("motors")), key=lambda m: m.number)
         max_thrust_N = 4.0 * v["c_T_N_s2"] * v["rotor_speed_max_rad_s"] ** 2
         curve = load(ThrustCurve, s.table("thrust_curve"), max_thrust_N=max_thrust_N)
-        px4 = s.optional_table("px4")
-        px4_params: list[tuple[str, float]] = []
-        if px4 is not None:
-            for name in px4.names():
-                if not re.fullmatch(r"[A-Z][A-Z0-9_]{0,15}", name):
-                    raise px4.error(name, f"{px4.key(name)} is not a PX4 parameter name")
-                px4_params.append((name, px4.number(name, -1e9, 1e9, "PX4 units")))
-            px4.done()
+        px4_params = tuple(load_px4_params(s, "px4").items())
         s.done()
-        return build(
-            cls, s, **v, motors=tuple(motors), thrust_curve=curve, px4_params=tuple(px4_params)
-        )
+        return build(cls, s, **v, motors=tuple(motors), thrust_curve=curve, px4_params=px4_params)
+
+
+def load_px4_params(s: Section, name: str) -> dict[str, float]:
+    """The optional table ``[name]`` of PX4 parameters (a vehicle's ``[px4]``, the simulated
+    autopilot's ``[params]``): names as PX4 spells them (upper case, at most 16
+    characters), each a number; checked against PX4's parameter table where they are set."""
+    t = s.optional_table(name)
+    if t is None:
+        return {}
+    out: dict[str, float] = {}
+    for key in t.names():
+        if not re.fullmatch(r"[A-Z][A-Z0-9_]{0,15}", key):
+            raise t.error(key, f"{t.key(key)} is not a PX4 parameter name")
+        out[key] = t.number(key, -1e9, 1e9, "PX4 units")
+    t.done()
+    return out
 
 
 def load_vehicle(path_or_name: str | Path) -> VehicleParams:

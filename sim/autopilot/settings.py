@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import field, replace
 from pathlib import Path
 
-from companion.config import CONFIG_DIR
+from companion.config import CONFIG_DIR, load_px4_params
 from companion.params import (
     boolean,
     check_fields,
@@ -123,21 +123,10 @@ def load_autopilot_config(path_or_name: str | Path = "autopilot") -> AutopilotCo
     t = s.optional_table("imu_errors")
     imu_errors = ImuErrors() if t is None else load(ImuErrors, t)
     cfg = load(
-        AutopilotConfig, s.table("autopilot"), params=_params_table(s), imu_errors=imu_errors
+        AutopilotConfig,
+        s.table("autopilot"),
+        params=load_px4_params(s, "params"),
+        imu_errors=imu_errors,
     )
     s.done()
     return cfg
-
-
-def _params_table(s: Section) -> dict[str, float]:
-    t = s.optional_table("params")
-    if t is None:
-        return {}
-    out: dict[str, float] = {}
-    for name in t.names():  # checked against the parameter table when the vehicle starts
-        out[name] = t.number(name, -1e9, 1e9, "PX4 parameter")
-    t.done()
-    for name in out:
-        if len(name) > 16 or not name.replace("_", "").isalnum() or name.upper() != name:
-            raise t.error(name, f"params.{name}: not a PX4 name")
-    return out

@@ -134,3 +134,20 @@ def test_thrust_curve_round_trip() -> None:
     # linear curve: hover of 1.5 kg is weight / max thrust
     assert math.isclose(tc.normalised_from_newtons(v.weight_N), v.weight_N / tc.max_thrust_N)
     assert tc.normalised_from_newtons(1e9) == 1.0 and tc.normalised_from_newtons(-5.0) == 0.0
+
+
+def test_px4_parameter_tables_share_one_reader() -> None:
+    """A vehicle's ``[px4]`` and the simulated autopilot's ``[params]``: PX4 names, numbers."""
+    from companion.config import load_px4_params
+    from companion.section import Section
+
+    s = Section({"params": {"COM_OF_LOSS_T": 0.5, "MC_ROLLRATE_P": 1}}, "t.toml")
+    assert load_px4_params(s, "params") == {"COM_OF_LOSS_T": 0.5, "MC_ROLLRATE_P": 1.0}
+    assert load_px4_params(Section({}, "t.toml"), "px4") == {}
+    for bad, match in (
+        ({"mc_p": 1.0}, r"t\.toml: params\.mc_p is not a PX4 parameter name"),
+        ({"A_NAME_LONGER_THAN_16": 1.0}, r"is not a PX4 parameter name"),
+        ({"MC_P": "high"}, r"params\.MC_P = 'high' is not a number \(PX4 units\)"),
+    ):
+        with pytest.raises(ConfigError, match=match):
+            load_px4_params(Section({"params": bad}, "t.toml"), "params")
