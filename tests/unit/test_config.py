@@ -12,10 +12,11 @@ from companion.config import (
     CONFIG_DIR,
     load_gains,
     load_planner,
+    load_px4_params,
     load_vehicle,
     matched_geometric_gains,
 )
-from companion.section import ConfigError
+from companion.section import ConfigError, Section
 
 pytestmark = pytest.mark.unit
 
@@ -138,9 +139,6 @@ def test_thrust_curve_round_trip() -> None:
 
 def test_px4_parameter_tables_share_one_reader() -> None:
     """A vehicle's ``[px4]`` and the simulated autopilot's ``[params]``: PX4 names, numbers."""
-    from companion.config import load_px4_params
-    from companion.section import Section
-
     s = Section({"params": {"COM_OF_LOSS_T": 0.5, "MC_ROLLRATE_P": 1}}, "t.toml")
     assert load_px4_params(s, "params") == {"COM_OF_LOSS_T": 0.5, "MC_ROLLRATE_P": 1.0}
     assert load_px4_params(Section({}, "t.toml"), "px4") == {}
