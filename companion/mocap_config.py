@@ -33,8 +33,17 @@ from companion.io.rmw_zenoh import (
     type_hash_error,
 )
 from companion.keyexpr import key_expr_error
-from companion.params import check_fields, integer, load, read_field, real, settings, string
-from companion.section import Section
+from companion.params import (
+    Param,
+    check_fields,
+    integer,
+    load,
+    read_field,
+    real,
+    settings,
+    string,
+)
+from companion.section import RuleError, Section
 
 DEFAULT_BODY = "quad"
 
@@ -46,6 +55,9 @@ def default_key(body: str = DEFAULT_BODY) -> str:
 
 #: The default ROS 2 topic of format ``rmw_zenoh`` (vrpn_mocap's ``/vrpn_mocap/<body>/pose``).
 DEFAULT_TOPIC = f"/vrpn_mocap/{DEFAULT_BODY}/pose"
+#: ``[mocap] body``: no field of its own, it only names the default key
+#: (:meth:`MocapIngestConfig.from_section`).
+BODY_KEY = Param("string", default=DEFAULT_BODY, doc="key mocap/<body>/pose unless `key` is given")
 #: The keys of ``[mocap]`` that only format ``rmw_zenoh`` reads.
 RMW_ZENOH_KEYS = ("domain_id", "topic", "type_hash")
 
@@ -86,19 +98,26 @@ class MocapIngestConfig:
         choices=[m.value for m in MocapFormat],
         default="bridge",
         convert=MocapFormat,
-        doc="bridge: CDR on `key` (zenoh-bridge-ros2dds); rmw_zenoh: a ROS 2 driver on "
-        "rmw_zenoh (domain_id, topic, type_hash)",
+        doc="bridge: CDR PoseStamped on `key` (zenoh-bridge-ros2dds's form); rmw_zenoh: from "
+        "a ROS 2 driver on rmw_zenoh_cpp, no bridge (key "
+        "<domain_id>/<topic>/geometry_msgs::msg::dds_::PoseStamped_/<hash>; `body` and "
+        "`key` unused), with domain_id, topic and type_hash",
     )
-    domain_id: int = integer(0, MAX_DOMAIN_ID, "ROS_DOMAIN_ID", default=0, doc="rmw_zenoh")
-    topic: str = string(default=DEFAULT_TOPIC, doc="rmw_zenoh: the fully qualified ROS topic")
+    domain_id: int = integer(
+        0, MAX_DOMAIN_ID, "ROS_DOMAIN_ID", default=0, doc="rmw_zenoh: ROS_DOMAIN_ID of the driver"
+    )
+    topic: str = string(
+        default=DEFAULT_TOPIC, doc="rmw_zenoh: its PoseStamped topic, fully qualified"
+    )
     type_hash: str = string(
-        default=POSE_STAMPED_TYPE_HASH, doc="rmw_zenoh: RIHS01_... to match, or '*' for any"
+        default=POSE_STAMPED_TYPE_HASH,
+        doc="rmw_zenoh: RIHS01_... to match (default: PoseStamped's), or * for any",
     )
     frame: MocapFrame = string(
         choices=[m.value for m in MocapFrame],
         default="enu",
         convert=MocapFrame,
-        doc="frame the mocap system reports in",
+        doc="frame the mocap system reports in: enu | ned | yup",
     )
     expected_frame_id: str | None = string(
         default="",
@@ -107,7 +126,12 @@ class MocapIngestConfig:
         doc="header.frame_id to require; '' (None): accept any",
     )
     stamp_mode: StampMode = string(
-        choices=[m.value for m in StampMode], default="realtime", convert=StampMode
+        choices=[m.value for m in StampMode],
+        default="realtime",
+        convert=StampMode,
+        doc="realtime: header stamps on CLOCK_REALTIME (same host / NTP / PTP); estimate: the"
+        " sender's clock is unrelated, its offset is estimated from the arrivals "
+        "(min-filter)",
     )
     min_latency_s: float = real(0.0, 1.0, "s", default=0.0, doc="estimate mode: known minimum")
     offset_window_s: float = real(
@@ -139,15 +163,23 @@ class MocapIngestConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        why = key_expr_error(self.key)
+        key = self.key
+        why = key_expr_error(key)
         if why is not None:
-            raise ValueError(f"MocapIngestConfig.key = {self.key!r} is not a Zenoh key: {why}")
-        why = ros_name_error(self.topic)
-        if why is not None:
-            raise ValueError(f"MocapIngestConfig.topic: {why}")
-        why = type_hash_error(self.type_hash, allow_any=True)
-        if why is not None:
-            raise ValueError(f"MocapIngestConfig.type_hash: {why}")
+            raise RuleError(
+                self, "key", lambda k: f"{k('key')} = {key!r} is not a Zenoh key: {why}"
+            )
+        not_ros = [
+            (name, why)
+            for name, why in (
+                ("topic", ros_name_error(self.topic)),
+                ("type_hash", type_hash_error(self.type_hash, allow_any=True)),
+            )
+            if why is not None
+        ]
+        if not_ros:
+            name, reason = not_ros[0]
+            raise RuleError(self, name, lambda k: f"{k(name)}: {reason}")
 
     @property
     def subscribe_key(self) -> str:
@@ -162,30 +194,16 @@ class MocapIngestConfig:
 
         Keys: ``body`` (default ``quad``), ``key`` (default ``mocap/<body>/pose``) and the
         declared fields above (``frame_id`` for ``expected_frame_id``). With ``format =
-        "rmw_zenoh"``, ``topic`` and ``type_hash`` are checked here (naming the key), and
-        ``body``/``key`` are read but not used (module docstring).
+        "rmw_zenoh"``, ``body``/``key`` are read but not used (module docstring); the
+        rmw_zenoh keys given with ``format = "bridge"`` are refused.
         """
         fmt = read_field(cls, s, "format")
-        if fmt is MocapFormat.BRIDGE:
-            given = [k for k in RMW_ZENOH_KEYS if s.has(k)]
-            if given:
-                raise s.error(
-                    given[0],
-                    f"{s.key(given[0])} is read with format = 'rmw_zenoh' only; "
-                    f"{s.key('format')} is 'bridge' (set format = 'rmw_zenoh')",
-                )
-        else:
-            topic = read_field(cls, s, "topic")
-            why = ros_name_error(topic)
-            if why is not None:
-                raise s.error("topic", f"{s.key('topic')}: {why}")
-            type_hash = read_field(cls, s, "type_hash")
-            why = type_hash_error(type_hash, allow_any=True)
-            if why is not None:
-                raise s.error("type_hash", f"{s.key('type_hash')}: {why}")
-        body = s.string("body", default=DEFAULT_BODY)  # only names the default key
-        key = read_field(cls, s, "key", default=default_key(body))
-        why = key_expr_error(key)
-        if why is not None:
-            raise s.error("key", f"{s.key('key')} = {key!r} is not a Zenoh key: {why}")
-        return load(cls, s, key=key)
+        given = [k for k in RMW_ZENOH_KEYS if s.has(k)]
+        if fmt is MocapFormat.BRIDGE and given:
+            raise s.error(
+                given[0],
+                f"{s.key(given[0])} is read with format = 'rmw_zenoh' only; "
+                f"{s.key('format')} is 'bridge' (set format = 'rmw_zenoh')",
+            )
+        body = BODY_KEY.read(s, "body")
+        return load(cls, s, key=read_field(cls, s, "key", default=default_key(body)))

@@ -75,7 +75,7 @@ import enum
 import re
 import struct
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Final
+from typing import Final
 
 import xxhash
 
@@ -85,14 +85,11 @@ from companion.params import (
     check_fields,
     integer,
     load,
-    read_field,
     real,
     settings,
     string,
 )
-
-if TYPE_CHECKING:
-    from companion.section import Section
+from companion.section import RuleError, Section
 
 #: The liveliness tokens' admin space (``liveliness_utils.cpp`` ``ADMIN_SPACE``).
 ADMIN_SPACE: Final = "@ros2_lv"
@@ -549,31 +546,34 @@ class Ros2Settings:
     the way an rmw_zenoh publisher does (:class:`companion.io.rmw_session.OdometryPublisher`),
     so rviz and ``ros2 topic echo`` (on ``RMW_IMPLEMENTATION=rmw_zenoh_cpp``) see it."""
 
-    publish_odometry: bool = boolean(default=False, doc="publish the estimate as Odometry")
-    domain_id: int = integer(0, MAX_DOMAIN_ID, "ROS_DOMAIN_ID", default=0)
-    topic: str = string(default="", doc="fully qualified topic; '' = /<namespace>/odom")
-    frame_id: str = string(default="world", doc="header.frame_id: the world (ENU) frame")
-    child_frame_id: str = string(default="base_link", doc="the body (FLU) frame")
+    publish_odometry: bool = boolean(
+        default=False,
+        doc="publish the estimate as nav_msgs/msg/Odometry (rviz, `ros2 topic echo` on rmw_zenoh)",
+    )
+    domain_id: int = integer(0, MAX_DOMAIN_ID, "ROS_DOMAIN_ID", default=0, doc="ROS_DOMAIN_ID")
+    topic: str = string(default="", doc='fully qualified topic; "" = /<namespace>/odom')
+    frame_id: str = string(
+        default="world", doc="header.frame_id: the world frame (ENU, as REP-103)"
+    )
+    child_frame_id: str = string(
+        default="base_link", doc="the body frame (FLU); the twist is given in it"
+    )
     rate_hz: float = real(1.0, 200.0, "Hz", default=50.0, doc="odometry messages per second")
 
     def __post_init__(self) -> None:
         check_fields(self)
-        if self.topic:
-            why = ros_name_error(self.topic)
-            if why is not None:
-                raise ValueError(f"Ros2Settings.topic: {why}")
-        for name in ("frame_id", "child_frame_id"):
-            if "\x00" in getattr(self, name):
-                raise ValueError(f"Ros2Settings.{name} holds a NUL character")
+        why = None if not self.topic else ros_name_error(self.topic)
+        if why is not None:
+            raise RuleError(self, "topic", lambda k: f"{k('topic')}: {why}")
+        with_nul = [n for n in ("frame_id", "child_frame_id") if "\x00" in getattr(self, n)]
+        if with_nul:
+            name = with_nul[0]
+            raise RuleError(self, name, lambda k: f"{k(name)} holds a NUL character")
 
     @classmethod
     def from_section(cls, s: Section) -> Ros2Settings:
         """Read ``[ros2]``; a topic that is not a fully qualified ROS name is refused
         naming the key, as are unknown keys (:meth:`Section.done`)."""
-        topic = read_field(cls, s, "topic")
-        why = None if not topic else ros_name_error(topic)
-        if why is not None:
-            raise s.error("topic", f"{s.key('topic')}: {why}")
         return load(cls, s)
 
     def topic_for(self, namespace: str) -> str:

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 from companion.estimation.estimator import EstimatorHealth, StateEstimator
 from companion.io.px4link.protocol import Px4State
-from companion.service.config import SafetySettings
 from companion.service.safety import FrozenMocapDetector
+from companion.service.safety_settings import SafetySettings
 from companion.types import ImuSample, MocapSample, VehicleState
 
 #: What the director and the safety layer read of PX4: the PX4 link's read side

@@ -22,7 +22,7 @@
   (hold on the estimate), ``resume``, ``land`` (PX4 Land) or ``abort`` (PX4 Hold, then
   Land): every rule yields a candidate, the most severe wins (the enum's order).
 
-Thresholds: :class:`companion.service.config.SafetySettings` (``[safety]``).
+Thresholds: :class:`companion.service.safety_settings.SafetySettings` (``[safety]``).
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ from companion import frames
 from companion.config import GRAVITY_M_S2
 from companion.frames import Quat, Vec3
 from companion.io.px4 import Setpoint
-from companion.service.config import SafetySettings
 from companion.service.lifecycle import CONTROLLING, State
+from companion.service.safety_settings import SafetySettings
 from companion.types import ImuSample, MocapSample, VehicleState
 
 # --- attitude agreement ------------------------------------------------------------------
@@ -330,7 +330,7 @@ class SupervisorInputs:
     nonfinite_streak: int
     thrust_saturated: bool = False  # the last demand saturated (OutputGuard.saturated)
     #: how long PX4's IMU or attitude has delivered only samples rejected at the ingest
-    #: (companion.io.vehicle.VehicleLink.px4_data_bad), and what
+    #: (companion.io.px4link.protocol.Px4State.px4_data_bad), and what
     px4_data_bad_s: float = 0.0
     px4_data_bad_why: str = ""
 
