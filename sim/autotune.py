@@ -205,7 +205,7 @@ def record_axis(
     from sim.autopilot.position_control import MpcParams, PositionController, PositionSetpoint
     from sim.disturbances import Disturbances
     from sim.imu_model import ImuErrorModel
-    from sim.vehicle import make_physics
+    from sim.physics import make_physics
 
     hz = inner.loop_rate_hz
     dt = 1.0 / hz

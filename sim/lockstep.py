@@ -68,8 +68,9 @@ from companion.types import (
     VehicleState,
 )
 from sim.autopilot.rate_control import InnerLoopParams
+from sim.physics import make_physics
 from sim.scenario import Scenario
-from sim.vehicle import TrueVehicle, make_physics
+from sim.vehicle import TrueVehicle
 
 PHYSICS_HZ = 400
 INNER_HZ = 400

@@ -36,7 +36,8 @@ from sim.autopilot.modes import FlightMode
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.vehicle import AutopilotStatus, PX4Vehicle
 from sim.disturbances import Environment
-from sim.vehicle import PhysicsModel, TrueVehicle, make_physics, physics_name
+from sim.physics import make_physics, physics_name
+from sim.vehicle import PhysicsModel, TrueVehicle
 
 T = TypeVar("T")
 
