@@ -11,25 +11,29 @@ What it emulates:
 * offboard setpoints flown by kind: body rates + thrust into the rate loop, attitude +
   thrust into the attitude loop, position / velocity / acceleration into position
   control, per-motor actuator commands straight to the ESCs (``THR_MDL_FAC`` curve);
-* the modes' setpoints (from :meth:`~sim.autopilot.vehicle.PX4Vehicle.enter_mode`) into
-  position control: Hold and Position hold where they began, Takeoff climbs at
+* the modes' setpoints (:func:`mode_entry`, at
+  :meth:`~sim.autopilot.vehicle.PX4Vehicle.enter_mode`) into position control: Hold and
+  Position hold where they began, Takeoff climbs at
   ``MPC_TKO_SPEED`` and holds ``MIS_TAKEOFF_ALT`` above its start, Land descends at
   ``MPC_LAND_SPEED`` (PX4's "Descend" without a valid position); landed, outside Takeoff,
   the rate loop runs at zero thrust.
+
+The cascade reads its vehicle through :class:`CascadeVehicle` (mode, setpoints, estimate,
+land detector), not through the vehicle's class.
 """
 
 from __future__ import annotations
 
 import math
-import typing
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from companion.config import VehicleParams
 from companion.frames import enu_to_ned
-from sim.autopilot.modes import FlightMode
+from sim.autopilot.ekf import PositionEstimate
+from sim.autopilot.modes import FlightMode, LandDetector
 from sim.autopilot.params import ParamSpec, ParamStore
 from sim.autopilot.position_control import (
     AttitudeThrust,
@@ -37,9 +41,33 @@ from sim.autopilot.position_control import (
     PositionController,
     PositionSetpoint,
 )
+from sim.autopilot.setpoints import OffboardSetpoint
+from sim.autopilot.settings import AutopilotConfig
+from sim.vehicle import PhysicsModel
 
-if typing.TYPE_CHECKING:
-    from sim.autopilot.vehicle import PX4Vehicle
+
+class CascadeVehicle(Protocol):
+    """What :class:`ControlCascade` reads of its vehicle (and the mode setpoint it moves
+    on, ``hold_sp``); :class:`sim.autopilot.vehicle.PX4Vehicle` is one."""
+
+    config: AutopilotConfig
+    told: VehicleParams
+    params: ParamStore
+    physics: PhysicsModel
+    land_detector: LandDetector
+    armed: bool
+    mode: FlightMode
+    sp: OffboardSetpoint | None
+    hold_sp: PositionSetpoint | None
+    rtl_target_ned: tuple[float, float, float] | None
+    takeoff_target_z_ned: float
+
+    @property
+    def estimate(self) -> PositionEstimate: ...
+
+    def enter_mode(self, mode: FlightMode) -> None: ...
+
+    def climb_rate_control(self) -> tuple[bool, bool]: ...
 
 
 # --- inner loop (PX4 rate / attitude control, by the "Simulator" issue) ----------------------
@@ -86,11 +114,11 @@ def mpc_params(params: ParamStore) -> MpcParams:
 
 class ControlCascade:
     """The position, attitude and rate controllers and the ESC map of the
-    :class:`PX4Vehicle` it belongs to, and what they last commanded (``thrust_cmd``, which
+    vehicle it belongs to, and what they last commanded (``thrust_cmd``, which
     the land detector and the battery read; ``att_sp``, which ATTITUDE_TARGET reports).
     Reads the vehicle's mode, setpoints, estimate and land detector."""
 
-    def __init__(self, vehicle: PX4Vehicle, inner_loop: tuple[Any, Any, Any]) -> None:
+    def __init__(self, vehicle: CascadeVehicle, inner_loop: tuple[Any, Any, Any]) -> None:
         self.vehicle = vehicle
         self.rc_params, self.att_ctrl, self.rate_ctrl = inner_loop
         self.pos_ctrl = PositionController(mpc_params(vehicle.params))
@@ -300,11 +328,78 @@ class ControlCascade:
         return np.asarray(esc.rotor_speed_rad_s(result.motor_norm), dtype=float)
 
 
+@dataclass(frozen=True)
+class ModeEntry:
+    """Where a mode starts (:func:`mode_entry`): its position-control setpoint, and for
+    Return and Takeoff their targets (``None``: the mode has none, the vehicle's stays)."""
+
+    hold_sp: PositionSetpoint
+    rtl_target_ned: tuple[float, float, float] | None = None
+    takeoff_target_z_ned: float | None = None
+
+
+def mode_entry(
+    mode: FlightMode,
+    p_ned: np.ndarray,
+    yaw_rad: float,
+    params: ParamStore,
+    home_ned: np.ndarray | None,
+) -> ModeEntry | None:
+    """The setpoint a mode starts from at the estimated position ``p_ned`` and heading
+    ``yaw_rad``; ``None`` for a mode without one (Offboard, Stabilized, Termination)."""
+    p = p_ned
+    if mode in (FlightMode.HOLD, FlightMode.POSCTL):
+        return ModeEntry(
+            PositionSetpoint(
+                p_ned_m=(float(p[0]), float(p[1]), float(p[2])),
+                v_ned_m_s=(0.0, 0.0, 0.0),
+                yaw_rad=yaw_rad,
+            )
+        )
+    if mode in (FlightMode.LAND, FlightMode.DESCEND):
+        return ModeEntry(
+            PositionSetpoint(
+                p_ned_m=(float(p[0]), float(p[1]), math.nan),
+                v_ned_m_s=(0.0, 0.0, params.get("MPC_LAND_SPEED")),
+                yaw_rad=yaw_rad,
+            )
+        )
+    if mode is FlightMode.ALTCTL:
+        # Altitude with centred sticks (no RC: PX4's Sticks are zero): level, no
+        # horizontal control (it drifts), the altitude held
+        return ModeEntry(
+            PositionSetpoint(
+                p_ned_m=(math.nan, math.nan, float(p[2])),
+                a_ned_m_s2=(0.0, 0.0, math.nan),
+                yaw_rad=yaw_rad,
+            )
+        )
+    if mode is FlightMode.RTL:
+        # Return (navigator RTL, simplified): climb to RTL_RETURN_ALT above home, fly
+        # home at that altitude, then land there
+        home = home_ned if home_ned is not None else p
+        z_ret = min(float(p[2]), float(home[2]) - params.get("RTL_RETURN_ALT"))
+        return ModeEntry(
+            PositionSetpoint(p_ned_m=(float(p[0]), float(p[1]), z_ret), yaw_rad=yaw_rad),
+            rtl_target_ned=(float(home[0]), float(home[1]), z_ret),
+        )
+    if mode is FlightMode.TAKEOFF:
+        return ModeEntry(
+            PositionSetpoint(
+                p_ned_m=(float(p[0]), float(p[1]), math.nan),
+                v_ned_m_s=(0.0, 0.0, -params.get("MPC_TKO_SPEED")),
+                yaw_rad=yaw_rad,
+            ),
+            takeoff_target_z_ned=float(p[2]) - params.get("MIS_TAKEOFF_ALT"),
+        )
+    return None
+
+
 def _rtl_setpoint(
     sp: PositionSetpoint,
     target_ned: tuple[float, float, float],
     p_ned: np.ndarray,
-    vehicle: PX4Vehicle,
+    vehicle: CascadeVehicle,
 ) -> PositionSetpoint:
     """Return's phases: climb where it is to the return altitude, then fly to home at that
     altitude, then descend at ``MPC_LAND_SPEED`` (the land detector ends it)."""

@@ -39,6 +39,7 @@ from __future__ import annotations
 import functools
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,6 +72,18 @@ class EstimatorParams:
     evp_gate_sd: float = 5.0  # EKF2_EVP_GATE
     #: EKF2_DELAY_MAX: a sample older than this plus 100 ms at arrival is never fused
     delay_max_s: float = 0.2
+
+    @classmethod
+    def from_px4(cls, param: Callable[[str], float]) -> EstimatorParams:
+        """From PX4's EKF2_* parameters (``param``: a name's value, in PX4's units)."""
+        return cls(
+            ev_ctrl=int(param("EKF2_EV_CTRL")),
+            no_aid_timeout_s=param("EKF2_NOAID_TOUT") * 1e-6,
+            ev_delay_s=param("EKF2_EV_DELAY") * 1e-3,
+            evp_noise_m=param("EKF2_EVP_NOISE"),
+            evp_gate_sd=param("EKF2_EVP_GATE"),
+            delay_max_s=param("EKF2_DELAY_MAX") * 1e-3,
+        )
 
 
 @functools.lru_cache(maxsize=64)

@@ -1,6 +1,7 @@
 """The MAVLink the shim receives (:class:`MessageHandlers`, a part of
 :class:`sim.autopilot.vehicle.PX4Vehicle`): commands, the PARAM protocol, offboard
-setpoints, external vision.
+setpoints, external vision. It acts on the vehicle through :class:`HandlerVehicle`, the
+commander state and calls it needs, not through the vehicle's class.
 
 What it emulates:
 
@@ -22,22 +23,23 @@ from __future__ import annotations
 
 import math
 import typing
+from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from companion.frames import wrap_angle
 from sim.autopilot import modes
-from sim.autopilot.link import mavlink
+from sim.autopilot.ekf import PositionEstimate, VisionEstimator
+from sim.autopilot.link import MavlinkLink, mavlink
 from sim.autopilot.modes import FlightMode
-from sim.autopilot.params import decode_value, encode_value
+from sim.autopilot.params import ParamStore, decode_value, encode_value
 from sim.autopilot.position_control import PositionSetpoint
-from sim.autopilot.telemetry import DEFAULT_STREAM_RATES_HZ
-
-if typing.TYPE_CHECKING:
-    from sim.autopilot.vehicle import PX4Vehicle
+from sim.autopilot.setpoints import OffboardSetpoint
+from sim.autopilot.settings import AutopilotConfig
+from sim.autopilot.telemetry import DEFAULT_STREAM_RATES_HZ, TelemetryStreams
+from sim.autopilot.timesync import Timesync
 
 M = mavlink  # MAVLink constants
 # MAV_RESULT (typed: pymavlink's constants are untyped)
@@ -74,25 +76,61 @@ def _field_values(msg: Any, fields: tuple[str, ...]) -> tuple[float, ...]:
     return tuple(out)
 
 
-@dataclass
-class OffboardSetpoint:
-    """The last offboard setpoint (PX4 switches control on the last message type)."""
+class HandlerVehicle(Protocol):
+    """What :class:`MessageHandlers` reads, writes and calls on its vehicle (PX4's
+    commander, estimator and link state); :class:`sim.autopilot.vehicle.PX4Vehicle` is one."""
 
-    kind: str  # "rates", "attitude", "actuators" or "position"
-    t_s: float
-    omega_frd_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    q_ned_frd: np.ndarray | None = None
-    thrust_norm: float = 0.0
-    #: "actuators" (PX4 1.13 actuator_controls_0): normalised roll, pitch, yaw torque, FRD
-    torque_norm_frd: np.ndarray | None = None
-    position: PositionSetpoint | None = None
+    config: AutopilotConfig
+    link: MavlinkLink
+    telemetry: TelemetryStreams
+    params: ParamStore
+    estimator: VisionEstimator
+    offboard: modes.OffboardSignal
+    timesync: Timesync
+    sysid: int
+    compid: int
+    boot_s: float
+    armed: bool
+    home_ned: np.ndarray | None
+    sp: OffboardSetpoint | None
+    rejected_setpoints: int
+    rx_counts: dict[str, int]
+    nonfinite_rx: dict[str, int]
+    ignored_messages: dict[str, int]
+    setpoint_log: deque[tuple[float, str, tuple[float, ...]]]
+
+    @property
+    def booting(self) -> bool: ...
+
+    @property
+    def estimate(self) -> PositionEstimate: ...
+
+    def send(self, msg: Any) -> None: ...
+
+    def statustext(self, severity: int, text: str) -> None: ...
+
+    def attitude(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def arm(self, now_s: float) -> int: ...
+
+    def disarm(self, now_s: float, reason: str, *, forced: bool = False) -> int: ...
+
+    def request_mode(self, mode: FlightMode, now_s: float) -> int: ...
+
+    def terminate(self, now_s: float, cause: str) -> None: ...
+
+    def reboot(self, now_s: float, downtime_s: float) -> None: ...
+
+    def on_gcs_heartbeat(self, now_s: float) -> None: ...
+
+    def set_ekf_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None: ...
 
 
 class MessageHandlers:
     """What the vehicle does with each message it receives (:meth:`handle`), and the
-    commands it answers (:meth:`command`). Acts on the :class:`PX4Vehicle` it belongs to."""
+    commands it answers (:meth:`command`). Acts on the vehicle it belongs to."""
 
-    def __init__(self, vehicle: PX4Vehicle) -> None:
+    def __init__(self, vehicle: HandlerVehicle) -> None:
         self.vehicle = vehicle
         self._reboot_requested = False
         self._vision_warned: set[str] = set()

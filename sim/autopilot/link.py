@@ -122,6 +122,15 @@ class MavlinkLink:
         else:
             heapq.heappush(self._tx_queue, (release, next(self._seq), data))
 
+    def send_statustext(self, severity: int, text: bytes, msg_id: int) -> None:
+        """STATUSTEXT: one message up to 50 characters, else 50-character chunks under
+        one MAVLink 2 ``id`` with their ``chunk_seq``."""
+        if len(text) <= 50:
+            self.send(self.mav.statustext_encode(severity, text))
+            return
+        for seq, start in enumerate(range(0, len(text), 50)):
+            self.send(self.mav.statustext_encode(severity, text[start : start + 50], msg_id, seq))
+
     def _sendto(self, data: bytes) -> None:
         if self._sock is None:
             return

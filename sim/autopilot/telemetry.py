@@ -1,5 +1,6 @@
 """The telemetry the shim sends (:class:`TelemetryStreams`, a part of
-:class:`sim.autopilot.vehicle.PX4Vehicle`), and the battery model it reports.
+:class:`sim.autopilot.vehicle.PX4Vehicle`), and the battery model it reports. It reads the
+vehicle through :class:`TelemetryVehicle`, the state it reports, not the vehicle's class.
 
 What it emulates:
 
@@ -26,19 +27,20 @@ What it emulates:
 from __future__ import annotations
 
 import math
-import typing
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from companion.frames import euler_zyx_from_R, flu_to_frd
 from sim.autopilot import modes
+from sim.autopilot.cascade import ControlCascade
+from sim.autopilot.ekf import PositionEstimate
 from sim.autopilot.faults import DataFaults
 from sim.autopilot.link import MavlinkLink, mavlink
-from sim.imu_model import HIGHRES_AVERAGE_S
-
-if typing.TYPE_CHECKING:
-    from sim.autopilot.vehicle import PX4Vehicle
+from sim.autopilot.params import ParamStore
+from sim.autopilot.settings import AutopilotConfig
+from sim.imu_model import HIGHRES_AVERAGE_S, ImuErrorModel
+from sim.vehicle import PhysicsModel
 
 M = mavlink  # MAVLink constants
 #: AUTOPILOT_VERSION.flight_sw_version: (major << 24) | (minor << 16) | (patch << 8) | type,
@@ -97,14 +99,51 @@ class Power:
         self.used_mah = 0.0
 
 
+class TelemetryVehicle(Protocol):
+    """What :class:`TelemetryStreams` reads of its vehicle (the state PX4 reports);
+    :class:`sim.autopilot.vehicle.PX4Vehicle` is one."""
+
+    config: AutopilotConfig
+    link: MavlinkLink
+    control: ControlCascade
+    params: ParamStore
+    physics: PhysicsModel
+    imu_errors: ImuErrorModel
+    sysid: int
+    boot_s: float
+    armed: bool
+    mode: modes.FlightMode
+    failsafe_cause: str
+    cpu_load: float
+    home_ned: np.ndarray | None
+    ekf_origin: tuple[float, float, float] | None
+
+    @property
+    def booting(self) -> bool: ...
+
+    @property
+    def estimate(self) -> PositionEstimate: ...
+
+    @property
+    def gyro_frd_rad_s(self) -> np.ndarray: ...
+
+    def time_boot_ms(self, now_s: float) -> int: ...
+
+    def landed_state(self) -> modes.LandedState: ...
+
+    def attitude(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def prearm_failures(self, now_s: float) -> list[str]: ...
+
+
 class TelemetryStreams:
     """The vehicle's outgoing streams: their schedule (``streams``: interval in s per
     message id, <= 0 when off; ``next_due``), what each message carries, and the battery
-    it reports. Reads the state of the :class:`PX4Vehicle` it belongs to."""
+    it reports. Reads the state of the vehicle it belongs to."""
 
     def __init__(
         self,
-        vehicle: PX4Vehicle,
+        vehicle: TelemetryVehicle,
         link: MavlinkLink | None = None,
         rates_hz: dict[int, float] | None = None,
         power: Power | None = None,

@@ -3,9 +3,11 @@
 :class:`PX4Vehicle` is the autopilot's logic (commander, estimator, controllers,
 telemetry); :class:`Autopilot` runs it in real time in a background thread, with the
 physics model, the UDP link and the fault hooks. The vehicle holds its parts, each with a
-reference back to it: :class:`~sim.autopilot.handlers.MessageHandlers` (incoming MAVLink),
-:class:`~sim.autopilot.telemetry.TelemetryStreams` (outgoing MAVLink) and
-:class:`~sim.autopilot.cascade.ControlCascade` (the controllers).
+reference back to it, typed by the protocol of what that part uses (so no part imports
+this module): :class:`~sim.autopilot.handlers.MessageHandlers` (incoming MAVLink,
+``HandlerVehicle``), :class:`~sim.autopilot.telemetry.TelemetryStreams` (outgoing MAVLink,
+``TelemetryVehicle``) and :class:`~sim.autopilot.cascade.ControlCascade` (the
+controllers, ``CascadeVehicle``).
 
 The commander, here, as PX4's (rules and sources: ``sim/autopilot/FIDELITY.md``):
 
@@ -57,14 +59,20 @@ from companion.frames import (
 from companion.types import RotorCommand, VehicleState
 from sim.autopilot import ekf, modes
 from sim.autopilot import mode_requirements as mreq
-from sim.autopilot.cascade import ControlCascade, make_inner_loop, register_inner_loop_params
+from sim.autopilot.cascade import (
+    ControlCascade,
+    make_inner_loop,
+    mode_entry,
+    register_inner_loop_params,
+)
 from sim.autopilot.failsafe import Action, FailsafeState, mode_from_action
-from sim.autopilot.handlers import ACCEPTED, TEMPORARILY_REJECTED, MessageHandlers, OffboardSetpoint
+from sim.autopilot.handlers import ACCEPTED, TEMPORARILY_REJECTED, MessageHandlers
 from sim.autopilot.link import MavlinkLink, mavlink
 from sim.autopilot.mode_requirements import Req
 from sim.autopilot.modes import FlightMode, LandedState
 from sim.autopilot.params import ParamStore
 from sim.autopilot.position_control import PositionSetpoint
+from sim.autopilot.setpoints import OffboardSetpoint
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.telemetry import NORMAL_STREAM_RATES_HZ, TelemetryStreams
 from sim.autopilot.timesync import Timesync
@@ -176,7 +184,9 @@ class PX4Vehicle:
             if name.startswith(("MC_", "IMU_")):
                 self.control.set_inner_loop_param(name, self.params.get(name))
         self._new_gyro_filter()
-        self.estimator = ekf.VisionEstimator(self._estimator_params(), not config.ev_required)
+        self.estimator = ekf.VisionEstimator(
+            ekf.EstimatorParams.from_px4(self.params.get), not config.ev_required
+        )
         #: the flight controller's IMU (noise, bias) and EKF2's attitude from it
         self.imu_errors = ImuErrorModel(config.imu_errors, seed=config.seed + 3)
         self.attitude_estimate = ekf.AttitudeEstimator(seed=config.seed + 4)
@@ -293,21 +303,11 @@ class PX4Vehicle:
             out |= Req.OFFBOARD_SIGNAL
         return out
 
-    def _estimator_params(self) -> ekf.EstimatorParams:
-        return ekf.EstimatorParams(
-            ev_ctrl=int(self.params.get("EKF2_EV_CTRL")),
-            no_aid_timeout_s=self.params.get("EKF2_NOAID_TOUT") * 1e-6,
-            ev_delay_s=self.params.get("EKF2_EV_DELAY") * 1e-3,
-            evp_noise_m=self.params.get("EKF2_EVP_NOISE"),
-            evp_gate_sd=self.params.get("EKF2_EVP_GATE"),
-            delay_max_s=self.params.get("EKF2_DELAY_MAX") * 1e-3,
-        )
-
     def _on_param_change(self, name: str, value: float) -> None:
         if name.startswith("MPC_"):
             self.control.set_mpc_params()
         elif name.startswith("EKF2_"):
-            self.estimator.set_params(self._estimator_params())
+            self.estimator.set_params(ekf.EstimatorParams.from_px4(self.params.get))
         elif name == "COM_OF_LOSS_T":
             self.offboard.loss_timeout_s = value
         elif name == "LNDMC_TRIG_TIME":
@@ -324,20 +324,13 @@ class PX4Vehicle:
             self.link.send(msg)
 
     def statustext(self, severity: int, text: str) -> None:
-        """STATUSTEXT (chunked above 50 characters, MAVLink 2 ``id``/``chunk_seq``), on
-        every MAVLink instance."""
+        """STATUSTEXT on every MAVLink instance (:meth:`MavlinkLink.send_statustext`)."""
         self.statustexts.append(text)
         if self._down_until_s is not None:
             return
-        data = text.encode("ascii", "replace")
         msg_id = (self.boot_count * 257 + len(self.statustexts)) & 0xFFFF or 1
-        chunks = [data[i : i + 50] for i in range(0, len(data), 50)] or [b""]
         for link in self._links:
-            if len(data) <= 50:
-                link.send(link.mav.statustext_encode(severity, data))
-                continue
-            for seq, chunk in enumerate(chunks):
-                link.send(link.mav.statustext_encode(severity, chunk, msg_id, seq))
+            link.send_statustext(severity, text.encode("ascii", "replace"), msg_id)
 
     def _announce(self, now_s: float) -> None:
         """A HEARTBEAT at once on every instance (after an arm, a disarm, a mode change)."""
@@ -366,12 +359,12 @@ class PX4Vehicle:
         if self._att_cache is not None:
             R, q, w = self._att_cache
             return R.copy(), q.copy(), w.copy()
-        q = self.attitude_estimate.q_ned_frd
-        if q is None:
+        q_est = self.attitude_estimate.q_ned_frd
+        if q_est is None:
             s = self.physics.state
             R = R_ned_frd_from_R_enu_flu(s.R_enu_flu)
             return R, matrix_to_quat(R), flu_to_frd(s.omega_flu_rad_s)
-        return quat_to_matrix(q), q.copy(), self._omega_filtered_frd_rad_s.copy()
+        return quat_to_matrix(q_est), q_est.copy(), self._omega_filtered_frd_rad_s.copy()
 
     def _new_gyro_filter(self) -> None:
         from sim.autopilot.rate_control import AngularVelocityFilter
@@ -508,44 +501,17 @@ class PX4Vehicle:
         return ACCEPTED
 
     def enter_mode(self, mode: FlightMode) -> None:
-        p = self._estimate.p_ned_m
         R, _, _ = self.attitude()
         yaw = math.atan2(float(R[1, 0]), float(R[0, 0]))
         self.control.pos_ctrl_needs_reset = True
-        if mode in (FlightMode.HOLD, FlightMode.POSCTL):
-            self.hold_sp = PositionSetpoint(
-                p_ned_m=(float(p[0]), float(p[1]), float(p[2])),
-                v_ned_m_s=(0.0, 0.0, 0.0),
-                yaw_rad=yaw,
-            )
-        elif mode in (FlightMode.LAND, FlightMode.DESCEND):
-            self.hold_sp = PositionSetpoint(
-                p_ned_m=(float(p[0]), float(p[1]), math.nan),
-                v_ned_m_s=(0.0, 0.0, self.params.get("MPC_LAND_SPEED")),
-                yaw_rad=yaw,
-            )
-        elif mode is FlightMode.ALTCTL:
-            # Altitude with centred sticks (no RC: PX4's Sticks are zero): level, no
-            # horizontal control (it drifts), the altitude held
-            self.hold_sp = PositionSetpoint(
-                p_ned_m=(math.nan, math.nan, float(p[2])),
-                a_ned_m_s2=(0.0, 0.0, math.nan),
-                yaw_rad=yaw,
-            )
-        elif mode is FlightMode.RTL:
-            # Return (navigator RTL, simplified): climb to RTL_RETURN_ALT above home, fly
-            # home at that altitude, then land there
-            home = self.home_ned if self.home_ned is not None else p
-            z_ret = min(float(p[2]), float(home[2]) - self.params.get("RTL_RETURN_ALT"))
-            self.rtl_target_ned = (float(home[0]), float(home[1]), z_ret)
-            self.hold_sp = PositionSetpoint(p_ned_m=(float(p[0]), float(p[1]), z_ret), yaw_rad=yaw)
-        elif mode is FlightMode.TAKEOFF:
-            self.takeoff_target_z_ned = float(p[2]) - self.params.get("MIS_TAKEOFF_ALT")
-            self.hold_sp = PositionSetpoint(
-                p_ned_m=(float(p[0]), float(p[1]), math.nan),
-                v_ned_m_s=(0.0, 0.0, -self.params.get("MPC_TKO_SPEED")),
-                yaw_rad=yaw,
-            )
+        entry = mode_entry(mode, self._estimate.p_ned_m, yaw, self.params, self.home_ned)
+        if entry is None:
+            return
+        self.hold_sp = entry.hold_sp
+        if entry.rtl_target_ned is not None:
+            self.rtl_target_ned = entry.rtl_target_ned
+        if entry.takeoff_target_z_ned is not None:
+            self.takeoff_target_z_ned = entry.takeoff_target_z_ned
 
     def _set_home(self) -> None:
         if self._estimate.valid:
