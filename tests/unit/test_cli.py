@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from importlib.metadata import EntryPoint
 from pathlib import Path
 
 import pytest
 
-from companion.cli import EXIT_CONFIG, EXIT_USAGE, _monitored, main, render_monitor
+import companion.cli
+from companion.cli import EXIT_CONFIG, EXIT_USAGE, build_parser, main
+from companion.cli.monitor import _monitored, render_monitor
 
 pytestmark = pytest.mark.unit
 
@@ -86,3 +89,24 @@ def test_monitor_once_waits_for_every_vehicle_it_is_asked_about() -> None:
     assert _monitored(["quad1", "quad9"], alive) == {"quad1", "quad9"}  # named: all of them
     assert _monitored(["quad$*"], alive) == {"quad1", "quad2"}
     assert _monitored(["lab/*", "quad2"], alive) == {"lab/quad3", "quad2"}
+
+
+def test_tune_is_the_simulator_s_command_found_through_its_entry_point() -> None:
+    """``companion tune`` is registered by ``sim.tune_cli`` (entry-point group
+    ``companion.commands``): the companion package itself does not import the simulator."""
+    eps = [ep for ep in companion.cli.entry_points(group=companion.cli.COMMAND_GROUP)]
+    assert [(ep.name, ep.value) for ep in eps] == [("tune", "sim.tune_cli:register")]
+    args = build_parser().parse_args(["tune", "--vehicle", "x500", "--budget", "3"])
+    assert args.budget == 3 and args.fn.__module__ == "sim.tune_cli"
+
+
+def test_a_command_whose_package_is_missing_says_so_and_exits_78(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """An onboard install without the simulator: ``companion tune ...`` names what is
+    missing (exit 78, as ``mocap`` without its extra), whatever its arguments."""
+    missing = EntryPoint("tune", "no_such_sim.tune_cli:register", companion.cli.COMMAND_GROUP)
+    monkeypatch.setattr(companion.cli, "entry_points", lambda group: [missing])
+    assert main(["tune", "--vehicle", "x500", "--write"]) == EXIT_CONFIG
+    err = capsys.readouterr().err
+    assert "companion tune: needs the package 'no_such_sim', not installed here" in err

@@ -1,0 +1,5 @@
+"""``python -m companion.cli``: the ``companion`` command."""
+
+from companion.cli import main
+
+raise SystemExit(main())
