@@ -340,7 +340,8 @@ def check_files(
 
 
 def _window_of(t: np.ndarray, t0: float, w_s: float) -> np.ndarray:
-    return np.floor((t - t0) / w_s).astype(int)
+    windows: np.ndarray = np.floor((t - t0) / w_s).astype(int)
+    return windows
 
 
 # --- the flight -------------------------------------------------------------------------------

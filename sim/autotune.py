@@ -259,7 +259,7 @@ def record_axis(
         assert st is not None
         u[k] = float(st.torque_sp_norm_frd[axis])
         y[k] = float(rate.omega_filtered_frd_rad_s[axis])
-        dist.update(t, model)  # type: ignore[arg-type]
+        dist.update(t, model)
         state = model.step(RotorCommand(cmd.omega_rad_s), dt)
         if not state.is_finite() or abs(state.p_enu_m[2] - 2.0) > 1.5:
             raise FloatingPointError(

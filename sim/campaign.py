@@ -30,7 +30,7 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 import numpy as np
 
@@ -173,8 +173,8 @@ def fly_flight(f: Flight) -> Outcome:
     tilt = trace.extra["tilt_deg"]
     return Outcome(
         f,
-        float(m["rmse_cm"]),
-        float(m["max_cm"]),
+        float(cast(float, m["rmse_cm"])),
+        float(cast(float, m["max_cm"])),
         float(np.max(tilt)) if len(tilt) else 0.0,
         False,
         time.perf_counter() - t0,

@@ -93,7 +93,7 @@ def _report_rmw(session: Any, ns: str, odometry: list[bytes]) -> bool:
         return False
     from rosbags.typesys import Stores, get_typestore
 
-    msg = get_typestore(Stores.LATEST).deserialize_cdr(odometry[-1], "nav_msgs/msg/Odometry")
+    msg: Any = get_typestore(Stores.LATEST).deserialize_cdr(odometry[-1], "nav_msgs/msg/Odometry")
     p = msg.pose.pose.position
     _say(
         f"odometry: {len(odometry)} nav_msgs/msg/Odometry messages received; the last "

@@ -184,7 +184,8 @@ class _GaussMarkovProcess:
         self.sigma = np.asarray(spec.sigma, dtype=float)
         self.tau = float(spec.correlation_time_s)
         self.rng = rng
-        self.x = self.sigma * rng.standard_normal(3)  # start in the stationary distribution
+        # start in the stationary distribution
+        self.x: np.ndarray = self.sigma * rng.standard_normal(3)
 
     def advance(self, dt_s: float) -> np.ndarray:
         if dt_s > 0.0:

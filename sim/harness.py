@@ -404,7 +404,10 @@ class Client:
 
     def wait_state(self, states: str | tuple[str, ...], timeout_s: float) -> str | None:
         want = (states,) if isinstance(states, str) else states
-        return wait_for(lambda: st if (st := self.state()) in want else None, timeout_s, 0.1)
+        found: str | None = wait_for(
+            lambda: st if (st := self.state()) in want else None, timeout_s, 0.1
+        )
+        return found
 
     def takeoff(self, altitude_m: float = 1.0, timeout_s: float = 20.0) -> dict[str, Any] | None:
         """``takeoff``, asked again while a pre-arm check fails for a moment

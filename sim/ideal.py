@@ -162,7 +162,7 @@ class IdealModel:
         ]
         self._w_cmd_l = self._xl[13:17]
         self._accel_l = [0.0, 0.0, 0.0]
-        self._on_ground = state.p_enu_m[2] <= 0.0
+        self._on_ground = bool(state.p_enu_m[2] <= 0.0)
 
     # --- dynamics (plain floats: numpy costs ~1 us per op on 3-vectors) ----------------
 

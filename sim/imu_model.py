@@ -93,7 +93,7 @@ class _Normals:
         if self._i >= self.BLOCK:
             self._buf = self._rng.standard_normal((self.BLOCK, 3))
             self._i = 0
-        v = self._buf[self._i]
+        v: np.ndarray = self._buf[self._i]
         self._i += 1
         return v
 
@@ -146,7 +146,8 @@ class ImuErrorModel:
         e = self.errors
         bias = self.gyro_bias * (e.inner_bias_fraction if inner else 1.0)
         white = self._n.next() * (e.gyro_noise_rad_s * self._scale(average_s)) if noise else 0.0
-        return np.asarray(omega_rad_s, dtype=float) + bias + white
+        gyro: np.ndarray = np.asarray(omega_rad_s, dtype=float) + bias + white
+        return gyro
 
     def accel(
         self,
@@ -163,4 +164,5 @@ class ImuErrorModel:
         e = self.errors
         bias = self.accel_bias * (e.inner_bias_fraction if inner else 1.0)
         white = self._n.next() * (e.accel_noise_m_s2 * self._scale(average_s)) if noise else 0.0
-        return np.asarray(f_m_s2, dtype=float) + bias + white
+        accel: np.ndarray = np.asarray(f_m_s2, dtype=float) + bias + white
+        return accel

@@ -35,6 +35,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -137,13 +138,11 @@ def inner_loop_params(nominal: VehicleParams, blend: float = 1.0) -> InnerLoopPa
         axes[axis] = replace(
             s1, **{g: mix(getattr(s0, g), getattr(s1, g)) for g in ("k", "p", "i", "d", "ff")}
         )
-    att = replace(
-        tuned.attitude,
-        **{
-            g: mix(getattr(stock.attitude, g), getattr(tuned.attitude, g))
-            for g in ("roll_p", "pitch_p", "yaw_p")
-        },
-    )
+    att_gains: dict[str, Any] = {
+        g: mix(getattr(stock.attitude, g), getattr(tuned.attitude, g))
+        for g in ("roll_p", "pitch_p", "yaw_p")
+    }
+    att = replace(tuned.attitude, **att_gains)
     return replace(
         tuned,
         rate=replace(tuned.rate, **axes),
@@ -183,9 +182,9 @@ class _Px4Position:
         from sim.autopilot.position_control import PositionSetpoint
 
         sp = PositionSetpoint(
-            p_ned_m=tuple(enu_to_ned(ref.p_enu_m)),  # type: ignore[arg-type]
-            v_ned_m_s=tuple(enu_to_ned(ref.v_enu_m_s)),  # type: ignore[arg-type]
-            a_ned_m_s2=tuple(enu_to_ned(ref.a_enu_m_s2)),  # type: ignore[arg-type]
+            p_ned_m=tuple(enu_to_ned(ref.p_enu_m)),
+            v_ned_m_s=tuple(enu_to_ned(ref.v_enu_m_s)),
+            a_ned_m_s2=tuple(enu_to_ned(ref.a_enu_m_s2)),
             yaw_rad=yaw_ned_from_yaw_enu(ref.yaw_enu_rad),
         )
         R_ned_frd = R_ned_frd_from_R_enu_flu(est.R_enu_flu)
@@ -388,7 +387,7 @@ def fly(
             ).omega_rad_s
         if k % div_battery == 0:
             model.set_supply_scale(cond.battery.thrust_scale(t - t0))
-        disturbances.update(t, model)  # type: ignore[arg-type]
+        disturbances.update(t, model)
         state = model.step(RotorCommand(px4_rotor_cmd), dt)
         if not state.is_finite() or state.p_enu_m[2] < -1.0:
             raise FloatingPointError(

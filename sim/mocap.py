@@ -297,6 +297,7 @@ class MocapPublisher:
 
     def _declare(self) -> None:
         """The Zenoh session and the publisher (plain, or rmw_zenoh's with its node)."""
+        assert self._zconf is not None  # start() refuses to start without one or natnet
         self._session = zenoh.open(self._zconf)
         r = self.rmw_zenoh
         if r is None:

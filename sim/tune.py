@@ -180,7 +180,8 @@ def with_values(
         changes[n] = np.full(3, float(v)) if np.ndim(old) else float(v)
     new = dataclasses.replace(section, **changes)
     field = controller if path != "actuators" else f"{controller}_actuators"
-    return dataclasses.replace(gains, **{field: new})
+    by_field: dict[str, Any] = {field: new}
+    return dataclasses.replace(gains, **by_field)
 
 
 def to_unit(g: Gain, value: float) -> float:

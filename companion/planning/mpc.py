@@ -91,7 +91,7 @@ from typing import Any, Final
 
 import numpy as np
 import piqp
-import scipy.sparse as sp  # type: ignore[import-untyped]
+import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from companion.config import PlannerParams

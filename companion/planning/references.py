@@ -23,8 +23,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import CubicSpline  # type: ignore[import-untyped]
-from scipy.special import ellipj, ellipk  # type: ignore[import-untyped]
+from scipy.interpolate import CubicSpline
+from scipy.special import ellipj, ellipk
 
 from companion.frames import Vec3
 from companion.types import Reference

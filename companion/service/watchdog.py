@@ -243,7 +243,7 @@ class SystemdNotifier:
         if self._sock is None:
             return False
         try:
-            self._sock.sendto(state.encode(), self._addr)  # type: ignore[arg-type]
+            self._sock.sendto(state.encode(), self._addr)
             self.sent += 1
             return True
         except OSError:

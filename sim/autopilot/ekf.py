@@ -177,7 +177,8 @@ class VisionEstimator:
         if span <= 0.0:
             return newer[1]
         w = (t_s - older[0]) / span
-        return older[1] + w * (newer[1] - older[1])
+        between: np.ndarray = older[1] + w * (newer[1] - older[1])
+        return between
 
     @property
     def uses_position(self) -> bool:

@@ -232,7 +232,8 @@ def apply_px4_param(params: InnerLoopParams, name: str, value: float) -> InnerLo
             return replace(params, attitude=replace(params.attitude, **changes))
     for pname, field, _, _ in _FILTER_FIELDS:
         if name == pname:
-            return replace(params, rate=replace(params.rate, **{field: value}))
+            filter_change: dict[str, Any] = {field: value}
+            return replace(params, rate=replace(params.rate, **filter_change))
     if name in _RATE_MAX_NAMES:
         limits = list(params.attitude.rate_max_frd_rad_s)
         limits[_RATE_MAX_NAMES.index(name)] = math.radians(value)
