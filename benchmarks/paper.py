@@ -181,6 +181,7 @@ def tables(
                 "seeds": len(seeds),
                 "rmse_cm": _r(s["mean"]),
                 "rmse_cm_std": _r(s["std"]),
+                # summary()'s values are float | int | list[float]; "ci95" is the list
                 "rmse_cm_ci95": [_r(v) for v in s["ci95"]],  # type: ignore[union-attr]
                 "max_cm": _r(max(max_per_seed[_flight_key(cell)])),
                 "failures": s["failures"],
@@ -208,6 +209,7 @@ def tables(
                 "ours": f"{OURS}/{our_path}",
                 "baseline": f"{ctrl}/{path}",
                 "ratio": _r(r["ratio"]),
+                # ratio() returns dict[str, object]; "ci95" is its [low, high] list
                 "ci95": [_r(v) for v in r["ci95"]],  # type: ignore[attr-defined]
             }
         )
@@ -255,7 +257,7 @@ def boxplots(results: list[dict[str, Any]], out: Path, vehicle: str) -> list[Pat
 
 
 def _r(x: object) -> float | None:
-    v = float(x)  # type: ignore[arg-type]
+    v = float(x)  # type: ignore[arg-type]  # a figure of stats, a number typed object
     return round(v, 3) if math.isfinite(v) else None
 
 
@@ -437,6 +439,7 @@ def budget(
                         "path": path,
                         "variant": name,
                         "rmse_cm": _r(mean),
+                        # summary()["mean"] is a float (typed float | int | list[float])
                         "cost_cm": _r(float(full) - float(mean)),  # type: ignore[arg-type]
                     }
                 )

@@ -328,10 +328,13 @@ def design(
     rise_time_s: float,
     amps: tuple[float, float, float] = (SYSID_AMP_RAD_S,) * 3,
 ) -> AutotuneResult:
-    gains = tuple(
-        gmvc_gains(m, YAW_RISE_TIME_S if a == 2 else rise_time_s) for a, m in enumerate(models)
+    roll, pitch, yaw = models
+    gains = (
+        gmvc_gains(roll, rise_time_s),
+        gmvc_gains(pitch, rise_time_s),
+        gmvc_gains(yaw, YAW_RISE_TIME_S),
     )
-    return AutotuneResult(rise_time_s, models, gains, amps)  # type: ignore[arg-type]
+    return AutotuneResult(rise_time_s, models, gains, amps)
 
 
 def choose_rise_time(

@@ -317,6 +317,8 @@ class Environment:
             self._written = key
         if self.battery is not None and t_s >= self._next_battery_s:
             self._next_battery_s = t_s + self.BATTERY_PERIOD_S
+            # battery: a sim.scenario.BatteryConditions (typed object: scenario imports this
+            # module); target: a PhysicsModel, which DisturbanceTarget does not promise
             scale = self.battery.thrust_scale(t_s - self._t0_s)  # type: ignore[attr-defined]
             target.set_supply_scale(float(scale))  # type: ignore[attr-defined]
 

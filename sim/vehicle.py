@@ -8,7 +8,7 @@ The controller is told :class:`companion.config.VehicleParams`; the simulator fl
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -69,8 +69,8 @@ class TrueVehicle:
             motor_time_constant_s=0.05,
         )
 
-    def with_changes(self, **changes: object) -> TrueVehicle:
-        return replace(self, **changes)  # type: ignore[arg-type]
+    def with_changes(self, **changes: Any) -> TrueVehicle:
+        return replace(self, **changes)
 
 
 class PhysicsModel(Protocol):

@@ -334,7 +334,8 @@ class Autopilot:
             raise RuntimeError("autopilot not running")
         reply = _Reply()
         self._cmds.put((fn, reply))
-        return reply.wait(timeout_s)  # type: ignore[no-any-return]
+        result: T = reply.wait(timeout_s)  # the value fn returned, in the loop thread
+        return result
 
     def _later(self, delay_s: float, fn: Callable[[], None]) -> None:
         """(loop thread) run ``fn`` after ``delay_s``."""
