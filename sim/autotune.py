@@ -205,7 +205,7 @@ def record_axis(
     from sim.autopilot.position_control import MpcParams, PositionController, PositionSetpoint
     from sim.disturbances import Disturbances
     from sim.imu_model import ImuErrorModel
-    from sim.vehicle import make_physics
+    from sim.physics import make_physics
 
     hz = inner.loop_rate_hz
     dt = 1.0 / hz
@@ -259,7 +259,7 @@ def record_axis(
         assert st is not None
         u[k] = float(st.torque_sp_norm_frd[axis])
         y[k] = float(rate.omega_filtered_frd_rad_s[axis])
-        dist.update(t, model)  # type: ignore[arg-type]
+        dist.update(t, model)
         state = model.step(RotorCommand(cmd.omega_rad_s), dt)
         if not state.is_finite() or abs(state.p_enu_m[2] - 2.0) > 1.5:
             raise FloatingPointError(
@@ -328,10 +328,13 @@ def design(
     rise_time_s: float,
     amps: tuple[float, float, float] = (SYSID_AMP_RAD_S,) * 3,
 ) -> AutotuneResult:
-    gains = tuple(
-        gmvc_gains(m, YAW_RISE_TIME_S if a == 2 else rise_time_s) for a, m in enumerate(models)
+    roll, pitch, yaw = models
+    gains = (
+        gmvc_gains(roll, rise_time_s),
+        gmvc_gains(pitch, rise_time_s),
+        gmvc_gains(yaw, YAW_RISE_TIME_S),
     )
-    return AutotuneResult(rise_time_s, models, gains, amps)  # type: ignore[arg-type]
+    return AutotuneResult(rise_time_s, models, gains, amps)
 
 
 def choose_rise_time(

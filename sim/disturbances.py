@@ -184,7 +184,8 @@ class _GaussMarkovProcess:
         self.sigma = np.asarray(spec.sigma, dtype=float)
         self.tau = float(spec.correlation_time_s)
         self.rng = rng
-        self.x = self.sigma * rng.standard_normal(3)  # start in the stationary distribution
+        # start in the stationary distribution
+        self.x: np.ndarray = self.sigma * rng.standard_normal(3)
 
     def advance(self, dt_s: float) -> np.ndarray:
         if dt_s > 0.0:
@@ -316,6 +317,8 @@ class Environment:
             self._written = key
         if self.battery is not None and t_s >= self._next_battery_s:
             self._next_battery_s = t_s + self.BATTERY_PERIOD_S
+            # battery: a sim.scenario.BatteryConditions (typed object: scenario imports this
+            # module); target: a PhysicsModel, which DisturbanceTarget does not promise
             scale = self.battery.thrust_scale(t_s - self._t0_s)  # type: ignore[attr-defined]
             target.set_supply_scale(float(scale))  # type: ignore[attr-defined]
 

@@ -63,7 +63,7 @@ from companion.io.mocap import (
 from companion.io.px4 import Setpoint, StampLimits, actuator_path_refusal
 from companion.io.px4link.mavsdk_ingest import IngestLimits
 from companion.io.px4link.mavsdk_link import MavsdkLink, route_mavsdk_logs
-from companion.io.px4link.protocol import CommandFailed, FlightMode, Px4Link
+from companion.io.px4link.protocol import Px4Link
 from companion.io.ratelimit import Verdict
 from companion.io.rmw_session import OdometryPublisher
 from companion.io.rmw_zenoh import ros_namespace_for
@@ -75,9 +75,10 @@ from companion.records import LogRecord, MocapRecord, ModeRecord, SessionRecord,
 from companion.service.commands import CommandHandler, query_limiters
 from companion.service.config import ServiceConfig
 from companion.service.events import WARNING_KINDS, EventLog
-from companion.service.flight import FlightDirector, Px4Action
+from companion.service.flight import FlightDirector
 from companion.service.inputs import Inputs
 from companion.service.lifecycle import Transition
+from companion.service.px4_actions import Px4Actions
 from companion.service.status import LinkFigures, StatusBuilder
 from companion.service.timing import EventTicker, LoopTimer, run_periodic
 from companion.service.watchdog import SetpointWatchdog, SystemdNotifier
@@ -155,16 +156,18 @@ class Service:
         )
         self.notifier = SystemdNotifier(cfg.systemd_notify)
         self.events = EventLog(sink=self._on_event)
+        self.px4 = Px4Actions(cfg, self.link, self.events, self._spawn)
         self.director = FlightDirector(
             cfg,
             pipeline,
             self.inputs,
             events=self.events,
-            act=self._act,
+            act=self.px4.act,
             send=self._send,
             log=self._log,
             effectors=self,
         )
+        self.px4.listener = self.director
         self.commands = CommandHandler(self.director)
         self.control_timer = LoopTimer(1.0 / c.control_rate_hz)
         #: [control] trigger = "mocap": the controller runs inside each fused sample's
@@ -204,7 +207,6 @@ class Service:
         self._servers: list[QueryServer] = []
         self._stop = asyncio.Event()
         self._tasks: dict[str, asyncio.Task[None]] = {}
-        self._actions: set[asyncio.Task[None]] = set()
 
     # =========================================================================================
     # running
@@ -318,7 +320,7 @@ class Service:
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self.link.armed_known.wait(), 2.0)
         self.director.connected(bool(self.link.armed), time.monotonic())
-        self._spawn("px4_setup", self._px4_setup)
+        self._spawn("px4_setup", self.px4.px4_setup)
         # What exists now (modules, the link, controller, planner matrices) lives as long as
         # the service: frozen out of the collector's sight, a full collection no longer walks
         # it inside a control period (gen-2 pauses of 41-68 ms were measured in a hover)
@@ -377,9 +379,9 @@ class Service:
                 await self.link.offboard_stop()
             with contextlib.suppress(Exception):
                 await self.link.land()
-        for t in list(self._tasks.values()) + list(self._actions):
+        for t in list(self._tasks.values()) + list(self.px4.running):
             t.cancel()
-        for t in list(self._tasks.values()) + list(self._actions):
+        for t in list(self._tasks.values()) + list(self.px4.running):
             with contextlib.suppress(BaseException):
                 await t
         self.watchdog.stop()
@@ -426,104 +428,7 @@ class Service:
                 self.director.failsafe(f"task {name} died: {type(exc).__name__}: {exc}", now)
                 await asyncio.sleep(TASK_RESTART_DELAY_S)
 
-    # --- what the director asks of the world -------------------------------------------------
-
-    def _act(self, action: Px4Action) -> None:
-        """Run ``action`` against PX4 as its own short task; the director hears the result."""
-        t = asyncio.ensure_future(self._run_action(action))
-        self._actions.add(t)
-        t.add_done_callback(self._actions.discard)
-
-    async def _run_action(self, action: Px4Action) -> None:
-        link = self.link
-        try:
-            if action is Px4Action.ARM:
-                if link.flight_mode not in (FlightMode.HOLD, None):
-                    # PX4 arms in its current mode and checks that mode's needs (modeCheck.cpp):
-                    # after a flight it is back in the last one (UserModeIntention::onDisarm),
-                    # e.g. Offboard, which needs a fresh setpoint. Hold first (accepted when
-                    # disarmed); if it is refused, arming says why
-                    with contextlib.suppress(CommandFailed):
-                        await link.hold()
-                await link.arm()
-            elif action is Px4Action.DISARM:
-                await link.disarm()
-            elif action is Px4Action.KILL:
-                await link.kill()
-            elif action is Px4Action.OFFBOARD_START:
-                await link.offboard_start()
-            elif action is Px4Action.HOLD:
-                try:
-                    await link.offboard_stop()  # stops MAVSDK's re-sending, PX4 -> Hold
-                except CommandFailed:
-                    await link.hold()
-            elif action is Px4Action.LAND:
-                await link.land()
-            elif action is Px4Action.STOP_RESENDING:
-                # MAVSDK stops re-sending at once; its Hold request fails while the link is
-                # down (the director asks Land until PX4 flies it)
-                with contextlib.suppress(CommandFailed):
-                    await link.offboard_stop()
-            elif action is Px4Action.REQUEST_RATES:
-                await link.request_rates()
-                # a rebooted PX4 lost its EKF origin and may have new parameters
-                self._spawn("px4_setup", self._px4_setup)
-        except asyncio.CancelledError:
-            raise
-        except Exception as exc:
-            if not isinstance(exc, CommandFailed):
-                log.exception("action %s", action.value)
-            why = str(exc) if isinstance(exc, CommandFailed) else f"{type(exc).__name__}: {exc}"
-            self.director.action_failed(action, why, time.monotonic())
-        else:
-            self.director.action_done(action, time.monotonic())
-
-    async def _px4_setup(self) -> None:
-        """Set PX4's EKF global origin (so that Hold can run: it needs a global position)
-        and check PX4's parameters (:mod:`companion.px4_params`); a dangerous one that is
-        wrong refuses takeoff (``mavlink.px4_param_check = "refuse"``), naming it."""
-        from companion.px4_params import Px4Context, refusal
-
-        m, link, told = self.cfg.mavlink, self.link, self.cfg.vehicle
-        want = (m.ekf_origin_lat_deg, m.ekf_origin_lon_deg, m.ekf_origin_alt_m)
-        link.ekf_origin = None
-        if not link.px4_refusal:
-            link.px4_refusal = "PX4 set-up running (EKF origin, parameters)"
-        origin_problem = ""
-        for _ in range(5):
-            link.send_ekf_origin(*want)
-            await asyncio.sleep(0.3)  # PX4 answers at once (mavlink_receiver)
-            if _same_origin(link.ekf_origin, want):
-                self.events.add(
-                    "px4", f"EKF origin set ({want[0]:.6f}, {want[1]:.6f}, {want[2]:g} m): "
-                    "Hold is available", time.monotonic(),
-                )  # fmt: skip
-                break
-        else:
-            origin_problem = (
-                "PX4 did not confirm the EKF origin (no GPS_GLOBAL_ORIGIN): it arms in Hold, "
-                "which needs a global position"
-            )
-            self.events.add("px4", origin_problem, time.monotonic())
-        ctx = Px4Context(
-            mavlink_instance=m.px4_instance,
-            hover_thrust_norm=told.thrust_curve.normalised_from_newtons(told.weight_N),
-            ev_delay_ms=m.px4_ev_delay_ms,
-            has_rc=m.px4_has_rc,
-        )
-        loop = asyncio.get_running_loop()
-        findings = await loop.run_in_executor(None, link.read_px4_params, ctx)
-        link.px4_findings = findings
-        for f in findings:
-            if f.name == "COM_OF_LOSS_T" and f.value is not None and f.value > 0:
-                link.of_loss_timeout_s = f.value
-        bad = [f for f in findings if not f.ok]
-        for f in bad:
-            self.events.add("px4", "parameter " + f.line(), time.monotonic())
-        why = refusal(findings) if m.px4_param_check == "refuse" else ""
-        link.px4_refusal = "; ".join(x for x in (origin_problem, why) if x)
-        if not bad:
-            self.events.add("px4", f"{len(findings)} PX4 parameters as needed", time.monotonic())
+    # --- what the director asks of the world (its PX4 actions: companion.service.px4_actions)
 
     def _send(self, sp: Setpoint) -> bool:
         """One setpoint to PX4, through the setpoint watchdog's gate."""
@@ -746,12 +651,6 @@ class Service:
                         now,
                     )
             last = state
-
-
-def _same_origin(got: tuple[float, float, float] | None, want: tuple[float, float, float]) -> bool:
-    if got is None:
-        return False
-    return abs(got[0] - want[0]) < 1e-6 and abs(got[1] - want[1]) < 1e-6
 
 
 def _session_record(cfg: ServiceConfig, t_s: float) -> SessionRecord:

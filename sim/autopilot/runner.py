@@ -36,7 +36,8 @@ from sim.autopilot.modes import FlightMode
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.vehicle import AutopilotStatus, PX4Vehicle
 from sim.disturbances import Environment
-from sim.vehicle import PhysicsModel, TrueVehicle, make_physics, physics_name
+from sim.physics import make_physics, physics_name
+from sim.vehicle import PhysicsModel, TrueVehicle
 
 T = TypeVar("T")
 
@@ -333,7 +334,8 @@ class Autopilot:
             raise RuntimeError("autopilot not running")
         reply = _Reply()
         self._cmds.put((fn, reply))
-        return reply.wait(timeout_s)  # type: ignore[no-any-return]
+        result: T = reply.wait(timeout_s)  # the value fn returned, in the loop thread
+        return result
 
     def _later(self, delay_s: float, fn: Callable[[], None]) -> None:
         """(loop thread) run ``fn`` after ``delay_s``."""
