@@ -35,10 +35,14 @@ SETTINGS = [
     ROOT / "io" / "px4.py",
     ROOT / "io" / "px4link" / "protocol.py",
     ROOT / "io" / "grammar.py",
+    ROOT / "records.py",
+    *sorted((ROOT / "service" / "director").glob("*.py")),
     *(
         ROOT / "service" / f"{name}.py"
         for name in (
             "config",
+            "settings",
+            "safety_settings",
             "safety",
             "lifecycle",
             "mission",
