@@ -346,8 +346,9 @@ class SafetyAction(enum.StrEnum):
     own outputs or its frame cannot be trusted (non-finite commands, attitude divergence,
     tilt, body rate, fence), so PX4 must stop flying them now; ``LAND`` rules say the
     vehicle can no longer be kept where it is (mocap lost, thrust saturated, PX4's data
-    bad). ``SUSPEND`` (hold on the estimate) outranks ``RESUME``: a reason to hold keeps the
-    vehicle held."""
+    bad). ``SUSPEND`` (hold on the estimate) outranks ``RESUME``; the rules never propose
+    both at once (resuming needs fresh mocap and PX4 data good for a while, holding needs
+    the opposite)."""
 
     NONE = ""
     RESUME = "resume"

@@ -20,7 +20,7 @@ from typing import Any
 
 from companion.io.px4 import Px4Boundary, Setpoint
 from companion.pipeline import ControlPipeline, ControlStep
-from companion.records import CommandRecord, ReferenceRecord
+from companion.records import CommandRecord, LogRecord, ReferenceRecord
 from companion.service.config import ServiceConfig
 from companion.service.safety import OutputGuard, Persist
 from companion.types import AttitudeThrustCommand, ControlCommand, VehicleState
@@ -34,7 +34,7 @@ class SetpointStream:
         cfg: ServiceConfig,
         pipeline: ControlPipeline,
         send: Callable[[Setpoint], bool],
-        log: Callable[[str, float, dict[str, Any]], None],
+        record: Callable[[LogRecord], None],
         counters: dict[str, Any],
     ) -> None:
         self.cfg = cfg
@@ -42,7 +42,7 @@ class SetpointStream:
         self.guard = OutputGuard(cfg.safety)
         self.boundary = Px4Boundary(cfg.vehicle)
         self._send = send
-        self._log = log
+        self._record = record  # into the flight log
         self._counters = counters
         self.last_step: ControlStep | None = None  # the controller's last step
         self.last_setpoint: Setpoint | None = None  # the last setpoint sent
@@ -96,7 +96,7 @@ class SetpointStream:
             j_enu_m_s3=r.j_enu_m_s3,
             yaw_enu_rad=r.yaw_enu_rad,
         )
-        self._log(rec.TOPIC, now, rec.as_dict())
+        self._record(rec)
         self._out(now, command, in_flight=True)
 
     def collective(self, now: float, thrust_N: float, *, in_flight: bool = False) -> None:
@@ -124,7 +124,7 @@ class SetpointStream:
             thrust_norm=out.thrust_norm,
             torque_norm_frd=out.torque_norm_frd,
         )
-        self._log(rec.TOPIC, now, rec.as_dict())
+        self._record(rec)
 
 
 class SlowLinkSwitch:

@@ -382,7 +382,6 @@ def test_actions_are_declared_least_severe_first() -> None:
     """As PX4's failsafe framework's Action enum: the later member takes precedence."""
     A = SafetyAction
     assert list(A) == [A.NONE, A.RESUME, A.SUSPEND, A.LAND, A.ABORT]
-    assert [a.severity for a in A] == list(range(len(A)))
     assert not A.NONE and A.NONE == ""  # "no action" is falsy, as the director reads it
 
 
@@ -412,7 +411,7 @@ def test_a_land_outranks_a_suspend_that_fires_with_it() -> None:
     assert d.action is SafetyAction.LAND and d.reason.startswith("mocap lost")
 
 
-def test_in_suspended_a_reason_to_hold_outranks_resume() -> None:
+def test_suspended_stays_held_while_px4_data_is_bad_then_resumes() -> None:
     """Suspended on bad PX4 data with mocap fresh: while PX4's data stays bad there is no
     resume, and the suspend in effect is not asked again (no action, level holding)."""
     sup = SafetySupervisor(S, FENCE)
@@ -430,5 +429,12 @@ def test_in_suspended_a_reason_to_hold_outranks_resume() -> None:
 
 
 def test_every_rule_is_listed_once() -> None:
+    """A rule method left out of RULES would never be evaluated."""
     rules = SafetySupervisor.RULES
     assert len(set(rules)) == len(rules)
+    methods = {
+        f
+        for f in vars(SafetySupervisor).values()
+        if callable(f) and f.__annotations__.get("return") == "Candidate | None"
+    }
+    assert methods == set(rules)

@@ -155,7 +155,7 @@ class Flight:
             "offboard_starts": 0,
             "slow_link_switches": 0,
         }
-        self.stream = SetpointStream(cfg, pipeline, send, log, self.counters)
+        self.stream = SetpointStream(cfg, pipeline, send, self.record, self.counters)
         #: rates path degraded to attitude setpoints (a slow MAVLink link, fault row 12)
         self.slow_link = SlowLinkSwitch(
             cfg.control.slow_link_rtt_s if cfg.control.command_path == "rates" else 0.0
@@ -287,11 +287,11 @@ class Streaming(Behaviour):
         f = self.f
         flying = self.flies()
         if flying and est is not None and f.pipeline.plan is not None:
-            near = f.landing.near_ground(est, f.ground_z_m)
             f.stream.fly(
                 now,
                 est,
-                on_ground=near and self.MAY_BE_ON_GROUND,
+                # only take-off and landing may be on the ground: ask only there
+                on_ground=self.MAY_BE_ON_GROUND and f.landing.near_ground(est, f.ground_z_m),
                 slow_link=f.slow_link.slow,
                 attitude_setpoints=f.imu.degraded,
                 estimate_at=f.inputs.estimate,

@@ -14,6 +14,7 @@ import numpy as np
 
 from companion import frames
 from companion.planning.references import FigureEight
+from companion.records import ModeRecord
 from companion.service.director.context import Controlling, Flight, Px4Action, Streaming
 from companion.service.director.exits import Px4Hold, Px4Land
 from companion.service.lifecycle import State, Transition
@@ -211,7 +212,7 @@ class Landing(Controlling):
         )
         if ramp is not None:
             f.pipeline.set_path(ramp)
-            f.log_mode("event", "landing", "descent", "settled: descending", now)
+            f.record(ModeRecord.event(now, "landing", "descent", "settled: descending"))
         step = f.stream.last_step
         ref = None if step is None else step.reference.p_enu_m
         if f.landing.touchdown(est, now, f.ground_z_m, f.vehicle.landed_state, ref):
