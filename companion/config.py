@@ -173,7 +173,9 @@ class VehicleParams:
             raise RuleError(
                 self, "motors", lambda k: f"expected motors numbered 1..4, got {numbers}"
             )
-        thrust_N, weight_N = self.thrust_curve.max_thrust_N, self.weight_N
+        # from the fields, not the thrust curve built from them (replace() leaves it stale)
+        thrust_N = 4.0 * self.max_rotor_thrust_N
+        weight_N = self.weight_N
         if thrust_N < 1.2 * weight_N:
             raise RuleError(
                 self,
@@ -221,7 +223,7 @@ def load_vehicle(path_or_name: str | Path) -> VehicleParams:
 
 @settings
 class PaperGains:
-    """Gains of the paper's controller (docs/paper.md eqs. (5)-(31), docs/paper.md §1-3)."""
+    """Gains of the paper's controller (docs/paper.md §1-3, eqs. (5)-(31))."""
 
     k0: Vec3 = vector(0.0, 50.0, "1/s", lo_open=True, doc="K0 = diag(k0): position cost")
     k: Vec3 = vector(0.0, 100.0, "1/s", lo_open=True, doc="K = diag(k): velocity-error gain")
@@ -403,7 +405,7 @@ def load_gains(path_or_name: str | Path = "default") -> GainSet:
 
 @settings
 class PlannerParams:
-    """MPC planner settings (docs/paper.md eqs. (37)-(39), docs/paper.md §5).
+    """MPC planner settings (docs/paper.md §5, eqs. (37)-(39)).
 
     Weights are per state ``(p, v, a)``; bounds are per axis ``(x, y, z)`` and symmetric.
     Jerk bounds are hard; the velocity and acceleration bounds are hard too but widened,

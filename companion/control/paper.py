@@ -12,7 +12,7 @@ One :meth:`PaperController.step`:
    ``observer_freeze_when_limited`` also frozen while the commanded force of step 3 is
    tilt- or thrust-limited (conditional integration, a second anti-windup: the loop is open
    there, and what ``e_v`` would integrate is the saturation, not a disturbance)
-3. commanded force (docs/paper.md eq. (9) with the sign of ``b_est`` corrected, PAPER-NOTES §1)::
+3. commanded force (docs/paper.md eq. (9) with the sign of ``b_est`` corrected, docs/paper.md §1)::
 
        F' = m g e3 - b_est + m a_ref - m 2K0 (v - v_ref) - m K e_v - m 2K0 e_x
 

@@ -158,6 +158,13 @@ CASES: list[tuple[str, Callable[[], Any], str, str]] = [
         r"is below 1\.2 x the weight .* N: the vehicle could not fly",
     ),
     (
+        # the rotors' top speed is what limits thrust, not the thrust curve built before
+        "rotors too slow to fly",
+        lambda: dataclasses.replace(CFG.vehicle, rotor_speed_max_rad_s=101.0),
+        "rotor_speed_max_rad_s",
+        r"maximum thrust 0\.\d+ N .* the vehicle could not fly",
+    ),
+    (
         "planner ignoring its target",
         lambda: dataclasses.replace(
             load_planner(), waypoint_terminal_weights=np.array([0.0, 1.0, 1.0])

@@ -72,7 +72,7 @@ def test_every_cited_document_is_in_the_repository() -> None:
 def test_the_team_notes_outside_the_repository_are_not_cited() -> None:
     """The notes the project started from (PAPER.md, PAPER-NOTES.md, FACTS.md,
     ARCHITECTURE.md) are not shipped: their content is in docs/, in the project's words."""
-    gone = re.compile(r"(?<![\w-])(PAPER|PAPER-NOTES|FACTS|ARCHITECTURE)\.md|\.\./shared/")
+    gone = re.compile(r"(?<![\w-])(PAPER|PAPER-NOTES|FACTS|ARCHITECTURE)(\.md|\s*§)|\.\./shared/")
     hits = [
         f"{f.relative_to(ROOT)}:{n}"
         for f in _tracked()
