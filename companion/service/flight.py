@@ -28,7 +28,7 @@ the director decides, through one object per lifecycle state
 What it wants from PX4 it asks for as a :class:`Px4Action` through ``act``; the runtime
 runs the action and reports back with :meth:`FlightDirector.action_done` /
 :meth:`FlightDirector.action_failed`. It reads PX4's telemetry through a
-:class:`VehicleView` (the vehicle link's attributes). Command decisions (what each command
+:class:`VehicleView` (the PX4 link's attributes). Command decisions (what each command
 is accepted for) live in :mod:`companion.service.commands`, status and telemetry in
 :mod:`companion.service.status`.
 """
@@ -43,7 +43,7 @@ import numpy as np
 from companion.io.px4 import Setpoint
 from companion.pipeline import ControlPipeline
 from companion.planning.references import FigureEight
-from companion.records import EstimateRecord
+from companion.records import EstimateRecord, LogRecord
 from companion.service.config import ServiceConfig
 from companion.service.director.context import (
     Behaviour,
@@ -89,7 +89,7 @@ class FlightDirector:
         events: EventLog,
         act: Callable[[Px4Action], None],
         send: Callable[[Setpoint], bool],
-        log: Callable[[str, float, dict[str, Any]], None] = lambda *_: None,
+        log: Callable[[LogRecord], None] = lambda _: None,
         effectors: Effectors | None = None,
     ) -> None:
         f = Flight(

@@ -4,8 +4,8 @@ Every flight decision is made by the :class:`~companion.service.flight.FlightDir
 (pure); commands are decided by :mod:`companion.service.commands` and status assembled by
 :mod:`companion.service.status`. This module owns the I/O and the clock: it opens the
 Zenoh session and the MAVSDK link, hands every input to the director on the asyncio loop
-with the time it happened, runs the director's :class:`~companion.service.flight.Px4Action`
-requests against PX4, and supervises the tasks. Architecture (one event loop, a few
+with the time it happened, hands the director's PX4 actions to
+:mod:`companion.service.px4_actions`, and supervises the tasks. Architecture (one event loop, a few
 threads that never run service logic)::
 
     Zenoh thread --(call_soon_threadsafe)--> mocap ingest --> inputs -> estimator, PX4 (forward)
@@ -164,7 +164,7 @@ class Service:
             events=self.events,
             act=self.px4.act,
             send=self._send,
-            log=self._log,
+            log=self._record,
             effectors=self,
         )
         self.px4.listener = self.director
@@ -435,13 +435,11 @@ class Service:
         link = self.link
         return self.watchdog.send(lambda: link.send(sp))
 
-    def _log(self, topic: str, t_s: float, payload: dict[str, Any]) -> None:
-        if self.flightlog is not None:
-            self.flightlog.write(topic, t_s, payload)
-
     def _record(self, rec: LogRecord) -> None:
-        """One typed record into the flight log (:mod:`companion.records`)."""
-        self._log(rec.TOPIC, rec.t_s, rec.as_dict())
+        """One typed record into the flight log (:mod:`companion.records`); without a log,
+        nothing more is done with it."""
+        if self.flightlog is not None:
+            self.flightlog.write(rec.TOPIC, rec.t_s, rec.as_dict())
 
     def _on_event(self, kind: str, text: str, t_s: float) -> None:
         log.log(logging.WARNING if kind in WARNING_KINDS else logging.INFO, "%s: %s", kind, text)
@@ -479,15 +477,16 @@ class Service:
                 self.ticker.fire(now)
             if self.link.send_mocap(sample):
                 self.figures.mocap_forwarded += 1
-        self._record(
-            MocapRecord(
-                t_s=sample.t_s,
-                t_arrival_s=now,
-                p_enu_m=sample.p_enu_m,
-                q_enu_flu=sample.q_enu_flu,
-                used=r.fused,
+        if self.flightlog is not None:  # a record per sample: built only to be logged
+            self._record(
+                MocapRecord(
+                    t_s=sample.t_s,
+                    t_arrival_s=now,
+                    p_enu_m=sample.p_enu_m,
+                    q_enu_flu=sample.q_enu_flu,
+                    used=r.fused,
+                )
             )
-        )
 
     def _on_imu(self, sample: ImuSample) -> None:
         self.inputs.on_imu(sample)
@@ -550,14 +549,15 @@ class Service:
                 wd.last_trip_silence_s, wd.last_trip_result, wd.last_trip_s, now
             )
         self.director.control(now)
-        self._record(
-            TimingRecord(
-                t_s=now,
-                lateness_s=now - deadline,
-                missed=missed,
-                compute_s=time.perf_counter() - c0,
+        if self.flightlog is not None:  # a record per tick: built only to be logged
+            self._record(
+                TimingRecord(
+                    t_s=now,
+                    lateness_s=now - deadline,
+                    missed=missed,
+                    compute_s=time.perf_counter() - c0,
+                )
             )
-        )
 
     async def _telemetry_loop(self) -> None:
         period = 1.0 / self.cfg.telemetry.rate_hz

@@ -103,7 +103,7 @@ class World:
             events=self.events,
             act=self.actions.append,
             send=self._send,
-            log=lambda topic, t, payload: self.log.append((topic, t, payload)),
+            log=lambda rec: self.log.append((rec.TOPIC, rec.t_s, rec.as_dict())),
             effectors=effectors,
         )
         self.commands = CommandHandler(self.d)

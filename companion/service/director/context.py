@@ -3,7 +3,7 @@ base behaviours of a state.
 
 * :class:`Px4Action` -- what the director asks PX4 for (the runtime runs it and reports
   back); :class:`Effectors` -- what a state switches on entry and exit in the runtime (the
-  setpoint watchdog, the vehicle link's frozen-sample check, the service's status line);
+  setpoint watchdog, the PX4 link's frozen-sample check, the service's status line);
 * :class:`Flight` -- the context every state reads and writes: the pipeline, the inputs,
   the setpoint stream, the lifecycle, the task and the planner target set together
   (:meth:`Flight.fly`), the pre-arm checks;
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Protocol
 
 from companion import frames
 from companion.io.px4 import Setpoint
@@ -131,7 +131,7 @@ class Flight:
         events: EventLog,
         act: Callable[[Px4Action], None],
         send: Callable[[Setpoint], bool],
-        log: Callable[[str, float, dict[str, Any]], None],
+        log: Callable[[LogRecord], None],
         effectors: Effectors,
         on_change: Callable[[Transition], None],
     ) -> None:
@@ -175,7 +175,7 @@ class Flight:
 
     def record(self, rec: LogRecord) -> None:
         """One typed record into the flight log (:mod:`companion.records`)."""
-        self.log(rec.TOPIC, rec.t_s, rec.as_dict())
+        self.log(rec)
 
     def log_mode(self, kind: str, old: str, new: str, reason: str, now: float) -> None:
         self.record(ModeRecord(t_s=now, kind=kind, old=old, new=new, reason=reason))
