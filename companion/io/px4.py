@@ -7,7 +7,7 @@ PX4 link (:mod:`companion.io.px4link`), the service and the lockstep simulator:
 
 outgoing
     :class:`Px4Boundary` turns one control step's command (:data:`~companion.types.ControlCommand`,
-    SI, paper frames) into the :class:`Setpoint` the vehicle link sends: body rates FLU ->
+    SI, paper frames) into the :class:`Setpoint` the PX4 link sends: body rates FLU ->
     FRD, an attitude ``R_enu_flu`` -> ``q_ned_frd``, collective thrust N -> PX4's
     normalised thrust through the vehicle's thrust curve (``THR_MDL_FAC``), body torque
     N m FLU -> PX4 1.13's normalised FRD torque (:func:`px4_allocation`: PX4's allocation
@@ -68,7 +68,7 @@ class SetpointKind(enum.StrEnum):
 
 @dataclass(frozen=True, slots=True)
 class Setpoint:
-    """What the vehicle link sends, in PX4's frames and units; fields a kind does not use
+    """What the PX4 link sends, in PX4's frames and units; fields a kind does not use
     are zero (identity for ``q_ned_frd``)."""
 
     kind: SetpointKind

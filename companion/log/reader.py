@@ -59,7 +59,7 @@ class FlightLogData:
 
 def read_flight_log(path: str | Path) -> FlightLogData:
     """Read every message of a flight log; a torn end (killed writer) is tolerated."""
-    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.records import Channel, Message, Metadata
     from mcap.stream_reader import StreamReader
 
     p = Path(path)
@@ -82,8 +82,6 @@ def read_flight_log(path: str | Path) -> FlightLogData:
                     data.messages.setdefault(topic, []).append(obj)
                 elif isinstance(rec, Metadata) and rec.name == "session":
                     data.metadata.update(rec.metadata)
-                elif isinstance(rec, Schema):
-                    pass
         except Exception as exc:  # EndOfFile, struct.error, zstd errors at the torn end
             data.truncated = True
             data.error = f"{type(exc).__name__}: {exc}"

@@ -1,10 +1,10 @@
-"""The setpoint stream (pure): one control tick's setpoint, from command to the vehicle link.
+"""The setpoint stream (pure): one control tick's setpoint, from command to the PX4 link.
 
 The flight director says what to stream (:meth:`SetpointStream.fly`: the controller flies;
 :meth:`collective`: idle before take-off, the spool-down after touchdown); this class
 computes the command (:class:`companion.pipeline.ControlPipeline`, SI, paper frames),
 turns it into PX4's setpoint (:class:`companion.io.px4.Px4Boundary`), checks it
-(:class:`companion.service.safety.OutputGuard`) and hands it to ``send`` (the vehicle link
+(:class:`companion.service.safety.OutputGuard`) and hands it to ``send`` (the PX4 link
 behind the setpoint watchdog's gate), logging ``/reference`` and ``/command``
 (:class:`companion.records.ReferenceRecord`, :class:`~companion.records.CommandRecord`).
 

@@ -64,6 +64,12 @@ def test_statustext_is_one_message_or_50_character_chunks_under_one_id() -> None
     link.send_statustext(6, b"short", 7)
     assert [m.text for m in sent] == ["short"] and sent[0].chunk_seq == 0
     sent.clear()
+    link.send_statustext(6, b"x" * 50, 7)  # exactly one message's room: one, no id
+    assert [len(m.text) for m in sent] == [50] and sent[0].id == 0
+    sent.clear()
+    link.send_statustext(6, b"x" * 51, 7)  # one more: two chunks under the id
+    assert [len(m.text) for m in sent] == [50, 1] and {m.id for m in sent} == {7}
+    sent.clear()
     link.send_statustext(4, b"x" * 120, 7)
     assert [len(m.text) for m in sent] == [50, 50, 20]
     assert [m.chunk_seq for m in sent] == [0, 1, 2] and {m.id for m in sent} == {7}

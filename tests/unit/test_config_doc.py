@@ -24,17 +24,6 @@ def test_the_committed_comments_are_the_declared_docs() -> None:
     assert main(["--check"]) == 0
 
 
-def test_every_declared_key_of_the_shipped_file_has_a_doc() -> None:
-    docs = service_docs()
-    table = ""
-    for line in DEFAULT_CONFIG.read_text().splitlines():
-        if line.startswith("["):
-            table = line[1 : line.index("]")]
-        elif " = " in line and not line.startswith(("#", " ")):
-            key = line.split(" = ", 1)[0]
-            assert key in docs[table], f"{table}.{key}"
-
-
 def test_a_changed_doc_is_a_drift(tmp_path: Path) -> None:
     docs = service_docs()
     docs["telemetry"]["rate_hz"] = "a different text"

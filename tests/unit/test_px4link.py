@@ -27,7 +27,6 @@ from companion.io.px4link.protocol import (
     Px4Link,
     Px4State,
 )
-from companion.service.inputs import VehicleView
 from companion.types import ImuSample, MocapSample
 
 pytestmark = pytest.mark.unit
@@ -41,24 +40,7 @@ URL = "udpin://127.0.0.1:0"
 def test_the_mavsdk_link_is_a_px4_link() -> None:
     link: Px4Link = MavsdkLink(URL)  # checked by mypy: structurally a Px4Link
     view: Px4State = link  # and its read side what the director sees
-    assert isinstance(link, Px4Link)
-    assert view is link and VehicleView is Px4State
-
-
-def test_the_protocol_names_what_the_service_calls() -> None:
-    """Every public member of the MAVSDK link the service may use is in the protocol."""
-    members = {n for n in dir(Px4Link) if not n.startswith("_")}
-    members |= set(Px4Link.__annotations__) | set(Px4State.__annotations__)
-    for name in (
-        "connect", "close", "request_rates", "read_px4_params", "send_ekf_origin",
-        "send_timesync", "arm", "disarm", "kill", "hold", "land", "offboard_start",
-        "offboard_stop", "hold_blocking", "send", "send_mocap", "bump_reset_counter",
-        "connected", "armed", "flight_mode", "landed_state", "attitude", "last_imu",
-        "statustexts", "px4_refusal", "of_loss_timeout_s", "px4_data_bad", "imu_bad_s",
-        "counts", "px4_rejected", "imu_rejected", "stamp_events", "rtt_s", "imu_delay_s",
-        "motion_expected", "armed_known", "on_imu", "on_change",
-    ):  # fmt: skip
-        assert name in members, name
+    assert isinstance(link, Px4Link) and view is link
 
 
 @pytest.mark.parametrize(

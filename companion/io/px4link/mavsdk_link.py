@@ -135,7 +135,7 @@ class MavsdkLink:
         self.landed_state: LandedState | None = None
         self.local_position_ok: bool | None = None
         self.statustexts: deque[str] = deque(maxlen=50)
-        # PX4 set-up (companion.io.px4_setup): the EKF origin PX4 reported back
+        # PX4 set-up (companion.service.px4_actions): the EKF origin PX4 reported back
         # (GPS_GLOBAL_ORIGIN: lat deg, lon deg, alt m) and the parameter check's verdict
         self.ekf_origin: tuple[float, float, float] | None = None
         #: PX4's flight software version (AUTOPILOT_VERSION), None when it did not say

@@ -1,5 +1,5 @@
 """Setpoints and mocap poses to PX4 through MAVSDK's sync API: fire-and-forget sends
-called directly on the loop (26 us; why the sync API: :mod:`companion.io.px4link.mavsdk_link`).
+called directly on the loop (26 us; why the sync API: :mod:`companion.io.px4link`).
 
 One command path each (:class:`companion.io.px4.SetpointKind`): rates and attitude through
 the Offboard plugin (SET_ATTITUDE_TARGET), actuators through MavlinkDirect and Offboard

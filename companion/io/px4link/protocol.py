@@ -103,7 +103,7 @@ class Px4State(Protocol):
     """What the flight director and the safety layer read of PX4 (the link's read side).
 
     PX4 reports the properties (read-only here); the service's PX4 set-up writes the two
-    attributes (:meth:`companion.service.runtime.Service._px4_setup`)."""
+    attributes (:meth:`companion.service.px4_actions.Px4Actions.px4_setup`)."""
 
     @property
     def connected(self) -> bool: ...
