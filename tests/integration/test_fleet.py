@@ -621,7 +621,8 @@ def test_two_vehicles_fly_at_once_through_the_secured_router(
             # quad1 flies the eight; quad2 hovers and hears nothing of it
             n2 = fr.commands_served(q2)
             t0 = time.monotonic()
-            assert q1.client.cmd("path name=figure8 speed=1.2 duration=8")["accepted"]
+            # long enough to still fly it after the 6 s measured and quad2's goto (up to 10 s)
+            assert q1.client.cmd("path name=figure8 speed=1.2 duration=14")["accepted"]
             assert wait_for(lambda: task_kind(q1) == "path", 15.0, 0.05), q1.log_tail()
             cpu = fr.CpuMeter({**fleet.cpu_pids(), "test (ground session, recorders)": os.getpid()})
             cpu.start()
