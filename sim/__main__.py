@@ -381,7 +381,7 @@ def _run(args: argparse.Namespace) -> int:
             f"{ap_cfg.remote_host}:{ap_cfg.remote_port} in conditions {world.name}"
             + (f" without {', '.join(args.without.split(','))}" if args.without else "")
             + " "
-            f"(MAVSDK: udpin://0.0.0.0:{ap_cfg.remote_port}); {mocap}; "
+            f"(MAVSDK: udpin://127.0.0.1:{ap_cfg.remote_port}); {mocap}; "
             + (f"control on 127.0.0.1:{control.port}; " if control is not None else "")
             + "Ctrl-C stops",
             flush=True,

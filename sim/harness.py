@@ -32,7 +32,7 @@ import sys
 import threading
 import time
 import tomllib
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,6 +51,8 @@ from sim.natnet import natnet_bridge_options
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
+#: how the harness launches ``companion`` commands by default: this interpreter's package
+COMPANION = (PY, "-m", "companion.cli")
 COMPANION_SIM = ROOT / "config" / "companion-sim.toml"
 RUN_TOML = ROOT / "config" / "sim" / "run.toml"
 
@@ -68,6 +70,7 @@ UNIT_FIFO_PRIORITY = int(
 TomlValue = str | int | float | bool | list[Any]
 
 __all__ = [
+    "COMPANION",
     "PY",
     "ROOT",
     "UNIT_FIFO_PRIORITY",
@@ -323,9 +326,12 @@ def service_process(
     *,
     env: Mapping[str, str] | None = None,
     fifo_priority: int | None = None,
+    companion: Sequence[str] = COMPANION,
 ) -> Iterator[subprocess.Popen[bytes]]:
-    """``companion run --config CONFIG`` (working directory: the config's folder)."""
-    cmd = [PY, "-m", "companion.cli", "run", "--config", str(config), "--log-level", "info"]
+    """``companion run --config CONFIG`` (working directory: the config's folder), launched
+    as ``companion`` says (default :data:`COMPANION`, this interpreter's; another install's
+    ``bin/companion``: tests/integration/test_onboard_install.py)."""
+    cmd = [*companion, "run", "--config", str(config), "--log-level", "info"]
     with managed_process(cmd, log, config.parent, env=env, fifo_priority=fifo_priority) as proc:
         yield proc
 
@@ -519,6 +525,7 @@ class FlightStack:
         service_connect: str | None = None,
         client_session: Any = None,
         natnet_bridge: bool = False,
+        companion: Sequence[str] = COMPANION,
     ) -> Flight:
         """A stack: the simulator (``frame``: what its mocap publishes in, ``yaw_deg``: the
         initial heading), the service (``controller``, ``command_path``, the ``control``,
@@ -540,7 +547,9 @@ class FlightStack:
         ``client_session`` shares one open ground session between the stacks of a fleet.
         ``natnet_bridge`` (issue 26): the simulator streams its mocap as OptiTrack Motive does
         (``--mocap-format natnet``, in ``frame``) and ``companion mocap --system optitrack``
-        (log ``mocap.log``) forwards it onto Zenoh where the simulator's publisher would be."""
+        (log ``mocap.log``) forwards it onto Zenoh where the simulator's publisher would be.
+        ``companion``: how the service is launched (:func:`service_process`), e.g. another
+        install's ``bin/companion``."""
         ports = Ports(zenoh_scheme=zenoh_scheme)
         zen: dict[str, TomlValue] = {"listen": [ports.service_endpoint()]}
         if router is not None:
@@ -566,7 +575,7 @@ class FlightStack:
                 "control": {
                     "controller": controller, "command_path": command_path, **(control or {})
                 },
-                "mavlink": {"url": f"udpin://0.0.0.0:{ports.mav}", "connect_timeout_s": 20.0},
+                "mavlink": {"url": f"udpin://127.0.0.1:{ports.mav}", "connect_timeout_s": 20.0},
                 "mocap": mocap_table,
                 "zenoh": zen,
                 "mission": {"prestream_s": 1.1, **(mission or {})},
@@ -611,7 +620,11 @@ class FlightStack:
             self._stack.enter_context(managed_process(bridge, self.dir / "mocap.log"))
         svc = self._stack.enter_context(
             service_process(
-                config, self.dir / "service.log", env=env, fifo_priority=service_fifo_priority
+                config,
+                self.dir / "service.log",
+                env=env,
+                fifo_priority=service_fifo_priority,
+                companion=companion,
             )
         )
         cl = self._stack.enter_context(

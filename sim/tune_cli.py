@@ -1,7 +1,9 @@
 """``companion tune``: the command of the gain search (:mod:`sim.tune`), with the tuner in
 ``sim``. The ``companion`` CLI finds it through the entry-point group ``companion.commands``
 (``pyproject.toml``), so ``companion`` itself never imports the simulator, which an onboard
-install does not have. Light to import: the simulator loads when the command runs.
+install does not have. Light to import: the simulator loads when the command runs, after
+:func:`companion.cli.common.require_extra` found the ``[sim]`` and ``[bench]`` extras (JSBSim,
+CMA-ES, Dask); without them the command names them and exits 78.
 """
 
 from __future__ import annotations
@@ -12,12 +14,20 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from companion.cli.common import EXIT_CONFIG, EXIT_OK, EXIT_REJECTED, EXIT_USAGE, Subcommands
+from companion.cli.common import (
+    EXIT_CONFIG,
+    EXIT_OK,
+    EXIT_REJECTED,
+    EXIT_USAGE,
+    Subcommands,
+    require_extra,
+)
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """``companion tune``: the gains of a vehicle, searched in the lockstep simulator
     (:mod:`sim.tune`); the PX4 inner loop first when asked or missing."""
+    require_extra("tune", "sim", "bench")
     from companion.config import load_vehicle
     from companion.section import ConfigError
     from sim import tune
@@ -96,7 +106,8 @@ def register(sub: Subcommands) -> None:
         "Runs PX4's autotuner method for the vehicle's inner loop first when its file has "
         "no [px4] table (or with --inner). Prints the result as JSON on its last line.\n\n"
         "exit codes: 0 tuned; 1 a controller found no gains meeting every constraint, or "
-        "PX4's checks refused the inner loop; 64 usage; 78 configuration error",
+        "PX4's checks refused the inner loop; 64 usage; 78 configuration error, or the "
+        "[sim,bench] extras are not installed",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--vehicle", required=True, help="config/vehicles/<name>.toml or a path")

@@ -19,13 +19,19 @@ Exit codes (also in each ``--help``):
              (several --ns: 0 all accepted; 2 one did not reply; else 1 one rejected)
     status   0 reply printed; 2 no reply; 64 usage (several --ns: 2 one did not reply)
     monitor  0 on Ctrl-C (or after --duration); 2 nothing seen with --once; 64 usage
-    foxglove 0 on Ctrl-C/SIGTERM (or after --duration); 1 cannot serve on the port; 64 usage
+    foxglove 0 on Ctrl-C/SIGTERM (or after --duration); 1 cannot serve on the port; 64 usage;
+             78 the [ground] extra is not installed
     router   0 stopped by SIGINT/SIGTERM; 1 Zenoh could not start; 78 configuration error
     mocap    0 stopped by SIGINT/SIGTERM (or after --duration); 2 no Zenoh session; 64 usage;
              69 the mocap system did not answer; 78 configuration error or extra missing
-    report   0 report written; 1 log unreadable or without a flight to score; 64 usage
+    report   0 report written; 1 log unreadable or without a flight to score; 64 usage;
+             78 the [ground] extra is not installed
     tune     0 tuned (every controller found gains meeting the constraints); 1 some did
-             not, or PX4's autotuner refused the inner loop; 78 configuration error
+             not, or PX4's autotuner refused the inner loop; 78 configuration error, or
+             the [sim,bench] extras are not installed
+
+A command that needs an extra an onboard install (``pip install companion``) leaves out
+says which one (``pip install 'companion[ground]'``) and exits 78.
 
 Zenoh: the client commands open a peer session that connects to ``--connect`` (default
 ``tcp/127.0.0.1:7447``, the service's default ``[zenoh] listen``); ``--zenoh-config FILE``
@@ -48,6 +54,7 @@ from companion.cli.common import (
     EXIT_OK,
     EXIT_REJECTED,
     EXIT_USAGE,
+    MissingExtra,
     SessionError,
     Subcommands,
     _Parser,
@@ -69,8 +76,11 @@ COMMAND_GROUP = "companion.commands"
 
 
 def _register_optional(sub: Subcommands, ep: EntryPoint) -> None:
-    """The command of entry point ``ep``, or, when its package is not installed here (an
-    onboard install has no ``sim``), a command of that name that says so and exits 78."""
+    """The command of entry point ``ep``, or, when its module cannot be imported here (its
+    package removed, or it imports what is not installed), a command of that name that says
+    so and exits 78. ``tune`` (``sim.tune_cli``) is in every install, onboard too: it
+    imports nothing heavy, and says which extras it needs when run (:func:`require_extra
+    <companion.cli.common.require_extra>`)."""
     try:
         register = ep.load()
     except ImportError as exc:
@@ -115,3 +125,6 @@ def main(argv: list[str] | None = None) -> int:
     except SessionError as exc:
         print(f"companion {args.command}: {exc}", file=sys.stderr)
         return EXIT_NO_REPLY
+    except MissingExtra as exc:
+        print(exc, file=sys.stderr)
+        return EXIT_CONFIG

@@ -1,12 +1,14 @@
 """What the ``companion`` commands share: the exit codes, the parser class, the Zenoh
-options and session, ``--ns`` lists."""
+options and session, ``--ns`` lists, and the check that a command's extra is installed."""
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
 import time
+from collections.abc import Iterable
 from typing import Any, NoReturn, TypeAlias
 
 EXIT_OK = 0
@@ -43,6 +45,35 @@ def _zenoh_args(p: argparse.ArgumentParser, *, reply_timeout: bool = True) -> No
     )
     if reply_timeout:
         p.add_argument("--timeout", type=float, default=5.0, help="reply timeout, s (default 5)")
+
+
+#: the modules of each extra of ``pyproject.toml`` that a command needs (an onboard install,
+#: ``pip install companion``, has none of them)
+EXTRA_MODULES: dict[str, tuple[str, ...]] = {
+    "sim": ("jsbsim", "pymavlink", "tomli_w"),
+    "ground": ("matplotlib", "foxglove"),
+    "bench": ("cma", "distributed"),
+}
+
+
+class MissingExtra(Exception):
+    """A command needs an extra that is not installed here (exit code 78, the extra and
+    the install command named)."""
+
+
+def require_extra(command: str, *extras: str, modules: Iterable[str] | None = None) -> None:
+    """Raise :class:`MissingExtra` unless every module of ``extras`` (:data:`EXTRA_MODULES`;
+    ``modules`` instead when given) can be imported here. Looks the modules up without
+    importing them, so a command checks before it loads anything heavy."""
+    wanted = list(modules) if modules is not None else [m for e in extras for m in EXTRA_MODULES[e]]
+    missing = [m for m in wanted if importlib.util.find_spec(m) is None]
+    if missing:
+        names = ",".join(extras)
+        raise MissingExtra(
+            f"companion {command} needs the [{names}] extra, not installed here (no module "
+            f"{', '.join(missing)}; an onboard install has only what the vehicle runs): "
+            f"pip install 'companion[{names}]'"
+        )
 
 
 class SessionError(Exception):

@@ -6,10 +6,17 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from companion.cli.common import SessionError, Subcommands, _open_session, _zenoh_args
+from companion.cli.common import (
+    SessionError,
+    Subcommands,
+    _open_session,
+    _zenoh_args,
+    require_extra,
+)
 
 
 def cmd_foxglove(args: argparse.Namespace) -> int:
+    require_extra("foxglove", "ground", modules=("foxglove",))
     from companion.foxglove_live import run_cli
 
     return run_cli(args, _open_session)
@@ -59,7 +66,8 @@ def register(sub: Subcommands) -> None:
         "<ns>/base_link, poses, its path, fence and body in one 3-D scene "
         "(companion.foxglove_live). No authentication: it binds to 127.0.0.1 unless "
         "--host says otherwise.\n\nexit codes: 0 on Ctrl-C/SIGTERM or after --duration; "
-        "1 cannot serve on the port; 64 usage",
+        "1 cannot serve on the port; 64 usage; 78 the [ground] extra (foxglove-sdk) is not "
+        "installed",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(

@@ -8,10 +8,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from companion.cli.common import EXIT_OK, Subcommands
+from companion.cli.common import EXIT_OK, Subcommands, require_extra
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    require_extra("report", "ground", modules=("matplotlib",))
     from companion.log.reader import flight_files, read_flight_logs
     from companion.report import read_truth_csv, traces_from_log, with_truth, write_report
 
@@ -77,7 +78,8 @@ def register(sub: Subcommands) -> None:
         description="Render a flight log (MCAP) like benchmarks.paper: 3-D path, "
         "errors against time, RMSE table; the flown position is the estimate, and with "
         "--truth also the ground truth (truth_rmse_cm in the JSON).\n\n"
-        "exit codes: 0 written; 1 log unreadable or nothing to score; 64 usage",
+        "exit codes: 0 written; 1 log unreadable or nothing to score; 64 usage; 78 the "
+        "[ground] extra (matplotlib) is not installed",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(

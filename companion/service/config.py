@@ -102,21 +102,37 @@ TABLES: dict[str, type] = {
 }
 
 
-def _resolve(s: Section, name: str, value: str) -> str | Path:
-    """A ``.toml`` path is taken relative to the config file the key is in; a bare name is
-    looked up in the project's ``config/`` folders by the loaders."""
+#: where in a ``config/`` folder each ``[vehicle]`` file named by a bare name is
+_FOLDERS = {"model": "vehicles", "gains": "gains", "planner": "", "estimator": ""}
+
+
+def _resolve(s: Section, name: str, value: str, top: Path | None = None) -> str | Path:
+    """A ``.toml`` path is taken relative to the config file the key is in. A bare name of
+    a ``[vehicle]`` file is looked for beside that file as in ``config/``
+    (``vehicles/<model>.toml``, ``gains/<gains>.toml``, ``<planner>.toml``; a key left to its
+    default: beside ``top``, the file loaded), so a copy of the repository's ``config/``
+    folder (an onboard install's ``/etc/companion``) reads its own files; else the loaders
+    look it up in the project's ``config/``."""
     if value.endswith(".toml"):
         p = Path(value)
         return p if p.is_absolute() else (Path(s.source_of(name)).resolve().parent / p)
+    folder = _FOLDERS.get(name)
+    origin = Path(s.source_of(name)) if s.has(name) else top
+    if folder is not None and origin is not None:
+        here = origin.resolve().parent / folder / f"{value}.toml"
+        if here.is_file():
+            return here
     return value
 
 
 _Part = TypeVar("_Part")
 
 
-def _load_part(s: Section, name: str, value: str, loader: Callable[[str | Path], _Part]) -> _Part:
+def _load_part(
+    s: Section, name: str, value: str, loader: Callable[[str | Path], _Part], top: Path
+) -> _Part:
     try:
-        return loader(_resolve(s, name, value))
+        return loader(_resolve(s, name, value, top))
     except ConfigError:
         raise
     except FileNotFoundError:
@@ -136,10 +152,10 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
 
     v = s.table("vehicle")
     files = load(VehicleFiles, v)
-    vehicle = _load_part(v, "model", files.model, load_vehicle)
-    gains = _load_part(v, "gains", files.gains, load_gains)
-    planner = _load_part(v, "planner", files.planner, load_planner)
-    estimator = _load_part(v, "estimator", files.estimator, load_estimator)
+    vehicle = _load_part(v, "model", files.model, load_vehicle, path)
+    gains = _load_part(v, "gains", files.gains, load_gains, path)
+    planner = _load_part(v, "planner", files.planner, load_planner, path)
+    estimator = _load_part(v, "estimator", files.estimator, load_estimator, path)
     control = load(ControlSettings, s.table("control"))
     mavlink = load(MavlinkSettings, s.table("mavlink"))
     mocap = MocapIngestConfig.from_section(s.table("mocap"))

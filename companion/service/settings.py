@@ -142,9 +142,11 @@ class ControlSettings:
 @settings
 class MavlinkSettings:
     url: str = string(
-        file_default="udpin://0.0.0.0:14540",
-        doc="MAVSDK connection URL, udpin://0.0.0.0:PORT (PX4 SITL's offboard link); "
-        "serial:///dev/ttyS1:921600 on a vehicle",
+        file_default="udpin://127.0.0.1:14540",
+        doc="MAVSDK connection URL. udpin://127.0.0.1:PORT: PX4 SITL or the simulator on "
+        "this host, bound to loopback (never udpin://0.0.0.0, every interface: README "
+        "'Keeping the flight-controller link private'); on a vehicle the serial link, "
+        "serial:///dev/ttyAMA0:921600",
     )
     connect_timeout_s: float = real(
         0.1,
@@ -278,7 +280,7 @@ class MavlinkSettings:
                 self,
                 "url",
                 lambda k: (
-                    f"{k('url')}: {url!r}: use udpin://0.0.0.0:PORT (MAVSDK rejects udpin://:PORT)"
+                    f"{k('url')}: {url!r}: use udpin://127.0.0.1:PORT (MAVSDK rejects udpin://:PORT)"
                 ),
             )
 

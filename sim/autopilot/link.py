@@ -1,7 +1,7 @@
 """The shim's MAVLink 2 link: one UDP socket, pymavlink's codec, fault routing.
 
 Like PX4 SITL's offboard link, the vehicle binds a local port and sends to a fixed remote
-address (default 127.0.0.1:14540, where MAVSDK listens with ``udpin://0.0.0.0:14540``).
+address (default 127.0.0.1:14540, where MAVSDK listens with ``udpin://127.0.0.1:14540``).
 Receiving is bounded: :meth:`MavlinkLink.receive` reads at most ``max_datagrams`` per call,
 so a setpoint flood cannot starve the loop (the excess waits in, or overflows, the kernel
 buffer, as on a real serial or UDP link).

@@ -3,7 +3,7 @@ range-checked :class:`companion.config.Section`; each key is declared once, on i
 (:mod:`companion.params`), and the same ranges hold when the settings are built in code.
 
 Everything has a default, so ``AutopilotConfig()`` is PX4 SITL's offboard link: system 1,
-component 1, local port 14580, sending to 127.0.0.1:14540 (MAVSDK ``udpin://0.0.0.0:14540``).
+component 1, local port 14580, sending to 127.0.0.1:14540 (MAVSDK ``udpin://127.0.0.1:14540``).
 ``params`` overrides PX4 parameter defaults by name (``COM_OF_LOSS_T = 0.5``).
 """
 

@@ -44,7 +44,7 @@ CASES: list[tuple[str, Callable[[], Any], str, str]] = [
         "udpin without a host",
         lambda: dataclasses.replace(CFG.mavlink, url="udpin://:14540"),
         "url",
-        r"MavlinkSettings\.url: 'udpin://:14540': use udpin://0\.0\.0\.0:PORT",
+        r"MavlinkSettings\.url: 'udpin://:14540': use udpin://127\.0\.0\.1:PORT",
     ),
     (
         "listen on a non-locator",

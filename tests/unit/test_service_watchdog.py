@@ -264,7 +264,7 @@ def test_config_errors_name_the_key(tmp_path: Path) -> None:
     bad.write_text(base.replace("setpoint_watchdog_s = 0.2", "setpoint_watchdog_ms = 200"))
     with pytest.raises(ConfigError, match=r"unknown key safety\.setpoint_watchdog_ms"):
         load_service_config(bad)
-    bad.write_text(base.replace('url = "udpin://0.0.0.0:14540"', 'url = "udpin://:14540"'))
+    bad.write_text(base.replace('url = "udpin://127.0.0.1:14540"', 'url = "udpin://:14540"'))
     with pytest.raises(ConfigError, match=r"mavlink\.url"):
         load_service_config(bad)
 
