@@ -146,7 +146,9 @@ def test_no_import_circle() -> None:
 
 
 def test_companion_imports_neither_sim_nor_benchmarks() -> None:
-    """The onboard install has no ``sim`` (an extra) and no benchmarks."""
+    """The service's package stands on its own: ``sim`` and ``benchmarks`` ship in the same
+    wheel, but their libraries are extras an onboard install does not have
+    (tests/unit/test_install.py)."""
     bad = sorted(
         f"{module} -> {target}"
         for module, targets in import_graph().items()

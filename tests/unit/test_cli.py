@@ -103,8 +103,9 @@ def test_tune_is_the_simulator_s_command_found_through_its_entry_point() -> None
 def test_a_command_whose_package_is_missing_says_so_and_exits_78(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """An onboard install without the simulator: ``companion tune ...`` names what is
-    missing (exit 78, as ``mocap`` without its extra), whatever its arguments."""
+    """A command whose entry point's package is gone (a distribution removed): ``companion
+    tune ...`` names what is missing (exit 78, as a command without its extra), whatever
+    its arguments."""
     missing = EntryPoint("tune", "no_such_sim.tune_cli:register", companion.cli.COMMAND_GROUP)
     monkeypatch.setattr(companion.cli, "entry_points", lambda group: [missing])
     assert main(["tune", "--vehicle", "x500", "--write"]) == EXIT_CONFIG
