@@ -154,6 +154,7 @@ def onboard_venv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     took = time.monotonic() - t0
     print(f"onboard venv: {wheel.name} built and installed in {took:.0f} s")
     yield venv / "bin"
+    shutil.rmtree(work, ignore_errors=True)  # ~300 MB: pytest keeps its last three runs
 
 
 def test_the_onboard_install_has_none_of_the_extras(onboard_venv: Path) -> None:
