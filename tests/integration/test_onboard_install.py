@@ -96,16 +96,12 @@ def test_every_onboard_dependency_has_a_manylinux_wheel(
     }
     top = {re.split(r"[<>=!~\[; ]", r, maxsplit=1)[0].lower() for r in reqs}
     assert top <= set(chosen), (top - set(chosen), chosen)
-    py_tag = "cp" + python.replace(".", "")
     for name, wheel in chosen.items():
-        assert wheel.endswith(".whl"), (name, wheel)
+        assert wheel.endswith(".whl"), (name, wheel)  # a binary wheel, never an sdist
         # name-version-[build-]python-abi-platform.whl; each part may be a dotted tag set
         py, _abi, plat = wheel[: -len(".whl")].split("-")[-3:]
         assert plat == "any" or arch in plat, (name, wheel)
-        assert any(p in (py_tag, "py3") or re.fullmatch(r"cp3\d+", p) for p in py.split(".")), (
-            name,
-            wheel,
-        )
+        assert py.startswith(("cp3", "py3")), (name, wheel)
 
 
 # --- the wheel in a fresh venv ------------------------------------------------------------------
