@@ -46,7 +46,8 @@ excitation, ARX identification, GMVC pole placement, PX4's checks), prints the i
 models and the gains as JSON, and with ``--write`` stores them in the vehicle file's ``[px4]``
 table, which the simulator's PX4 boots with.
 
-Exit codes: 0 clean stop; 1 failure at run time; 78 configuration error (the key named);
+Exit codes: 0 clean stop; 1 failure at run time; 78 configuration error (the key named),
+or the ``[sim]`` extra not installed (an onboard install: ``pip install 'companion[sim]'``);
 for ``fault``: 0 done, 1 refused, 2 no reply, 64 usage.
 """
 
@@ -64,6 +65,7 @@ from dataclasses import field, replace
 from pathlib import Path
 from typing import Any
 
+from companion.cli.common import MissingExtra, require_extra
 from companion.config import CONFIG_DIR, load_vehicle
 from companion.params import integer, load, settings, string
 from companion.section import ConfigError, Section
@@ -551,6 +553,12 @@ def _autotune(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.cmd in ("run", "autotune"):  # `fault` is a light client: it needs no extra
+        try:
+            require_extra(args.cmd, "sim", program="python -m sim")
+        except MissingExtra as exc:
+            print(exc, file=sys.stderr)
+            return EXIT_CONFIG
     if args.cmd == "autotune":
         return _autotune(args)
     return _run(args) if args.cmd == "run" else _fault(args)

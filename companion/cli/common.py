@@ -61,16 +61,22 @@ class MissingExtra(Exception):
     the install command named)."""
 
 
-def require_extra(command: str, *extras: str, modules: Iterable[str] | None = None) -> None:
+def require_extra(
+    command: str,
+    *extras: str,
+    modules: Iterable[str] | None = None,
+    program: str = "companion",
+) -> None:
     """Raise :class:`MissingExtra` unless every module of ``extras`` (:data:`EXTRA_MODULES`;
     ``modules`` instead when given) can be imported here. Looks the modules up without
-    importing them, so a command checks before it loads anything heavy."""
+    importing them, so a command checks before it loads anything heavy. ``program``: whose
+    command it is (``python -m sim``'s ``run`` too)."""
     wanted = list(modules) if modules is not None else [m for e in extras for m in EXTRA_MODULES[e]]
     missing = [m for m in wanted if importlib.util.find_spec(m) is None]
     if missing:
         names = ",".join(extras)
         raise MissingExtra(
-            f"companion {command} needs the [{names}] extra, not installed here (no module "
+            f"{program} {command} needs the [{names}] extra, not installed here (no module "
             f"{', '.join(missing)}; an onboard install has only what the vehicle runs): "
             f"pip install 'companion[{names}]'"
         )

@@ -170,15 +170,17 @@ def test_the_onboard_install_has_none_of_the_extras(onboard_venv: Path) -> None:
 @pytest.mark.parametrize(
     ("argv", "extra"),
     [
-        (["report", "flight.mcap"], "ground"),
-        (["foxglove", "--duration", "1"], "ground"),
-        (["tune", "--vehicle", "x500", "--budget", "3"], "sim,bench"),
+        (["companion", "report", "flight.mcap"], "ground"),
+        (["companion", "foxglove", "--duration", "1"], "ground"),
+        (["companion", "tune", "--vehicle", "x500", "--budget", "3"], "sim,bench"),
+        (["python", "-m", "sim", "run"], "sim"),
     ],
 )
 def test_a_command_of_an_extra_says_which_and_exits_78(
     onboard_venv: Path, argv: list[str], extra: str
 ) -> None:
-    done = _run([str(onboard_venv / "companion"), *argv], onboard_venv.parent, 60.0)
+    """The commands of the extras in the onboard venv (its ``bin/``): the install hint."""
+    done = _run([str(onboard_venv / argv[0]), *argv[1:]], onboard_venv.parent, 60.0)
     assert done.returncode == 78, (done.returncode, done.stdout, done.stderr)
     assert f"pip install 'companion[{extra}]'" in done.stderr, done.stderr
     assert "Traceback" not in done.stderr, done.stderr

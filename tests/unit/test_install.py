@@ -2,7 +2,8 @@
 tests/integration/test_onboard_install.py):
 
 * a command whose extra is missing names the extra and the install command and exits 78,
-  through the real guard (:func:`companion.cli.common.require_extra`) and ``main``;
+  through the real guard (:func:`companion.cli.common.require_extra`) and ``main`` (and
+  ``python -m sim run``'s);
 * the guard's module lists (:data:`EXTRA_MODULES`) are what ``pyproject.toml``'s extras
   install, none of it onboard;
 * ``companion`` imports none of the extras' libraries until a command of an extra runs;
@@ -89,6 +90,18 @@ def test_a_command_without_its_extra_exits_78_with_the_install_hint(
     err = capsys.readouterr().err
     assert f"needs the [{extra}] extra" in err and f"no module {module}" in err, err
     assert f"pip install 'companion[{extra}]'" in err, err
+
+
+def test_the_simulator_without_its_extra_exits_78_with_the_install_hint(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sim.__main__ import main as sim_main
+
+    monkeypatch.setitem(sys.modules, "jsbsim", None)
+    assert sim_main(["run"]) == EXIT_CONFIG
+    err = capsys.readouterr().err
+    assert err.startswith("python -m sim run needs the [sim] extra"), err
+    assert "pip install 'companion[sim]'" in err, err
 
 
 @pytest.mark.parametrize("extra", sorted(EXTRA_MODULES))
