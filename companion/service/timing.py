@@ -64,10 +64,10 @@ class LoopTimer:
         names = ("lateness", "compute", "actual_period")
         for k, name in enumerate(names):
             row = self._buf[k, :n]
-            row = row[np.isfinite(row)]
+            row = np.sort(row[np.isfinite(row)])
             if row.size:
-                p50, p99 = np.percentile(row, (50.0, 99.0)) * 1e3
-                mx = float(row.max()) * 1e3
+                p50, p99 = _sorted_percentile(row, 50.0) * 1e3, _sorted_percentile(row, 99.0) * 1e3
+                mx = float(row[-1]) * 1e3
             else:
                 p50 = p99 = mx = math.nan
             out[f"{name}_ms_p50"] = float(p50)
@@ -76,6 +76,16 @@ class LoopTimer:
                 out[f"{name}_ms_max"] = mx
         self._summary, self._summary_t = out, now
         return out
+
+
+def _sorted_percentile(row: np.ndarray, q: float) -> float:
+    """``np.percentile(row, q)`` (linear interpolation) of an ascending, non-empty row: one
+    sort serves both percentiles and the maximum (a fifth of ``np.percentile``'s time)."""
+    x = (row.size - 1) * q / 100.0
+    lo = int(x)
+    hi = min(lo + 1, row.size - 1)
+    a, b = float(row[lo]), float(row[hi])
+    return a + (b - a) * (x - lo)
 
 
 async def run_periodic(

@@ -1,0 +1,79 @@
+"""The hot path's cheap stand-ins agree with what they replace (issue 23, CPU): the
+finite check of the core's values and the loop timers' percentiles."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from companion.service.timing import LoopTimer, _sorted_percentile
+from companion.types import MocapSample, VehicleState, _finite
+
+pytestmark = pytest.mark.unit
+
+floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@given(st.lists(floats, min_size=1, max_size=12), st.lists(floats, min_size=9, max_size=9))
+def test_finite_agrees_with_numpy(xs: list[float], m: list[float]) -> None:
+    a, R = np.array(xs), np.array(m).reshape(3, 3)
+    expected = bool(np.all(np.isfinite(a)) and np.all(np.isfinite(R)))
+    # a sum of finite values above 1e308 overflows: the documented false alarm
+    big = any(abs(x) > 1e300 for x in xs + m if math.isfinite(x))
+    if not big:
+        assert _finite(a, R) is expected
+    assert _finite(xs, m) is _finite(a, R)  # lists and tuples as arrays
+
+
+def test_states_reject_each_bad_element() -> None:
+    s = VehicleState(0.0, np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3))
+    assert s.is_finite()
+    for field in ("p_enu_m", "v_enu_m_s", "omega_flu_rad_s", "a_enu_m_s2"):
+        for bad in (math.nan, math.inf, -math.inf):
+            v = np.zeros(3)
+            v[1] = bad
+            kw = {
+                "t_s": 0.0,
+                "p_enu_m": np.zeros(3),
+                "v_enu_m_s": np.zeros(3),
+                "R_enu_flu": np.eye(3),
+                "omega_flu_rad_s": np.zeros(3),
+                "a_enu_m_s2": np.zeros(3),
+            }
+            kw[field] = v
+            assert not VehicleState(**kw).is_finite(), (field, bad)
+    R = np.eye(3)
+    R[2, 0] = math.nan
+    assert not VehicleState(0.0, np.zeros(3), np.zeros(3), R, np.zeros(3)).is_finite()
+    assert not VehicleState(math.nan, np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3)).is_finite()
+    q = np.array([1.0, 0.0, 0.0, math.inf])
+    assert not MocapSample(0.0, np.zeros(3), q).is_finite()
+
+
+@given(
+    st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=300),
+    st.floats(0.0, 100.0),
+)
+def test_sorted_percentile_is_numpys(xs: list[float], q: float) -> None:
+    row = np.sort(np.array(xs))
+    assert _sorted_percentile(row, q) == pytest.approx(
+        float(np.percentile(row, q)), rel=1e-12, abs=1e-9
+    )
+
+
+def test_loop_timer_summary_matches_numpy() -> None:
+    rng = np.random.default_rng(3)
+    t = LoopTimer(0.01, window=200)
+    late = rng.exponential(1e-4, 450)
+    for i, x in enumerate(late):
+        t.record(i * 0.01 + x, float(x), 2e-4 + float(x) / 2, 0)
+    s = t.summary(now_s=0.0)
+    window = late[-200:] * 1e3
+    assert s["lateness_ms_p50"] == pytest.approx(np.percentile(window, 50))
+    assert s["lateness_ms_p99"] == pytest.approx(np.percentile(window, 99))
+    assert s["lateness_ms_max"] == pytest.approx(window.max())
+    assert s["ticks"] == 450
