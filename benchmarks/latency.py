@@ -18,12 +18,18 @@ it (``--service-fifo 0``: normal scheduling), takes off, hovers, and measures fo
   newest sample fused before the tick is the one the setpoint was computed from. The chain
   is split into Zenoh (publish -> the service's loop), the wait for the tick, and tick ->
   shim (estimate, planner sample, controller, MAVSDK, UDP);
-* the service's CPU use (percent of one core);
+* the service's CPU use, percent of one core: the control process (``cpu_percent``: its
+  Python, MAVSDK's C++ core and Zenoh's threads), all its processes together
+  (``cpu_percent_all_processes``: the flight-log writer's too), and per thread
+  (``cpu_percent_per_thread``, by the names :mod:`companion.osthreads` gives them:
+  ``main`` is the asyncio loop, ``mavsdk-N`` MAVSDK's core, ``zenoh-callback`` and
+  ``rx-N``/``net-N`` Zenoh's; ``process:...`` a child process);
 * the control loop's lateness against its trigger or deadline.
 
 Prints as its last line ``{"benchmark": "latency", "p50_ms", "p99_ms", "samples", "lost",
-"cpu_percent", "loop_jitter_p99_ms", ...}``. Goals (issue 10): p50 <= 2 ms and p99 <= 5 ms
-on the default trigger, service CPU <= 15 %.
+"cpu_percent", "cpu_percent_all_processes", "cpu_percent_per_thread", ...}``. Goals:
+p50 <= 2 ms and p99 <= 5 ms on the default trigger (issue 10); the control process at most
+12 % of one core and all the service's processes at most 20 % (issue 23).
 """
 
 from __future__ import annotations
@@ -49,7 +55,7 @@ from sim.harness import UNIT_FIFO_PRIORITY, shipped_stack, write_service_config
 
 
 def _cpu_s(proc: psutil.Process) -> tuple[float, float]:
-    """(service process CPU s, CPU s of its children: mavsdk_server)."""
+    """(service process CPU s, CPU s of its child processes: the flight-log writer)."""
     t = proc.cpu_times()
     own = t.user + t.system
     kids = 0.0
@@ -58,6 +64,35 @@ def _cpu_s(proc: psutil.Process) -> tuple[float, float]:
             ct = c.cpu_times()
             kids += ct.user + ct.system
     return own, kids
+
+
+def _threads_s(proc: psutil.Process) -> dict[str, float]:
+    """CPU s per thread name (the service names its threads: companion.osthreads), threads
+    of one name summed; child processes as ``process:<name>``."""
+    out: dict[str, float] = {}
+    with contextlib.suppress(psutil.Error):
+        for t in proc.threads():
+            try:
+                name = Path(f"/proc/{proc.pid}/task/{t.id}/comm").read_text().strip()
+            except OSError:
+                continue  # ended between the two reads
+            if t.id == proc.pid:
+                name = "main"
+            out[name] = out.get(name, 0.0) + t.user_time + t.system_time
+    for c in proc.children(recursive=True):
+        with contextlib.suppress(psutil.Error):
+            ct = c.cpu_times()
+            key = f"process:{' '.join(c.cmdline()[1:3])}"
+            out[key] = out.get(key, 0.0) + ct.user + ct.system
+    return out
+
+
+def per_thread_percent(
+    before: dict[str, float], after: dict[str, float], wall_s: float
+) -> dict[str, float]:
+    """Percent of one core per thread name over ``wall_s``, largest first."""
+    pct = {k: 100.0 * (v - before.get(k, 0.0)) / wall_s for k, v in after.items()}
+    return {k: round(v, 1) for k, v in sorted(pct.items(), key=lambda kv: -kv[1])}
 
 
 #: a setpoint at the shim matches a tick's when its values agree this well (MAVLink floats)
@@ -175,9 +210,9 @@ def main(argv: list[str] | None = None) -> int:
         proc = psutil.Process(svc.pid)
         print(f"latency: hovering, measuring {args.seconds:g} s ...", file=sys.stderr)
         t0 = time.monotonic()
-        c0 = _cpu_s(proc)
+        c0, th0 = _cpu_s(proc), _threads_s(proc)
         time.sleep(args.seconds)
-        c1 = _cpu_s(proc)
+        c1, th1 = _cpu_s(proc), _threads_s(proc)
         t1 = time.monotonic()
         status = get_status(session, ns, 2.0) or {}
         publish_log = stack.control.call("mocap_publish_log", since_s=t0 - 1.0, until_s=t1)
@@ -187,9 +222,10 @@ def main(argv: list[str] | None = None) -> int:
             wait_until(lambda: state() in ("ready", "waiting"), 40.0, "landing")
         wall = t1 - t0
         result["cpu_percent"] = round(100.0 * (c1[0] - c0[0]) / wall, 1)
-        result["cpu_percent_with_mavsdk_server"] = round(
+        result["cpu_percent_all_processes"] = round(
             100.0 * ((c1[0] + c1[1]) - (c0[0] + c0[1])) / wall, 1
         )
+        result["cpu_percent_per_thread"] = per_thread_percent(th0, th1, wall)
         timing = status.get("timing", {}).get("control", {})
         result["loop_jitter_p99_ms"] = round(float(timing.get("lateness_ms_p99", np.nan)), 3)
         result["loop_compute_p50_ms"] = round(float(timing.get("compute_ms_p50", np.nan)), 3)
@@ -211,7 +247,8 @@ def main(argv: list[str] | None = None) -> int:
         "lost": lost,
         "cpu_percent": result["cpu_percent"],
         "loop_jitter_p99_ms": result["loop_jitter_p99_ms"],
-        "cpu_percent_with_mavsdk_server": result["cpu_percent_with_mavsdk_server"],
+        "cpu_percent_all_processes": result["cpu_percent_all_processes"],
+        "cpu_percent_per_thread": result["cpu_percent_per_thread"],
         "parts_p50_ms": {k: _pct(v, 50) for k, v in parts.items() if k != "total"},
         "parts_p99_ms": {k: _pct(v, 99) for k, v in parts.items() if k != "total"},
         "control_ticks": len(commands),

@@ -70,6 +70,7 @@ from companion.io.rmw_zenoh import ros_namespace_for
 from companion.io.telemetry import TelemetryPublisher
 from companion.io.zenoh_session import session_config
 from companion.log.writer import FlightLogWriter, LogLimits, log_path
+from companion.osthreads import name_python_threads
 from companion.pipeline import ControlPipeline
 from companion.records import LogRecord, MocapRecord, ModeRecord, SessionRecord, TimingRecord
 from companion.service.commands import CommandHandler, query_limiters
@@ -326,6 +327,7 @@ class Service:
         # it inside a control period (gen-2 pauses of 41-68 ms were measured in a hover)
         gc.collect()
         gc.freeze()
+        name_python_threads()  # for top -H and benchmarks.latency (companion.osthreads)
         c = cfg.control
         ticker = self.ticker
         if ticker is not None:

@@ -40,6 +40,7 @@ from companion.io.px4link.protocol import (
     LandedState,
     LinkCounts,
 )
+from companion.osthreads import name_new_threads, thread_ids
 from companion.px4_params import Finding, Px4Context
 from companion.types import ImuSample, MocapSample
 
@@ -221,8 +222,10 @@ class MavsdkLink:
 
         loop = asyncio.get_running_loop()
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        before = thread_ids()
         sdk = self._sdk = Mavsdk(cfg)
         sdk.add_any_connection(self.url)
+        name_new_threads(before, "mavsdk")  # MAVSDK's C++ threads, for top -H and benchmarks
         fut: asyncio.Future[System | None] = loop.create_future()
 
         def found(system: System | None) -> None:  # MAVSDK thread
