@@ -77,3 +77,29 @@ def test_loop_timer_summary_matches_numpy() -> None:
     assert s["lateness_ms_p99"] == pytest.approx(np.percentile(window, 99))
     assert s["lateness_ms_max"] == pytest.approx(window.max())
     assert s["ticks"] == 450
+
+
+def test_threads_named_for_the_kernel() -> None:
+    """``top -H`` and ``benchmarks.latency`` see the names companion.osthreads gives."""
+    import threading
+    from pathlib import Path
+
+    from companion.osthreads import name_new_threads, name_python_threads, os_name, thread_ids
+
+    if not Path("/proc/self/task").is_dir():
+        pytest.skip("no /proc: thread names are Linux's")
+    go = threading.Event()
+    t = threading.Thread(target=go.wait, name="a-long-thread-name-here", daemon=True)
+    before = thread_ids()
+    t.start()
+    try:
+        assert t.native_id in thread_ids() - before
+        assert name_python_threads() >= 1
+        comm = Path(f"/proc/self/task/{t.native_id}/comm").read_text().strip()
+        assert comm == "a-long-thread-n"  # the kernel keeps 15 characters
+        # a Python thread is never renamed as another library's
+        assert name_new_threads(before, "mavsdk") == 0
+    finally:
+        go.set()
+        t.join()
+    assert os_name(threading.Thread(name="Thread-4 (pyo3-closure)")) == "zenoh-callback"
