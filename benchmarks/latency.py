@@ -226,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
             100.0 * ((c1[0] + c1[1]) - (c0[0] + c0[1])) / wall, 1
         )
         result["cpu_percent_per_thread"] = per_thread_percent(th0, th1, wall)
+        # the service's own reading (telemetry timing.cpu, the last second), beside psutil's
+        result["cpu_percent_service_says"] = status.get("timing", {}).get("cpu", {}).get("percent")
         timing = status.get("timing", {}).get("control", {})
         result["loop_jitter_p99_ms"] = round(float(timing.get("lateness_ms_p99", np.nan)), 3)
         result["loop_compute_p50_ms"] = round(float(timing.get("compute_ms_p50", np.nan)), 3)
@@ -249,6 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         "loop_jitter_p99_ms": result["loop_jitter_p99_ms"],
         "cpu_percent_all_processes": result["cpu_percent_all_processes"],
         "cpu_percent_per_thread": result["cpu_percent_per_thread"],
+        "cpu_percent_service_says": result["cpu_percent_service_says"],
         "parts_p50_ms": {k: _pct(v, 50) for k, v in parts.items() if k != "total"},
         "parts_p99_ms": {k: _pct(v, 99) for k, v in parts.items() if k != "total"},
         "control_ticks": len(commands),

@@ -11,9 +11,12 @@ threads ``zenoh-callback``) and the threads that appeared while MAVSDK connected
 
 from __future__ import annotations
 
+import math
 import os
 import threading
+import time
 from pathlib import Path
+from typing import Any
 
 _TASKS = Path("/proc/self/task")
 #: the kernel keeps 15 characters of a thread's name
@@ -63,3 +66,61 @@ def name_new_threads(before: set[int], prefix: str) -> int:
     python_ids = {t.native_id for t in threading.enumerate()}
     new = sorted(thread_ids() - before - python_ids)
     return sum(set_os_name(tid, f"{prefix}-{i}") for i, tid in enumerate(new))
+
+
+class CpuMeter:
+    """This process' CPU use, percent of one core, over the last ``every_s`` (at least):
+    the whole process and per thread name (the names above), for the service's telemetry
+    ``timing.cpu`` and status. Reads ``/proc/self/task/*/stat`` at most once per
+    ``every_s`` (about 0.3 ms for 20 threads); elsewhere the per-thread part is empty."""
+
+    def __init__(self, every_s: float = 1.0) -> None:
+        self.every_s = every_s
+        self._t: float | None = None
+        self._process_s = 0.0
+        self._threads: dict[int, tuple[str, float]] = {}
+        self._summary: dict[str, Any] = {"percent": math.nan, "threads": {}}
+        self._tick_s = 1.0 / os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 0.01
+
+    def summary(self, now_s: float | None = None) -> dict[str, Any]:
+        """``{"percent": process %, "threads": {name: %}}`` (NaN / empty until two samples
+        ``every_s`` apart were taken)."""
+        now = time.monotonic() if now_s is None else now_s
+        if self._t is not None and now - self._t < self.every_s:
+            return self._summary
+        t = os.times()
+        process_s = t.user + t.system
+        threads = self._read_threads()
+        if self._t is not None:
+            wall = now - self._t
+            per_name: dict[str, float] = {}
+            for tid, (name, cpu_s) in threads.items():
+                old = self._threads.get(tid)
+                used = cpu_s - old[1] if old is not None else cpu_s
+                per_name[name] = per_name.get(name, 0.0) + used
+            self._summary = {
+                "percent": round(100.0 * (process_s - self._process_s) / wall, 1),
+                "threads": {
+                    k: round(100.0 * v / wall, 1)
+                    for k, v in sorted(per_name.items(), key=lambda kv: -kv[1])
+                    if v > 0.0
+                },
+            }
+        self._t, self._process_s, self._threads = now, process_s, threads
+        return self._summary
+
+    def _read_threads(self) -> dict[int, tuple[str, float]]:
+        out: dict[int, tuple[str, float]] = {}
+        main = os.getpid()
+        for tid in thread_ids():
+            try:
+                stat = (_TASKS / str(tid) / "stat").read_text()
+            except OSError:
+                continue  # ended meanwhile
+            # "tid (comm) state ...": the name may hold spaces and parentheses
+            close = stat.rfind(")")
+            name = "main" if tid == main else stat[stat.find("(") + 1 : close]
+            rest = stat[close + 2 :].split()
+            # utime and stime are fields 14 and 15 of the whole line: 12 and 13 after comm
+            out[tid] = (name, (int(rest[11]) + int(rest[12])) * self._tick_s)
+        return out

@@ -56,6 +56,7 @@ def render_monitor(vehicles: dict[str, dict[str, Any]], alive: set[str], now: fl
         pose = m.get("pose") or {}
         err = m.get("error") or {}
         timing = (m.get("timing") or {}).get("control") or {}
+        cpu = (m.get("timing") or {}).get("cpu") or {}
         safety = m.get("safety") or {}
         mocap = m.get("mocap") or {}
         task = m.get("task") or {}
@@ -76,6 +77,7 @@ def render_monitor(vehicles: dict[str, dict[str, Any]], alive: set[str], now: fl
             f"   loop jitter p99 {_num(timing.get('lateness_ms_p99'))} ms"
             f"   compute p99 {_num(timing.get('compute_ms_p99'))} ms"
             f"   missed {timing.get('missed', '-')}"
+            f"   CPU {_num(cpu.get('percent'), '.0f')} %"
         )
         lines.append(
             f"   safety {safety.get('level', '-')} {','.join(safety.get('flags') or []) or ''}"

@@ -70,7 +70,7 @@ from companion.io.rmw_zenoh import ros_namespace_for
 from companion.io.telemetry import TelemetryPublisher
 from companion.io.zenoh_session import session_config
 from companion.log.writer import FlightLogWriter, LogLimits, log_path
-from companion.osthreads import name_python_threads
+from companion.osthreads import CpuMeter, name_python_threads
 from companion.pipeline import ControlPipeline
 from companion.records import LogRecord, MocapRecord, ModeRecord, SessionRecord, TimingRecord
 from companion.service.commands import CommandHandler, query_limiters
@@ -204,6 +204,7 @@ class Service:
             mocap_source=lambda now: (
                 None if self.mocap_source is None else self.mocap_source.snapshot(now)
             ),
+            cpu=CpuMeter().summary,
         )
         self._servers: list[QueryServer] = []
         self._stop = asyncio.Event()

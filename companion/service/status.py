@@ -7,7 +7,9 @@ records of :mod:`companion.records` (:class:`~companion.records.Telemetry`,
 armed, mode, landed, attitude/IMU ages, IMU rate, link delay, slow link; samples
 ``rejected`` at the ingest by stream and reason, ``data_bad_s``, ``imu_degraded``), ``pose`` (the
 estimate), ``reference``, ``error``, ``command`` (the last setpoint sent), ``timing``
-(control, planner: :class:`companion.service.timing.LoopTimer`), ``safety`` (level, flags,
+(control, planner: :class:`companion.service.timing.LoopTimer`; ``cpu``: the process'
+percent of one core over the last second, whole and per thread,
+:class:`companion.osthreads.CpuMeter`), ``safety`` (level, flags,
 last safety event, watchdog trips), ``mocap`` (age, frozen, ingest counts, latency),
 ``estimator`` (mode, health, position 1-sigma), ``planner``, ``log`` (the flight log's
 ``state``: writing / stopped / failed, the stop ``reason``, messages ``dropped``).
@@ -123,6 +125,7 @@ class StatusBuilder:
         flightlog: Callable[[], LogStatus | None] = lambda: None,
         queries: Callable[[], dict[str, Any]] = dict,
         mocap_source: Callable[[float], dict[str, Any] | None] = lambda _now: None,
+        cpu: Callable[[float], dict[str, Any]] = lambda _now: {},
     ) -> None:
         self.d = director
         self.link = link
@@ -136,6 +139,9 @@ class StatusBuilder:
         self._queries = queries  # served / rate-limited queries per queryable (row 28)
         self._mocap_cache: tuple[float, MocapStats | None] | None = None
         self._mocap_source = mocap_source  # companion mocap's last record, with its age
+        #: the process' CPU, whole and per thread (telemetry timing.cpu; issue 23): read by
+        #: the shell (companion.osthreads.CpuMeter), this module stays pure
+        self._cpu = cpu
 
     def mocap_stats(self, now: float) -> MocapStats | None:
         """The ingest's statistics, recomputed at most once a second (percentiles)."""
@@ -210,6 +216,9 @@ class StatusBuilder:
             timing={
                 "control": self.control_timer.summary(),
                 "planner": self.planner_timer.summary(),
+                # percent of one core over the last second: the process, and per thread
+                # (main = the loop, mavsdk-N = MAVSDK's core, zenoh-* and rx-N = Zenoh)
+                "cpu": self._cpu(now),
             },
             safety=SafetyTelemetry(
                 level=d.decision.level,

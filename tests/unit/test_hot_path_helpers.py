@@ -103,3 +103,35 @@ def test_threads_named_for_the_kernel() -> None:
         go.set()
         t.join()
     assert os_name(threading.Thread(name="Thread-4 (pyo3-closure)")) == "zenoh-callback"
+
+
+def test_cpu_meter_sees_a_busy_thread() -> None:
+    """telemetry ``timing.cpu``: a thread spinning for 0.4 s shows as most of a core."""
+    import threading
+    import time
+    from pathlib import Path
+
+    from companion.osthreads import CpuMeter, name_python_threads
+
+    if not Path("/proc/self/task").is_dir():
+        pytest.skip("no /proc")
+    meter = CpuMeter(every_s=0.2)
+    t0 = time.monotonic()
+    first = meter.summary(t0)
+    assert math.isnan(first["percent"]) and first["threads"] == {}
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            sum(range(200))
+
+    t = threading.Thread(target=spin, name="cpu-meter-spin", daemon=True)
+    t.start()
+    name_python_threads()
+    time.sleep(0.4)
+    s = meter.summary(time.monotonic())
+    stop.set()
+    t.join()
+    assert s["threads"].get("cpu-meter-spin", 0.0) > 30.0, s  # a core, less a loaded host's
+    assert s["percent"] >= s["threads"]["cpu-meter-spin"] - 1.0
+    assert meter.summary(time.monotonic()) is s  # read again only after every_s
