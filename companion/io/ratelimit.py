@@ -1,4 +1,5 @@
-"""Rate limits for the service's queries (pure): token buckets per source, and one over all.
+"""Rate limits (pure): for the service's queries, token buckets per source and one over all;
+for a stream thinned to a rate, :class:`Decimator` (the mocap poses forwarded to PX4).
 
 Fault row 28: a ground station floods ``<ns>/cmd`` at 1 kHz. Each query costs the event loop
 a parse, a decision, an event and a flight-log record (a status query: building and
@@ -150,3 +151,44 @@ class SourceLimiter:
             "sources_forgotten": self.forgotten,
             "sources": {k: {"allowed": v.allowed, "limited": v.limited} for k, v in busiest},
         }
+
+
+class Decimator:
+    """A stream thinned to at most ``max_hz`` on average, by the samples' own stamps:
+    :meth:`due` says whether the sample at ``t_s`` goes on. Credit-based, so 120 Hz thinned
+    to 50 Hz passes 2 or 3 of every 5 samples (50 Hz on average), not every third (40 Hz)
+    as a minimum spacing would; a gap longer than a period restarts the schedule (no burst
+    after a pause); stamps going back restart it too. ``max_hz <= 0``: every sample.
+
+    The mocap poses forwarded to PX4 (``[mavlink] mocap_forward_max_hz``): PX4's guide asks
+    for external vision between 30 and 50 Hz (docs.px4.io, "Using Vision or Motion Capture
+    Systems for Position Estimation"), and EKF2 drops samples that come closer than its
+    buffer's minimum observation interval (``EstimatorInterface::setExtVisionData``,
+    ``_min_obs_interval_us``, src/modules/ekf2/EKF/estimator_interface.cpp, v1.15): the
+    rest of a 120 Hz stream only costs the companion's CPU and the link.
+    """
+
+    def __init__(self, max_hz: float) -> None:
+        self.period_s = 1.0 / max_hz if max_hz > 0.0 else 0.0
+        self._next_s = -math.inf
+        self.passed = 0
+        self.thinned = 0
+
+    def due(self, t_s: float) -> bool:
+        p = self.period_s
+        if p == 0.0:
+            self.passed += 1
+            return True
+        # within a small tolerance of the schedule (stamps jitter around the mocap period)
+        if t_s < self._next_s - 0.1 * p:
+            if t_s < self._next_s - 2.0 * p:  # the stamps went back: start again
+                self._next_s = t_s + p
+                self.passed += 1
+                return True
+            self.thinned += 1
+            return False
+        # the schedule goes on by whole periods; late by more than a quarter period (a gap,
+        # a slow stream), it goes on from this sample instead (no burst to catch up)
+        self._next_s = max(self._next_s, t_s - 0.25 * p) + p
+        self.passed += 1
+        return True

@@ -64,7 +64,7 @@ from companion.io.px4 import Setpoint, StampLimits, actuator_path_refusal
 from companion.io.px4link.mavsdk_ingest import IngestLimits
 from companion.io.px4link.mavsdk_link import MavsdkLink, route_mavsdk_logs
 from companion.io.px4link.protocol import Px4Link
-from companion.io.ratelimit import Verdict
+from companion.io.ratelimit import Decimator, Verdict
 from companion.io.rmw_session import OdometryPublisher
 from companion.io.rmw_zenoh import ros_namespace_for
 from companion.io.telemetry import TelemetryPublisher
@@ -183,6 +183,8 @@ class Service:
             )
         self.planner_timer = LoopTimer(1.0 / c.planner_rate_hz)
         self.figures = LinkFigures()
+        #: poses forwarded to PX4 at most [mavlink] mocap_forward_max_hz (PX4 asks 30-50 Hz)
+        self._forward = Decimator(cfg.mavlink.mocap_forward_max_hz)
         self.flightlog: FlightLogWriter | None = None
         self.log_file: Path | None = None
         self.session: Any = None
@@ -478,7 +480,7 @@ class Service:
         if r.fused:
             if self.ticker is not None:  # the setpoint first, then the pose to PX4
                 self.ticker.fire(now)
-            if self.link.send_mocap(sample):
+            if self._forward.due(sample.t_s) and self.link.send_mocap(sample):
                 self.figures.mocap_forwarded += 1
         if self.flightlog is not None:  # a record per sample: built only to be logged
             self._record(

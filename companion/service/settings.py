@@ -205,6 +205,15 @@ class MavlinkSettings:
         file_default="vision_position_estimate",
         doc="each mocap pose to PX4 (NED/FRD): vision_position_estimate | odometry | off",
     )
+    mocap_forward_max_hz: float = real(
+        0.0,
+        1000.0,
+        "Hz",
+        default=50.0,
+        doc="poses to PX4 at most this often on average (0: every fused sample); PX4 asks "
+        "for vision at 30-50 Hz and its EKF2 drops what comes faster than it fuses "
+        "(companion.io.ratelimit.Decimator); the service's own estimator fuses every sample",
+    )
     # PX4 as the service needs it (companion.px4_params; `companion px4 check` / `apply`)
     ekf_origin_lat_deg: float = real(
         -90.0,

@@ -7,12 +7,13 @@ from __future__ import annotations
 import asyncio
 import json
 
+import numpy as np
 import pytest
 import zenoh
 
 from companion.io.commands import QueryServer, query_json
 from companion.io.grammar import CommandReply
-from companion.io.ratelimit import ANONYMOUS, SourceLimiter, TokenBucket, Verdict
+from companion.io.ratelimit import ANONYMOUS, Decimator, SourceLimiter, TokenBucket, Verdict
 from companion.io.zenoh_session import free_tcp_port, peer_config, tcp_endpoint
 
 unit = pytest.mark.unit
@@ -142,3 +143,36 @@ def test_limited_queries_are_answered_on_zenohs_thread_and_clients_are_told_apar
     assert len(handled) == len(ok) + 1  # the loop saw only what passed, and the client's
     assert mine is not None and mine["accepted"] and mine["command"] == "land"
     assert limited_events == [(ANONYMOUS, "source")]  # one episode, told to the loop
+
+
+# --- Decimator: the poses forwarded to PX4 ([mavlink] mocap_forward_max_hz) -----------------
+
+
+@pytest.mark.parametrize(("rate_hz", "expected_hz"), [(120, 50), (100, 50), (50, 50), (30, 30)])
+def test_decimator_keeps_the_average_under_its_rate(rate_hz: int, expected_hz: float) -> None:
+    rng = np.random.default_rng(rate_hz)
+    d = Decimator(50.0)
+    stamps = np.arange(rate_hz * 10) / rate_hz + rng.uniform(-5e-4, 5e-4, rate_hz * 10)
+    passed = [t for t in stamps if d.due(float(t))]
+    assert len(passed) / 10.0 == pytest.approx(expected_hz, abs=1.0)
+    assert d.passed == len(passed) and d.thinned == len(stamps) - len(passed)
+    # never two forwarded closer than one input period: the thinning is even, no bursts
+    assert np.min(np.diff(passed)) > 0.9 / rate_hz
+
+
+def test_decimator_after_a_gap_and_when_stamps_go_back() -> None:
+    d = Decimator(50.0)
+    assert d.due(0.0)
+    assert not d.due(1 / 120)
+    # a 1 s gap: the next sample goes on, then the schedule starts from it (no catch-up)
+    assert d.due(1.0)
+    assert [d.due(1.0 + k / 120) for k in (1, 2, 3, 4, 5)] == [False, True, False, True, False]
+    # a restarted mocap clock: stamps back by far more than a period go on at once
+    assert d.due(0.5)
+    assert not d.due(0.5 + 1 / 120)
+
+
+def test_decimator_off_passes_every_sample() -> None:
+    d = Decimator(0.0)
+    assert all(d.due(k / 120) for k in range(100))
+    assert d.passed == 100
