@@ -64,12 +64,13 @@ from companion.io.px4 import Setpoint, StampLimits, actuator_path_refusal
 from companion.io.px4link.mavsdk_ingest import IngestLimits
 from companion.io.px4link.mavsdk_link import MavsdkLink, route_mavsdk_logs
 from companion.io.px4link.protocol import Px4Link
-from companion.io.ratelimit import Verdict
+from companion.io.ratelimit import Decimator, Verdict
 from companion.io.rmw_session import OdometryPublisher
 from companion.io.rmw_zenoh import ros_namespace_for
 from companion.io.telemetry import TelemetryPublisher
 from companion.io.zenoh_session import session_config
 from companion.log.writer import FlightLogWriter, LogLimits, log_path
+from companion.osthreads import CpuMeter, name_python_threads
 from companion.pipeline import ControlPipeline
 from companion.records import LogRecord, MocapRecord, ModeRecord, SessionRecord, TimingRecord
 from companion.service.commands import CommandHandler, query_limiters
@@ -182,6 +183,8 @@ class Service:
             )
         self.planner_timer = LoopTimer(1.0 / c.planner_rate_hz)
         self.figures = LinkFigures()
+        #: poses forwarded to PX4 at most [mavlink] mocap_forward_max_hz (PX4 asks 30-50 Hz)
+        self._forward = Decimator(cfg.mavlink.mocap_forward_max_hz)
         self.flightlog: FlightLogWriter | None = None
         self.log_file: Path | None = None
         self.session: Any = None
@@ -203,6 +206,7 @@ class Service:
             mocap_source=lambda now: (
                 None if self.mocap_source is None else self.mocap_source.snapshot(now)
             ),
+            cpu=CpuMeter().summary,
         )
         self._servers: list[QueryServer] = []
         self._stop = asyncio.Event()
@@ -326,6 +330,7 @@ class Service:
         # it inside a control period (gen-2 pauses of 41-68 ms were measured in a hover)
         gc.collect()
         gc.freeze()
+        name_python_threads()  # for top -H and benchmarks.latency (companion.osthreads)
         c = cfg.control
         ticker = self.ticker
         if ticker is not None:
@@ -475,7 +480,7 @@ class Service:
         if r.fused:
             if self.ticker is not None:  # the setpoint first, then the pose to PX4
                 self.ticker.fire(now)
-            if self.link.send_mocap(sample):
+            if self._forward.due(sample.t_s) and self.link.send_mocap(sample):
                 self.figures.mocap_forwarded += 1
         if self.flightlog is not None:  # a record per sample: built only to be logged
             self._record(
