@@ -106,7 +106,10 @@ def test_threads_named_for_the_kernel() -> None:
 
 
 def test_cpu_meter_sees_a_busy_thread() -> None:
-    """telemetry ``timing.cpu``: a thread spinning for 0.4 s shows as most of a core."""
+    """telemetry ``timing.cpu``: the meter's reading of a busy thread is that thread's own
+    CPU clock (read from outside, ``pthread_getcpuclockid``), whatever share of a core a
+    loaded host gives it."""
+    import hashlib
     import threading
     import time
     from pathlib import Path
@@ -115,23 +118,36 @@ def test_cpu_meter_sees_a_busy_thread() -> None:
 
     if not Path("/proc/self/task").is_dir():
         pytest.skip("no /proc")
-    meter = CpuMeter(every_s=0.2)
-    t0 = time.monotonic()
-    first = meter.summary(t0)
-    assert math.isnan(first["percent"]) and first["threads"] == {}
     stop = threading.Event()
+    block = bytes(1 << 20)
 
-    def spin() -> None:
+    def spin() -> None:  # hashing a megabyte releases the GIL: the test's thread runs on
         while not stop.is_set():
-            sum(range(200))
+            hashlib.sha256(block).digest()
 
     t = threading.Thread(target=spin, name="cpu-meter-spin", daemon=True)
     t.start()
-    name_python_threads()
-    time.sleep(0.4)
-    s = meter.summary(time.monotonic())
-    stop.set()
-    t.join()
-    assert s["threads"].get("cpu-meter-spin", 0.0) > 30.0, s  # a core, less a loaded host's
-    assert s["percent"] >= s["threads"]["cpu-meter-spin"] - 1.0
-    assert meter.summary(time.monotonic()) is s  # read again only after every_s
+    assert t.ident is not None
+    clock = time.pthread_getcpuclockid(t.ident)
+    try:
+        name_python_threads()
+        meter = CpuMeter(every_s=0.2)
+        a = time.clock_gettime(clock)
+        w0 = time.monotonic()
+        first = meter.summary(w0)
+        b = time.clock_gettime(clock)
+        assert math.isnan(first["percent"]) and first["threads"] == {}
+        time.sleep(0.5)
+        c = time.clock_gettime(clock)
+        w1 = time.monotonic()
+        s = meter.summary(w1)
+        d = time.clock_gettime(clock)
+    finally:
+        stop.set()
+        t.join()
+    wall = w1 - w0
+    seen_s = s["threads"].get("cpu-meter-spin", 0.0) / 100.0 * wall
+    tick = 0.02  # /proc counts in clock ticks (10 ms), at each end
+    assert c - b - tick <= seen_s <= d - a + tick, (s, a, b, c, d)
+    assert s["percent"] >= s["threads"]["cpu-meter-spin"] - 100.0 * tick / wall
+    assert meter.summary(w1 + 0.1) is s  # read again only after every_s
