@@ -23,6 +23,7 @@ def _default(value: Any) -> Any:
 
 
 _ORJSON_OPTS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
+_LINE_OPTS = _ORJSON_OPTS | orjson.OPT_APPEND_NEWLINE
 
 
 def dumps(obj: Any) -> str:
@@ -37,6 +38,16 @@ def dumps(obj: Any) -> str:
         return orjson.dumps(obj, default=_default, option=_ORJSON_OPTS).decode()
     except TypeError:
         return dumps_stdlib(obj)
+
+
+def dumps_line(obj: Any) -> bytes:
+    """:func:`dumps` as one newline-terminated line of UTF-8 (the flight log's pipe to its
+    process, :mod:`companion.log.process`): orjson appends the newline itself (no copy),
+    and neither encoder ever writes a raw newline inside JSON, so a line is one object."""
+    try:
+        return orjson.dumps(obj, default=_default, option=_LINE_OPTS)
+    except TypeError:
+        return (dumps_stdlib(obj) + "\n").encode()
 
 
 def dumps_stdlib(obj: Any) -> str:

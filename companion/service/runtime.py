@@ -25,10 +25,11 @@ threads that never run service logic)::
       telemetry  20 Hz  <ns>/telemetry JSON
       link        5 Hz  PX4 link upkeep (message rates after a reboot)
       link_delay 20 Hz  TIMESYNC round trip -> director (the slow-link switch)
-      flightlog   1 Hz  watches the MCAP writer thread
+      flightlog   1 Hz  watches the flight-log process
       mocap             the Zenoh subscriber's lifetime
     threads: setpoint watchdog (commands Hold through MAVSDK's blocking API when the
-             control loop is silent), flight-log writer, MAVSDK's and Zenoh's own
+             control loop is silent), MAVSDK's and Zenoh's own; the flight-log writer is
+             a process of its own (companion.log.process)
 
 A task that raises is logged, the director puts the vehicle in a safe state (PX4 Hold,
 then Land, when it was flying) and the task is restarted after one second. Requests to
@@ -69,7 +70,8 @@ from companion.io.rmw_session import OdometryPublisher
 from companion.io.rmw_zenoh import ros_namespace_for
 from companion.io.telemetry import TelemetryPublisher
 from companion.io.zenoh_session import session_config
-from companion.log.writer import FlightLogWriter, LogLimits, log_path
+from companion.log.process import FlightLogProcess
+from companion.log.writer import LogLimits, log_path
 from companion.pipeline import ControlPipeline
 from companion.records import LogRecord, MocapRecord, ModeRecord, SessionRecord, TimingRecord
 from companion.service.commands import CommandHandler, query_limiters
@@ -182,7 +184,7 @@ class Service:
             )
         self.planner_timer = LoopTimer(1.0 / c.planner_rate_hz)
         self.figures = LinkFigures()
-        self.flightlog: FlightLogWriter | None = None
+        self.flightlog: FlightLogProcess | None = None
         self.log_file: Path | None = None
         self.session: Any = None
         self.ingest: MocapIngest | None = None
@@ -238,7 +240,7 @@ class Service:
         if cfg.log.dir is not None:
             self.log_file = log_path(cfg.log.dir, ns)
             session = _session_record(cfg, time.monotonic())
-            self.flightlog = FlightLogWriter(
+            self.flightlog = FlightLogProcess(  # the writer in a process of its own
                 self.log_file,
                 flush_interval_s=cfg.log.flush_interval_s,
                 limits=LogLimits.from_mb(
