@@ -470,8 +470,9 @@ class Telemetry(Record):
 @dataclass(frozen=True, slots=True, kw_only=True)
 class LogStatus(Record):
     """Status' ``logging``: the flight log in full
-    (:meth:`companion.log.writer.FlightLogWriter.status`). ``state``: starting, writing,
-    stopped (no room or an I/O error: retried), failed (the writer thread died), closed."""
+    (:meth:`companion.log.process.FlightLogProcess.status`). ``state``: starting, writing,
+    stopped (no room or an I/O error: retried), failed (the writer thread or its process
+    died), closed."""
 
     state: str
     reason: str

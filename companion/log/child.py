@@ -38,7 +38,7 @@ READ_BYTES = 1 << 16
 #: the records kept in memory while the writer's modules load
 PREFETCH_MAX_BYTES = 64 << 20
 #: status lines: at once on a change, else this often
-STATUS_PERIOD_S = 0.5
+STATUS_PERIOD_S = 1.0
 
 
 class _Prefetch:

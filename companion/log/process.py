@@ -20,7 +20,7 @@ a raw newline inside JSON, so a line is a frame and a torn last line is recognis
   frame the pipe took only part of, sent before anything newer.
 * **status**, child -> parent (its stdout): ``{"status": LogStatus, "files": [...],
   "path": ..., "stats": FlightLogStats}`` on every change of state, file or count of
-  files, and twice a second; :meth:`FlightLogProcess.status` reads what has come (without
+  files, and once a second; :meth:`FlightLogProcess.status` reads what has come (without
   waiting), keeps the last and adds its own drops. The child gone (crashed, killed) is
   state ``failed`` with why (exit code or signal); the service's 1 Hz flight-log task
   raises an event, the vehicle flies on.
@@ -115,7 +115,9 @@ class FlightLogProcess:
         self._queued = self._dropped = self._errors = 0
         self._inbox = bytearray()
         self._status: LogStatus | None = None
-        self._files: list[Path] = []
+        self._file_names: list[str] = []
+        self._reports = 0  # status lines taken
+        self._last: tuple[tuple[Any, ...], LogStatus] | None = None  # status()'s, cached
         self._child_stats: dict[str, Any] = {}
 
     # --- the service's side ------------------------------------------------------------
@@ -196,7 +198,7 @@ class FlightLogProcess:
         """This flight's files still on disk, oldest first (as the child last said)."""
         with self._lock:
             self._poll()
-            return list(self._files)
+            return [Path(p) for p in self._file_names]
 
     @property
     def stats(self) -> FlightLogStats:
@@ -220,6 +222,9 @@ class FlightLogProcess:
             self._poll()
             if self._pending:
                 self._flush_pending()
+            key = (self._reports, self._dropped, self._errors, self._exit, self._lost)
+            if self._last is not None and self._last[0] == key:
+                return self._last[1]  # 20 Hz from the telemetry: mostly nothing new
             st = self._status or self._starting()
             state, reason = st.state, st.reason
             if (self._exit or self._lost) and state != "closed":
@@ -228,7 +233,7 @@ class FlightLogProcess:
                     why += f" ({self._lost})"
                 state = "failed"
                 reason = f"{reason}; {why}" if st.state == "failed" and reason else why
-            return dataclasses.replace(
+            out = dataclasses.replace(
                 st,
                 state=state,
                 reason=reason,
@@ -236,6 +241,8 @@ class FlightLogProcess:
                 dropped=st.dropped + self._dropped,
                 errors=st.errors + self._errors,
             )
+            self._last = (key, out)
+            return out
 
     def close(self) -> None:
         """Send what is left, close the pipe (the child's EOF: it writes every record, finishes
@@ -355,12 +362,17 @@ class FlightLogProcess:
             return
         line = bytes(self._inbox[self._inbox.rfind(b"\n", 0, end) + 1 : end])
         del self._inbox[: end + 1]
-        try:
+        try:  # LogStatus(**) not .parse(): a tenth of the cost, every field a scalar
             msg = orjson.loads(line)
-            self._status = LogStatus.parse(msg["status"])
-            self._files = [Path(p) for p in msg["files"]]
-            self._child_stats = dict(msg["stats"])
-            self.path = Path(msg["path"])
+            st = msg["status"]
+            if st.get("stopped_since_s") is None:  # NaN came as null
+                st["stopped_since_s"] = math.nan
+            self._status = LogStatus(**st)
+            self._file_names = msg["files"]
+            self._child_stats = msg["stats"]
+            if msg["path"] != str(self.path):
+                self.path = Path(msg["path"])
+            self._reports += 1
         except (orjson.JSONDecodeError, KeyError, TypeError, ValueError):
             log.exception("flight log process: a status line that does not parse")
 

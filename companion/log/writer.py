@@ -1,15 +1,29 @@
 """The flight log's writer: MCAP with JSON messages (:mod:`companion.log.schema`), written by a
-thread, flushed and fsync'ed every ``flush_interval_s``.
+thread, flushed and fsync'ed every ``flush_interval_s``. The service runs it in a process of
+its own (:class:`companion.log.process.FlightLogProcess`, :mod:`companion.log.child`), so its
+encoding, compression and Foxglove derivation cost the control process nothing but one
+JSON encoding and a pipe write per record; tests use it in-process as well.
 
 File: ``<log.dir>/<namespace>-<UTC YYYYmmdd-HHMMSS>.mcap``. Each message's ``log_time`` is
 the receiver's monotonic time mapped to UNIX time at start-up (so ordering never jumps with
 the wall clock); every payload also carries ``t_s``, the monotonic seconds the service uses
 everywhere.
 
-Crash safety: the writer finishes the MCAP chunk in progress, flushes and ``fsync``s every
-``flush_interval_s`` (1 s), so a SIGKILL loses at most that much. A killed run's file has
-no summary or footer; :func:`companion.log.reader.read_flight_log` streams it record by record
-and stops cleanly at the torn end (``truncated = True``).
+Crash safety:
+
+* **the service dies** (SIGKILL, a crash, the OOM killer): the log's process reads EOF on
+  its pipe, writes every record the service had handed over, finishes the file (summary,
+  footer) and exits; nothing is lost but what the service had not written yet
+  (``tests/unit/test_flightlog_process.py`` SIGKILLs a parent and reads every record back
+  from a whole file). It ignores SIGINT and SIGTERM and has a session of its own, so a
+  Ctrl-C, systemd's stop signal or the kill of the service's process group leave it to
+  finish.
+* **the writer itself dies** (its process killed, the board's power gone): the writer
+  finishes the MCAP chunk in progress, flushes and ``fsync``s every ``flush_interval_s``
+  (1 s), so that loses at most that much. Such a file has no summary or footer;
+  :func:`companion.log.reader.read_flight_log` streams it record by record and stops
+  cleanly at the torn end (``truncated = True``). The service sees the process gone:
+  status ``failed``, with the exit code or signal, and an event; it flies on without a log.
 
 Memory: mcap's ``Writer`` keeps one ``ChunkIndex`` per finished chunk (with an offset per
 channel) for the file's summary section, so a chunk per second costs about 1.3 KB of RAM

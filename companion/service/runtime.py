@@ -225,7 +225,7 @@ class Service:
                 loop.add_signal_handler(sig, self.request_stop)
         route_mavsdk_logs()
         # GIL hand-over latency: every MAVSDK and Zenoh call releases the GIL, and getting it
-        # back from a busy thread (MAVSDK's callbacks, the flight-log writer) waits up to the
+        # back from a busy thread (MAVSDK's callbacks, Zenoh's) waits up to the
         # switch interval (5 ms by default); 1 ms bounds that wait on the control path.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         self.session = zenoh.open(zenoh_config(self.cfg))
@@ -630,7 +630,7 @@ class Service:
     async def _flightlog_loop(self) -> None:
         """Watches the flight-log writer (1 Hz; companion.log.writer): an event when logging
         stops (disk full, a cap, a write error: the writer retries), resumes, or the writer
-        thread dies. The vehicle flies on in every case; ``status`` has ``logging``."""
+        process dies. The vehicle flies on in every case; ``status`` has ``logging``."""
         last = "writing"
         while True:
             await asyncio.sleep(1.0)

@@ -19,7 +19,7 @@ stalled, the body tracked or lost; telemetry's ``mocap.source`` is its brief),
 ``counters`` (with ``px4_rejected``, ``px4_clock``), ``queries``
 (commands and status queries served and rate limited, per source), ``watchdog``,
 ``logging`` (the flight log in full:
-:meth:`companion.log.writer.FlightLogWriter.status`), ``prearm`` (the failing pre-arm checks on
+:meth:`companion.log.process.FlightLogProcess.status`), ``prearm`` (the failing pre-arm checks on
 the ground, ``[]`` when ready), ``events`` (the last 20, newest last: ``{"t_s", "kind",
 "text"}``) and ``config`` (controller, command path, rates, log file, fence box, arm length).
 """
@@ -132,7 +132,7 @@ class StatusBuilder:
         self.watchdog = watchdog
         self._mocap_stats = mocap_stats
         self._log_file = log_file
-        self._flightlog = flightlog  # companion.log.writer.FlightLogWriter.status()
+        self._flightlog = flightlog  # companion.log.process.FlightLogProcess.status()
         self._queries = queries  # served / rate-limited queries per queryable (row 28)
         self._mocap_cache: tuple[float, MocapStats | None] | None = None
         self._mocap_source = mocap_source  # companion mocap's last record, with its age
