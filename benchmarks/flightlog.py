@@ -17,9 +17,11 @@ run takes seconds). The figures, each the median of ``--runs`` runs:
 * ``lateness_p99_us``: how late the writing thread wakes for its ticks (GIL contention
   with a writer thread shows here), at the service's 1 ms switch interval; ``--fifo 10``
   runs it SCHED_FIFO as the service runs (the writer thread too, as in the service);
+* ``startup``: ``start()``'s own time (the spawn) and until the child reports ``writing``;
 * the variants ``process-queue`` (``write`` appends to a deque, a sender thread of the
   service's process writes the pipe: the alternative to the non-blocking write in the
-  caller) and ``process-batched`` (the child reads the pipe every 20 ms, not per record).
+  caller) and ``process-eager`` (the child waits in ``read`` and is woken by every record,
+  not reading every ``READ_INTERVAL_S``).
 
 The last stdout line is JSON.
 """
@@ -190,13 +192,32 @@ def _run(log: Log, ticks: list[Tick], rate: float) -> dict[str, Any]:
     }
 
 
+def _startup(tmp: Path, runs: int) -> dict[str, float]:
+    """The child's start: ``start()`` in the service (the spawn) and until the child says
+    ``writing`` (its interpreter and modules loaded, the file open), medians."""
+    spawn, ready = [], []
+    for k in range(runs):
+        log = FlightLogProcess(tmp / f"startup-{k}.mcap")
+        t0 = time.perf_counter()
+        log.start()
+        spawn.append(time.perf_counter() - t0)
+        while log.status().state == "starting" and time.perf_counter() - t0 < 60.0:
+            time.sleep(0.002)
+        ready.append(time.perf_counter() - t0)
+        log.close()
+    return {
+        "spawn_ms": round(1e3 * statistics.median(spawn), 2),
+        "writing_after_ms": round(1e3 * statistics.median(ready), 1),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--records", type=int, default=100_000)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--rate", type=float, default=5000.0, help="records per second")
     ap.add_argument(
-        "--variants", default="thread,process,process-batched,process-queue", help="comma list"
+        "--variants", default="thread,process,process-eager,process-queue", help="comma list"
     )
     ap.add_argument(
         "--fifo", type=int, default=0, help="run SCHED_FIFO at this priority (as the service)"
@@ -217,8 +238,8 @@ def main(argv: list[str] | None = None) -> int:
             return FlightLogWriter(path)
         if variant == "process":
             return FlightLogProcess(path)
-        if variant == "process-batched":
-            return FlightLogProcess(path, read_interval_s=0.02)
+        if variant == "process-eager":
+            return FlightLogProcess(path, read_interval_s=0.0)
         if variant == "process-queue":
             return _Queued(path)
         raise SystemExit(f"unknown variant {variant!r}")
@@ -242,8 +263,10 @@ def main(argv: list[str] | None = None) -> int:
         med = {key: statistics.median(r[key] for r in rs) for key in rs[0]}
         med["cpu_us_per_record"] = 1e6 * (med["cpu_s"] - base) / n
         out[v] = {key: round(x, 3) for key, x in med.items()}
+    out["startup"] = _startup(tmp, max(3, args.runs))
     for v in variants:
         print(f"{v:16s} {out[v]}")
+    print("startup", out["startup"])
     print(json.dumps(out))
     return 0
 

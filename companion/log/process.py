@@ -17,7 +17,8 @@ a raw newline inside JSON, so a line is a frame and a torn last line is recognis
   ``F_SETPIPE_SZ``: seconds of the service's ~500 records/s) will not take is dropped and
   counted (``dropped`` in the status), except a latched one (``/session``, ``/task``:
   every rotated file repeats them), which waits in a small buffer with the rest of a
-  frame the pipe took only part of, sent before anything newer.
+  frame the pipe took only part of, sent before anything newer. The child reads the pipe
+  every ``READ_INTERVAL_S`` (20 ms), so a write rarely has a reader to wake.
 * **status**, child -> parent (its stdout): ``{"status": LogStatus, "files": [...],
   "path": ..., "stats": FlightLogStats}`` on every change of state, file or count of
   files, and once a second; :meth:`FlightLogProcess.status` reads what has come (without
@@ -75,8 +76,10 @@ PIPE_BYTES = 1 * MIB
 PENDING_MAX_BYTES = 1 * MIB
 #: the child's niceness (added to the service's)
 NICE = 5
-#: the child reads the pipe this often (0: whenever a record comes)
-READ_INTERVAL_S = 0.0
+#: the child reads the pipe this often (0: whenever a record comes). A reader waiting in
+#: read() is woken by every write, and the waking is the service's CPU: 20 ms saves about a
+#: quarter of write()'s cost (benchmarks/flightlog.py: 5.4 against 7.1 us a record)
+READ_INTERVAL_S = 0.02
 
 
 class FlightLogProcess:
