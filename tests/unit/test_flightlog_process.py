@@ -237,3 +237,15 @@ def test_a_stalled_child_costs_records_not_time_and_keeps_the_latched_ones(
     assert not data.truncated
     assert len(data.topic("/timing")) == n - dropped
     assert [m["kind"] for m in data.topic("/task")] == ["hover"]
+
+
+def test_a_record_is_one_line_whatever_it_holds() -> None:
+    """The pipe's framing: newlines in strings escaped, the fallback encoder likewise."""
+    from companion.io.jsonfmt import dumps_line
+
+    for payload in (
+        {"text": "two\nlines\r\n", "v": np.array([1.0, math.nan])},
+        {"v": np.arange(6.0)[::2], "s": {1, 2}},  # orjson refuses: the standard encoder
+    ):
+        line = dumps_line(("/mode", 1.0, payload))
+        assert line.endswith(b"\n") and line.count(b"\n") == 1, line
