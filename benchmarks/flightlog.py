@@ -226,9 +226,13 @@ def main(argv: list[str] | None = None) -> int:
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     if args.fifo:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
+    with tempfile.TemporaryDirectory(prefix="flightlog-bench-") as tmp_dir:
+        return _bench(args, Path(tmp_dir))
+
+
+def _bench(args: argparse.Namespace, tmp: Path) -> int:
     ticks = _ticks(args.records // TICK_RECORDS)
     n = len(ticks) * TICK_RECORDS
-    tmp = Path(tempfile.mkdtemp(prefix="flightlog-bench-"))
 
     def make(variant: str, k: int) -> Log:
         path = tmp / f"{variant}-{k}.mcap"
