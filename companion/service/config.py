@@ -46,6 +46,7 @@ from companion.service.settings import (
     LogSettings,
     MavlinkSettings,
     MissionSettings,
+    OverloadSettings,
     SystemdSettings,
     TelemetrySettings,
     VehicleFiles,
@@ -78,6 +79,8 @@ class ServiceConfig:
     ros2: Ros2Settings
     #: [commands] (optional): rate limits of the command and status queries
     commands: CommandSettings
+    #: [overload] (optional): the control loop's overload detector (shed, then hand over)
+    overload: OverloadSettings
 
     def __post_init__(self) -> None:
         check_namespace(self, self.namespace)
@@ -95,6 +98,7 @@ TABLES: dict[str, type] = {
     "safety": SafetySettings,
     "telemetry": TelemetrySettings,
     "commands": CommandSettings,
+    "overload": OverloadSettings,
     "ros2": Ros2Settings,
     "log": LogSettings,
     "debug": DebugSettings,
@@ -157,6 +161,7 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
     debug = load(DebugSettings, _optional_table(s, "debug"))
     ros2 = Ros2Settings.from_section(_optional_table(s, "ros2"))
     commands = load(CommandSettings, _optional_table(s, "commands"))
+    overload = load(OverloadSettings, _optional_table(s, "overload"))
     systemd = load(SystemdSettings, _optional_table(s, "systemd"))
     s.done()
     return ServiceConfig(
@@ -178,4 +183,5 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
         systemd_notify=systemd.notify,
         ros2=ros2,
         commands=commands,
+        overload=overload,
     )

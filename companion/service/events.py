@@ -14,9 +14,9 @@ from typing import Any
 
 #: kinds logged as warnings, and the kinds telemetry's ``safety.last_event`` shows
 WARNING_KINDS = frozenset(
-    {"task_failed", "command_failed", "failsafe", "vehicle_failsafe", "error"}
+    {"task_failed", "command_failed", "failsafe", "vehicle_failsafe", "error", "overload"}
 )
-SAFETY_KINDS = frozenset({"safety", "failsafe", "watchdog", "vehicle_failsafe"})
+SAFETY_KINDS = frozenset({"safety", "failsafe", "watchdog", "vehicle_failsafe", "overload"})
 
 
 class EventLog:

@@ -67,6 +67,7 @@ from companion.service.events import EventLog
 from companion.service.inputs import Inputs, VehicleView
 from companion.service.lifecycle import CONTROLLING, STREAMING, State, Transition
 from companion.service.mission import Task
+from companion.service.overload import OverloadLevel
 from companion.service.safety import Decision, SafetyAction, SafetySupervisor, SupervisorInputs
 from companion.types import VehicleState
 
@@ -114,6 +115,7 @@ class FlightDirector:
         self.counters = f.counters
         self.stream = f.stream
         self.slow_link = f.slow_link
+        self.overload = f.overload
         self.supervisor = SafetySupervisor(cfg.safety, f.fence)
         self.decision = Decision("ok")
         # the states (each owns its sub-state; the exits are reached from many)
@@ -212,8 +214,40 @@ class FlightDirector:
         self._behaviour().control(now, est)
 
     def plan(self, now: float) -> None:
-        """The planner tick (50 Hz): one MPC step while the controller flies on its plan."""
-        self._behaviour().plan(now)
+        """The planner tick (50 Hz): one MPC step while the controller flies on its plan
+        (while the control loop sheds load, one in ``[overload] planner_keep_one_in``)."""
+        if self.overload.plan_due():
+            self._behaviour().plan(now)
+
+    def control_timing(self, reference_s: float, now: float, missed: int) -> None:
+        """After each control tick, its timing (``reference_s`` and ``missed`` as the tick
+        got them): the overload detector (:mod:`companion.service.overload`) declares
+        shedding, handover (acted on by the safety supervisor's overload rule) and
+        recovery, each an event and a ``/mode`` record."""
+        ov = self.overload
+        ch = ov.tick(now, reference_s, missed)
+        if ch is None:
+            return
+        self.log_mode("overload", ch.old.value, ch.new.value, ch.reason, now)
+        if not ov.s.enabled:
+            self.event("overload", f"control loop {ch.new.value} ({ch.reason}; not acted on)", now)
+        elif ch.new is OverloadLevel.SHED:
+            c = self.cfg
+            text = ov.shed_text(
+                c.control.control_rate_hz, c.telemetry.rate_hz, c.control.planner_rate_hz
+            )
+            self.event("overload", f"control loop overloaded ({ch.reason}): {text}", now)
+        elif ch.new is OverloadLevel.HANDOVER:
+            self.event(
+                "overload",
+                f"control loop still overloaded ({ch.reason}): handing the vehicle to PX4 "
+                "(Hold, then Land)",
+                now,
+            )
+        else:
+            self.event(
+                "overload", f"control loop keeps its deadlines ({ch.reason}): shedding ends", now
+            )
 
     def safety(self, now: float) -> None:
         """The supervisor tick (50 Hz): evaluate the in-flight rules and act on them."""
@@ -245,6 +279,8 @@ class FlightDirector:
             and att_age <= self.cfg.safety.px4_telemetry_timeout_s,
             px4_data_bad_s=bad_s,
             px4_data_bad_why=bad_why,
+            overload=self.overload.level if self.overload.s.enabled else OverloadLevel.NORMAL,
+            overload_why=self.overload.reason,
         )
         silence = min(imu_age, att_age)
         if st in STREAMING and silence > v.of_loss_timeout_s:

@@ -438,7 +438,8 @@ class Service:
     def _record(self, rec: LogRecord) -> None:
         """One typed record into the flight log (:mod:`companion.records`); without a log,
         nothing more is done with it."""
-        if self.flightlog is not None:
+        # shedding load (companion.service.overload): one in N per-tick records
+        if self.flightlog is not None and self.director.overload.keep_record(rec.TOPIC):
             self.flightlog.write(rec.TOPIC, rec.t_s, rec.as_dict())
 
     def _on_event(self, kind: str, text: str, t_s: float) -> None:
@@ -549,6 +550,7 @@ class Service:
                 wd.last_trip_silence_s, wd.last_trip_result, wd.last_trip_s, now
             )
         self.director.control(now)
+        self.director.control_timing(deadline, now, missed)  # the overload detector
         if self.flightlog is not None:  # a record per tick: built only to be logged
             self._record(
                 TimingRecord(
@@ -565,8 +567,10 @@ class Service:
         while True:
             nxt += period
             await asyncio.sleep(max(0.0, nxt - time.monotonic()))
-            if self.telemetry is not None:
-                self.telemetry.publish(self.status.telemetry(time.monotonic()))
+            now = time.monotonic()
+            # shedding load: at [overload] telemetry_rate_hz (companion.service.overload)
+            if self.telemetry is not None and self.director.overload.telemetry_due(now):
+                self.telemetry.publish(self.status.telemetry(now))
 
     async def _odometry_loop(self) -> None:
         """``[ros2] publish_odometry``: the latest estimate as nav_msgs/msg/Odometry at

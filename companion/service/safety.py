@@ -40,6 +40,7 @@ from companion.config import GRAVITY_M_S2
 from companion.frames import Quat, Vec3
 from companion.io.px4 import Setpoint
 from companion.service.lifecycle import CONTROLLING, State
+from companion.service.overload import OverloadLevel
 from companion.service.safety_settings import SafetySettings
 from companion.types import ImuSample, MocapSample, VehicleState
 
@@ -333,6 +334,9 @@ class SupervisorInputs:
     #: (companion.io.px4link.protocol.Px4State.px4_data_bad), and what
     px4_data_bad_s: float = 0.0
     px4_data_bad_why: str = ""
+    #: the control loop's overload level (companion.service.overload) and why it was declared
+    overload: OverloadLevel = OverloadLevel.NORMAL
+    overload_why: str = ""
 
 
 class SafetyAction(enum.StrEnum):
@@ -344,7 +348,8 @@ class SafetyAction(enum.StrEnum):
 
     ``ABORT`` (PX4 Hold at once, then Land) outranks ``LAND``: its rules say the service's
     own outputs or its frame cannot be trusted (non-finite commands, attitude divergence,
-    tilt, body rate, fence), so PX4 must stop flying them now; ``LAND`` rules say the
+    tilt, body rate, fence, a control loop that cannot keep its deadlines), so PX4 must
+    stop flying them now; ``LAND`` rules say the
     vehicle can no longer be kept where it is (mocap lost, thrust saturated, PX4's data
     bad). ``SUSPEND`` (hold on the estimate) outranks ``RESUME``; the rules never propose
     both at once (resuming needs fresh mocap and PX4 data good for a while, holding needs
@@ -433,7 +438,15 @@ class SafetySupervisor:
       alone without the IMU), or ``land`` at once when mocap is stale too (nothing left to
       hold on); still bad after ``px4_data_land_after_s``: ``land`` (the autopilot is
       suspect); in SUSPENDED, ``resume`` needs PX4's data good for
-      ``px4_data_resume_after_s`` as well as fresh mocap.
+      ``px4_data_resume_after_s`` as well as fresh mocap;
+    * the control loop overloaded (:mod:`companion.service.overload`): flag ``overloaded``
+      while it sheds load; at ``HANDOVER`` (still late after shedding): ``abort``, PX4 Hold
+      then Land. PX4 would land by itself once the setpoints stopped for COM_OF_LOSS_T
+      (COM_OBL_RC_ACT = 4 as ``companion px4 apply`` sets it, its offboard-loss failsafe in
+      ``src/modules/commander/failsafe/failsafe.cpp``); the service hands over before its
+      setpoints degrade that far. A ``suspend`` would keep the starved service flying on
+      an estimate older every tick: ``abort`` outranks the ``suspend`` / ``land`` of the
+      mocap rules, whose samples the starved loop no longer reads in time.
 
     Each rule (:data:`RULES`) yields a candidate action; the most severe wins
     (:class:`SafetyAction` gives the order), the first listed among equals. In SUSPENDED a
@@ -532,6 +545,8 @@ class SafetySupervisor:
         if x.px4_data_bad_s > 0.0:
             self._px4_bad_seen_s = now
             flags.append("px4_data_rejected")
+        if x.overload is not OverloadLevel.NORMAL:
+            flags.append("overloaded")
         return _Measures(
             tuple(flags),
             fresh_for,
@@ -564,6 +579,12 @@ class SafetySupervisor:
         ):
             if held_s > self.s.limit_persist_s:
                 return Candidate(SafetyAction.ABORT, why)
+        return None
+
+    def _overload(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
+        if x.overload is OverloadLevel.HANDOVER:
+            why = f": {x.overload_why}" if x.overload_why else ""
+            return Candidate(SafetyAction.ABORT, f"control loop overloaded{why}")
         return None
 
     def _mocap_lost(self, x: SupervisorInputs, m: _Measures) -> Candidate | None:
@@ -609,6 +630,7 @@ class SafetySupervisor:
         _nonfinite,
         _divergence,
         _limits,
+        _overload,
         _mocap_lost,
         _thrust_saturated,
         _px4_data_bad,

@@ -463,6 +463,87 @@ class TelemetrySettings:
 
 
 @settings
+class OverloadSettings:
+    """``[overload]`` (optional): the control loop's overload detector
+    (:mod:`companion.service.overload`): when the service cannot keep its deadlines (a slow
+    core, a CPU quota, a noisy neighbour) it first sheds load, then hands the vehicle to PX4
+    (Hold, then Land; fault row 29)."""
+
+    enabled: bool = boolean(
+        default=True, doc="false: the detector only measures (telemetry), never sheds or acts"
+    )
+    late_tick_s: float = real(
+        0.0,
+        1.0,
+        "s",
+        lo_open=True,
+        default=0.005,
+        doc="a control tick this much later than its deadline (its trigger, or one control "
+        "period after the last tick) is late; a gap of a whole period or more is late too",
+    )
+    window_s: float = real(
+        0.02, 5.0, "s", default=0.25, doc="the share of late ticks is measured over this"
+    )
+    late_fraction: float = real(
+        0.0,
+        1.0,
+        "1",
+        lo_open=True,
+        default=0.3,
+        doc="overloaded: at least this share of the window's ticks late; clear again below "
+        "half of it",
+    )
+    shed_after_s: float = real(
+        0.0,
+        5.0,
+        "s",
+        default=0.25,
+        doc="overloaded this long: shed load (flight-log detail, telemetry rate, MPC rate)",
+    )
+    handover_after_s: float = real(
+        0.0,
+        30.0,
+        "s",
+        default=0.75,
+        doc="still overloaded this long after shedding began: hand the vehicle to PX4 (Hold, "
+        "then Land after safety.hold_before_land_s); more than window_s",
+    )
+    recover_after_s: float = real(
+        0.0, 600.0, "s", default=2.0, doc="clear this long: stop shedding"
+    )
+    log_keep_one_in: int = integer(
+        1,
+        1000,
+        "records",
+        default=5,
+        doc="shedding: of the flight log's per-sample and per-tick records (/mocap, /timing, "
+        "/estimate, /reference, /command) one in this many is written",
+    )
+    telemetry_rate_hz: float = real(
+        0.1,
+        200.0,
+        "Hz",
+        default=5.0,
+        doc="shedding: telemetry at this rate (at most [telemetry]'s)",
+    )
+    planner_keep_one_in: int = integer(
+        1, 100, "steps", default=2, doc="shedding: one MPC step in this many planner periods"
+    )
+
+    def __post_init__(self) -> None:
+        if not self.handover_after_s > self.window_s:
+            raise RuleError(
+                self,
+                "handover_after_s",
+                lambda k: (
+                    f"{k('handover_after_s')}: {self.handover_after_s} must be > "
+                    f"{k('window_s')} = {self.window_s} (s): the window must show the "
+                    "shedding's effect before the service hands over"
+                ),
+            )
+
+
+@settings
 class CommandSettings:
     """``[commands]`` (optional): rate limits of the ``<ns>/cmd`` and ``<ns>/status``
     queries, per source (companion.io.ratelimit; fault row 28). A query over its limit is

@@ -7,7 +7,9 @@ records of :mod:`companion.records` (:class:`~companion.records.Telemetry`,
 armed, mode, landed, attitude/IMU ages, IMU rate, link delay, slow link; samples
 ``rejected`` at the ingest by stream and reason, ``data_bad_s``, ``imu_degraded``), ``pose`` (the
 estimate), ``reference``, ``error``, ``command`` (the last setpoint sent), ``timing``
-(control, planner: :class:`companion.service.timing.LoopTimer`), ``safety`` (level, flags,
+(control, planner: :class:`companion.service.timing.LoopTimer`; ``overload``: the
+overload detector's level, late share, sheds and handovers,
+:mod:`companion.service.overload`), ``safety`` (level, flags,
 last safety event, watchdog trips), ``mocap`` (age, frozen, ingest counts, latency),
 ``estimator`` (mode, health, position 1-sigma), ``planner``, ``log`` (the flight log's
 ``state``: writing / stopped / failed, the stop ``reason``, messages ``dropped``).
@@ -210,6 +212,8 @@ class StatusBuilder:
             timing={
                 "control": self.control_timer.summary(),
                 "planner": self.planner_timer.summary(),
+                # the overload detector: level, late share, sheds, handovers
+                "overload": d.overload.summary(now),
             },
             safety=SafetyTelemetry(
                 level=d.decision.level,

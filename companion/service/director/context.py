@@ -33,6 +33,7 @@ from companion.service.events import EventLog
 from companion.service.inputs import Inputs, VehicleView
 from companion.service.lifecycle import CONTROLLING, STREAMING, Lifecycle, State, Transition
 from companion.service.mission import Arrival, Landing, Task
+from companion.service.overload import OverloadDetector, OverloadLevel
 from companion.service.safety import Fence, prearm_failures
 from companion.service.stream import SetpointStream, SlowLinkSwitch
 from companion.types import VehicleState
@@ -161,6 +162,10 @@ class Flight:
             cfg.control.slow_link_rtt_s if cfg.control.command_path == "rates" else 0.0
         )
         self.imu = ImuSwitch(cfg)
+        #: the control loop's timing -> shed load, then hand over (companion.service.overload)
+        self.overload = OverloadDetector(
+            cfg.overload, 1.0 / cfg.control.control_rate_hz, telemetry_hz=cfg.telemetry.rate_hz
+        )
         self.last_estimate: VehicleState | None = None
         # the flight
         self.task = Task("idle", 0.0)
@@ -221,6 +226,12 @@ class Flight:
             px4_attitude_age_s=att_age,
             imu_age_s=imu_age,
         )
+        ov = self.overload
+        if ov.s.enabled and ov.level is not OverloadLevel.NORMAL:
+            fails.append(
+                f"control loop overloaded ({100.0 * ov.late_fraction:.0f} % of its ticks late): "
+                "this computer cannot fly the vehicle now"
+            )
         if not self.vehicle.connected:
             fails.insert(0, "no autopilot link")
         elif self.vehicle.px4_refusal:
