@@ -49,8 +49,11 @@ control loop's ticks, deadline misses and late ticks (the service's status:
 service's CPU while confined (percent of one core), its reactions (the flight log's
 overload changes and safety events, with their times after the quota began:
 ``detected_after_s`` is the first ``shed``), PX4's modes, the final state (landed,
-disarmed), the maximum true tilt, and the closest approach to the fence (``fence_clearance_m``,
-negative outside).
+disarmed), the maximum true tilt, the closest approach to the fence's sides and ceiling
+(``fence_clearance_m``, negative outside; the floor is below the ground), whether the
+vehicle was ever outside it, and how far it went horizontally from where it was when
+the quota began (``max_horizontal_travel_m``: the figure-eight's own extent when it
+flies it).
 """
 
 from __future__ import annotations
@@ -269,6 +272,9 @@ class TruthWatch:
     rate_hz: float = 20.0
     max_tilt_deg: float = 0.0
     max_tilt_at_s: float = math.nan
+    outside_fence: bool = False
+    start_p: np.ndarray | None = None  # where the vehicle was at since_s
+    drift_m: float = 0.0  # the farthest (horizontally) from there
     clearance_m: float = math.inf
     modes: list[tuple[float, str]] = field(default_factory=list)
     last: dict[str, Any] = field(default_factory=dict)
@@ -299,8 +305,14 @@ class TruthWatch:
         if tilt > self.max_tilt_deg:
             self.max_tilt_deg, self.max_tilt_at_s = tilt, now
         p = np.asarray(st["p_enu_m"], dtype=float)
-        inside = float(np.min(np.minimum(p - self.fence_min, self.fence_max - p)))
-        self.clearance_m = min(self.clearance_m, inside)
+        # the sides and the ceiling: the floor is below the ground, every landing nears it
+        inside = np.minimum(p - self.fence_min, self.fence_max - p)
+        inside[2] = self.fence_max[2] - p[2]
+        self.clearance_m = min(self.clearance_m, float(np.min(inside)))
+        self.outside_fence |= not bool(np.all((p >= self.fence_min) & (p <= self.fence_max)))
+        if self.start_p is None:
+            self.start_p = p
+        self.drift_m = max(self.drift_m, float(np.linalg.norm((p - self.start_p)[:2])))
 
     def stop(self) -> None:
         self._stop.set()
@@ -511,6 +523,8 @@ class QuotaRun:
             out["max_tilt_after_s"] = round(w.max_tilt_at_s - t0, 2)
             clear = w.clearance_m
             out["fence_clearance_m"] = round(clear, 3) if math.isfinite(clear) else None
+            out["outside_fence"] = w.outside_fence
+            out["max_horizontal_travel_m"] = round(w.drift_m, 2)
         logs = sorted((self.work / "logs").glob("*.mcap"))
         if logs:
             out["reactions"] = overload_reactions(logs[-1], t0)

@@ -244,6 +244,9 @@ class FlightDirector:
                 "(Hold, then Land)",
                 now,
             )
+            # the supervisor's overload rule decides, now rather than at its next tick (a
+            # starved loop runs that late too)
+            self.safety(now)
         else:
             self.event(
                 "overload", f"control loop keeps its deadlines ({ch.reason}): shedding ends", now

@@ -14,8 +14,11 @@ first, from the control loop's own timing, and declares a :class:`OverloadLevel`
   periods is late. (The mocap sample's age is not a criterion: it also grows when the
   mocap is lost, which has its own rules, hold then land; an overload rule reading it
   would turn a mocap gap into a handover.);
-* the loop is **overloaded** while at least ``late_fraction`` of the ticks of the last
-  ``window_s`` were late, and **clear** again below half of it (hysteresis on the share);
+* the loop is **overloaded** while at least ``late_fraction`` of the last ``window_s`` was
+  spent late (each tick stands for the time since the previous one: a starved loop ticks
+  seldom, and its few late ticks cover most of the window), with at least
+  ``min_late_ticks`` late ticks in it (a single long stall is the setpoint watchdog's, not
+  an overload); **clear** again below half of that share (hysteresis);
 * ``NORMAL`` -> ``SHED`` once it was overloaded for ``shed_after_s``: the service sheds
   load (:meth:`OverloadDetector.keep_record`, :meth:`telemetry_due`, :meth:`plan_due`);
 * ``SHED`` -> ``HANDOVER`` when it is still overloaded ``handover_after_s`` after shedding
@@ -23,8 +26,10 @@ first, from the control loop's own timing, and declares a :class:`OverloadLevel`
   (:class:`~companion.service.safety.SafetySupervisor`);
 * ``SHED`` or ``HANDOVER`` -> ``NORMAL`` once it was clear for ``recover_after_s``.
 
-With the defaults a loop whose every tick is late is declared ``SHED`` within
-``0.3 * window_s + shed_after_s`` = 0.33 s and ``HANDOVER`` 0.75 s later.
+With the defaults a loop whose every tick is late is declared ``SHED`` within about
+``0.3 * window_s + shed_after_s`` = 0.33 s (measured under a CPU quota of 7 % and 15 % of
+a core: 0.3-0.4 s, ``benchmarks/cpu_quota.py``) and ``HANDOVER`` ``handover_after_s`` =
+0.5 s later.
 
 Thresholds: :class:`companion.service.settings.OverloadSettings` (``[overload]``).
 """
@@ -80,16 +85,19 @@ class OverloadDetector:
         self.period_s = period_s
         self.level = OverloadLevel.NORMAL
         self.since_s = -math.inf  # when the level was entered
-        self.late_fraction = 0.0  # over the last window
+        self.late_fraction = 0.0  # share of the last window's time spent late
         self.ticks = 0
         self.late_ticks = 0
         self.sheds = 0  # times SHED was entered from NORMAL
         self.handovers = 0
         self.last_lateness_s = 0.0
         self.reason = ""  # why the current level was declared
-        self._window: deque[tuple[float, bool]] = deque()
+        self._window: deque[tuple[float, float, bool]] = deque()  # (t, the tick's span, late)
         self._n_late = 0  # of the entries in _window
+        self._span = 0.0  # their spans, all and late
+        self._late_span = 0.0
         self._prev_tick_s: float | None = None
+        self._prev_before: float | None = None
         self._over_since: float | None = None
         self._clear_since: float | None = None
         self._telemetry_period_s = 1.0 / min(s.telemetry_rate_hz, telemetry_hz)
@@ -117,30 +125,42 @@ class OverloadDetector:
         :mod:`companion.service.timing`); returns the change of level it caused, if any."""
         s = self.s
         lateness = self.lateness(now_s, reference_s)
-        self._prev_tick_s = now_s
+        self._prev_before, self._prev_tick_s = self._prev_tick_s, now_s
         self.last_lateness_s = lateness
         late = lateness > s.late_tick_s or missed > 0
         self.ticks += 1
         self.late_ticks += late
+        # the time this tick stands for: since the previous one (one period for the first)
+        prev = self._prev_before if self._prev_before is not None else now_s - self.period_s
+        span = max(0.0, now_s - prev)
         w = self._window
-        w.append((now_s, late))
+        w.append((now_s, span, late))
         self._n_late += late
+        self._span += span
+        self._late_span += span if late else 0.0
         oldest = now_s - s.window_s
         while w and w[0][0] < oldest:
-            self._n_late -= w.popleft()[1]
-        self.late_fraction = self._n_late / len(w)
+            _, sp, lt = w.popleft()
+            self._n_late -= lt
+            self._span -= sp
+            self._late_span -= sp if lt else 0.0
+        if not w:
+            self._span = self._late_span = 0.0
+        self.late_fraction = (
+            min(1.0, max(0.0, self._late_span / self._span)) if self._span > 0.0 else 0.0
+        )
         return self._update(now_s)
 
     def _update(self, now: float) -> OverloadChange | None:
         s, frac = self.s, self.late_fraction
-        over = frac >= s.late_fraction
+        over = frac >= s.late_fraction and self._n_late >= s.min_late_ticks
         clear = frac < 0.5 * s.late_fraction
         self._over_since = _since(self._over_since, over, now)
         self._clear_since = _since(self._clear_since, clear, now)
         over_s = 0.0 if self._over_since is None else now - self._over_since
         clear_s = 0.0 if self._clear_since is None else now - self._clear_since
         lv = self.level
-        pct = f"{100.0 * frac:.0f} % of the control ticks of the last {s.window_s:g} s late"
+        pct = f"late {100.0 * frac:.0f} % of the last {s.window_s:g} s ({self._n_late} ticks)"
         if lv is OverloadLevel.NORMAL and over and over_s >= s.shed_after_s:
             self.sheds += 1
             return self._go(OverloadLevel.SHED, now, f"{pct} for {over_s:.2f} s")

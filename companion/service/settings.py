@@ -21,6 +21,7 @@ from companion.frames import Vec3
 from companion.keyexpr import key_expr_error
 from companion.params import (
     boolean,
+    check_fields,
     degrees,
     integer,
     real,
@@ -481,17 +482,23 @@ class OverloadSettings:
         doc="a control tick this much later than its deadline (its trigger, or one control "
         "period after the last tick) is late; a gap of a whole period or more is late too",
     )
-    window_s: float = real(
-        0.02, 5.0, "s", default=0.25, doc="the share of late ticks is measured over this"
-    )
+    window_s: float = real(0.02, 5.0, "s", default=0.25, doc="the late share is measured over this")
     late_fraction: float = real(
         0.0,
         1.0,
         "1",
         lo_open=True,
         default=0.3,
-        doc="overloaded: at least this share of the window's ticks late; clear again below "
-        "half of it",
+        doc="overloaded: at least this share of the window's time spent late (a tick stands for "
+        "the time since the previous one); clear again below half of it",
+    )
+    min_late_ticks: int = integer(
+        1,
+        1000,
+        "ticks",
+        default=3,
+        doc="... and at least this many late ticks in the window (one long stall is the "
+        "setpoint watchdog's)",
     )
     shed_after_s: float = real(
         0.0,
@@ -504,7 +511,7 @@ class OverloadSettings:
         0.0,
         30.0,
         "s",
-        default=0.75,
+        default=0.5,
         doc="still overloaded this long after shedding began: hand the vehicle to PX4 (Hold, "
         "then Land after safety.hold_before_land_s); more than window_s",
     )
@@ -531,6 +538,7 @@ class OverloadSettings:
     )
 
     def __post_init__(self) -> None:
+        check_fields(self)  # built in code too (the detector's tests)
         if not self.handover_after_s > self.window_s:
             raise RuleError(
                 self,
