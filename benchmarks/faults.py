@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-ROWS = 28
+ROWS = 29
 
 
 def _short(test: str) -> str:
