@@ -49,7 +49,8 @@ control loop's ticks, deadline misses and late ticks (the service's status:
 service's CPU while confined (percent of one core), its reactions (the flight log's
 overload changes and safety events, with their times after the quota began:
 ``detected_after_s`` is the first ``shed``), PX4's modes, the final state (landed,
-disarmed), the maximum true tilt, the closest approach to the fence's sides and ceiling
+disarmed), PX4's EKF source (vision, or dead reckoning when the forwarded mocap stopped
+for 0.4 s), the maximum true tilt, the closest approach to the fence's sides and ceiling
 (``fence_clearance_m``, negative outside; the floor is below the ground), whether the
 vehicle was ever outside it, and how far it went horizontally from where it was when
 the quota began (``max_horizontal_travel_m``: the figure-eight's own extent when it
@@ -264,7 +265,8 @@ class CpuQuota:
 @dataclass
 class TruthWatch:
     """Polls the simulator's control channel (its own connection) at ``rate_hz``: the
-    maximum true tilt, the closest approach to the fence box, PX4's modes, armed, landed."""
+    maximum true tilt, the closest approach to the fence box, the horizontal travel, PX4's
+    modes and EKF source, armed, landed."""
 
     port: int
     fence_min: np.ndarray
@@ -277,6 +279,7 @@ class TruthWatch:
     drift_m: float = 0.0  # the farthest (horizontally) from there
     clearance_m: float = math.inf
     modes: list[tuple[float, str]] = field(default_factory=list)
+    estimate_sources: list[tuple[float, str]] = field(default_factory=list)
     last: dict[str, Any] = field(default_factory=dict)
     since_s: float = math.inf  # tilt and fence counted from here
     _stop: threading.Event = field(default_factory=threading.Event)
@@ -298,6 +301,9 @@ class TruthWatch:
         mode = str(st.get("mode"))
         if not self.modes or self.modes[-1][1] != mode:
             self.modes.append((now, mode))
+        src = str(st.get("estimate_source"))  # PX4's EKF: vision, dead_reckoning, ...
+        if not self.estimate_sources or self.estimate_sources[-1][1] != src:
+            self.estimate_sources.append((now, src))
         if now < self.since_s or st.get("landed"):
             return
         r = np.asarray(st["R_enu_flu"], dtype=float)
@@ -519,6 +525,7 @@ class QuotaRun:
         t0 = self.t_apply if math.isfinite(self.t_apply) else 0.0
         if w is not None:
             out["px4_modes"] = [[round(t - t0, 2), m] for t, m in w.modes]
+            out["px4_estimate_sources"] = [[round(t - t0, 2), m] for t, m in w.estimate_sources]
             out["max_tilt_deg"] = round(w.max_tilt_deg, 1)
             out["max_tilt_after_s"] = round(w.max_tilt_at_s - t0, 2)
             clear = w.clearance_m

@@ -73,6 +73,9 @@ from companion.types import VehicleState
 
 __all__ = ["FlightDirector", "Px4Action"]
 
+#: the states in which PX4 flies the vehicle after the service handed it over
+HANDED_OVER = frozenset({State.PX4_HOLD, State.PX4_LAND, State.VEHICLE_FAILSAFE})
+
 #: an estimator reset that moves the estimate further than this re-anchors the plan (and
 #: counts towards safety.max_estimator_resets_in_flight); small ones are only logged
 ESTIMATOR_JUMP_REPLAN_M = 0.25
@@ -197,7 +200,10 @@ class FlightDirector:
 
     def control(self, now: float) -> None:
         """The control tick (100 Hz): estimate, and in a streaming state compute, guard and
-        send this tick's setpoint."""
+        send this tick's setpoint. Nothing while the overload handover is latched: PX4
+        flies, the starved service only relays mocap to it (the runtime's mocap hook)."""
+        if self.overload.latched:
+            return
         est = self.inputs.estimate(now)
         self.flight.last_estimate = est
         if est is not None:
@@ -225,6 +231,10 @@ class FlightDirector:
         shedding, handover (acted on by the safety supervisor's overload rule) and
         recovery, each an event and a ``/mode`` record."""
         ov = self.overload
+        if ov.latched and not self.lifecycle.armed:
+            ov.release()
+            self.event("overload", "disarmed: the service resumes its work (no longer only "
+                       "relaying mocap to PX4)", now)  # fmt: skip
         ch = ov.tick(now, reference_s, missed)
         if ch is None:
             return
@@ -247,6 +257,12 @@ class FlightDirector:
             # the supervisor's overload rule decides, now rather than at its next tick (a
             # starved loop runs that late too)
             self.safety(now)
+            if self.lifecycle.state in HANDED_OVER and ov.latch():
+                self.event(
+                    "overload",
+                    "PX4 flies: the service only relays mocap to PX4's EKF until disarmed",
+                    now,
+                )
         else:
             self.event(
                 "overload", f"control loop keeps its deadlines ({ch.reason}): shedding ends", now

@@ -24,7 +24,13 @@ first, from the control loop's own timing, and declares a :class:`OverloadLevel`
 * ``SHED`` -> ``HANDOVER`` when it is still overloaded ``handover_after_s`` after shedding
   began: the safety supervisor's overload rule hands the vehicle to PX4, Hold then Land
   (:class:`~companion.service.safety.SafetySupervisor`);
-* ``SHED`` or ``HANDOVER`` -> ``NORMAL`` once it was clear for ``recover_after_s``.
+* ``SHED`` or ``HANDOVER`` -> ``NORMAL`` once it was clear for ``recover_after_s``;
+* once the vehicle is PX4's, the director **latches** the handover (:meth:`latch`) until
+  it has disarmed (:meth:`release`): the service then only relays mocap to PX4 (its
+  EKF2 fuses the vision stream; without it PX4 dead-reckons and drifts: at 7 % of a core
+  the full service forwarded samples up to 0.8 s late, and a PX4 Land on a drifting
+  estimate tipped the vehicle over). A latched loop keeps its deadlines, so it must not
+  "recover" into the full load and starve the relay again while PX4 lands.
 
 With the defaults a loop whose every tick is late is declared ``SHED`` within about
 ``0.3 * window_s + shed_after_s`` = 0.33 s (measured under a CPU quota of 7 % and 15 % of
@@ -92,6 +98,8 @@ class OverloadDetector:
         self.handovers = 0
         self.last_lateness_s = 0.0
         self.reason = ""  # why the current level was declared
+        #: handed over and PX4 flies: relay mocap to PX4 only, no recovery (:meth:`latch`)
+        self.latched = False
         self._window: deque[tuple[float, float, bool]] = deque()  # (t, the tick's span, late)
         self._n_late = 0  # of the entries in _window
         self._span = 0.0  # their spans, all and late
@@ -171,7 +179,12 @@ class OverloadDetector:
                 now,
                 f"{pct} {now - self.since_s:.2f} s after shedding began",
             )
-        if lv is not OverloadLevel.NORMAL and clear and clear_s >= s.recover_after_s:
+        if (
+            lv is not OverloadLevel.NORMAL
+            and clear
+            and clear_s >= s.recover_after_s
+            and not self.latched
+        ):
             return self._go(OverloadLevel.NORMAL, now, f"{pct} for {clear_s:.2f} s")
         return None
 
@@ -180,25 +193,44 @@ class OverloadDetector:
         self.level, self.since_s, self.reason = new, now, reason
         return ch
 
+    def latch(self) -> bool:
+        """PX4 flies the vehicle after a handover: keep ``HANDOVER`` (and the relay) until
+        :meth:`release`; whether it latched (only at ``HANDOVER``, when enabled)."""
+        self.latched = self.s.enabled and self.level is OverloadLevel.HANDOVER
+        return self.latched
+
+    def release(self) -> None:
+        """The vehicle disarmed: the level may recover again."""
+        self.latched = False
+
+    @property
+    def relaying(self) -> bool:
+        """Only relay mocap to PX4: the handover is latched (see :meth:`latch`)."""
+        return self.latched
+
     # --- what is shed --------------------------------------------------------------------
 
     def keep_record(self, topic: str) -> bool:
         """Write this flight-log record? While shedding, one in ``log_keep_one_in`` of each
-        per-tick channel (:data:`PER_TICK_TOPICS`); every record otherwise."""
+        per-tick channel (:data:`PER_TICK_TOPICS`), none while relaying; every record
+        otherwise."""
         if not self.shedding or topic not in PER_TICK_TOPICS:
             return True
+        if self.latched:
+            return False
         n = self._record_n.get(topic, 0)
         self._record_n[topic] = n + 1
         return n % self.s.log_keep_one_in == 0
 
     def telemetry_due(self, now_s: float) -> bool:
         """Publish telemetry at this (normal-rate) period? While shedding, at most
-        ``telemetry_rate_hz``."""
+        ``telemetry_rate_hz``, 1 Hz while relaying."""
         if not self.shedding:
             return True
         if now_s < self._next_telemetry_s:
             return False
-        self._next_telemetry_s = now_s + 0.999 * self._telemetry_period_s
+        period = max(1.0, self._telemetry_period_s) if self.latched else self._telemetry_period_s
+        self._next_telemetry_s = now_s + 0.999 * period
         return True
 
     def plan_due(self) -> bool:
@@ -230,6 +262,7 @@ class OverloadDetector:
             "sheds": self.sheds,
             "handovers": self.handovers,
             "shedding": self.shedding,
+            "relaying": self.latched,
         }
 
 

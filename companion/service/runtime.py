@@ -467,6 +467,10 @@ class Service:
     # =========================================================================================
 
     def _on_mocap(self, sample: MocapSample) -> None:
+        if self.director.overload.relaying:  # handed over while starved: PX4's EKF first
+            if self.link.send_mocap(sample):
+                self.figures.mocap_forwarded += 1
+            return
         now = time.monotonic()
         d = self.director
         r = self.inputs.on_mocap(sample, airborne=d.airborne())

@@ -10,10 +10,12 @@ import pytest
 
 from companion.section import RuleError
 from companion.service.config import load_service_config
+from companion.service.director.context import Px4Action
 from companion.service.lifecycle import State
 from companion.service.overload import PER_TICK_TOPICS, OverloadDetector, OverloadLevel
 from companion.service.safety import Fence, SafetyAction, SafetySupervisor, SupervisorInputs
 from companion.service.settings import OverloadSettings
+from tests.unit.test_flight_director import World
 from tests.unit.test_service_safety import q_of, state_at
 
 pytestmark = pytest.mark.unit
@@ -191,3 +193,75 @@ def test_nothing_is_acted_on_outside_flight() -> None:
     sup = SafetySupervisor(SS, FENCE)
     d = sup.evaluate(_inputs(0.0, state=State.READY, overload=OverloadLevel.HANDOVER))
     assert d.action is SafetyAction.NONE and "overloaded" in d.flags
+
+
+# --- the director: events, handover to PX4, pre-arm --------------------------------------------
+
+
+def _starved_step(w: World) -> None:
+    """One world step whose control tick ran 20 ms late (a tick missed before it)."""
+    w.step()
+    w.d.control_timing(w.t - 0.02, w.t, 1)
+
+
+def test_the_director_sheds_then_hands_over_hold_then_land() -> None:
+    w = World()
+    w.fly_up()
+    t0 = w.t
+    for _ in range(200):
+        _starved_step(w)
+        if w.d.state is State.PX4_HOLD:
+            break
+    assert w.d.state is State.PX4_HOLD and w.actions[-1] is Px4Action.HOLD
+    texts = [e["text"] for e in w.events if e["kind"] in ("overload", "safety")]
+    assert texts[0].startswith("control loop overloaded (") and "shedding:" in texts[0]
+    assert "handing the vehicle to PX4" in texts[1]
+    assert texts[2].startswith("abort: control loop overloaded")
+    assert "only relays mocap" in texts[3]
+    shed_t = next(e["t_s"] for e in w.events if e["kind"] == "overload")
+    assert shed_t - t0 <= 0.5
+    modes = [r for topic, _, r in w.log if topic == "/mode" and r["kind"] == "overload"]
+    assert [(m["old"], m["new"]) for m in modes] == [("normal", "shed"), ("shed", "handover")]
+    # PX4 flies: the service only relays mocap (the runtime's hook), computes nothing more
+    ov = w.d.overload
+    assert ov.relaying and ov.summary(w.t)["relaying"]
+    assert not ov.keep_record("/estimate") and ov.keep_record("/mode")
+    n_est = sum(topic == "/estimate" for topic, _, _ in w.log)
+    w.run(w.cfg.safety.hold_before_land_s + 0.1)
+    assert w.d.state is State.PX4_LAND and w.actions[-1] is Px4Action.LAND
+    assert sum(topic == "/estimate" for topic, _, _ in w.log) == n_est
+    # on time again while PX4 lands: the handover stays latched (no recovery into the load)
+    for _ in range(round((S.recover_after_s + 1.0) / 0.01)):
+        w.step()
+        w.d.control_timing(w.t, w.t, 0)
+    assert ov.level is OverloadLevel.HANDOVER and ov.relaying
+    # disarmed: released, and the level recovers after recover_after_s
+    w.vehicle.armed = False
+    w.d.on_vehicle_change("armed", False, w.t)
+    for _ in range(round((S.recover_after_s + 0.5) / 0.01)):
+        w.step()
+        w.d.control_timing(w.t, w.t, 0)
+    assert not ov.relaying and ov.level is OverloadLevel.NORMAL
+    assert any("resumes its work" in e["text"] for e in w.events)
+
+
+def test_disabled_the_detector_only_reports() -> None:
+    cfg = load_service_config()
+    w = World(dataclasses.replace(cfg, overload=dataclasses.replace(cfg.overload, enabled=False)))
+    w.fly_up()
+    for _ in range(200):
+        _starved_step(w)
+    assert w.d.state is State.FLYING
+    assert any("not acted on" in e["text"] for e in w.events if e["kind"] == "overload")
+    assert w.d.overload.keep_record("/mocap") and w.d.overload.plan_due()
+
+
+def test_an_overloaded_computer_does_not_take_off() -> None:
+    w = World()
+    w.d.connected(False, w.t)
+    w.run_until(State.READY, 2.0)
+    for _ in range(60):
+        _starved_step(w)
+    assert w.d.overload.level is not OverloadLevel.NORMAL
+    r = w.ask("takeoff 1.0")
+    assert not r["accepted"] and "control loop overloaded" in r["reason"], r

@@ -229,8 +229,8 @@ class Flight:
         ov = self.overload
         if ov.s.enabled and ov.level is not OverloadLevel.NORMAL:
             fails.append(
-                f"control loop overloaded ({100.0 * ov.late_fraction:.0f} % of its ticks late): "
-                "this computer cannot fly the vehicle now"
+                f"control loop overloaded (late {100.0 * ov.late_fraction:.0f} % of the time, "
+                f"{ov.level.value}): this computer cannot fly the vehicle now"
             )
         if not self.vehicle.connected:
             fails.insert(0, "no autopilot link")
