@@ -88,6 +88,8 @@ from sim.harness import PY, ROOT, UNIT_FIFO_PRIORITY, Flight, FlightStack, wait_
 CGROUP_ROOT = Path("/sys/fs/cgroup")
 V1_CPU = CGROUP_ROOT / "cpu"
 SWEEP_EVERY_S = 0.2
+#: the mocap body point of the shipped vehicle rests 0.146 m up: below this it is down
+ON_GROUND_M = 0.25
 #: states of the service after it handed the vehicle to PX4 (or PX4 took it)
 HANDED_OVER = ("px4_hold", "px4_land", "vehicle_failsafe")
 
@@ -421,7 +423,8 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(work, ignore_errors=True)
     print(text)
     final = result.get("final", {})
-    ok = final.get("armed") is False and result["outcome"] in ("landed", "handed_over")
+    ok = final.get("armed") is False and bool(final.get("on_ground"))
+    ok = ok and result["outcome"] in ("landed", "handed_over")
     return 0 if ok else 1
 
 
@@ -522,6 +525,8 @@ class QuotaRun:
             "landed_state": last.get("landed_state"),
             "height_m": round(float(last["p_enu_m"][2]), 3) if "p_enu_m" in last else None,
         }
+        h = out["final"]["height_m"]
+        out["final"]["on_ground"] = h is not None and h < ON_GROUND_M
         t0 = self.t_apply if math.isfinite(self.t_apply) else 0.0
         if w is not None:
             out["px4_modes"] = [[round(t - t0, 2), m] for t, m in w.modes]
