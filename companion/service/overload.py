@@ -17,8 +17,8 @@ first, from the control loop's own timing, and declares a :class:`OverloadLevel`
 * the loop is **overloaded** while at least ``late_fraction`` of the last ``window_s`` was
   spent late (each tick stands for the time since the previous one: a starved loop ticks
   seldom, and its few late ticks cover most of the window), with at least
-  ``min_late_ticks`` late ticks in it (a single long stall is the setpoint watchdog's, not
-  an overload); **clear** again below half of that share (hysteresis);
+  ``min_late_ticks`` late ticks in it or in a row (a single long stall is the setpoint
+  watchdog's, not an overload); **clear** again below half of that share (hysteresis);
 * ``NORMAL`` -> ``SHED`` once it was overloaded for ``shed_after_s``: the service sheds
   load (:meth:`OverloadDetector.keep_record`, :meth:`telemetry_due`, :meth:`plan_due`);
 * ``SHED`` -> ``HANDOVER`` when it is still overloaded ``handover_after_s`` after shedding
@@ -102,6 +102,7 @@ class OverloadDetector:
         self.latched = False
         self._window: deque[tuple[float, float, bool]] = deque()  # (t, the tick's span, late)
         self._n_late = 0  # of the entries in _window
+        self._late_run = 0  # late ticks in a row (a loop so starved the window holds few)
         self._span = 0.0  # their spans, all and late
         self._late_span = 0.0
         self._prev_tick_s: float | None = None
@@ -138,6 +139,7 @@ class OverloadDetector:
         late = lateness > s.late_tick_s or missed > 0
         self.ticks += 1
         self.late_ticks += late
+        self._late_run = self._late_run + 1 if late else 0
         # the time this tick stands for: since the previous one (one period for the first)
         prev = self._prev_before if self._prev_before is not None else now_s - self.period_s
         span = max(0.0, now_s - prev)
@@ -161,14 +163,15 @@ class OverloadDetector:
 
     def _update(self, now: float) -> OverloadChange | None:
         s, frac = self.s, self.late_fraction
-        over = frac >= s.late_fraction and self._n_late >= s.min_late_ticks
+        late_n = max(self._n_late, self._late_run)
+        over = frac >= s.late_fraction and late_n >= s.min_late_ticks
         clear = frac < 0.5 * s.late_fraction
         self._over_since = _since(self._over_since, over, now)
         self._clear_since = _since(self._clear_since, clear, now)
         over_s = 0.0 if self._over_since is None else now - self._over_since
         clear_s = 0.0 if self._clear_since is None else now - self._clear_since
         lv = self.level
-        pct = f"late {100.0 * frac:.0f} % of the last {s.window_s:g} s ({self._n_late} ticks)"
+        pct = f"late {100.0 * frac:.0f} % of the last {s.window_s:g} s ({late_n} ticks)"
         if lv is OverloadLevel.NORMAL and over and over_s >= s.shed_after_s:
             self.sheds += 1
             return self._go(OverloadLevel.SHED, now, f"{pct} for {over_s:.2f} s")

@@ -497,8 +497,8 @@ class OverloadSettings:
         1000,
         "ticks",
         default=3,
-        doc="... and at least this many late ticks in the window (one long stall is the "
-        "setpoint watchdog's)",
+        doc="... and at least this many late ticks in the window, or in a row (one long stall "
+        "is the setpoint watchdog's)",
     )
     shed_after_s: float = real(
         0.0,

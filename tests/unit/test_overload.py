@@ -61,6 +61,14 @@ def test_sustained_overload_sheds_within_half_a_second_then_hands_over(dt: float
     assert "late" in hand.reason
 
 
+def test_a_loop_so_starved_the_window_holds_one_tick_is_still_noticed() -> None:
+    det = OverloadDetector(S, PERIOD)
+    fly(det, 0.0, 2.0, MOCAP_DT)
+    changes = fly(det, 2.0, 4.0, 0.2)  # a tick every 200 ms: one or two in the window
+    assert changes and changes[0].new is OverloadLevel.SHED
+    assert changes[0].t_s - 2.0 <= S.min_late_ticks * 0.2 + S.shed_after_s + 0.2
+
+
 def test_late_ticks_at_the_normal_rate_are_an_overload_too() -> None:
     det = OverloadDetector(S, PERIOD)
     changes = fly(det, 0.0, 1.0, MOCAP_DT, late_s=2.0 * S.late_tick_s)
