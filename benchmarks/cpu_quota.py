@@ -38,14 +38,16 @@ checked and moved on its own through ``tasks`` (v1) when it is not there, and a 
 repeats that every 0.2 s, so a thread started later (it inherits its creator's group and
 affinity anyway) cannot escape. On exit, also on failure or Ctrl-C, the service's threads
 go back to the parent group, the group is removed, and every process ends
-(:func:`sim.harness.managed_process`).
+(:func:`sim.harness.managed_process`); an empty group a killed run left behind is removed
+by the next run.
 
 **What it reports** (stderr as it flies; JSON on the last line): the truth RMSE of the
 eight (``companion report --truth``: the simulator's true body point against the eight's
-reference, as ``make demo`` prints it; ``null`` when no eight was flown long enough), the
+reference, as ``make demo`` prints it; empty when no eight was flown long enough), the
 control loop's ticks, deadline misses and late ticks (the service's status:
 ``timing.control``, ``timing.overload``), the group's ``cpu.stat`` (``nr_periods``,
-``nr_throttled``: CFS periods throttled; RT throttling is not counted there), the
+``nr_throttled``: CFS periods throttled; RT throttling is not counted there, and on FIFO
+every thread of the service is RT: ``--service-fifo 0`` shows it), the
 service's CPU while confined (percent of one core), its reactions (the flight log's
 overload changes and safety events, with their times after the quota began:
 ``detected_after_s`` is the first ``shed``), PX4's modes, the final state (landed,
@@ -55,6 +57,14 @@ for 0.4 s), the maximum true tilt, the closest approach to the fence's sides and
 vehicle was ever outside it, and how far it went horizontally from where it was when
 the quota began (``max_horizontal_travel_m``: the figure-eight's own extent when it
 flies it).
+
+**Measured** (this 2-core VM, cgroup v1, FIFO 40, CPU 1, 20 ms period; the service uses
+30-33 % of a core unthrottled, shedding saves a few points: the per-tick flight log ~6,
+the MPC's half ~3): unthrottled, eight-1.2 truth RMSE 1.42-1.78 cm, no reaction; 40 %:
+1.45 cm, no reaction; 25 %: shed 2.0 s after the quota (the eight's start), handed over
+at 3.6 s; 15 %: shed at 0.35 s, handed over at 0.86 s, landed, 5 deg tilt at most; 7 %
+(three runs): shed at 0.33-0.48 s, handed over at 0.86-1.12 s, PX4 Hold then Land,
+landed and disarmed, tilt 4-17 deg, 1.8 m from the fence, no abort but the overload's.
 """
 
 from __future__ import annotations
@@ -88,6 +98,7 @@ from sim.harness import PY, ROOT, UNIT_FIFO_PRIORITY, Flight, FlightStack, wait_
 CGROUP_ROOT = Path("/sys/fs/cgroup")
 V1_CPU = CGROUP_ROOT / "cpu"
 SWEEP_EVERY_S = 0.2
+GROUP_PREFIX = "companion-cpu-quota-"
 #: the mocap body point of the shipped vehicle rests 0.146 m up: below this it is down
 ON_GROUND_M = 0.25
 #: states of the service after it handed the vehicle to PX4 (or PX4 took it)
@@ -115,6 +126,16 @@ def quota_unavailable() -> str:
     if cgroup_version() is None:
         return "no cgroup CPU controller (v1 /sys/fs/cgroup/cpu or v2 cpu)"
     return ""
+
+
+def _remove_stale_groups(root: Path) -> None:
+    """Groups an earlier run left behind (it was SIGKILLed): removed when empty and their
+    run's process is gone."""
+    for g in root.glob(f"{GROUP_PREFIX}*"):
+        pid = g.name.removeprefix(GROUP_PREFIX)
+        if pid.isdigit() and not Path(f"/proc/{pid}").exists():
+            with contextlib.suppress(OSError):
+                g.rmdir()
 
 
 def _tids(pid: int) -> list[int]:
@@ -151,7 +172,8 @@ class CpuQuota:
         why = quota_unavailable()
         if why:
             raise QuotaError(why)
-        name = f"companion-cpu-quota-{os.getpid()}"
+        name = f"{GROUP_PREFIX}{os.getpid()}"
+        _remove_stale_groups(V1_CPU if self.version == 1 else CGROUP_ROOT)
         if self.version == 1:
             self.path = V1_CPU / name
             self.path.mkdir()
