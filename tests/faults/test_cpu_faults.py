@@ -29,9 +29,10 @@ QUOTA_PERCENT = 7.0
 PERIOD_S = 0.02
 
 
-def _overload_events(status: dict[str, Any] | None, t0: float) -> dict[str, float]:
-    """The first event time (after ``t0``) of each stage: shed, handover, abort, suspend."""
-    out: dict[str, float] = {}
+def _overload_events(status: dict[str, Any] | None, t0: float) -> dict[str, Any]:
+    """The first event time (after ``t0``) of each stage: shed, handover, abort (and its
+    text), any other safety action."""
+    out: dict[str, Any] = {}
     for e in (status or {}).get("events", []):
         t, kind, text = float(e["t_s"]) - t0, e["kind"], e["text"]
         if t < 0:
@@ -42,7 +43,7 @@ def _overload_events(status: dict[str, Any] | None, t0: float) -> dict[str, floa
             out.setdefault("shed", t)
         elif kind == "safety" and text.startswith("abort:"):
             out.setdefault("abort", t)
-            out.setdefault("abort_text", text)  # type: ignore[arg-type]
+            out.setdefault("abort_text", text)
         elif kind == "safety":
             out.setdefault("other_safety", t)
     return out
