@@ -9,7 +9,8 @@ armed, mode, landed, attitude/IMU ages, IMU rate, link delay, slow link; samples
 estimate), ``reference``, ``error``, ``command`` (the last setpoint sent), ``timing``
 (control, planner: :class:`companion.service.timing.LoopTimer`; ``cpu``: the process'
 percent of one core over the last second, whole and per thread,
-:class:`companion.osthreads.CpuMeter`), ``safety`` (level, flags,
+:class:`companion.osthreads.CpuMeter`; ``overload``: the overload detector's level, late
+share, sheds and handovers, :mod:`companion.service.overload`), ``safety`` (level, flags,
 last safety event, watchdog trips), ``mocap`` (age, frozen, ingest counts, latency),
 ``estimator`` (mode, health, position 1-sigma), ``planner``, ``log`` (the flight log's
 ``state``: writing / stopped / failed, the stop ``reason``, messages ``dropped``).
@@ -219,6 +220,8 @@ class StatusBuilder:
                 # percent of one core over the last second: the process, and per thread
                 # (main = the loop, mavsdk-N = MAVSDK's core, zenoh-* and rx-N = Zenoh)
                 "cpu": self._cpu(now),
+                # the overload detector: level, late share, sheds, handovers
+                "overload": d.overload.summary(now),
             },
             safety=SafetyTelemetry(
                 level=d.decision.level,
