@@ -87,6 +87,22 @@ def _threads_s(proc: psutil.Process) -> dict[str, float]:
     return out
 
 
+def parse_setting(item: str) -> tuple[str, str, Any]:
+    """``TABLE.KEY=VALUE`` (``--set``): the value as TOML reads it (``0``, ``false``,
+    ``"clock"``); a bare word that is not TOML is taken as a string."""
+    import tomllib
+
+    name, sep, text = item.partition("=")
+    table, dot, key = name.strip().partition(".")
+    if not sep or not dot or not table or not key:
+        raise SystemExit(f"latency: --set {item!r}: expected TABLE.KEY=VALUE")
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text.strip()
+    return table, key, value
+
+
 def per_thread_percent(
     before: dict[str, float], after: dict[str, float], wall_s: float
 ) -> dict[str, float]:
@@ -186,12 +202,24 @@ def main(argv: list[str] | None = None) -> int:
         help=f"the service's SCHED_FIFO priority (the systemd unit's: {UNIT_FIFO_PRIORITY}; "
         "0: normal scheduling)",
     )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="TABLE.KEY=VALUE",
+        help="a service-config key for this run (repeatable; a TOML value, e.g. "
+        "--set mavlink.mocap_forward_max_hz=0 or --set telemetry.rate_hz=5): what a setting costs",
+    )
     ap.add_argument("--json-out", type=Path)
     args = ap.parse_args(argv)
 
     work = Path(tempfile.mkdtemp(prefix="companion-latency-"))
     # the shipped simulator config, with the trigger asked for
-    cfg = write_service_config(work / "companion.toml", {"control": {"trigger": args.trigger}})
+    tables: dict[str, dict[str, Any]] = {"control": {"trigger": args.trigger}}
+    for item in args.set:
+        table, key, value = parse_setting(item)
+        tables.setdefault(table, {})[key] = value
+    cfg = write_service_config(work / "companion.toml", tables)
     result: dict[str, Any] = {}
 
     def say(msg: str) -> None:
@@ -259,6 +287,7 @@ def main(argv: list[str] | None = None) -> int:
         "seconds": args.seconds,
         "trigger": args.trigger,
         "service_fifo_priority": args.service_fifo,
+        "settings": args.set,
     }
     text = json.dumps(summary)
     if args.json_out:
