@@ -137,7 +137,9 @@ def test_the_child_runs_sched_other_and_niced_under_a_fifo_service(
         os.sched_setscheduler(0, before, os.sched_param(0))
     assert os.sched_getscheduler(w.pid) == os.SCHED_OTHER
     nice0 = os.getpriority(os.PRIO_PROCESS, 0)
-    assert _wait(lambda: os.getpriority(os.PRIO_PROCESS, w.pid) == nice0 + 7, 30.0)
+    # make test runs the unit tests at nice 19, the kernel's ceiling: niced further, it stays
+    expected = min(nice0 + 7, 19)
+    assert _wait(lambda: os.getpriority(os.PRIO_PROCESS, w.pid) == expected, 30.0)
 
 
 PARENT = """
