@@ -13,10 +13,10 @@ from companion.service.config import load_service_config
 from companion.service.director.context import Px4Action
 from companion.service.lifecycle import State
 from companion.service.overload import PER_TICK_TOPICS, OverloadDetector, OverloadLevel
-from companion.service.safety import Fence, SafetyAction, SafetySupervisor, SupervisorInputs
+from companion.service.safety import Fence, SafetyAction, SafetySupervisor
 from companion.service.settings import OverloadSettings
 from tests.unit.test_flight_director import World
-from tests.unit.test_service_safety import q_of, state_at
+from tests.unit.test_service_safety import _inputs, q_of, state_at
 
 pytestmark = pytest.mark.unit
 
@@ -142,23 +142,6 @@ def test_the_settings_are_validated() -> None:
 
 SS = CFG.safety
 FENCE = Fence(SS.fence_min_enu_m, SS.fence_max_enu_m)
-
-
-def _inputs(t: float, **kw: object) -> SupervisorInputs:
-    q = q_of(0, 0, 0)
-    base = SupervisorInputs(
-        now_s=t,
-        state=State.FLYING,
-        mocap_age_s=0.01,
-        mocap_frozen=False,
-        estimate=state_at((0.0, 0.0, 1.0), q),
-        mocap_q_enu_flu=q,
-        px4_q_enu_flu=q,
-        px4_attitude_age_s=0.01,
-        imu_age_s=0.005,
-        nonfinite_streak=0,
-    )
-    return dataclasses.replace(base, **kw)  # type: ignore[arg-type]
 
 
 def test_shedding_is_a_flag_and_handover_aborts_to_px4() -> None:
