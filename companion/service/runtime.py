@@ -475,7 +475,7 @@ class Service:
 
     def _on_mocap(self, sample: MocapSample) -> None:
         if self.director.overload.relaying:  # handed over while starved: PX4's EKF first
-            if self.link.send_mocap(sample):
+            if self._forward.due(sample.t_s) and self.link.send_mocap(sample):
                 self.figures.mocap_forwarded += 1
             return
         now = time.monotonic()
