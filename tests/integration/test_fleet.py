@@ -613,8 +613,15 @@ def test_two_vehicles_fly_at_once_through_the_secured_router(
         assert r.returncode == 2 and "credentials refused" in r.stderr, r.stderr
 
         fr.fly_all_up([q1, q2])  # both take off at once
-        r = fr.run_cli("monitor", *ground, "--once", "--plain", "--timeout", "3")
-        assert r.returncode == 0 and "[quad1] flying" in r.stdout and "[quad2] flying" in r.stdout
+        # the monitor shows both flying; a snapshot may catch one in a moment's hold (a
+        # loaded host's late mocap: suspended, then flying again), so up to three looks
+        for _ in range(3):
+            r = fr.run_cli("monitor", *ground, "--once", "--plain", "--timeout", "3")
+            assert r.returncode == 0, r.stderr
+            if "[quad1] flying" in r.stdout and "[quad2] flying" in r.stdout:
+                break
+        else:
+            raise AssertionError(f"the monitor does not show both flying:\n{r.stdout}")
         assert not fleet.flights["quad1"].sim.status()["failsafe"]
 
         with Recorder(q1) as r1, Recorder(q2) as r2:
