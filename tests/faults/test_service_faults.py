@@ -53,8 +53,11 @@ def test_row03_mocap_lost_lands_well_before_px4_reacts(stack: FlightStack, row) 
     # hold on the estimate (offboard, no PX4 mode change), then PX4 Land well before 5 s
     t_hold = first(rows, state="suspended")
     assert SAFETY.mocap_hold_after_s - 0.05 <= t_hold <= SAFETY.mocap_hold_after_s + 0.4, rows
+    # the service's state comes by its 20 Hz telemetry, PX4's mode from the simulator at
+    # once: PX4 may show the Land the service asked for up to a telemetry period and a poll
+    # (50 + 20 ms) before the telemetry says px4_land (a loaded make test saw 65 ms)
     assert first(rows, mode="Land") >= t_land - 0.1
-    assert all(m == "Offboard" for t, s, m, _ in rows if t < t_land - 0.05), rows
+    assert all(m == "Offboard" for t, s, m, _ in rows if t < t_land - 0.1), rows
     assert SAFETY.mocap_land_after_s - 0.05 <= t_land <= SAFETY.mocap_land_after_s + 0.5, rows
     assert rows[-1][3] is False, f"not disarmed: {rows}"
     assert f.sim.status()["landed"]
