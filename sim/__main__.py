@@ -70,6 +70,7 @@ from companion.config import CONFIG_DIR, load_vehicle
 from companion.params import integer, load, settings, string
 from companion.section import ConfigError, Section
 from sim.autopilot.settings import AutopilotConfig, load_autopilot_config
+from sim.autopilot.versions import VERSIONS
 
 EXIT_CONFIG = 78
 
@@ -496,9 +497,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="a PX4 parameter (repeatable)",
     )  # fmt: skip
     r.add_argument("--no-ev-required", action="store_true", help="arm before vision arrives")
-    r.add_argument(
-        "--px4-version", choices=("1.15", "1.13"), help="the PX4 the autopilot behaves as"
-    )
+    r.add_argument("--px4-version", choices=VERSIONS, help="the PX4 the autopilot behaves as")
     r.add_argument("--gcs-port", type=int, help="ground station instance sends here (0: none)")
     r.add_argument("--gcs-local-port", type=int, help="the ground station instance's own port")
     r.add_argument("--fifo-priority", type=int, help="SCHED_FIFO priority (0: normal)")

@@ -531,9 +531,9 @@ class FlightStack:
         initial heading), the service (``controller``, ``command_path``, the ``control``,
         ``mission`` and ``safety`` overrides; ``mocap_frame``: what it expects; with
         ``zenoh_config`` it only listens and the simulator connects to it) and a client.
-        ``stock_px4``: the simulator keeps PX4 v1.15's defaults (no ``companion px4 apply``;
+        ``stock_px4``: the simulator keeps its PX4 version's defaults (no ``companion px4 apply``;
         ``sim_params`` still apply); else PX4 is as ``apply`` leaves it (:data:`TEST_PARAMS`).
-        ``px4_version``: the PX4 the simulator is (default 1.15; 1.13 for the actuator path,
+        ``px4_version``: the PX4 the simulator is (default 1.18; 1.13 for the actuator path,
         the one PX4 it exists on). ``vehicle``: another vehicle file for both (the
         simulator flies it in its own conditions). ``log``: ``[log]`` overrides (the size
         cap, another directory); ``sim_args``: more ``sim run`` options (``--truth-log F``).

@@ -23,15 +23,24 @@ PX4 v1.15, commander ``failsafe/failsafe.cpp`` (``Failsafe::checkStateAndMode``,
 
 RC loss is not emulated: the shim has no RC, and PX4 ignores RC loss when there was no RC
 at arming (``Failsafe::updateArmingState``, ``_manual_control_lost_at_arming``).
+
+Where v1.18 differs (:class:`sim.autopilot.versions.Px4Rules`, FIDELITY.md "v1.15 and
+v1.18"; v1.18-era ``failsafe.cpp`` / ``failsafe.h``): ``COM_POSCTL_NAVL`` is gone (Position
+-> Altitude -> Stabilized only); a fallback to Position, Altitude or Stabilized while manual
+control is lost becomes ``NAV_RCL_ACT``'s action (``manualControlLossFallbackAction``), so
+the default offboard-loss action (0, Position) becomes Return on a vehicle without RC;
+``NAV_DLL_ACT`` = 1 (Hold) stays until a mode change or disarm; ``COM_DLL_EXCEPT`` names
+modes in which link loss is ignored.
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from sim.autopilot.mode_requirements import Req, can_run
 from sim.autopilot.modes import FlightMode
+from sim.autopilot.versions import DEFAULT_VERSION, Px4Rules, rules_for
 
 
 class Action(enum.IntEnum):
@@ -91,11 +100,19 @@ class Clear(enum.Enum):
     NEVER = "never (reboot)"
 
 
-def link_loss_action(nav_dll_act: int) -> tuple[Action, Clear, bool]:
-    """``fromNavDllOrRclActParam`` for ``NAV_DLL_ACT``: (action, clear condition, whether
-    the ``COM_FAIL_ACT_T`` hold applies: takeover ``Auto``)."""
+def link_loss_action(nav_dll_act: int, rules: Px4Rules | None = None) -> tuple[Action, Clear, bool]:
+    """``fromNavDllOrRclActParam`` for ``NAV_DLL_ACT`` (or ``NAV_RCL_ACT``): (action, clear
+    condition, whether the ``COM_FAIL_ACT_T`` hold applies: takeover ``Auto``). Hold clears
+    with its condition on v1.15, on a mode change or disarm on v1.18; 7 (v1.18's "Hold mode
+    (no failsafe)", NAV_RCL_ACT only) is no action, like 0."""
+    r = rules or rules_for(DEFAULT_VERSION)
+    hold_clear = (
+        Clear.ON_MODE_CHANGE_OR_DISARM
+        if r.dll_hold_clears_on_mode_change
+        else Clear.WHEN_CONDITION_CLEARS
+    )
     return {
-        1: (Action.HOLD, Clear.WHEN_CONDITION_CLEARS, True),
+        1: (Action.HOLD, hold_clear, True),
         2: (Action.RTL, Clear.ON_MODE_CHANGE_OR_DISARM, True),
         3: (Action.LAND, Clear.ON_MODE_CHANGE_OR_DISARM, True),
         5: (Action.TERMINATE, Clear.NEVER, False),
@@ -107,10 +124,24 @@ def _runs(mode: FlightMode, available: Req) -> bool:
     return can_run(mode, available, manual_control_counts=False)
 
 
+_MANUAL_FALLBACKS = (Action.FALLBACK_POSCTL, Action.FALLBACK_ALTCTL, Action.FALLBACK_STAB)
+
+
 def mode_fallback(
-    user_mode: FlightMode, available: Req, *, com_obl_rc_act: int, com_posctl_navl: int
+    user_mode: FlightMode,
+    available: Req,
+    *,
+    com_obl_rc_act: int,
+    com_posctl_navl: int,
+    rules: Px4Rules | None = None,
+    nav_rcl_act: int = 2,
 ) -> Action:
-    """``Failsafe::checkModeFallback``: the action for the intended mode's unmet needs."""
+    """``Failsafe::checkModeFallback``: the action for the intended mode's unmet needs.
+    ``rules`` is the PX4 release (default: the default ``px4_version``); ``com_posctl_navl``
+    counts only where that parameter exists (v1.15), ``nav_rcl_act`` only on v1.18, where
+    a manual fallback without manual control (``available`` lacks MANUAL_CONTROL) becomes
+    its action."""
+    r = rules or rules_for(DEFAULT_VERSION)
     action = Action.NONE
     mode = user_mode
     if Req.OFFBOARD_SIGNAL not in available and mode is FlightMode.OFFBOARD:
@@ -118,7 +149,20 @@ def mode_fallback(
         if action is Action.DISARM:
             return action
         mode = mode_from_action(action, mode)
-    if mode is FlightMode.POSCTL and not _runs(mode, available):
+    if not r.posctl_navl:
+        # v1.18-era checkModeFallback: Position -> Altitude -> Stabilized, then the manual
+        # control loss replacement; the mode checked last stays the manual one
+        if mode is FlightMode.POSCTL and not _runs(mode, available):
+            action, mode = Action.FALLBACK_ALTCTL, FlightMode.ALTCTL
+        if mode is FlightMode.ALTCTL and not _runs(mode, available):
+            action, mode = Action.FALLBACK_STAB, FlightMode.STAB
+        if (
+            r.manual_fallback_needs_manual_control
+            and Req.MANUAL_CONTROL not in available
+            and action in _MANUAL_FALLBACKS
+        ):
+            action = link_loss_action(nav_rcl_act, r)[0]
+    elif mode is FlightMode.POSCTL and not _runs(mode, available):
         if com_posctl_navl == 1:
             action = Action.LAND if _runs(FlightMode.LAND, available) else Action.DESCEND
         else:
@@ -155,6 +199,23 @@ def fall_through(action: Action, available: Req) -> Action:
     return Action.TERMINATE
 
 
+#: COM_DLL_EXCEPT's bits (``Failsafe::LinkLossExceptionBits``, ``isFailsafeIgnored``)
+_DLL_EXCEPT_BIT = {
+    FlightMode.HOLD: 2,  # "Auto modes": Hold, Takeoff, Land, RTL, Descend, ...
+    FlightMode.TAKEOFF: 2,
+    FlightMode.LAND: 2,
+    FlightMode.RTL: 2,
+    FlightMode.DESCEND: 2,
+    FlightMode.OFFBOARD: 4,
+}
+
+
+def dll_loss_excepted(user_mode: FlightMode, com_dll_except: int) -> bool:
+    """v1.18 ``isFailsafeIgnored(user_intended_mode, COM_DLL_EXCEPT)``: bit 0 Mission, 1
+    auto modes, 2 Offboard (3 external modes, 4 Altitude Cruise: not in the shim)."""
+    return bool(int(com_dll_except) & _DLL_EXCEPT_BIT.get(user_mode, 0))
+
+
 @dataclass
 class FailsafeState:
     """The failsafe's memory between cycles: the link-loss action (with its clear
@@ -168,6 +229,8 @@ class FailsafeState:
     cause: str = ""
     #: the user changed mode since the link-loss action began (OnModeChangeOrDisarm)
     mode_changed: bool = False
+    #: the PX4 release whose rules apply (sim.autopilot.versions)
+    rules: Px4Rules = field(default_factory=lambda: rules_for(DEFAULT_VERSION))
 
     def reboot(self) -> None:
         """A fresh boot: everything, Terminate included, is forgotten."""
@@ -199,8 +262,11 @@ class FailsafeState:
         nav_dll_act: int,
         gcs_lost: bool,
         com_fail_act_t_s: float,
+        nav_rcl_act: int = 2,
+        com_dll_except: int = 0,
     ) -> Action:
-        """One commander cycle: the selected action (:attr:`selected`, :attr:`cause`)."""
+        """One commander cycle: the selected action (:attr:`selected`, :attr:`cause`).
+        ``nav_rcl_act`` and ``com_dll_except`` count on v1.18 only (:attr:`rules`)."""
         if self.terminated:
             self.selected = Action.TERMINATE
             return self.selected
@@ -209,11 +275,19 @@ class FailsafeState:
             self.selected, self.cause = Action.NONE, ""
             return self.selected
         fallback = mode_fallback(
-            user_mode, available, com_obl_rc_act=com_obl_rc_act, com_posctl_navl=com_posctl_navl
+            user_mode,
+            available,
+            com_obl_rc_act=com_obl_rc_act,
+            com_posctl_navl=com_posctl_navl,
+            rules=self.rules,
+            nav_rcl_act=nav_rcl_act,
         )
-        # data-link loss (not in Land: ignore_link_failsafe)
-        dll, clear, delayed = link_loss_action(nav_dll_act)
-        link_condition = gcs_lost and dll is not Action.NONE and user_mode is not FlightMode.LAND
+        # data-link loss (not in Land: ignore_link_failsafe; v1.18: nor in COM_DLL_EXCEPT's)
+        dll, clear, delayed = link_loss_action(nav_dll_act, self.rules)
+        excepted = self.rules.dll_exceptions and dll_loss_excepted(user_mode, com_dll_except)
+        link_condition = (
+            gcs_lost and dll is not Action.NONE and user_mode is not FlightMode.LAND
+        ) and not excepted
         if link_condition and self.link_action is Action.NONE:
             self.link_action, self.link_clear, self.mode_changed = dll, clear, False
             if delayed and com_fail_act_t_s > 0.1:

@@ -40,6 +40,7 @@ from sim.autopilot.setpoints import OffboardSetpoint
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.telemetry import DEFAULT_STREAM_RATES_HZ, TelemetryStreams
 from sim.autopilot.timesync import Timesync
+from sim.autopilot.versions import Px4Rules
 
 M = mavlink  # MAVLink constants
 # MAV_RESULT (typed: pymavlink's constants are untyped)
@@ -84,6 +85,7 @@ class HandlerVehicle(Protocol):
     link: MavlinkLink
     telemetry: TelemetryStreams
     params: ParamStore
+    rules: Px4Rules
     estimator: VisionEstimator
     offboard: modes.OffboardSignal
     timesync: Timesync
@@ -149,6 +151,8 @@ class MessageHandlers:
         v = self.vehicle
         c = msg.command
         p1, p2, p3 = float(msg.param1), float(msg.param2), float(msg.param3)
+        if c in v.rules.removed_commands:
+            return UNSUPPORTED  # v1.18: the legacy request commands are gone (versions.py)
         if c == M.MAV_CMD_COMPONENT_ARM_DISARM:
             forced = round(p2) == KILL_MAGIC if math.isfinite(p2) else False
             if p1 == 1.0:

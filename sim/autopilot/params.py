@@ -1,7 +1,10 @@
 """The PX4 parameters the shim emulates, and their MAVLink PARAM protocol encoding.
 
 Names, types, defaults and ranges follow PX4's parameter metadata (v1.14; the commander,
-EKF2 and MAVLink ones added for the "Stock PX4" issue are v1.15's). ``REAL32``
+EKF2 and MAVLink ones added for the "Stock PX4" issue are v1.15's). :func:`specs_for` gives
+each ``px4_version`` its own table: :data:`PX4_PARAMS` (what v1.15 and v1.18 share, as
+v1.15 has them) with :data:`VERSION_PARAMS`' changes on top (FIDELITY.md, "v1.15 and
+v1.18"). ``REAL32``
 parameters travel as floats; ``INT32`` ones are *bytewise* encoded in PARAM_VALUE's float
 field (the bits of the int32 reinterpreted as a float), as PX4 does and as MAVSDK expects
 from an autopilot that announces ``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``.
@@ -47,6 +50,7 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_DISARM_LAND", 2.0, -1.0, 20.0, unit="s", doc="auto disarm after landing"),
     ParamSpec("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, unit="s", doc="auto disarm before takeoff"),
     ParamSpec("COM_RC_IN_MODE", 3, 0, 4, is_int=True, doc="stick input: 3 RC or joystick, 4 none"),
+    ParamSpec("NAV_RCL_ACT", 2, 1, 6, is_int=True, doc="manual control loss: 1 hold 2 rtl 3 land"),
     ParamSpec(
         "COM_RCL_EXCEPT", 0, 0, 7, is_int=True, doc="RC loss ignored: 1 mission 2 hold 4 offb"
     ),
@@ -95,6 +99,60 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
 )
 
 READ_ONLY = frozenset({"MAV_SYS_ID"})
+
+#: v1.15 only (removed by v1.18): the names and the parameters that v1.18 changed
+_ONLY_1_15: tuple[ParamSpec, ...] = (
+    # commander_params.yaml (v1.17-era: still there); removed by #27041 (MAN_OVERRIDE_SPD)
+    ParamSpec("COM_RC_OVERRIDE", 1, 0, 3, is_int=True, doc="stick override: 1 auto 2 offboard"),
+    ParamSpec("COM_RC_STICK_OV", 30.0, 5.0, 80.0, unit="%", doc="stick override threshold"),
+    # removed by #27261 (always 5 s) and #26808 (always Hold after takeoff)
+    ParamSpec("COM_OBC_LOSS_T", 5.0, 0.0, 60.0, unit="s", doc="onboard computer loss"),
+    ParamSpec("COM_TAKEOFF_ACT", 0, 0, 1, is_int=True, doc="after takeoff: 0 Hold 1 Mission"),
+    # mavlink module.yaml: 0 = v1 until the peer speaks v2 (v1.17 notes: "now defaults to 2")
+    ParamSpec("MAV_PROTO_VER", 0, 0, 2, is_int=True, doc="0 v1 then v2, 1 v1, 2 v2"),
+)
+
+#: v1.18 (read in its v1.18-era module files); a name also in PX4_PARAMS replaces it
+_ONLY_1_18: tuple[ParamSpec, ...] = (
+    # commander_params.yaml: 5-8 the manual control source priorities (v1.17)
+    ParamSpec("COM_RC_IN_MODE", 3, 0, 8, is_int=True, doc="stick input: 3 RC or joystick, 4 none"),
+    # 7 "Hold mode (no failsafe)" (#27792)
+    ParamSpec("NAV_RCL_ACT", 2, 1, 7, is_int=True, doc="manual control loss: 1 hold 2 rtl 3 land"),
+    ParamSpec("COM_DLL_EXCEPT", 0, 0, 31, is_int=True, doc="GCS loss ignored: 1 mission 4 offb"),
+    ParamSpec("COM_FLTMODE_BOOT", 4, 0, 30, is_int=True, doc="mode at boot: 4 Hold"),
+    # manual_control: stick speed (1/s) that takes over, negative off (#27041); PX4's range
+    # was not read (only the default and "negative to disable")
+    ParamSpec("MAN_OVERRIDE_SPD", 1.0, -1.0, 10.0, unit="1/s", doc="stick override speed"),
+    # ekf2 module.yaml: which fusion sources are enabled (#26739, replaces EKF2_EN_BOOT)
+    ParamSpec("EKF2_SENS_EN", 8191, 0, 8191, is_int=True, doc="fusion sources enabled"),
+    ParamSpec("MAV_PROTO_VER", 2, 0, 2, is_int=True, doc="0 v1 then v2, 1 v1, 2 v2"),
+    # src/modules/zenoh/module.yaml and zenoh_params.yaml (PX4's defaults; the bridge is a
+    # build variant, px4_sitl_zenoh, started when ZENOH_ENABLE = 1 after a reboot)
+    ParamSpec("ZENOH_ENABLE", 0, 0, 1, is_int=True, doc="the Zenoh bridge (reboot)"),
+    ParamSpec("ZENOH_DOMAIN_ID", 0, 0, 232, is_int=True, doc="rmw_zenoh domain id"),
+    ParamSpec("ZENOH_PUB_CC", 0, 0, 1, is_int=True, doc="congestion control: 0 drop 1 block"),
+    ParamSpec("ZENOH_PUB_REL", 1, 0, 1, is_int=True, doc="0 reliable 1 best effort"),
+    ParamSpec("ZENOH_PUB_EXPR", 0, 0, 1, is_int=True, doc="express mode"),
+    ParamSpec("ZENOH_PUB_PRIO", 5, 1, 7, is_int=True, doc="priority: 1 real time .. 7 background"),
+)
+
+#: per ``px4_version``: (parameters added or replaced, names removed) against PX4_PARAMS
+VERSION_PARAMS: dict[str, tuple[tuple[ParamSpec, ...], frozenset[str]]] = {
+    "1.13": (_ONLY_1_15, frozenset()),
+    "1.15": (_ONLY_1_15, frozenset()),
+    # COM_POSCTL_NAVL: gone from the v1.18-era commander_params.yaml and failsafe.cpp (v1.17)
+    "1.18": (_ONLY_1_18, frozenset({"COM_POSCTL_NAVL"})),
+}
+
+
+def specs_for(version: str) -> tuple[ParamSpec, ...]:
+    """The parameter table of one ``px4_version``, in PX4_PARAMS' order, new ones last."""
+    if version not in VERSION_PARAMS:
+        raise ValueError(f"no parameter table for PX4 {version!r}")
+    changed, removed = VERSION_PARAMS[version]
+    by_name = {s.name: s for s in changed}
+    out = [by_name.pop(s.name, s) for s in PX4_PARAMS if s.name not in removed]
+    return (*out, *by_name.values())
 
 
 def encode_value(spec: ParamSpec, value: float) -> float:

@@ -25,6 +25,7 @@ from companion.params import (
     vector,
 )
 from companion.section import RuleError, Section
+from sim.autopilot.versions import DEFAULT_VERSION, VERSIONS
 from sim.imu_model import ImuErrors
 
 MODELS = ("auto", "ideal", "jsbsim")
@@ -71,11 +72,12 @@ class AutopilotConfig:
         "station learns it from the datagrams)",
     )
     px4_version: str = string(
-        choices=("1.15", "1.13"),
-        default="1.15",
-        doc="the PX4 it behaves as: 1.15 (AUTOPILOT_VERSION 1.15.0, no "
-        "SET_ACTUATOR_CONTROL_TARGET) or 1.13 (that message read as normalised roll, pitch, "
-        "yaw torque and thrust into the mixer)",
+        choices=VERSIONS,
+        default=DEFAULT_VERSION,
+        doc="the PX4 it behaves as: 1.18 (the current stable, AUTOPILOT_VERSION 1.18.0), 1.15 "
+        "(1.15.0; both without SET_ACTUATOR_CONTROL_TARGET; their differences: "
+        "sim.autopilot.versions) or 1.13 (that message read as normalised roll, pitch, yaw "
+        "torque and thrust into the mixer)",
     )
     vehicle: str = string(default="quadro_xl")
     model: str = string(

@@ -6,7 +6,7 @@ What it emulates:
 
 * identity: HEARTBEAT at 1 Hz from component 1 (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4,
   ``base_mode`` custom | armed, PX4 ``custom_mode``), and at once after every arm or mode
-  change; AUTOPILOT_VERSION (PX4 1.15.0, or 1.13.3 with ``px4_version = "1.13"``);
+  change; AUTOPILOT_VERSION (PX4 1.18.0, 1.15.0 or 1.13.3, as ``px4_version`` says);
   HOME_POSITION (set when the position first becomes valid on the ground and on arming);
 * telemetry at PX4's "onboard" link rates (``mavlink_main.cpp``, MAVLINK_MODE_ONBOARD):
   ATTITUDE 100 Hz, ATTITUDE_QUATERNION 50, HIGHRES_IMU 50, LOCAL_POSITION_NED 30,
@@ -39,16 +39,13 @@ from sim.autopilot.faults import DataFaults
 from sim.autopilot.link import MavlinkLink, mavlink
 from sim.autopilot.params import ParamStore
 from sim.autopilot.settings import AutopilotConfig
+from sim.autopilot.versions import VERSIONS, flight_sw_version
 from sim.imu_model import HIGHRES_AVERAGE_S, ImuErrorModel
 from sim.vehicle import PhysicsModel
 
 M = mavlink  # MAVLink constants
-#: AUTOPILOT_VERSION.flight_sw_version: (major << 24) | (minor << 16) | (patch << 8) | type,
-#: type 255 = FIRMWARE_VERSION_TYPE_OFFICIAL (src/lib/version/version.c)
-PX4_VERSIONS = {
-    "1.15": (1 << 24) | (15 << 16) | (0 << 8) | 255,
-    "1.13": (1 << 24) | (13 << 16) | (3 << 8) | 255,
-}
+#: AUTOPILOT_VERSION.flight_sw_version per px4_version (sim.autopilot.versions)
+PX4_VERSIONS = {v: flight_sw_version(v) for v in VERSIONS}
 #: Earth's field for HIGHRES_IMU's magnetometer, NED, gauss (Zurich, as PX4 SITL)
 _MAG_NED_GAUSS = np.array([0.21, 0.015, 0.43])
 

@@ -70,12 +70,13 @@ from sim.autopilot.handlers import ACCEPTED, TEMPORARILY_REJECTED, MessageHandle
 from sim.autopilot.link import MavlinkLink, mavlink
 from sim.autopilot.mode_requirements import Req
 from sim.autopilot.modes import FlightMode, LandedState
-from sim.autopilot.params import ParamStore
+from sim.autopilot.params import ParamStore, specs_for
 from sim.autopilot.position_control import PositionSetpoint
 from sim.autopilot.setpoints import OffboardSetpoint
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.telemetry import NORMAL_STREAM_RATES_HZ, TelemetryStreams
 from sim.autopilot.timesync import Timesync
+from sim.autopilot.versions import rules_for
 from sim.disturbances import Environment
 from sim.imu_model import ImuErrorModel
 from sim.vehicle import PhysicsModel
@@ -170,7 +171,8 @@ class PX4Vehicle:
         self.sysid = config.system_id
         self.compid = config.component_id
         inner = inner_loop or make_inner_loop(config.rate_control, told)
-        self.params = ParamStore()
+        self.rules = rules_for(config.px4_version)  # what differs between PX4 releases
+        self.params = ParamStore(specs_for(config.px4_version))
         register_inner_loop_params(self.params, inner[0])
         hover = told.thrust_curve.normalised_from_newtons(told.weight_N)
         self.params.set_default("MPC_THR_HOVER", round(hover, 3))
@@ -237,7 +239,7 @@ class PX4Vehicle:
         # (AUTO_LOITER); PX4 switches to Position at boot only when stick input exists
         self.user_mode = FlightMode.HOLD
         self.mode = FlightMode.HOLD
-        self.failsafe = FailsafeState()
+        self.failsafe = FailsafeState(rules=self.rules)
         self.failsafe_cause = ""
         self.timesync = Timesync()  # PX4's estimate of the companion's clock
         self.attitude_estimate.reset()
@@ -669,8 +671,11 @@ class PX4Vehicle:
             "user_mode": self.user_mode,
             "available": self.available(now_s),
             "com_obl_rc_act": int(p("COM_OBL_RC_ACT")),
-            "com_posctl_navl": int(p("COM_POSCTL_NAVL")),
+            # v1.18 has no COM_POSCTL_NAVL, v1.15 no COM_DLL_EXCEPT (sim.autopilot.versions)
+            "com_posctl_navl": int(p("COM_POSCTL_NAVL")) if "COM_POSCTL_NAVL" in self.params else 0,
             "nav_dll_act": int(p("NAV_DLL_ACT")),
+            "nav_rcl_act": int(p("NAV_RCL_ACT")),
+            "com_dll_except": int(p("COM_DLL_EXCEPT")) if "COM_DLL_EXCEPT" in self.params else 0,
             "gcs_lost": self.gcs_lost,
             "com_fail_act_t_s": p("COM_FAIL_ACT_T"),
         }

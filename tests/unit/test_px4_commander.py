@@ -26,6 +26,7 @@ from sim.autopilot.mode_requirements import Req
 from sim.autopilot.modes import FlightMode as F
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.vehicle import PX4Vehicle
+from sim.autopilot.versions import rules_for
 from sim.harness import px4_as_applied
 from tests.unit.test_autopilot_rules import _cmd, _Msg
 
@@ -41,6 +42,8 @@ LOCAL = (
 )
 GLOBAL = LOCAL | Req.GLOBAL_POSITION | Req.HOME_POSITION
 ATT = Req.ANGULAR_VELOCITY | Req.ATTITUDE
+#: the v1.15 rules these tests were written against (v1.18's: tests/unit/test_px4_versions.py)
+V115 = rules_for("1.15")
 
 
 # --- mode requirements (ModeUtil/mode_requirements.cpp, modeCheck.cpp) -----------------------
@@ -98,24 +101,27 @@ def test_offboard_loss_action_for_every_com_obl_rc_act(
     value: int, no_origin: Action, with_origin: Action
 ) -> None:
     for avail, want in ((LOCAL, no_origin), (GLOBAL, with_origin)):
-        a = mode_fallback(F.OFFBOARD, avail, com_obl_rc_act=value, com_posctl_navl=0)
+        a = mode_fallback(F.OFFBOARD, avail, com_obl_rc_act=value, com_posctl_navl=0, rules=V115)
         assert fall_through(a, avail) is want, (value, avail)
     assert offboard_loss_action(99) is Action.FALLBACK_POSCTL  # out of range: Position
 
 
 def test_position_fallback_follows_com_posctl_navl() -> None:
     # Position without a local position: Altitude (NAVL 0) or Land -> Descend (NAVL 1)
-    assert mode_fallback(F.POSCTL, ATT | Req.LOCAL_ALT, com_obl_rc_act=4, com_posctl_navl=0) is (
-        Action.FALLBACK_ALTCTL
-    )
-    assert mode_fallback(F.POSCTL, ATT, com_obl_rc_act=4, com_posctl_navl=0) is (
+    assert mode_fallback(
+        F.POSCTL, ATT | Req.LOCAL_ALT, com_obl_rc_act=4, com_posctl_navl=0, rules=V115
+    ) is (Action.FALLBACK_ALTCTL)
+    assert mode_fallback(F.POSCTL, ATT, com_obl_rc_act=4, com_posctl_navl=0, rules=V115) is (
         Action.FALLBACK_STAB
     )
-    assert mode_fallback(F.POSCTL, ATT, com_obl_rc_act=4, com_posctl_navl=1) is Action.DESCEND
+    assert (
+        mode_fallback(F.POSCTL, ATT, com_obl_rc_act=4, com_posctl_navl=1, rules=V115)
+        is Action.DESCEND
+    )
 
 
 def test_position_loss_in_hold_ends_in_descend() -> None:
-    a = mode_fallback(F.HOLD, ATT, com_obl_rc_act=4, com_posctl_navl=0)
+    a = mode_fallback(F.HOLD, ATT, com_obl_rc_act=4, com_posctl_navl=0, rules=V115)
     assert a is Action.RTL and fall_through(a, ATT) is Action.DESCEND
     assert fall_through(Action.HOLD, Req.NONE) is Action.TERMINATE
 
@@ -136,14 +142,14 @@ def _fs_update(fs: FailsafeState, t: float, **kw: Any) -> Action:
 
 
 def test_offboard_loss_is_not_delayed_and_clears_when_setpoints_return() -> None:
-    fs = FailsafeState()
+    fs = FailsafeState(rules=V115)
     assert _fs_update(fs, 0.0) is Action.NONE
     assert _fs_update(fs, 1.0, available=GLOBAL) is Action.LAND  # no COM_FAIL_ACT_T hold
     assert _fs_update(fs, 2.0) is Action.NONE  # the signal is back: Offboard again
 
 
 def test_link_loss_holds_com_fail_act_t_then_acts_and_only_a_mode_change_clears_it() -> None:
-    fs = FailsafeState()
+    fs = FailsafeState(rules=V115)
     assert _fs_update(fs, 0.0, nav_dll_act=3, gcs_lost=True) is Action.HOLD
     assert _fs_update(fs, 4.9, nav_dll_act=3, gcs_lost=True) is Action.HOLD
     assert _fs_update(fs, 5.01, nav_dll_act=3, gcs_lost=True) is Action.LAND
@@ -154,16 +160,16 @@ def test_link_loss_holds_com_fail_act_t_then_acts_and_only_a_mode_change_clears_
 
 
 def test_link_loss_hold_is_skipped_without_a_global_position_and_ignored_in_land() -> None:
-    fs = FailsafeState()
+    fs = FailsafeState(rules=V115)
     avail = LOCAL | Req.OFFBOARD_SIGNAL  # Hold cannot run: the action at once
     assert _fs_update(fs, 0.0, nav_dll_act=3, gcs_lost=True, available=avail) is Action.LAND
-    fs = FailsafeState()
+    fs = FailsafeState(rules=V115)
     assert _fs_update(fs, 0.0, nav_dll_act=3, gcs_lost=True, user_mode=F.LAND) is Action.NONE
     assert link_loss_action(1)[0] is Action.HOLD and link_loss_action(0)[0] is Action.NONE
 
 
 def test_terminate_is_final_and_nothing_runs_disarmed() -> None:
-    fs = FailsafeState()
+    fs = FailsafeState(rules=V115)
     assert _fs_update(fs, 0.0, available=GLOBAL, com_obl_rc_act=6) is Action.TERMINATE
     assert _fs_update(fs, 1.0) is Action.TERMINATE
     fs.reboot()
