@@ -3,7 +3,11 @@ px4 apply`` sets (pure: values in, findings out; the MAVSDK reads are in
 :mod:`companion.io.px4_setup`).
 
 Each rule names the PX4 source that makes it matter. Defaults quoted are PX4 v1.15's
-(``module.yaml`` / ``*_params.c`` of each module). A *dangerous* rule is one the service's
+(``module.yaml`` / ``*_params.c`` of each module) unless a rule says v1.18's. The checks
+know which parameters each PX4 release has (:data:`PARAM_RELEASES`): a rule for a parameter
+the reported release (AUTOPILOT_VERSION, :attr:`Px4Context.px4_version`) lacks is not asked
+for; it is reported "not in this PX4 version" (a failure only where the service needs it,
+e.g. the Zenoh bridge's on a PX4 without one). A *dangerous* rule is one the service's
 pre-arm check refuses to take off with: a value that would not bring the vehicle down on a
 failure, fly it somewhere else, or keep it from flying mocap-only at all.
 """
@@ -27,6 +31,50 @@ class Px4Context:
     ev_delay_ms: float = 10.0
     #: the vehicle has an RC transmitter (else stick input is disabled)
     has_rc: bool = False
+    #: the flight software version PX4 reported (AUTOPILOT_VERSION); None: it did not say,
+    #: and the parameters are checked as the newest release known here has them
+    px4_version: tuple[int, int, int] | None = None
+    #: the service's PX4 link: "mavlink", or "zenoh" (PX4's Zenoh bridge, v1.17+: its
+    #: ZENOH_* parameters are checked too; parameters themselves stay on MAVLink)
+    link: str = "mavlink"
+    #: the rmw_zenoh domain id the service expects PX4's Zenoh bridge on (ZENOH_DOMAIN_ID)
+    zenoh_domain_id: int = 0
+
+    def __post_init__(self) -> None:
+        if self.link not in LINKS:
+            raise ValueError(f"PX4 link {self.link!r} is not one of {', '.join(LINKS)}")
+        if not 0 <= self.zenoh_domain_id <= 232:
+            raise ValueError(f"zenoh_domain_id = {self.zenoh_domain_id} is outside 0..232")
+
+    @property
+    def release(self) -> tuple[int, int]:
+        """(major, minor) of the PX4 the checks are for (the newest known when unknown)."""
+        return NEWEST_RELEASE if self.px4_version is None else self.px4_version[:2]
+
+
+LINKS = ("mavlink", "zenoh")
+#: the newest PX4 release these checks were written against
+NEWEST_RELEASE = (1, 18)
+
+#: parameters that some PX4 releases lack: (first release that has it, last release that
+#: has it); None = no bound. Read in PX4's v1.15- and v1.18-era module files (FIDELITY.md
+#: "v1.15 and v1.18"); every checked parameter not named here is in both.
+PARAM_RELEASES: dict[str, tuple[tuple[int, int] | None, tuple[int, int] | None]] = {
+    # commander_params.yaml: replaced by MAN_OVERRIDE_SPD in v1.18 (PX4-Autopilot #27041)
+    "COM_RC_OVERRIDE": (None, (1, 17)),
+    "MAN_OVERRIDE_SPD": ((1, 18), None),
+    # removed in v1.17 (commander_params.yaml, failsafe.cpp checkModeFallback)
+    "COM_POSCTL_NAVL": (None, (1, 16)),
+    # src/modules/zenoh: the module from v1.16, its domain id from v1.17 (v1.17 notes)
+    "ZENOH_ENABLE": ((1, 16), None),
+    "ZENOH_DOMAIN_ID": ((1, 17), None),
+}
+
+
+def in_release(name: str, release: tuple[int, int]) -> bool:
+    """Whether PX4 ``release`` (major, minor) has parameter ``name``."""
+    first, last = PARAM_RELEASES.get(name, (None, None))
+    return (first is None or release >= first) and (last is None or release <= last)
 
 
 @dataclass(frozen=True)
@@ -37,6 +85,8 @@ class ParamRule:
     ok: Callable[[float], bool]
     apply_value: float | None  # what ``apply`` sets (None: apply cannot fix it)
     dangerous: bool = True
+    #: a PX4 release without this parameter is fine (another rule covers that release)
+    absent_ok: bool = True
 
 
 @dataclass(frozen=True)
@@ -48,11 +98,19 @@ class Finding:
     ok: bool
     dangerous: bool
     apply_value: float | None
+    #: the reported PX4 release has no such parameter (it was not asked for)
+    absent: bool = False
 
     def line(self) -> str:
-        found = "missing" if self.value is None else _fmt(self.value)
+        found = _found(self)
         mark = "ok  " if self.ok else ("FAIL" if self.dangerous else "warn")
         return f"{mark} {self.name:<16} {found:>10}  needs {self.needed}: {self.why}"
+
+
+def _found(f: Finding) -> str:
+    if f.absent:
+        return "not in this PX4 version"
+    return "missing" if f.value is None else _fmt(f.value)
 
 
 def _fmt(x: float) -> str:
@@ -64,8 +122,12 @@ def _bits(mask: int) -> Callable[[float], bool]:
 
 
 def rules(ctx: Px4Context) -> list[ParamRule]:
-    """Every parameter the service relies on, for this vehicle and link."""
+    """Every parameter the service relies on, for this vehicle, its PX4 release and link."""
     i = ctx.mavlink_instance
+    # COM_RC_IN_MODE: 0-3 RC or MAVLink, 4 none; v1.17+ adds 5-8, the source priorities
+    # (v1.18-era commander_params.yaml)
+    rc_modes = (0, 1, 2, 3) if ctx.release < (1, 17) else (0, 1, 2, 3, 5, 6, 7, 8)
+    rc_modes_text = "0-3 (RC)" if ctx.release < (1, 17) else "0-3 or 5-8 (RC)"
     out = [
         ParamRule(
             "EKF2_EV_CTRL", "bits 1|2|8 (horizontal, vertical position, yaw) set",
@@ -88,9 +150,9 @@ def rules(ctx: Px4Context) -> list[ParamRule]:
             lambda v: int(v) == 0, 0.0, dangerous=False,
         ),
         ParamRule(
-            "COM_RC_IN_MODE", "0-3 (RC)" if ctx.has_rc else "4 (stick input disabled)",
+            "COM_RC_IN_MODE", rc_modes_text if ctx.has_rc else "4 (stick input disabled)",
             "without RC, a joystick or RC found later would take over Position mode",
-            (lambda v: int(v) in (0, 1, 2, 3)) if ctx.has_rc else (lambda v: int(v) == 4),
+            (lambda v: int(v) in rc_modes) if ctx.has_rc else (lambda v: int(v) == 4),
             3.0 if ctx.has_rc else 4.0, dangerous=False,
         ),
         ParamRule(
@@ -151,6 +213,39 @@ def rules(ctx: Px4Context) -> list[ParamRule]:
             for name in ("MC_ROLL_P", "MC_PITCH_P")
         ),
     ]  # fmt: skip
+    if ctx.has_rc:
+        # a safety pilot takes over Offboard by moving the sticks: v1.15 only with
+        # COM_RC_OVERRIDE bit 1 (default 1: auto modes only); v1.18 in every auto and
+        # offboard mode when MAN_OVERRIDE_SPD >= 0 (default 1/s; #27041)
+        out += [
+            ParamRule(
+                "COM_RC_OVERRIDE", "bit 2 (Offboard) set",
+                "the safety pilot can take over Offboard by moving the sticks",
+                _bits(2), 3.0, dangerous=False,
+            ),
+            ParamRule(
+                "MAN_OVERRIDE_SPD", ">= 0 (stick override on)",
+                "the safety pilot can take over Offboard by moving the sticks (v1.18)",
+                lambda v: v >= 0.0, 1.0, dangerous=False,
+            ),
+        ]  # fmt: skip
+    if ctx.link == "zenoh":
+        # src/modules/zenoh/module.yaml (reboot_required) and zenoh_params.yaml
+        out += [
+            ParamRule(
+                "ZENOH_ENABLE", "1 (PX4's Zenoh bridge on, v1.17+)",
+                "the service's commands and state go through PX4's Zenoh bridge "
+                "(default 0: off; a px4_sitl_zenoh / zenoh.px4board build)",
+                lambda v: int(v) == 1, 1.0, absent_ok=False,
+            ),
+            ParamRule(
+                "ZENOH_DOMAIN_ID", f"{ctx.zenoh_domain_id} (the service's domain id)",
+                "PX4's bridge names its rmw_zenoh keys by this domain: another one, "
+                "and neither side sees the other",
+                lambda v: int(v) == ctx.zenoh_domain_id, float(ctx.zenoh_domain_id),
+                absent_ok=False,
+            ),
+        ]  # fmt: skip
     if ctx.hover_thrust_norm is not None:
         h = ctx.hover_thrust_norm
         out.append(
@@ -163,10 +258,22 @@ def rules(ctx: Px4Context) -> list[ParamRule]:
     return out
 
 
+def names_to_read(ctx: Px4Context) -> list[str]:
+    """The parameters to ask PX4 for: the rules' that its release has."""
+    return [r.name for r in rules(ctx) if in_release(r.name, ctx.release)]
+
+
 def check(values: Mapping[str, float | None], ctx: Px4Context) -> list[Finding]:
-    """One finding per rule for the parameter values read from PX4."""
+    """One finding per rule for the parameter values read from PX4 (a parameter its
+    release lacks: "not in this PX4 version", a failure only where no other rule covers
+    that release)."""
     out = []
     for r in rules(ctx):
+        if not in_release(r.name, ctx.release):
+            out.append(
+                Finding(r.name, None, r.needed, r.why, r.absent_ok, r.dangerous, None, absent=True)
+            )
+            continue
         v = values.get(r.name)
         ok = v is not None and math.isfinite(v) and r.ok(v)
         out.append(Finding(r.name, v, r.needed, r.why, ok, r.dangerous, r.apply_value))
@@ -175,7 +282,11 @@ def check(values: Mapping[str, float | None], ctx: Px4Context) -> list[Finding]:
 
 def values_to_apply(ctx: Px4Context) -> dict[str, float]:
     """The value ``apply`` sets for each rule it can fix (PX4 as ``apply`` leaves it)."""
-    return {r.name: r.apply_value for r in rules(ctx) if r.apply_value is not None}
+    return {
+        r.name: r.apply_value
+        for r in rules(ctx)
+        if r.apply_value is not None and in_release(r.name, ctx.release)
+    }
 
 
 def refusal(findings: list[Finding]) -> str:
@@ -183,8 +294,5 @@ def refusal(findings: list[Finding]) -> str:
     bad = [f for f in findings if f.dangerous and not f.ok]
     if not bad:
         return ""
-    names = ", ".join(
-        f"{f.name} = {'missing' if f.value is None else _fmt(f.value)} (needs {f.needed})"
-        for f in bad
-    )
+    names = ", ".join(f"{f.name} = {_found(f)} (needs {f.needed})" for f in bad)
     return f"PX4 parameters: {names}; run `companion px4 apply`"

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from companion.cli.common import EXIT_CONFIG, Subcommands
+from companion.px4_params import LINKS
 
 
 def cmd_px4(args: argparse.Namespace) -> int:
@@ -26,11 +27,13 @@ def cmd_px4(args: argparse.Namespace) -> int:
         told = load_vehicle(args.vehicle)
         hover = told.thrust_curve.normalised_from_newtons(told.weight_N)
     m = cfg.mavlink
+    # px4_version: the one PX4 reports when the check connects (AUTOPILOT_VERSION)
     ctx = Px4Context(
         mavlink_instance=m.px4_instance,
         hover_thrust_norm=hover,
         ev_delay_ms=m.px4_ev_delay_ms,
         has_rc=m.px4_has_rc,
+        link=args.link,
     )
     return run_cli(args.op, args.url or m.url, ctx, yes=args.yes, timeout_s=args.timeout)
 
@@ -41,8 +44,10 @@ def register(sub: Subcommands) -> None:
         "px4",
         help="check or set the PX4 parameters the service relies on",
         description="check: read PX4's parameters through MAVSDK and print, per parameter, "
-        "the value found, the value needed and why.\napply: show what would change, ask "
-        "(--yes for scripts), set, check again (PX4 stores set parameters itself).\n\n"
+        "the value found, the value needed and why, for the PX4 release it reports (a "
+        'parameter that release lacks: "not in this PX4 version").\n'
+        "apply: show what would change, ask (--yes for scripts), set, check again (PX4 "
+        "stores set parameters itself).\n\n"
         "Stop the service first: both use its MAVLink link (mavlink.url).\n\n"
         "exit codes: 0 all as needed; 1 some not; 3 no autopilot; 78 configuration error",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -51,6 +56,10 @@ def register(sub: Subcommands) -> None:
     p.add_argument("--config", default="config/companion.toml", help="service config")
     p.add_argument("--url", help="MAVSDK connection URL (default: the config's mavlink.url)")
     p.add_argument("--vehicle", help="config/vehicles/<name>.toml: check MPC_THR_HOVER too")
+    p.add_argument(
+        "--link", choices=LINKS, default="mavlink",
+        help="the service's PX4 link: zenoh checks PX4's Zenoh bridge parameters too",
+    )  # fmt: skip
     p.add_argument("--yes", action="store_true", help="apply without asking")
     p.add_argument("--timeout", type=float, default=10.0, help="wait this long for PX4 (s)")
     p.set_defaults(fn=cmd_px4)

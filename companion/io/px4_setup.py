@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import logging
 import sys
+import time
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from typing import TYPE_CHECKING, Protocol
 
-from companion.px4_params import Finding, Px4Context, check, rules, values_to_apply
+from companion.px4_params import Finding, Px4Context, check, names_to_read, values_to_apply
 
 if TYPE_CHECKING:
     from mavsdk import Mavsdk
@@ -43,10 +45,12 @@ FLOAT_PARAMS = frozenset(
         "MPC_THR_HOVER",
         "MC_ROLL_P",
         "MC_PITCH_P",
+        "MAN_OVERRIDE_SPD",
     }
 )
-#: parameters PX4 reads only at boot (and every MAV_<i>_*: the MAVLink instances)
-NEED_REBOOT = frozenset({"EKF2_HGT_REF", "EKF2_GPS_CTRL"})
+#: parameters PX4 reads only at boot (and every MAV_<i>_*: the MAVLink instances);
+#: ZENOH_ENABLE: src/modules/zenoh/module.yaml ``reboot_required``
+NEED_REBOOT = frozenset({"EKF2_HGT_REF", "EKF2_GPS_CTRL", "ZENOH_ENABLE"})
 
 
 def needs_reboot(name: str) -> bool:
@@ -92,12 +96,37 @@ def write_params(param: ParamApi, values: Mapping[str, float]) -> dict[str, str]
 
 
 def check_px4(param: ParamApi, ctx: Px4Context) -> list[Finding]:
-    """Read every rule's parameter and judge it."""
-    return check(read_params(param, [r.name for r in rules(ctx)]), ctx)
+    """Read the parameters of every rule that PX4's release has, and judge them."""
+    return check(read_params(param, names_to_read(ctx)), ctx)
 
 
-def _connect(url: str, timeout_s: float) -> tuple[Mavsdk, ParamApi]:
+class _Version(Protocol):
+    flight_sw_major: int
+    flight_sw_minor: int
+    flight_sw_patch: int
+
+
+def version_of(
+    get_version: Callable[[], _Version], timeout_s: float = 3.0
+) -> tuple[int, int, int] | None:
+    """AUTOPILOT_VERSION's flight software version through MAVSDK's sync ``Info``
+    (``get_version`` raises until the message arrived); None when PX4 did not say."""
+    end = time.monotonic() + timeout_s
+    while True:
+        try:
+            v = get_version()
+            if v.flight_sw_major or v.flight_sw_minor:
+                return (int(v.flight_sw_major), int(v.flight_sw_minor), int(v.flight_sw_patch))
+        except Exception as exc:  # not received yet
+            log.debug("get_version: %s", exc)
+        if time.monotonic() >= end:
+            return None
+        time.sleep(0.1)
+
+
+def _connect(url: str, timeout_s: float) -> tuple[Mavsdk, ParamApi, tuple[int, int, int] | None]:
     from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.info import Info
     from mavsdk.plugins.param import Param
 
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
@@ -105,20 +134,28 @@ def _connect(url: str, timeout_s: float) -> tuple[Mavsdk, ParamApi]:
     system = sdk.first_autopilot(timeout_s)
     if system is None:
         raise TimeoutError(f"no autopilot on {url} within {timeout_s:g} s")
-    return sdk, Param(system)
+    return sdk, Param(system), version_of(Info(system).get_version)
 
 
 def run_cli(
     op: str, url: str, ctx: Px4Context, *, yes: bool = False, timeout_s: float = 10.0
 ) -> int:
     """``companion px4 check`` (exit 0 only when every parameter is as needed) and
-    ``companion px4 apply`` (shows the changes, asks unless ``yes``, sets, checks again)."""
+    ``companion px4 apply`` (shows the changes, asks unless ``yes``, sets, checks again).
+    The parameters checked are those of the release PX4 reports (AUTOPILOT_VERSION) unless
+    ``ctx`` already names one."""
     try:
-        sdk, param = _connect(url, timeout_s)
+        sdk, param, version = _connect(url, timeout_s)
     except TimeoutError as exc:
         print(f"companion px4: {exc}", file=sys.stderr)
         return 3
     _keep = sdk  # the connection lives as long as this call
+    if ctx.px4_version is None:
+        ctx = replace(ctx, px4_version=version)
+    if ctx.px4_version is None:
+        print("PX4 did not report its version: checked as PX4 {}.{}".format(*ctx.release))
+    else:
+        print("PX4 {}.{}.{}".format(*ctx.px4_version) + f", {ctx.link} link")
     findings = check_px4(param, ctx)
     for f in findings:
         print(f.line())
@@ -152,4 +189,4 @@ def run_cli(
     return 0 if not still and not errors else 1
 
 
-__all__ = ["check_px4", "read_params", "run_cli", "values_to_apply", "write_params"]
+__all__ = ["check_px4", "read_params", "run_cli", "values_to_apply", "version_of", "write_params"]

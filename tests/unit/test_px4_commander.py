@@ -196,15 +196,17 @@ ORIGIN = {"latitude": 473977420, "longitude": 85455940, "altitude": 488000}
 
 class Bench:
     """A :class:`PX4Vehicle` on the ideal model, PX4 as ``companion px4 apply`` leaves it,
-    vision fed every tick, on a made-up clock."""
+    vision fed every tick, on a made-up clock (``px4_version``: the default, 1.18)."""
 
-    def __init__(self, **params: float) -> None:
+    def __init__(self, px4_version: str = "1.18", **params: float) -> None:
         from sim.ideal import IdealModel
         from sim.vehicle import TrueVehicle
 
         told = load_vehicle("quadro_xl")
         self.link = _Link()
-        cfg = AutopilotConfig(local_port=0, params={**px4_as_applied(), **params})
+        cfg = AutopilotConfig(
+            local_port=0, px4_version=px4_version, params={**px4_as_applied(), **params}
+        )
         physics = IdealModel(TrueVehicle.paper(told), physics_dt_s=0.0025)
         self.v = PX4Vehicle(cfg, physics, told, self.link.link)
         self.t = 0.0
