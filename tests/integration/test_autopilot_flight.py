@@ -454,13 +454,23 @@ async def test_physical_faults_gust_and_motor_failure() -> None:
 async def test_px4_1_15_ignores_actuator_control_and_reports_its_version() -> None:
     """PX4 1.14 removed SET_ACTUATOR_CONTROL_TARGET: a 1.15 autopilot drops it (no setpoint,
     no offboard signal) and says 1.15.0 in AUTOPILOT_VERSION, which the service reads."""
+    await _ignores_actuator_control_and_reports(version="1.15", want=(1, 15, 0))
+
+
+@asyncio_test
+async def test_px4_1_18_ignores_actuator_control_and_reports_its_version() -> None:
+    """The default PX4, v1.18: no SET_ACTUATOR_CONTROL_TARGET either, 1.18.0 reported."""
+    await _ignores_actuator_control_and_reports(version="1.18", want=(1, 18, 0))
+
+
+async def _ignores_actuator_control_and_reports(version: str, want: tuple[int, int, int]) -> None:
     from mavsdk.asyncio.plugins.info import InfoAsync
 
-    async with rig() as r:
+    async with rig(px4_version=version) as r:
         info = InfoAsync(r.system)
         try:
             v = await info.get_version()
-            assert (v.flight_sw_major, v.flight_sw_minor, v.flight_sw_patch) == (1, 15, 0)
+            assert (v.flight_sw_major, v.flight_sw_minor, v.flight_sw_patch) == want
         finally:
             info._plugin.destroy()
         await r.offboard.set_actuator_control(

@@ -122,7 +122,9 @@ async def test_mavsdk_sees_a_px4_quadrotor_and_reads_its_telemetry() -> None:
         assert await r.param.get_param_float("COM_OF_LOSS_T") == pytest.approx(1.0)
         assert await r.param.get_param_int("COM_OBL_RC_ACT") == 4  # PX4's default: 0
         assert await r.param.get_param_int("EKF2_EV_CTRL") == 15  # PX4's default: 0
-        assert await r.param.get_param_int("COM_POSCTL_NAVL") == 0
+        # the default PX4, v1.18: COM_FLTMODE_BOOT (v1.15 has COM_POSCTL_NAVL instead: the
+        # tables of both, u/test_px4_versions.py)
+        assert await r.param.get_param_int("COM_FLTMODE_BOOT") == 4
         await r.param.set_param_float("COM_OF_LOSS_T", 0.5)
         assert r.ap.get_param("COM_OF_LOSS_T") == pytest.approx(0.5)
         # inner-loop gains carry PX4's names and the airframe's values (PX4's defaults,

@@ -14,14 +14,19 @@ from sim.harness import PY, ROOT, TEST_PARAMS, Ports, managed_process, sim_proce
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
 
-def test_mavsdk_grpc_flies_offboard_as_mavsdks_examples_do(tmp_path) -> None:
+@pytest.mark.parametrize("px4_version", ["1.15", "1.18"])
+def test_mavsdk_grpc_flies_offboard_as_mavsdks_examples_do(tmp_path, px4_version) -> None:
     pytest.importorskip("mavsdk_grpc")
     ports = Ports()
     out = tmp_path / "client.out"
     with (
         # no mocap forwarder here: the autopilot's position is the truth (a GPS-like source)
         sim_process(
-            ports, params=TEST_PARAMS, log=tmp_path / "sim.log", args=["--no-ev-required"]
+            ports,
+            params=TEST_PARAMS,
+            log=tmp_path / "sim.log",
+            args=["--no-ev-required"],
+            px4_version=px4_version,
         ) as sim,
         managed_process(
             [PY, "-m", "tests.integration.clients.grpc_offboard", str(ports.mav),
@@ -34,7 +39,7 @@ def test_mavsdk_grpc_flies_offboard_as_mavsdks_examples_do(tmp_path) -> None:
     text = out.read_text()
     assert client.returncode == 0, text[-3000:]
     result = json.loads(text.strip().splitlines()[-1])
-    assert result["px4_version"] == [1, 15]
+    assert result["px4_version"] == [1, int(px4_version.split(".")[1])]
     # MAVSDK-Python's FlightMode names: offboard at once, Hold after offboard.stop(), then
     # Land; disarmed, PX4 shows Hold again (its last armable mode)
     assert result["modes"][:2] == ["OFFBOARD", "HOLD"], result

@@ -26,6 +26,9 @@ CITED = re.compile(r"[A-Za-z0-9_./-]*[A-Za-z0-9_-]\.md\b")
 EXTERNAL = {
     "docs/design.md": "ros2/rmw_zenoh's design document",
     "docs/spec.md": "foxglove/ws-protocol's specification",
+    "docs/en/releases/1.16.md": "PX4/PX4-Autopilot's v1.16 release notes",
+    "docs/en/releases/1.17.md": "PX4/PX4-Autopilot's v1.17 release notes",
+    "docs/en/releases/1.18.md": "PX4/PX4-Autopilot's v1.18 release notes",
 }
 #: files the project writes, named in its docstrings
 WRITTEN = {"table.md": "companion report's RMSE table"}

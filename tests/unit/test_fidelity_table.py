@@ -45,3 +45,19 @@ def test_every_test_the_table_names_exists() -> None:
             path = ROOT / PREFIX[kind] / file
             assert path.is_file(), f"rule {n}: {path} missing"
             assert name in _functions(path), f"rule {n}: {file}::{name} missing"
+
+
+def test_the_version_table_rows_each_name_tests_that_exist() -> None:
+    """The section "v1.15 and v1.18": rows V1, V2, ... in order, each naming a test."""
+    rows = []
+    for line in TABLE.read_text().splitlines():
+        m = re.match(r"\| V(\d+) \|", line)
+        if m:
+            cells = [c.strip() for c in line.strip().strip("|").split(" | ")]
+            rows.append((int(m.group(1)), re.findall(r"`([usfi])/([\w/]+\.py)::(\w+)`", cells[-1])))
+    assert [n for n, _ in rows] == list(range(1, len(rows) + 1)) and len(rows) >= 10
+    for n, tests in rows:
+        assert tests, f"rule V{n} names no test"
+        for kind, file, name in tests:
+            path = ROOT / PREFIX[kind] / file
+            assert path.is_file() and name in _functions(path), f"rule V{n}: {file}::{name}"
