@@ -470,8 +470,9 @@ TEST_MOCAP_LATENCY_S = 0.005
 
 
 def px4_as_applied(ctx: Px4Context | None = None) -> dict[str, float]:
-    """What ``companion px4 apply`` changes on a stock PX4 v1.15 (the shim's defaults are
-    PX4's): the simulator of the tests starts as PX4 is left after ``apply``."""
+    """What ``companion px4 apply`` changes on a stock PX4 (the shim's defaults are PX4's,
+    the same for these parameters in v1.15 and v1.18): the simulator of the tests starts as
+    PX4 is left after ``apply``."""
     from sim.autopilot.params import PX4_PARAMS
 
     defaults: dict[str, float | None] = {p.name: float(p.default) for p in PX4_PARAMS}
