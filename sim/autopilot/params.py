@@ -123,6 +123,8 @@ _ONLY_1_18: tuple[ParamSpec, ...] = (
     # manual_control: stick speed (1/s) that takes over, negative off (#27041); PX4's range
     # was not read (only the default and "negative to disable")
     ParamSpec("MAN_OVERRIDE_SPD", 1.0, -1.0, 10.0, unit="1/s", doc="stick override speed"),
+    # ekf2 module.yaml (v1.18-era): the dead-reckoning limit's maximum is 10 s there
+    ParamSpec("EKF2_NOAID_TOUT", 5_000_000, 500_000, 10_000_000, is_int=True, unit="us"),
     # ekf2 module.yaml: which fusion sources are enabled (#26739, replaces EKF2_EN_BOOT)
     ParamSpec("EKF2_SENS_EN", 8191, 0, 8191, is_int=True, doc="fusion sources enabled"),
     ParamSpec("MAV_PROTO_VER", 2, 0, 2, is_int=True, doc="0 v1 then v2, 1 v1, 2 v2"),

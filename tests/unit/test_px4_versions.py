@@ -181,6 +181,11 @@ def test_each_version_has_its_own_parameter_table() -> None:
         new.set(name, value)
         with pytest.raises(ValueError, match="outside"):
             old.set(name, value)
+    # EKF2_NOAID_TOUT: at most 10 s in the v1.18-era ekf2 module.yaml
+    new.set("EKF2_NOAID_TOUT", 10_000_000)
+    with pytest.raises(ValueError, match="outside"):
+        new.set("EKF2_NOAID_TOUT", 20_000_000)
+    old.set("EKF2_NOAID_TOUT", 20_000_000)
     # the shared ones are the same
     for name in ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "EKF2_EV_CTRL", "EKF2_HGT_REF", "NAV_DLL_ACT"):
         assert old.spec(name) == new.spec(name)
