@@ -1,7 +1,9 @@
 """``sim.autopilot``: a PX4-like MAVLink vehicle for MAVSDK (issues "MAVLink shim", "Stock PX4").
 
-It behaves as PX4 v1.15 does wherever the service depends on it; every rule, with the PX4
-file and parameter it follows and the test that proves it, is in the fidelity table
+It behaves as PX4 v1.18 (the default) or v1.15 does wherever the service depends on it
+(``px4_version``; what differs between them: :mod:`~sim.autopilot.versions`); every
+rule, with the PX4 file and parameter it follows and the test that proves it, is in the
+fidelity table
 ``sim/autopilot/FIDELITY.md`` (what still differs is listed there too). The parts follow
 PX4's own: :mod:`~sim.autopilot.mode_requirements` (commander ``ModeUtil``),
 :mod:`~sim.autopilot.failsafe` (commander ``failsafe/``), the arming checks and the

@@ -1,7 +1,8 @@
 """What each PX4 mode needs to run, and what arming in it needs (pure, no I/O).
 
 PX4 v1.15, commander ``ModeUtil/mode_requirements.cpp`` (``getModeRequirements``, the
-multicopter branch) and ``HealthAndArmingChecks/checks/modeCheck.cpp`` (the arming and
+multicopter branch; the v1.18-era file has the same requirements for every mode here:
+FIDELITY.md, "v1.15 and v1.18") and ``HealthAndArmingChecks/checks/modeCheck.cpp`` (the arming and
 can-run bits each unmet requirement clears, with its message). The shim's vehicle fills
 :class:`Available` from its estimate, its offboard signal, its home and the (absent) RC.
 
