@@ -73,21 +73,38 @@ class CascadeVehicle(Protocol):
 # --- inner loop (PX4 rate / attitude control, by the "Simulator" issue) ----------------------
 
 
-def make_inner_loop(name: str, told: VehicleParams) -> tuple[Any, Any, Any]:
-    """(params, AttitudeController, RateController) from ``sim.autopilot.rate_control``."""
+def px4_release(px4_version: str) -> tuple[int, int]:
+    """``"1.15"`` -> ``(1, 15)`` (the shim's ``px4_version``, major and minor)."""
+    major, minor = px4_version.split(".")[:2]
+    return int(major), int(minor)
+
+
+def make_inner_loop(
+    name: str, told: VehicleParams, px4_version: str = "1.15"
+) -> tuple[Any, Any, Any]:
+    """(params, AttitudeController, RateController) from ``sim.autopilot.rate_control``, as
+    the PX4 of ``px4_version`` has them: before 1.16 there is no yaw torque low-pass
+    (``MC_YAW_TQ_CUTOFF`` came with PX4-Autopilot #24173, January 2025)."""
     from sim.autopilot import rate_control as rc
 
     params = rc.load_rate_control_params(name, vehicle=told)
+    if px4_release(px4_version) < rc.SINCE_PX4["MC_YAW_TQ_CUTOFF"]:
+        params = replace(params, rate=replace(params.rate, yaw_torque_cutoff_hz=0.0))
     return params, rc.AttitudeController(params), rc.RateController(params, told)
 
 
-def register_inner_loop_params(params: ParamStore, rc_params: Any) -> None:
+def register_inner_loop_params(
+    params: ParamStore, rc_params: Any, px4_version: str = "1.15"
+) -> None:
     """PX4's MC_* names for the inner-loop gains (PARAM protocol), current values as
-    defaults (rate limits in deg/s, as PX4 has them)."""
+    defaults (rate limits in deg/s, as PX4 has them); only those the PX4 of
+    ``px4_version`` has (:data:`sim.autopilot.rate_control.SINCE_PX4`)."""
     from sim.autopilot import rate_control as rc
 
+    release = px4_release(px4_version)
     for name, default, lo, hi in rc.px4_param_specs(rc_params):
-        params.register(ParamSpec(name, default, lo, hi, unit="PX4 MC_*"))
+        if release >= rc.SINCE_PX4.get(name, (0, 0)):
+            params.register(ParamSpec(name, default, lo, hi, unit="PX4 MC_*"))
 
 
 def mpc_params(params: ParamStore) -> MpcParams:
@@ -204,8 +221,10 @@ class ControlCascade:
                 self.att_sp = _AttitudeSetpointOut(None, sp.omega_frd_rad_s, sp.thrust_norm, 128)
                 return self._rates(sp.omega_frd_rad_s, sp.thrust_norm, omega_frd, dt_s, landed)
             if sp.kind == "attitude" and sp.q_ned_frd is not None:
+                # mavlink_receiver.cpp: the attitude branch drops the roll and pitch rates;
+                # the yaw rate is yaw_sp_move_rate, mc_att_control's yaw feed-forward
                 return self._attitude_ctrl(
-                    sp.q_ned_frd, sp.thrust_norm, q, omega_frd, dt_s, landed, sp.omega_frd_rad_s
+                    sp.q_ned_frd, sp.thrust_norm, q, omega_frd, dt_s, landed, sp.yawspeed_ff_rad_s
                 )
             if sp.kind == "position" and sp.position is not None:
                 return self._position(sp.position, R, q, omega_frd, dt_s, landed)
@@ -249,7 +268,9 @@ class ControlCascade:
         self, omega_sp: np.ndarray, thrust: float, omega_frd: np.ndarray, dt_s: float, landed: bool
     ) -> np.ndarray:
         self.thrust_cmd = thrust
-        cmd = self.rate_ctrl.update(omega_sp, thrust, omega_frd, dt_s, landed=landed)
+        # MulticopterRateControl::Run: the integrator is frozen at _maybe_landed || _landed
+        frozen = landed or self.vehicle.land_detector.maybe_landed
+        cmd = self.rate_ctrl.update(omega_sp, thrust, omega_frd, dt_s, landed=frozen)
         return np.asarray(cmd.omega_rad_s, dtype=float)
 
     def _attitude_ctrl(
@@ -260,17 +281,14 @@ class ControlCascade:
         omega_frd: np.ndarray,
         dt_s: float,
         landed: bool,
-        body_rate_ff_frd: np.ndarray | None = None,
         yawspeed_ff_rad_s: float = math.nan,
     ) -> np.ndarray:
-        """AttitudeController (PX4 mc_att_control) then the rate loop. ``body_rate_ff_frd``:
-        the non-ignored body rates of SET_ATTITUDE_TARGET; ``yawspeed_ff_rad_s``: a yaw rate
-        about world down (position control's yaw-rate setpoint)."""
+        """AttitudeController (PX4 mc_att_control) then the rate loop. ``yawspeed_ff_rad_s``:
+        a yaw rate about world down (position control's yaw-rate setpoint, or
+        SET_ATTITUDE_TARGET's yaw rate as ``yaw_sp_move_rate``; NaN: none)."""
         omega_sp = np.asarray(
             self.att_ctrl.update(q_sp, q, yawspeed_sp_rad_s=yawspeed_ff_rad_s), dtype=float
         )
-        if body_rate_ff_frd is not None:
-            omega_sp = omega_sp + body_rate_ff_frd
         self.att_sp = _AttitudeSetpointOut(q_sp, omega_sp, thrust, 0)
         return self._rates(omega_sp, thrust, omega_frd, dt_s, landed)
 
@@ -313,7 +331,7 @@ class ControlCascade:
         out = self._last_att
         yawspeed = out.yawspeed_ff_rad_s if out.yawspeed_ff_rad_s != 0.0 else math.nan
         return self._attitude_ctrl(
-            out.q_ned_frd, out.thrust_norm, q, omega_frd, dt_s, landed, None, yawspeed
+            out.q_ned_frd, out.thrust_norm, q, omega_frd, dt_s, landed, yawspeed
         )
 
     def _mixed(self, torque_norm_frd: np.ndarray, thrust_norm: float) -> np.ndarray:

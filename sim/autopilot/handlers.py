@@ -48,6 +48,13 @@ TEMPORARILY_REJECTED: int = 1
 DENIED: int = 2
 UNSUPPORTED: int = 3
 KILL_MAGIC = 21196
+# ATTITUDE_TARGET_TYPEMASK bits (MAVLink common.xml)
+ATT_IGNORE_ROLL_RATE = 1
+ATT_IGNORE_PITCH_RATE = 2
+ATT_IGNORE_YAW_RATE = 4
+ATT_THRUST_BODY_SET = 32
+ATT_IGNORE_THROTTLE = 64
+ATT_IGNORE_ATTITUDE = 128
 
 #: fields PX4 uses from each message the service sends (MAVLink puts NaN in *unused*
 #: fields, e.g. covariances and ignored attitude quaternions, so only these are checked)
@@ -306,30 +313,55 @@ class MessageHandlers:
         )
 
     def _on_attitude_target(self, msg: Any, now_s: float) -> None:
+        """SET_ATTITUDE_TARGET as PX4 reads it (``mavlink_receiver.cpp``
+        ``handle_message_set_attitude_target``, the same in the v1.13-era and v1.15 files):
+
+        * attitude not ignored (bit 128 clear): the attitude branch wins. The quaternion and
+          thrust go to ``vehicle_attitude_setpoint``; the roll and pitch rates are dropped and
+          the yaw rate (unless bit 4) becomes ``yaw_sp_move_rate``, a yaw-rate feed-forward
+          about world down in ``mc_att_control`` (``AttitudeControl::update``);
+        * else, roll *and* pitch rates un-ignored (bits 1, 2 clear): ``vehicle_rates_setpoint``
+          with an ignored yaw as NaN (``mc_rate_control`` then holds the current yaw rate);
+        * else PX4 publishes nothing, not even ``offboard_control_mode``: no offboard signal.
+
+        Throttle ignored (bit 64): the setpoint's ``thrust_body`` stays zero (zero thrust);
+        bit 32 (``THRUST_BODY_SET``, attitude branch) takes ``thrust_body`` instead. A
+        non-finite value in a field used is refused (a shim rule: bad input stops here)."""
         v = self.vehicle
         if not self._for_us(msg):
             return
         mask = int(msg.type_mask)
-        rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], float)
-        for bit in range(3):
-            if mask & (1 << bit):
-                rates[bit] = 0.0
-        thrust = float(msg.thrust)
-        if mask & 64:  # throttle ignored: keep the last one
-            thrust = v.sp.thrust_norm if v.sp is not None else 0.0
-        if not (np.all(np.isfinite(rates)) and math.isfinite(thrust)):
+        attitude = not mask & ATT_IGNORE_ATTITUDE
+        body_rates = not mask & (ATT_IGNORE_ROLL_RATE | ATT_IGNORE_PITCH_RATE)
+        yaw_rate = math.nan if mask & ATT_IGNORE_YAW_RATE else float(msg.body_yaw_rate)
+        if not attitude and not body_rates:
+            key = "SET_ATTITUDE_TARGET (no attitude, no roll and pitch rates)"
+            v.ignored_messages[key] = v.ignored_messages.get(key, 0) + 1
+            return
+        if attitude and mask & ATT_THRUST_BODY_SET:
+            thrust_body = getattr(msg, "thrust_body", None) or [0.0, 0.0, 0.0]
+            thrust = -float(thrust_body[2])  # multicopter: the thrust is -z (FRD)
+        else:
+            thrust = 0.0 if mask & ATT_IGNORE_THROTTLE else float(msg.thrust)
+        used = [thrust] if math.isnan(yaw_rate) else [thrust, yaw_rate]
+        if not attitude:
+            used += [float(msg.body_roll_rate), float(msg.body_pitch_rate)]
+        if not all(math.isfinite(x) for x in used):
             v.rejected_setpoints += 1
             return
         thrust = min(1.0, max(0.0, thrust))
-        if mask & 128:  # attitude ignored: body rates + thrust (MAVSDK set_attitude_rate)
-            v.sp = OffboardSetpoint("rates", now_s, rates, None, thrust)
-        else:
+        if attitude:
             q = np.array(msg.q, dtype=float)
             n = float(np.linalg.norm(q))
             if not (math.isfinite(n) and n > 0.5):
                 v.rejected_setpoints += 1
                 return
-            v.sp = OffboardSetpoint("attitude", now_s, rates, q / n, thrust)
+            v.sp = OffboardSetpoint(
+                "attitude", now_s, np.zeros(3), q / n, thrust, yawspeed_ff_rad_s=yaw_rate
+            )
+        else:
+            rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, yaw_rate], float)
+            v.sp = OffboardSetpoint("rates", now_s, rates, None, thrust)
         v.offboard.on_setpoint(now_s)
 
     def _on_actuators(self, msg: Any, now_s: float) -> None:

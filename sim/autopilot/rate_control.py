@@ -93,6 +93,14 @@ class RateControlParams:
         default=20.0,
         doc="PX4 IMU_DGYRO_CUTOFF (default 20 Hz); 0 disables the filter",
     )
+    yaw_torque_cutoff_hz: float = real(
+        0.0,
+        1000.0,
+        "Hz (0: no filter)",
+        default=2.0,
+        doc="PX4 MC_YAW_TQ_CUTOFF (default 2 Hz): first-order low-pass on the yaw torque "
+        "setpoint (mc_rate_control, PX4 >= 1.16, PX4-Autopilot #24173; v1.15 has none)",
+    )
 
     def axes(self) -> tuple[AxisRateGains, AxisRateGains, AxisRateGains]:
         return (self.roll, self.pitch, self.yaw)
@@ -158,7 +166,7 @@ def load_rate_control_params(
                 params = apply_px4_param(params, name, value)
         params = replace(params, source=f"{path} + {vehicle.name} [px4]")
         rate = params.rate
-    for key in ("gyro_cutoff_hz", "dgyro_cutoff_hz"):
+    for key in ("gyro_cutoff_hz", "dgyro_cutoff_hz", "yaw_torque_cutoff_hz"):
         if getattr(rate, key) >= 0.5 * params.loop_rate_hz:
             raise r.error(
                 key,
@@ -191,7 +199,11 @@ _RATE_MAX_NAMES = ("MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX")
 _FILTER_FIELDS = (
     ("IMU_GYRO_CUTOFF", "gyro_cutoff_hz", 0.0, 1000.0),
     ("IMU_DGYRO_CUTOFF", "dgyro_cutoff_hz", 0.0, 1000.0),
+    ("MC_YAW_TQ_CUTOFF", "yaw_torque_cutoff_hz", 0.0, 1000.0),
 )
+#: PX4 parameters of the inner loop that exist only from a PX4 release on (name: (major,
+#: minor)): MC_YAW_TQ_CUTOFF came with PX4-Autopilot #24173 (January 2025, after v1.15)
+SINCE_PX4: dict[str, tuple[int, int]] = {"MC_YAW_TQ_CUTOFF": (1, 16)}
 
 
 def px4_param_specs(params: InnerLoopParams) -> list[tuple[str, float, float, float]]:
@@ -520,6 +532,8 @@ class RateController:
             rate = params.loop_rate_hz if isinstance(params, InnerLoopParams) else 400.0
         self._filter_dt_s = 1.0 / rate
         self.gyro_filter = AngularVelocityFilter(rp, rate)
+        # PX4 >= 1.16 MulticopterRateControl: _output_lpf_yaw (AlphaFilter) at MC_YAW_TQ_CUTOFF
+        self.yaw_torque_filter = AlphaFilter(rate, rp.yaw_torque_cutoff_hz)
         self._last: tuple[list[float], list[float], list[float], MixResult, np.ndarray] | None
         self.reset()
 
@@ -530,6 +544,7 @@ class RateController:
         self._sat_pos = (False, False, False)
         self._sat_neg = (False, False, False)
         self.gyro_filter.reset()
+        self.yaw_torque_filter.reset(0.0)
         self.omega_filtered_frd_rad_s = np.zeros(3)
         self._last = None
 
@@ -562,13 +577,15 @@ class RateController:
     ) -> RotorCommand:
         """One PX4 rate-controller cycle on one gyro sample ``omega_frd_rad_s`` (the raw
         gyro: :class:`AngularVelocityFilter` filters it first); returns rotor speed
-        commands (rad/s, armed)."""
+        commands (rad/s, armed). A NaN axis of ``omega_sp_frd_rad_s`` holds the current
+        (filtered) rate (``MulticopterRateControl::Run``: a non-finite setpoint axis is
+        replaced by ``vehicle_angular_velocity``). ``landed``: PX4's ``maybe_landed ||
+        landed``, which freezes the integrator (``RateControl::update``)."""
         sp = _floats3(omega_sp_frd_rad_s)
         w = _floats3(omega_frd_rad_s)
         t = float(thrust_norm)
-        if not (
-            math.isfinite(sp[0] + sp[1] + sp[2] + w[0] + w[1] + w[2] + t + dt_s) and dt_s > 0.0
-        ):
+        sp_known = [c for c in sp if not math.isnan(c)]
+        if not (math.isfinite(sum(sp_known) + w[0] + w[1] + w[2] + t + dt_s) and dt_s > 0.0):
             raise ValueError(
                 f"non-finite or invalid rate-controller input: sp={sp}, omega={w}, "
                 f"thrust={t}, dt={dt_s}"
@@ -577,10 +594,12 @@ class RateController:
         if abs(dt - self._filter_dt_s) > 0.05 * self._filter_dt_s:
             self._filter_dt_s = dt
             self.gyro_filter.set_sample_rate(1.0 / dt)
+            self.yaw_torque_filter.set_cutoff(1.0 / dt, self.params.yaw_torque_cutoff_hz)
         # PX4 vehicle_angular_velocity: the filtered rate, and the D term on the measured
         # (filtered) angular acceleration
         w, alpha = self.gyro_filter.update(w, dt)
         self.omega_filtered_frd_rad_s = np.array(w)
+        sp = [w[a] if math.isnan(sp[a]) else sp[a] for a in range(3)]
         torque = [0.0, 0.0, 0.0]
         integ = self._int
         for a in range(3):
@@ -598,6 +617,8 @@ class RateController:
                 if math.isfinite(rate_i):
                     lim = self._lim[a]
                     integ[a] = lim if rate_i > lim else (-lim if rate_i < -lim else rate_i)
+        # PX4 >= 1.16: the yaw torque low-passed (rotor inertia's high-frequency torque)
+        torque[2] = self.yaw_torque_filter.apply(torque[2])
         result = self.mixer.mix(torque, t)
         self._sat_pos = result.saturation_positive
         self._sat_neg = result.saturation_negative

@@ -6,6 +6,7 @@ imports another for it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,6 +23,10 @@ class OffboardSetpoint:
     omega_frd_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
     q_ned_frd: np.ndarray | None = None
     thrust_norm: float = 0.0
+    #: "attitude": SET_ATTITUDE_TARGET's yaw rate as PX4's ``yaw_sp_move_rate`` (a yaw-rate
+    #: feed-forward about world down; NaN: none). "rates": a NaN axis of
+    #: ``omega_frd_rad_s`` is ignored (PX4's rate controller holds the current rate)
+    yawspeed_ff_rad_s: float = math.nan
     #: "actuators" (PX4 1.13 actuator_controls_0): normalised roll, pitch, yaw torque, FRD
     torque_norm_frd: np.ndarray | None = None
     position: PositionSetpoint | None = None

@@ -169,9 +169,9 @@ class PX4Vehicle:
         self.link = link
         self.sysid = config.system_id
         self.compid = config.component_id
-        inner = inner_loop or make_inner_loop(config.rate_control, told)
+        inner = inner_loop or make_inner_loop(config.rate_control, told, config.px4_version)
         self.params = ParamStore()
-        register_inner_loop_params(self.params, inner[0])
+        register_inner_loop_params(self.params, inner[0], config.px4_version)
         hover = told.thrust_curve.normalised_from_newtons(told.weight_N)
         self.params.set_default("MPC_THR_HOVER", round(hover, 3))
         for name, value in config.params.items():

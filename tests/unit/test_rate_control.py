@@ -252,8 +252,11 @@ def test_integrator_does_not_wind_up_into_saturation(
 
 def test_rate_controller_rejects_bad_input(params: InnerLoopParams, vehicle: VehicleParams) -> None:
     rc = RateController(params, vehicle)
+    # a NaN setpoint axis is PX4's "hold the current rate"; an infinite one is bad input
     with pytest.raises(ValueError):
-        rc.update(np.array([math.nan, 0.0, 0.0]), 0.5, np.zeros(3), DT, landed=False)
+        rc.update(np.array([math.inf, 0.0, 0.0]), 0.5, np.zeros(3), DT, landed=False)
+    with pytest.raises(ValueError):
+        rc.update(np.zeros(3), 0.5, np.array([0.0, math.nan, 0.0]), DT, landed=False)
     with pytest.raises(ValueError):
         rc.update(np.zeros(3), 0.5, np.zeros(3), 0.0, landed=False)
     with pytest.raises(ValueError):

@@ -1,0 +1,163 @@
+"""Issue 24's list of differences between ``sim.autopilot`` and PX4, each fixed against PX4's
+source and tested here (rows 54 on of ``sim/autopilot/FIDELITY.md``): SET_ATTITUDE_TARGET's
+type mask, the yaw torque low-pass, the rate integrator at maybe landed, the land detector's
+hover-thrust estimate, EKF2's vision rules and PX4 1.13's SET_ACTUATOR_CONTROL_TARGET.
+
+The vehicle-level tests drive :class:`PX4Vehicle` on the ideal model with a made-up clock
+(``tests.unit.test_px4_commander.Bench``), through its MAVLink handlers.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from companion.config import load_vehicle
+from sim.autopilot.cascade import make_inner_loop
+from sim.autopilot.modes import FlightMode as F
+from sim.autopilot.rate_control import RateController, load_rate_control_params
+from tests.unit.test_autopilot_rules import _Msg
+from tests.unit.test_px4_commander import ARM, SET_MODE, Bench
+
+pytestmark = pytest.mark.unit
+
+DT = 0.0025
+
+
+def _attitude_target(mask: int, **fields: Any) -> _Msg:
+    values: dict[str, Any] = {
+        "q": [1.0, 0.0, 0.0, 0.0],
+        "body_roll_rate": 0.0,
+        "body_pitch_rate": 0.0,
+        "body_yaw_rate": 0.0,
+        "thrust": 0.1,
+        "thrust_body": [0.0, 0.0, 0.0],
+    }
+    values.update(fields)
+    return _Msg("SET_ATTITUDE_TARGET", type_mask=mask, **values)
+
+
+def _armed_in_offboard(b: Bench) -> None:
+    b.run(0.1)
+    b.rates_sp(0.1)
+    assert b.command(SET_MODE, 1.0, 6.0, 0.0) == 0
+    assert b.command(ARM, 1.0) == 0
+    assert b.v.mode is F.OFFBOARD and b.v.armed
+
+
+# --- 1. SET_ATTITUDE_TARGET (mavlink_receiver.cpp handle_message_set_attitude_target) -----
+
+
+def test_attitude_branch_drops_roll_and_pitch_rates_and_feeds_the_yaw_rate_forward() -> None:
+    """Bit 128 clear: PX4 flies the quaternion; the roll and pitch rates are dropped and the
+    yaw rate is ``yaw_sp_move_rate``, mc_att_control's feed-forward about world down."""
+    b = Bench()
+    _armed_in_offboard(b)
+    q_now = [float(c) for c in b.v.attitude()[1]]  # hold the attitude it has
+    rates = {"body_roll_rate": 1.0, "body_pitch_rate": -1.0, "body_yaw_rate": 0.5}
+    b.v.handle(_attitude_target(0, q=q_now, **rates), b.now)
+    assert b.v.sp is not None and b.v.sp.kind == "attitude"
+    b.run(0.01)
+    omega_sp = b.v.control.att_sp.omega_frd_rad_s
+    # level on the ground, level asked: only the yaw feed-forward is left
+    assert abs(omega_sp[0]) < 0.1 and abs(omega_sp[1]) < 0.1, omega_sp
+    assert omega_sp[2] == pytest.approx(0.5, abs=0.05)
+    # with the yaw rate ignored (bit 4) there is no feed-forward at all
+    b.v.handle(_attitude_target(4, q=q_now, body_roll_rate=1.0, body_yaw_rate=0.5), b.now)
+    b.run(0.01)
+    assert np.all(np.abs(b.v.control.att_sp.omega_frd_rad_s) < 0.1)
+
+
+def test_rates_need_roll_and_pitch_or_px4_publishes_nothing_not_even_the_signal() -> None:
+    b = Bench()
+    b.run(0.1)
+    for mask in (128 | 1, 128 | 2, 128 | 3 | 4):
+        b.v.handle(_attitude_target(mask), b.now)
+        assert b.v.sp is None and b.v.offboard.last_setpoint_s() is None, mask
+    b.v.handle(_attitude_target(128 | 4, body_yaw_rate=0.7), b.now)  # yaw ignored: fine
+    assert b.v.sp is not None and b.v.sp.kind == "rates"
+    assert b.v.offboard.last_setpoint_s() == b.now
+    # an ignored axis is NaN: the rate controller holds the current rate there
+    assert math.isnan(float(b.v.sp.omega_frd_rad_s[2]))
+
+
+def test_throttle_ignored_is_zero_thrust_and_thrust_body_is_read_in_the_attitude_branch() -> None:
+    b = Bench()
+    b.run(0.1)
+    b.v.handle(_attitude_target(128, thrust=0.6), b.now)
+    assert b.v.sp is not None and b.v.sp.thrust_norm == pytest.approx(0.6)
+    b.v.handle(_attitude_target(128 | 64, thrust=0.6), b.now)
+    assert b.v.sp.thrust_norm == 0.0  # the setpoint's thrust_body stays zero
+    b.v.handle(_attitude_target(64, thrust=0.6), b.now)
+    assert b.v.sp.kind == "attitude" and b.v.sp.thrust_norm == 0.0
+    b.v.handle(_attitude_target(32, thrust=0.6, thrust_body=[0.0, 0.0, -0.45]), b.now)
+    assert b.v.sp.thrust_norm == pytest.approx(0.45)
+
+
+def test_a_nan_rate_setpoint_axis_holds_the_current_rate() -> None:
+    """MulticopterRateControl::Run: a non-finite axis of vehicle_rates_setpoint is replaced
+    by the current angular velocity, so the rate loop does not brake it (the shim braked it
+    to 0)."""
+    told = load_vehicle("quadro_xl")
+    params = load_rate_control_params()
+    held, braked = RateController(params, told), RateController(params, told)
+    gyro = np.array([0.0, 0.0, 1.0])
+    for _ in range(40):
+        held.update(np.array([0.0, 0.0, math.nan]), 0.5, gyro, DT, landed=False)
+        braked.update(np.zeros(3), 0.5, gyro, DT, landed=False)
+    assert held.status is not None and braked.status is not None
+    assert abs(held.status.torque_sp_norm_frd[2]) < 1e-6
+    assert braked.status.torque_sp_norm_frd[2] < -0.01
+
+
+# --- 2. yaw torque low-pass (MulticopterRateControl, MC_YAW_TQ_CUTOFF, PX4 >= 1.16) ------
+
+
+def test_yaw_torque_is_low_passed_at_mc_yaw_tq_cutoff_from_px4_1_16() -> None:
+    told = load_vehicle("quadro_xl")
+    params = load_rate_control_params()
+    assert params.rate.yaw_torque_cutoff_hz == 2.0  # PX4's default
+    rc = RateController(params, told)
+    tau_s = 1.0 / (2.0 * math.pi * 2.0)
+    p_yaw = params.rate.yaw.k * params.rate.yaw.p
+    step = np.array([0.0, 0.0, 1.0])
+    rc.update(step, 0.5, np.zeros(3), DT, landed=True)
+    assert rc.status is not None
+    first = float(rc.status.torque_sp_norm_frd[2])
+    assert first == pytest.approx(p_yaw * DT / (DT + tau_s), rel=0.05)
+    for _ in range(round(tau_s / DT) - 1):  # one time constant: 63 % of the step
+        rc.update(step, 0.5, np.zeros(3), DT, landed=True)
+    assert float(rc.status.torque_sp_norm_frd[2]) == pytest.approx(0.632 * p_yaw, rel=0.05)
+    # PX4 1.15 (and 1.13) have no such filter and no such parameter
+    p15, _, rc15 = make_inner_loop("rate_control", told, "1.15")
+    assert p15.rate.yaw_torque_cutoff_hz == 0.0
+    rc15.update(step, 0.5, np.zeros(3), DT, landed=True)
+    p15_yaw = p15.rate.yaw.k * p15.rate.yaw.p  # the vehicle's [px4] gains
+    assert float(rc15.status.torque_sp_norm_frd[2]) == pytest.approx(p15_yaw, rel=0.01)
+    p18, _, _ = make_inner_loop("rate_control", told, "1.18")
+    assert p18.rate.yaw_torque_cutoff_hz == 2.0
+    assert "MC_YAW_TQ_CUTOFF" not in Bench().v.params  # the shim's default PX4 is 1.15
+
+
+# --- 3. the rate integrator at maybe landed (MulticopterRateControl::Run) ----------------
+
+
+def test_rate_integrator_is_frozen_while_maybe_landed() -> None:
+    b = Bench()
+    _armed_in_offboard(b)
+    b.v.handle(_attitude_target(128, body_roll_rate=1.0, thrust=0.5), b.now)
+    ld = b.v.land_detector
+    ld._landed.force(False)  # maybe landed, not yet landed (the detector's middle stage)
+    ld._maybe.force(True)
+    assert ld.maybe_landed and not ld.landed
+    R, q, omega = b.v.attitude()
+    z = np.zeros(3)
+    for _ in range(40):
+        b.v.control.rotor_speeds(b.now, DT, R, q, omega, z, z, z)
+    assert np.all(b.v.control.rate_ctrl.integrator_frd == 0.0)
+    ld._maybe.force(False)  # in the air: it integrates
+    b.v.control.rotor_speeds(b.now, DT, R, q, omega, z, z, z)
+    assert b.v.control.rate_ctrl.integrator_frd[0] > 0.0
