@@ -229,6 +229,9 @@ IN_DESCEND_VZ_M_S = 0.3
 FREEFALL_SPECIFIC_FORCE_M_S2 = 2.0  # MulticopterLandDetector::_get_freefall_state
 FREEFALL_TRIGGER_S = 0.3  # FREEFALL_TRIGGER_TIME_US
 LOW_THRUST_OF_RANGE = 0.3  # ground contact: thrust within 30 % of [MPC_THR_MIN, hover]
+#: ... relaxed to 60 % while the hover-thrust estimate is valid (_get_ground_contact_state)
+LOW_THRUST_OF_RANGE_HTE = 0.6
+HTE_VALID_FOR_S = 1.0  # an estimate counts as valid for 1 s after its last valid status
 MIN_THRUST_OF_RANGE = 0.1  # maybe landed: within 10 % (climb-rate-controlled modes)
 MAYBE_LANDED_WIDENING = 2.5  # thresholds widened while maybe landed (propellers throttling)
 
@@ -259,7 +262,9 @@ class LandDetector:
     """PX4's multicopter land detector, its three stages (PX4
     ``src/modules/land_detector/MulticopterLandDetector.cpp``, ``LandDetector.cpp``):
 
-    * **ground contact**: low thrust (within 30 % of the range ``[MPC_THR_MIN, hover]``), no
+    * **ground contact**: low thrust (within 30 % of the range ``[MPC_THR_MIN, hover]``, 60 %
+      while the hover-thrust estimate is valid; ``hover`` is the estimate's last valid value
+      with ``MPC_USE_HTE`` = 1, PX4's default, else ``MPC_THR_HOVER``), no
       vertical movement (``LNDMC_Z_VEL_MAX``) and no horizontal movement
       (``LNDMC_XY_VEL_MAX``); in the climb-rate-controlled modes (Hold, Land, Position,
       position offboard setpoints) also a commanded descent, until maybe landed;
@@ -308,6 +313,16 @@ class LandDetector:
         for h in (self._contact, self._maybe, self._landed):
             h.force(landed)
         self._freefall.force(False)
+        # MulticopterLandDetector: hoverThrottle from MPC_THR_HOVER until an estimate arrives
+        self._hover_estimate: float | None = None
+        self._hte_last_valid_s: float | None = None
+        self._hte_valid = False
+        self._in_descend = False
+
+    @property
+    def hover_thrust_estimate_valid(self) -> bool:
+        """The detector's ``_hover_thrust_estimate_valid`` (kept through a descent)."""
+        return self._hte_valid
 
     def update(
         self,
@@ -323,10 +338,23 @@ class LandDetector:
         in_descend: bool = False,
         specific_force_m_s2: float = 9.81,
         armed: bool = True,
+        hover_estimate: HoverThrustEstimator | None = None,
     ) -> bool:
         """One update (the shim's tick); returns :attr:`landed`. ``thrust_norm``: the
-        collective thrust commanded (0..1); ``hover_thrust_norm``: ``MPC_THR_HOVER``."""
+        collective thrust commanded (0..1); ``hover_thrust_norm``: ``MPC_THR_HOVER``;
+        ``hover_estimate``: PX4's ``mc_hover_thrust_estimator`` (``MPC_USE_HTE`` = 1)."""
         p = self.params
+        if hover_estimate is not None and hover_estimate.valid:
+            self._hover_estimate = hover_estimate.hover_thrust
+            self._hte_last_valid_s = t_s
+        last = self._hte_last_valid_s
+        hte_valid = last is not None and t_s - last < HTE_VALID_FOR_S
+        if not self._in_descend or hte_valid:
+            # "continue using valid hover thrust if it became invalid during descent"
+            self._hte_valid = hte_valid
+        if self._hover_estimate is not None:
+            hover_thrust_norm = self._hover_estimate
+        self._in_descend = climb_rate_control and in_descend
         vx, vy, vz = v_ned_m_s
         wide = MAYBE_LANDED_WIDENING if self._maybe.state else 1.0
         self._freefall.update(specific_force_m_s2 < FREEFALL_SPECIFIC_FORCE_M_S2, t_s)
@@ -338,7 +366,8 @@ class LandDetector:
         span = hover_thrust_norm - min_thrust_norm
         vertical = abs(vz) > p.z_vel_max_m_s * wide
         horizontal = math.hypot(vx, vy) > p.xy_vel_max_m_s
-        contact = thrust_norm <= min_thrust_norm + span * LOW_THRUST_OF_RANGE
+        low = LOW_THRUST_OF_RANGE_HTE if self._hte_valid else LOW_THRUST_OF_RANGE
+        contact = thrust_norm <= min_thrust_norm + span * low
         if climb_rate_control and not self._maybe.state and not self._landed.state:
             contact = contact and in_descend
         self._contact.update(contact and not horizontal and not vertical, t_s)
@@ -357,3 +386,115 @@ class LandDetector:
         )
         self._landed.update(self._maybe.state, t_s)
         return self._landed.state
+
+
+# --- hover-thrust estimator (src/modules/mc_hover_thrust_estimator) ----------------------
+
+
+@dataclass(frozen=True)
+class HoverThrustParams:
+    """PX4's ``HTE_*`` defaults (``hover_thrust_estimator_params.c``)."""
+
+    ht_noise: float = 0.0036  # HTE_HT_NOISE: process noise (normalised thrust / s)
+    ht_err_init: float = 0.1  # HTE_HT_ERR_INIT: initial standard deviation
+    acc_gate: float = 3.0  # HTE_ACC_GATE: innovation gate (SD)
+    vxy_thr_m_s: float = 10.0  # HTE_VXY_THR: above it the measurement noise grows
+    vz_thr_m_s: float = 2.0  # HTE_VZ_THR
+    #: the module runs on vehicle_local_position (EKF2's output at ~100 Hz)
+    rate_hz: float = 100.0
+
+
+class HoverThrustEstimator:
+    """PX4's ``MulticopterHoverThrustEstimator`` and its ``ZeroOrderHoverThrustEkf``: one
+    state, the hover thrust ``Th``, observed through the vertical acceleration
+    ``a_up = g T / Th - g`` with the thrust ``T`` along world up. The accelerometer noise is
+    learnt from the residuals (2 s), a gated innovation is rejected, and a sustained offset
+    bumps the variance. It runs armed and in the air (PX4: ``dist_bottom`` > 1 m once not
+    landed); the estimate is *valid* 2 s after its variance fell below 0.001 (with a
+    passing innovation test when it was invalid). Disarmed it restarts from
+    ``MPC_THR_HOVER``."""
+
+    _NOISE_TAU_S = 2.0
+    _LPF_TAU_S = 1.0
+
+    def __init__(self, hover_thrust_param: float, params: HoverThrustParams | None = None) -> None:
+        self.params = params or HoverThrustParams()
+        self._valid_hyst = _Hysteresis(2.0)
+        self.reset(hover_thrust_param)
+
+    def reset(self, hover_thrust_param: float) -> None:
+        self.hover_thrust = min(0.9, max(0.1, hover_thrust_param))
+        self.var = self.params.ht_err_init**2
+        self._acc_var = 5.0
+        self._residual_lpf = 0.0
+        self._ratio_lpf = 0.0
+        self._last_s: float | None = None
+        self._valid_hyst.force(False)
+        self.in_air = False
+
+    @property
+    def valid(self) -> bool:
+        return self._valid_hyst.state
+
+    def update(
+        self,
+        t_s: float,
+        *,
+        armed: bool,
+        landed: bool,
+        height_m: float,
+        a_up_m_s2: float,
+        thrust_up_norm: float,
+        v_ned_m_s: tuple[float, float, float],
+        hover_thrust_param: float,
+    ) -> None:
+        """One local-position update (call at any rate; it runs at ``rate_hz``)."""
+        if self._last_s is not None and t_s - self._last_s < 1.0 / self.params.rate_hz - 1e-9:
+            return
+        dt = 0.0 if self._last_s is None else t_s - self._last_s
+        self._last_s = t_s
+        if landed:
+            self.in_air = False
+        elif height_m > 1.0:
+            self.in_air = True
+        if not (armed and self.in_air and 0.001 < dt < 1.0 and math.isfinite(a_up_m_s2)):
+            self._valid_hyst.update(False, t_s)
+            if not armed:
+                self.reset(hover_thrust_param)
+                self._last_s = t_s
+            return
+        p = self.params
+        self.var += p.ht_noise**2 * dt * dt
+        g = 9.80665
+        vx, vy, vz = v_ned_m_s
+        scale = max(
+            max(abs(vz) - p.vz_thr_m_s + 1.0, 1.0),
+            max(math.hypot(vx, vy) - p.vxy_thr_m_s + 1.0, 1.0),
+        )
+        th = self.hover_thrust
+        h = -g * thrust_up_norm / (th * th)
+        r = self._acc_var * scale * scale
+        innov_var = max(h * self.var * h + r, r)
+        innov = a_up_m_s2 - (g * thrust_up_norm / th - g)
+        ratio = innov * innov / (p.acc_gate**2 * innov_var)
+        residual = innov
+        if ratio < 1.0:
+            k = self.var * h / innov_var
+            self.hover_thrust = min(0.9, max(0.1, th + k * innov))
+            self.var = min(1.0, max(1e-10, (1.0 - k * h) * self.var))
+            residual = a_up_m_s2 - (g * thrust_up_norm / self.hover_thrust - g)
+        elif abs(self._ratio_lpf) > 0.2:
+            self.var += 1e3 * p.ht_noise**2 * dt  # a sudden change: open the estimate up
+        a = dt / (self._LPF_TAU_S + dt)
+        self._residual_lpf = (1.0 - a) * self._residual_lpf + a * residual
+        signed = math.copysign(min(1.0, ratio), innov)
+        self._ratio_lpf = (1.0 - a) * self._ratio_lpf + a * signed
+        an = dt / (self._NOISE_TAU_S + dt)
+        res = residual - self._residual_lpf
+        self._acc_var = min(
+            400.0, max(1.0, (1.0 - an) * self._acc_var + an * (res * res + h * self.var * h))
+        )
+        ok = self.var < 0.001
+        if not self.valid:
+            ok = ok and ratio < 1.0
+        self._valid_hyst.update(ok, t_s)

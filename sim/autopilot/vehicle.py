@@ -197,6 +197,9 @@ class PX4Vehicle:
             modes.LandDetectorParams(trigger_time_s=self.params.get("LNDMC_TRIG_TIME"))
         )
         self.offboard = modes.OffboardSignal(self.params.get("COM_OF_LOSS_T"))
+        #: PX4's mc_hover_thrust_estimator, which the land detector reads (MPC_USE_HTE = 1)
+        self.hover_thrust = modes.HoverThrustEstimator(self.params.get("MPC_THR_HOVER"))
+        self._ground_z_ned = 0.0  # the estimate's height where it last was landed
         self.statustexts: deque[str] = deque(maxlen=50)
         #: fault hook: refuse this many more requests for a mode (as PX4 refuses one)
         self.refuse_mode_requests: dict[FlightMode, int] = {}
@@ -260,6 +263,7 @@ class PX4Vehicle:
         self.failsafe.reboot()
         self.estimator.reset()
         self.land_detector.reset(True)
+        self.hover_thrust.reset(self.params.get("MPC_THR_HOVER"))
         self.control.reset()
         self.telemetry.reset(now_s)
         self.link.reset_codec()
@@ -564,11 +568,24 @@ class PX4Vehicle:
         v_for_ld = self._estimate.v_ned_m_s if self._estimate.valid else v_ned
         climb_rate, descend = self.climb_rate_control()
         params = self.params
+        if self.land_detector.landed:
+            self._ground_z_ned = float(self._estimate.p_ned_m[2])
+        thrust = self.control.thrust_cmd if self.armed else 0.0
+        self.hover_thrust.update(
+            now_s,
+            armed=self.armed,
+            landed=self.land_detector.landed,
+            height_m=self._ground_z_ned - float(self._estimate.p_ned_m[2]),
+            a_up_m_s2=-float(a_ned[2]),
+            thrust_up_norm=thrust * float(R[2, 2]),  # body -z thrust along world up
+            v_ned_m_s=(float(v_for_ld[0]), float(v_for_ld[1]), float(v_for_ld[2])),
+            hover_thrust_param=params.get("MPC_THR_HOVER"),
+        )
         landed = self.land_detector.update(
             now_s,
             (float(v_for_ld[0]), float(v_for_ld[1]), float(v_for_ld[2])),
             (float(omega_frd[0]), float(omega_frd[1]), float(omega_frd[2])),
-            self.control.thrust_cmd if self.armed else 0.0,
+            thrust,
             params.get("MPC_THR_HOVER"),
             min_thrust_norm=params.get("MPC_THR_MIN"),
             manual_min_thrust_norm=params.get("MPC_MANTHR_MIN"),
@@ -578,6 +595,7 @@ class PX4Vehicle:
                 float(a_ned[0]), float(a_ned[1]), float(a_ned[2]) - GRAVITY_M_S2
             ),
             armed=self.armed,
+            hover_estimate=self.hover_thrust,
         )
         if landed != was_landed:
             self._on_landed_change(landed, now_s, float(np.linalg.norm(v_ned)))

@@ -161,3 +161,48 @@ def test_rate_integrator_is_frozen_while_maybe_landed() -> None:
     ld._maybe.force(False)  # in the air: it integrates
     b.v.control.rotor_speeds(b.now, DT, R, q, omega, z, z, z)
     assert b.v.control.rate_ctrl.integrator_frd[0] > 0.0
+
+
+# --- 5. land detector: the hover-thrust estimate (MulticopterLandDetector, LNDMC_*) ------
+
+
+def test_hover_thrust_estimate_converges_and_the_land_detector_uses_60_percent_of_it() -> None:
+    """mc_hover_thrust_estimator learns the hover thrust in the air (here 0.55, where
+    MPC_THR_HOVER says 0.45) and is valid 2 s after it converged; the land detector then
+    takes ground contact below 60 % of [MPC_THR_MIN, estimate] (30 % without one)."""
+    from sim.autopilot.modes import HoverThrustEstimator, LandDetector
+
+    hte = HoverThrustEstimator(0.45)
+    t, v0 = 0.0, (0.0, 0.0, 0.0)
+    kw: dict[str, Any] = {"armed": True, "landed": False, "v_ned_m_s": v0}
+    while t < 1.0:  # on the ground: not in the air yet, nothing learnt
+        hte.update(
+            t, height_m=0.0, a_up_m_s2=0.0, thrust_up_norm=0.55, hover_thrust_param=0.45, **kw
+        )
+        t += 0.01
+    assert not hte.valid and hte.hover_thrust == pytest.approx(0.45)
+    valid_at = None
+    while t < 8.0:  # hovering at 2 m with 0.55: no vertical acceleration
+        hte.update(
+            t, height_m=2.0, a_up_m_s2=0.0, thrust_up_norm=0.55, hover_thrust_param=0.45, **kw
+        )
+        if hte.valid and valid_at is None:
+            valid_at = t
+        t += 0.01
+    assert hte.valid and hte.hover_thrust == pytest.approx(0.55, abs=0.01)
+    assert valid_at is not None and valid_at > 3.0  # converged, then the 2 s hysteresis
+
+    def contact(with_estimate: bool) -> bool:
+        ld = LandDetector()
+        ld.reset(False)
+        for k in range(200):
+            ld.update(k * DT, v0, v0, 0.3, 0.45, min_thrust_norm=0.12,
+                      hover_estimate=hte if with_estimate else None)  # fmt: skip
+        return ld.ground_contact
+
+    # 0.3 is below 0.12 + 0.6 (0.55 - 0.12) = 0.378, above 0.12 + 0.3 (0.45 - 0.12) = 0.219
+    assert contact(True) and not contact(False)
+    # disarmed, it starts over from MPC_THR_HOVER
+    hte.update(t, armed=False, landed=True, height_m=0.0, a_up_m_s2=0.0, thrust_up_norm=0.0,
+               v_ned_m_s=v0, hover_thrust_param=0.45)  # fmt: skip
+    assert not hte.valid and hte.hover_thrust == pytest.approx(0.45)
