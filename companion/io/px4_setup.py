@@ -3,8 +3,8 @@ Param plugin (sync API: every call blocks until PX4 answers; the service runs th
 executor, never on its loop), and ``companion px4 check`` / ``apply``.
 
 PX4 stores a parameter by itself when it is set (its parameter autosave), so ``apply`` needs
-no separate save. ``EKF2_HGT_REF``, ``EKF2_GPS_CTRL`` and ``MAV_<i>_*`` take effect only
-after a reboot: ``apply`` says so.
+no separate save. ``EKF2_HGT_REF``, ``EKF2_GPS_CTRL``, ``EKF2_EV_DELAY`` and ``MAV_<i>_*``
+take effect only after a reboot: ``apply`` says so.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ FLOAT_PARAMS = frozenset(
     }
 )
 #: parameters PX4 reads only at boot (and every MAV_<i>_*: the MAVLink instances)
-NEED_REBOOT = frozenset({"EKF2_HGT_REF", "EKF2_GPS_CTRL"})
+NEED_REBOOT = frozenset({"EKF2_HGT_REF", "EKF2_GPS_CTRL", "EKF2_EV_DELAY"})  # reboot_required
 
 
 def needs_reboot(name: str) -> bool:

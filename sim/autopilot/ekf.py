@@ -22,6 +22,9 @@ the estimate gets wrong here (PX4 v1.15 ``src/modules/ekf2``):
   resets the position to vision (``reset_counter`` + 1);
 * a changed ``reset_counter`` in the vision message (``ev_control.cpp``: ``ev_reset``)
   resets the position to the sample, ungated;
+* fusion starts, and restarts after a stop, only on a sample less than ``EV_MAX_INTERVAL``
+  (200 ms, ``common.h``) after the previous one (``ev_control.cpp``
+  ``starting_conditions_passing``): a lone sample, or samples 5 Hz or slower, never start it;
 * vision fusion stops when no sample arrived for ``EV_FUSION_TIMEOUT_S`` = 0.4 s
   (EKF2's ``_params.reset_timeout_max`` / vision timeout); the filter then *dead reckons*:
   it integrates the measured acceleration, with a constant accelerometer bias error, so the
@@ -48,6 +51,10 @@ from companion.frames import Vec3
 
 #: EKF2 stops fusing external vision this long after the last sample (s).
 EV_FUSION_TIMEOUT_S = 0.4
+#: EKF/common.h EV_MAX_INTERVAL (200 ms): vision fusion starts (or restarts after a stop)
+#: only on a sample less than this after the one before it (ev_control.cpp
+#: ``starting_conditions_passing``); the stop is at 2 x EV_MAX_INTERVAL (the 0.4 s above)
+EV_MAX_INTERVAL_S = 0.2
 
 #: common.h no_aid_timeout_max: a gated-out source resets after this long without fusion
 EV_GATE_RESET_S = 1.0
@@ -153,6 +160,8 @@ class VisionEstimator:
         self._truth: deque[tuple[float, np.ndarray]] = deque(maxlen=400)
         self._last_fused_s = -math.inf
         self._last_arrival_s: float | None = None
+        self._prev_sample_s: float | None = None  # ev_control.cpp _ev_sample_prev.time_us
+        self.not_started = 0  # samples that could not start fusion (EV_MAX_INTERVAL)
         self._msg_reset_counter: int | None = None
 
     def set_params(self, params: EstimatorParams) -> None:
@@ -211,6 +220,14 @@ class VisionEstimator:
         last_arrival = self._last_arrival_s
         self._last_arrival_s = t_s
         restart = last_arrival is None or t_s - last_arrival > prm.fusion_timeout_s
+        prev_sample = self._prev_sample_s
+        self._prev_sample_s = t_sample
+        if restart and (prev_sample is None or t_sample - prev_sample >= EV_MAX_INTERVAL_S):
+            # ev_control.cpp: starting needs this sample < EV_MAX_INTERVAL after the last
+            self.not_started += 1
+            self.rejected += 1
+            self._last_arrival_s = None  # still stopped: the next sample may start it
+            return False
         msg_reset = (
             reset_counter is not None
             and self._msg_reset_counter is not None
@@ -304,6 +321,11 @@ class VisionEstimator:
 ATT_AIDING_TAU_S = 0.5
 #: noise of one aiding sample (rad): the accelerometer's tilt (0.05 m/s^2 / g) and vision yaw
 ATT_AIDING_NOISE_RAD = 0.005
+#: heading from the magnetometer (EKF2 without vision yaw, ``EKF2_EV_CTRL`` bit 3 clear): an
+#: indoor field's deviation (a constant heading error, about world down) and its noise per
+#: sample (rad); the shim's values, not PX4's
+MAG_HEADING_BIAS_RAD = math.radians(3.0)
+MAG_HEADING_NOISE_RAD = 0.02
 
 
 class AttitudeEstimator:
@@ -337,9 +359,23 @@ class AttitudeEstimator:
         return None if self._q is None else quat_to_matrix(np.array(self._q))
 
     def update(
-        self, now_s: float, dt_s: float, q_true_ned_frd: np.ndarray, gyro_frd_rad_s: Vec3
+        self,
+        now_s: float,
+        dt_s: float,
+        q_true_ned_frd: np.ndarray,
+        gyro_frd_rad_s: Vec3,
+        *,
+        heading_from_vision: bool = True,
     ) -> None:
+        """One IMU period. ``heading_from_vision``: EKF2 fuses vision yaw (``EKF2_EV_CTRL``
+        bit 3 and vision fusing, ``ev_yaw_control.cpp``); otherwise the heading aiding is
+        the magnetometer's (:data:`MAG_HEADING_BIAS_RAD` off the truth, noisier)."""
         qt = tuple(float(c) for c in q_true_ned_frd)
+        if not heading_from_vision:
+            from companion.estimation._math import qmul as _qmul
+
+            h = 0.5 * MAG_HEADING_BIAS_RAD  # the truth turned about world down by the bias
+            qt = _qmul(math.cos(h), 0.0, 0.0, math.sin(h), *qt)
         if self._q is None:
             self._q = (qt[0], qt[1], qt[2], qt[3])
             return
@@ -355,13 +391,18 @@ class AttitudeEstimator:
             self._i = 0
         n = self._noise[self._i]
         self._i += 1
+        yaw_noise = (
+            0.0
+            if heading_from_vision
+            else float(n[2]) * (MAG_HEADING_NOISE_RAD / ATT_AIDING_NOISE_RAD - 1.0)
+        )
         k = min(1.0, dt_s / ATT_AIDING_TAU_S)
         q = qmul(
             *q,
             *qexp(
                 k * (s * e[1] + float(n[0])),
                 k * (s * e[2] + float(n[1])),
-                k * (s * e[3] + float(n[2])),
+                k * (s * e[3] + float(n[2]) + yaw_noise),
             ),
         )
         norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])

@@ -130,7 +130,9 @@ class HandlerVehicle(Protocol):
 
     def on_gcs_heartbeat(self, now_s: float) -> None: ...
 
-    def set_ekf_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None: ...
+    def request_ekf_origin(
+        self, lat_deg: float, lon_deg: float, alt_m: float, now_s: float
+    ) -> None: ...
 
 
 class MessageHandlers:
@@ -462,13 +464,12 @@ class MessageHandlers:
         if t == "ATT_POS_MOCAP":
             reason = "ATT_POS_MOCAP is not fused by EKF2 (send VISION_POSITION_ESTIMATE)"
         elif t == "ODOMETRY":
-            if msg.frame_id not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_FRD):
-                reason = f"ODOMETRY frame {msg.frame_id} not supported (LOCAL_NED or LOCAL_FRD)"
-            elif msg.estimator_type not in (
-                M.MAV_ESTIMATOR_TYPE_UNKNOWN,
-                M.MAV_ESTIMATOR_TYPE_VISION,
-                M.MAV_ESTIMATOR_TYPE_VIO,
-            ):
+            v13 = v.config.px4_version == "1.13"
+            frames = _ODOM_FRAMES_1_13 if v13 else _ODOM_FRAMES
+            if msg.frame_id not in frames:
+                names = " or ".join(_ODOM_FRAME_NAMES[f] for f in frames)
+                reason = f"ODOMETRY frame {msg.frame_id} not supported ({names})"
+            elif msg.estimator_type not in (_ODOM_ESTIMATORS_1_13 if v13 else _ODOM_ESTIMATORS):
                 reason = f"ODOMETRY estimator {msg.estimator_type} is not fused by EKF2"
         if reason:
             v.estimator.rejected += 1
@@ -483,9 +484,18 @@ class MessageHandlers:
         sample_s = v.boot_s + v.timesync.sync_stamp(stamp_us, now_us) * 1e-6
         cov = getattr(msg, "pose_covariance" if t == "ODOMETRY" else "covariance", None)
         var = float(cov[0]) if cov is not None and len(cov) > 0 else math.nan
+        p = np.array([msg.x, msg.y, msg.z], dtype=float)
+        if t == "ODOMETRY":
+            # v1.14+ handle_message_odometry: LOCAL_ENU becomes NED (y, x, -z; variance of
+            # y first), LOCAL_FLU becomes FRD (x, -y, -z); the quaternion is copied as it is
+            if msg.frame_id == M.MAV_FRAME_LOCAL_ENU:
+                p = np.array([msg.y, msg.x, -msg.z], dtype=float)
+                var = float(cov[6]) if cov is not None and len(cov) > 6 else math.nan
+            elif msg.frame_id == M.MAV_FRAME_LOCAL_FLU:
+                p = np.array([msg.x, -msg.y, -msg.z], dtype=float)
         v.estimator.on_vision(
             now_s,
-            np.array([msg.x, msg.y, msg.z], dtype=float),
+            p,
             sample_time_s=sample_s,
             reset_counter=int(getattr(msg, "reset_counter", 0)),
             variance_m2=var if math.isfinite(var) else math.nan,
@@ -498,9 +508,11 @@ class MessageHandlers:
             self.vehicle.on_gcs_heartbeat(now_s)
 
     def _on_set_gps_global_origin(self, msg: Any, now_s: float) -> None:
-        """``handle_message_set_gps_global_origin``: for this system only; EKF2 takes the
-        origin (VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN) and the link answers GPS_GLOBAL_ORIGIN.
-        No COMMAND_ACK: it is a message, not a command."""
+        """``handle_message_set_gps_global_origin``: for this system only, it publishes
+        VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN for EKF2 and *then at once* answers with
+        ``handle_request_message_command(GPS_GLOBAL_ORIGIN)``: the origin EKF2 has *now*
+        (the old one, or none), before EKF2 took the new one in its next cycle; the change
+        is streamed when EKF2 applied it. No COMMAND_ACK: it is a message, not a command."""
         v = self.vehicle
         if msg.target_system != v.sysid:
             return
@@ -509,7 +521,8 @@ class MessageHandlers:
             math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90.0 and abs(lon) <= 180.0
         ):
             return
-        v.set_ekf_origin(lat, lon, alt)
+        v.request_ekf_origin(lat, lon, alt, now_s)
+        v.telemetry.origin_changed()  # the stream's answer: the origin before this one
 
     def _on_timesync(self, msg: Any, now_s: float) -> None:
         """``mavlink_timesync.cpp``: a request (``tc1 = 0``) is answered at once with PX4's
@@ -522,6 +535,30 @@ class MessageHandlers:
             v.timesync.update(now_ns // 1000, int(msg.tc1), int(msg.ts1))
 
     _handlers: typing.ClassVar[dict[str, Callable[[MessageHandlers, Any, float], None]]] = {}
+
+
+#: ODOMETRY frames and estimator types EKF2 gets as vision (``handle_message_odometry``):
+#: v1.14+ converts LOCAL_ENU and LOCAL_FLU and takes NAIVE; the v1.13-era file took only
+#: LOCAL_NED and LOCAL_FRD, estimators VISION, VIO and UNKNOWN
+_ODOM_FRAMES = (
+    M.MAV_FRAME_LOCAL_NED,
+    M.MAV_FRAME_LOCAL_ENU,
+    M.MAV_FRAME_LOCAL_FRD,
+    M.MAV_FRAME_LOCAL_FLU,
+)
+_ODOM_FRAMES_1_13 = (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_FRD)
+_ODOM_FRAME_NAMES = {
+    M.MAV_FRAME_LOCAL_NED: "LOCAL_NED",
+    M.MAV_FRAME_LOCAL_ENU: "LOCAL_ENU",
+    M.MAV_FRAME_LOCAL_FRD: "LOCAL_FRD",
+    M.MAV_FRAME_LOCAL_FLU: "LOCAL_FLU",
+}
+_ODOM_ESTIMATORS_1_13 = (
+    M.MAV_ESTIMATOR_TYPE_UNKNOWN,
+    M.MAV_ESTIMATOR_TYPE_VISION,
+    M.MAV_ESTIMATOR_TYPE_VIO,
+)
+_ODOM_ESTIMATORS = (*_ODOM_ESTIMATORS_1_13, M.MAV_ESTIMATOR_TYPE_NAIVE)
 
 
 def _param_name(raw: Any) -> str:

@@ -142,6 +142,11 @@ class AutopilotStatus:
 # --- the autopilot logic -----------------------------------------------------------------------
 
 
+#: SET_GPS_GLOBAL_ORIGIN -> EKF2: the vehicle_command reaches EKF2's next cycle
+#: (``EKF2_PREDICT_US`` 10 ms), after the receiver answered GPS_GLOBAL_ORIGIN
+EKF2_ORIGIN_LAG_S = 0.01
+
+
 class PX4Vehicle:
     """PX4-like commander, estimator, controllers and MAVLink interface.
 
@@ -184,9 +189,13 @@ class PX4Vehicle:
             if name.startswith(("MC_", "IMU_")):
                 self.control.set_inner_loop_param(name, self.params.get(name))
         self._new_gyro_filter()
+        #: EKF2_EV_DELAY as EKF2 read it at boot (``reboot_required``: a change waits for one)
+        self._ev_delay_ms_at_boot = self.params.get("EKF2_EV_DELAY")
         self.estimator = ekf.VisionEstimator(
-            ekf.EstimatorParams.from_px4(self.params.get), not config.ev_required
+            ekf.EstimatorParams.from_px4(self._ekf2_param), not config.ev_required
         )
+        #: SET_GPS_GLOBAL_ORIGIN on its way to EKF2 (origin, when EKF2 applies it)
+        self._origin_pending: tuple[tuple[float, float, float], float] | None = None
         #: the flight controller's IMU (noise, bias) and EKF2's attitude from it
         self.imu_errors = ImuErrorModel(config.imu_errors, seed=config.seed + 3)
         self.attitude_estimate = ekf.AttitudeEstimator(seed=config.seed + 4)
@@ -261,6 +270,9 @@ class PX4Vehicle:
         self.sp: OffboardSetpoint | None = None
         self.offboard.reset()
         self.failsafe.reboot()
+        self._origin_pending = None
+        self._ev_delay_ms_at_boot = self.params.get("EKF2_EV_DELAY")
+        self.estimator.set_params(ekf.EstimatorParams.from_px4(self._ekf2_param))
         self.estimator.reset()
         self.land_detector.reset(True)
         self.hover_thrust.reset(self.params.get("MPC_THR_HOVER"))
@@ -311,7 +323,7 @@ class PX4Vehicle:
         if name.startswith("MPC_"):
             self.control.set_mpc_params()
         elif name.startswith("EKF2_"):
-            self.estimator.set_params(ekf.EstimatorParams.from_px4(self.params.get))
+            self.estimator.set_params(ekf.EstimatorParams.from_px4(self._ekf2_param))
         elif name == "COM_OF_LOSS_T":
             self.offboard.loss_timeout_s = value
         elif name == "LNDMC_TRIG_TIME":
@@ -320,6 +332,13 @@ class PX4Vehicle:
             self.control.set_inner_loop_param(name, value)
             if name.startswith("IMU_"):
                 self._new_gyro_filter()
+
+    def _ekf2_param(self, name: str) -> float:
+        """An EKF2_* parameter as EKF2 uses it: ``EKF2_EV_DELAY`` is ``@reboot_required``
+        (``ekf2_params.c`` / ``module.yaml``), so EKF2 keeps the value it booted with."""
+        if name == "EKF2_EV_DELAY":
+            return self._ev_delay_ms_at_boot
+        return self.params.get(name)
 
     # --- output helpers ---------------------------------------------------------------
 
@@ -560,7 +579,16 @@ class PX4Vehicle:
         # PX4's sensors module filters the gyro whatever flies (vehicle_angular_velocity)
         w_f, _ = self.gyro_filter.update([float(c) for c in gyro], dt_s)
         self._omega_filtered_frd_rad_s = np.array(w_f)
-        self.attitude_estimate.update(now_s, dt_s, matrix_to_quat(R_true), gyro)
+        # EKF2 fuses vision yaw only with EKF2_EV_CTRL bit 3 (ev_yaw_control.cpp), else the
+        # heading is the magnetometer's
+        ev_yaw = bool(self.estimator.params.ev_ctrl & ekf.EV_CTRL_YAW)
+        self.attitude_estimate.update(
+            now_s,
+            dt_s,
+            matrix_to_quat(R_true),
+            gyro,
+            heading_from_vision=ev_yaw and self.estimator.fusing(now_s),
+        )
         self._att_cache = None
         R, q, omega_frd = self.attitude()
         self._att_cache = (R, q, omega_frd)  # this tick's (readers get copies)
@@ -601,6 +629,10 @@ class PX4Vehicle:
             self._on_landed_change(landed, now_s, float(np.linalg.norm(v_ned)))
         if self.home_ned is None and self._estimate.valid and landed and not self.armed:
             self._set_home()
+        pending = self._origin_pending
+        if pending is not None and now_s >= pending[1]:
+            self._origin_pending = None
+            self.set_ekf_origin(*pending[0])
         self._commander(now_s)
         omega_cmd = self.control.rotor_speeds(now_s, dt_s, R, q, gyro, p_ned, v_ned, a_ned)
         self._step_physics(omega_cmd, dt_s)
@@ -740,6 +772,13 @@ class PX4Vehicle:
         if now_s - last > GCS_HEARTBEAT_TIMEOUT_S + self.params.get("COM_DL_LOSS_T"):
             self.gcs_lost = True
             self.statustext(M.MAV_SEVERITY_CRITICAL, "Connection to ground station lost")
+
+    def request_ekf_origin(
+        self, lat_deg: float, lon_deg: float, alt_m: float, now_s: float
+    ) -> None:
+        """SET_GPS_GLOBAL_ORIGIN: the receiver publishes VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN,
+        which EKF2 takes in its next cycle (:data:`EKF2_ORIGIN_LAG_S`)."""
+        self._origin_pending = ((lat_deg, lon_deg, alt_m), now_s + EKF2_ORIGIN_LAG_S)
 
     def set_ekf_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
         """SET_GPS_GLOBAL_ORIGIN reached EKF2 (``EKF2::Run``, VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN)."""

@@ -159,6 +159,8 @@ def _upd(
 def test_ev_fusion_stops_after_0p4_s_and_position_invalid_after_5_s() -> None:
     est = ekf.VisionEstimator(ekf.EstimatorParams(), truth_fallback=False)
     assert not _upd(est, 0.0).valid  # no vision yet
+    # EKF2 starts vision fusion on a sample < EV_MAX_INTERVAL (0.2 s) after the one before
+    assert not est.on_vision(-0.05, np.array([1.0, 2.0, -3.0]))
     assert est.on_vision(0.0, np.array([1.0, 2.0, -3.0]))
     e = _upd(est, 0.39)
     assert e.valid and e.fusing_vision and e.source == "vision"
@@ -261,6 +263,7 @@ def test_a_changed_vision_reset_counter_resets_the_position_ungated() -> None:
 def test_dead_reckoning_drifts_with_the_accelerometer_bias() -> None:
     bias = (0.1, 0.0, 0.0)
     est = ekf.VisionEstimator(ekf.EstimatorParams(dead_reckoning_bias_ned_m_s2=bias))
+    est.on_vision(-0.05, np.zeros(3))  # fusion starts on the second sample (EV_MAX_INTERVAL)
     est.on_vision(0.0, np.zeros(3))
     _upd(est, 0.0)
     for k in range(1, 201):  # 2 s at 100 Hz, at rest
@@ -280,9 +283,13 @@ def test_vision_rejected_when_not_finite_or_disabled_and_truth_fallback() -> Non
     e = gps_like.update(0.0, 0.01, np.array([4.0, 5.0, -6.0]), np.zeros(3), np.zeros(3))
     assert e.valid and e.source == "truth"
     np.testing.assert_allclose(e.p_ned_m, [4.0, 5.0, -6.0])
-    gps_like.on_vision(1.0, np.zeros(3))
+    # fusion starts only on a sample < EV_MAX_INTERVAL (0.2 s) after the previous one
+    assert not gps_like.on_vision(0.9, np.zeros(3))
+    assert gps_like.on_vision(1.0, np.zeros(3))
     assert gps_like.reset_counter == 1
-    gps_like.on_vision(2.0, np.zeros(3))  # fusion restarts after a 1 s gap: a reset
+    # after a 1 s gap the first sample cannot restart it, the next one does (a reset)
+    assert not gps_like.on_vision(2.0, np.zeros(3))
+    assert gps_like.on_vision(2.1, np.zeros(3))
     assert gps_like.reset_counter == 2
 
 
@@ -544,6 +551,7 @@ def test_commander_refuses_to_arm_without_position_and_says_why() -> None:
     assert v.handlers.command(_cmd(400, 1.0), t0 + 0.02) == 1  # TEMPORARILY_REJECTED
     assert "Preflight Fail: No valid local position estimate" in v.statustexts
     assert "Preflight Fail: No valid global position estimate" in v.statustexts
+    v.handle(_Msg("VISION_POSITION_ESTIMATE", x=0.0, y=0.0, z=0.0), t0 + 0.025)
     v.handle(_Msg("VISION_POSITION_ESTIMATE", x=0.0, y=0.0, z=0.0), t0 + 0.03)
     v.tick(t0 + 0.04, 0.0025)
     v.statustexts.clear()

@@ -279,7 +279,9 @@ def test_the_ekf_origin_makes_hold_armable_and_starts_global_position() -> None:
     assert b.command(ARM, 1.0) == 1
     assert not b.sent("GPS_GLOBAL_ORIGIN") and not b.sent("GLOBAL_POSITION_INT")
     b.origin()
-    (o,) = b.sent("GPS_GLOBAL_ORIGIN")
+    assert not b.sent("GPS_GLOBAL_ORIGIN")  # answered before EKF2 had it: no origin yet
+    b.run(0.02)
+    (o,) = b.sent("GPS_GLOBAL_ORIGIN")  # streamed once EKF2 applied it
     assert (o.latitude, o.longitude, o.altitude) == tuple(ORIGIN.values())
     b.run(0.3)
     assert len(b.sent("GLOBAL_POSITION_INT")) >= 2

@@ -206,3 +206,143 @@ def test_hover_thrust_estimate_converges_and_the_land_detector_uses_60_percent_o
     hte.update(t, armed=False, landed=True, height_m=0.0, a_up_m_s2=0.0, thrust_up_norm=0.0,
                v_ned_m_s=v0, hover_thrust_param=0.45)  # fmt: skip
     assert not hte.valid and hte.hover_thrust == pytest.approx(0.45)
+
+
+# --- 4. EKF2 (src/modules/ekf2) and the vision it gets (mavlink_receiver.cpp) ------------
+
+
+def test_ekf2_ev_delay_takes_effect_only_after_a_reboot() -> None:
+    """ekf2_params.c / module.yaml: EKF2_EV_DELAY is ``reboot_required``."""
+    b = Bench(EKF2_EV_DELAY=20.0)
+    b.run(0.05)
+    assert b.v.estimator.params.ev_delay_s == pytest.approx(0.020)
+    b.v.params.set("EKF2_EV_DELAY", 60.0)  # PARAM_SET: stored, not yet used
+    assert b.v.params.get("EKF2_EV_DELAY") == 60.0
+    assert b.v.estimator.params.ev_delay_s == pytest.approx(0.020)
+    b.v.params.set("EKF2_EVP_NOISE", 0.2)  # another EKF2 parameter does not bring it in
+    assert b.v.estimator.params.ev_delay_s == pytest.approx(0.020)
+    b.v.reboot(b.now, 0.1)
+    b.run(0.2)
+    assert not b.v.booting
+    assert b.v.estimator.params.ev_delay_s == pytest.approx(0.060)
+
+
+def _heading_error_deg(b: Bench) -> float:
+    from companion.frames import quat_to_matrix
+
+    R_true, _ = b.v.true_attitude()
+    q_est = b.v.attitude_estimate.q_ned_frd
+    assert q_est is not None
+    R_est = quat_to_matrix(q_est)
+    yaw = [math.atan2(float(R[1, 0]), float(R[0, 0])) for R in (R_true, R_est)]
+    return math.degrees(math.remainder(yaw[1] - yaw[0], 2.0 * math.pi))
+
+
+def test_vision_yaw_is_fused_only_with_ev_ctrl_bit_3_else_the_heading_is_the_magnetometers() -> (
+    None
+):
+    from sim.autopilot.ekf import MAG_HEADING_BIAS_RAD
+
+    with_yaw = Bench(EKF2_EV_CTRL=15)
+    with_yaw.run(3.0)
+    assert abs(_heading_error_deg(with_yaw)) < 0.5
+    without = Bench(EKF2_EV_CTRL=3)  # positions only: EKF2 takes the magnetometer's heading
+    without.run(3.0)
+    assert _heading_error_deg(without) == pytest.approx(math.degrees(MAG_HEADING_BIAS_RAD), abs=0.7)
+
+
+def test_vision_fusion_starts_only_on_samples_within_ev_max_interval() -> None:
+    """ev_control.cpp: starting (and restarting) needs a sample less than EV_MAX_INTERVAL
+    (200 ms, common.h) after the previous one: vision at 4 Hz never starts EKF2's fusion."""
+    from sim.autopilot import ekf
+
+    slow = ekf.VisionEstimator(ekf.EstimatorParams())
+    assert not any(slow.on_vision(0.25 * k, np.zeros(3)) for k in range(12))
+    assert slow.not_started == 12 and not slow.fusing(3.0)
+    fast = ekf.VisionEstimator(ekf.EstimatorParams())
+    assert not fast.on_vision(0.0, np.zeros(3))  # a lone sample cannot start it
+    assert fast.on_vision(0.1, np.zeros(3)) and fast.fusing(0.1)
+
+
+def _odometry(frame: int, x: float, y: float, z: float, t_us: int, estimator: int = 2) -> _Msg:
+    return _Msg(
+        "ODOMETRY",
+        frame_id=frame,
+        child_frame_id=12,
+        estimator_type=estimator,
+        time_usec=t_us,
+        x=x,
+        y=y,
+        z=z,
+        q=[1.0, 0.0, 0.0, 0.0],
+        pose_covariance=[math.nan] * 21,
+        reset_counter=0,
+    )
+
+
+@pytest.mark.parametrize(
+    ("frame", "expected_ned"),
+    [(1, (1.0, 2.0, 3.0)), (4, (2.0, 1.0, -3.0)), (21, (1.0, -2.0, -3.0))],
+)
+def test_odometry_in_local_enu_and_flu_is_converted_as_px4_1_14_does(
+    frame: int, expected_ned: tuple[float, float, float]
+) -> None:
+    """v1.14+ handle_message_odometry: LOCAL_ENU (4) -> NED (y, x, -z), LOCAL_FLU (21) ->
+    FRD (x, -y, -z); the v1.13-era receiver refused both."""
+    b = Bench()
+    b.vision = False
+    b.run(0.01)
+    for k in range(3):
+        b.v.handle(_odometry(frame, 1.0, 2.0, 3.0, 1000 * k), b.now)
+        b.run(0.01)
+    assert b.v.estimate.fusing_vision
+    np.testing.assert_allclose(b.v.estimate.p_ned_m, expected_ned, atol=0.05)
+    assert b.v.estimator.rejected == 1  # the first sample only (it cannot start fusion)
+
+
+def test_px4_1_13_refuses_odometry_in_local_enu() -> None:
+    from companion.config import load_vehicle as _lv
+    from sim.autopilot.settings import AutopilotConfig
+    from sim.autopilot.vehicle import PX4Vehicle
+    from sim.harness import px4_as_applied
+    from sim.ideal import IdealModel
+    from sim.vehicle import TrueVehicle
+    from tests.unit.test_px4_commander import _Link
+
+    told = _lv("quadro_xl")
+    cfg = AutopilotConfig(local_port=0, px4_version="1.13", params=px4_as_applied())
+    link = _Link()
+    v = PX4Vehicle(cfg, IdealModel(TrueVehicle.paper(told)), told, link.link)
+    for k in range(3):
+        v.handle(_odometry(4, 1.0, 2.0, 3.0, 1000 * k), v.boot_s + 0.01 * k)
+    assert v.estimator.rejected == 3 and v.estimator.accepted == 0
+    assert any("ODOMETRY frame 4 not supported" in t for t in v.statustexts)
+
+
+def test_set_gps_global_origin_is_answered_before_ekf2_applies_it() -> None:
+    """handle_message_set_gps_global_origin publishes the command for EKF2, then answers at
+    once with the origin EKF2 has: the old one; the new one follows when EKF2 took it."""
+    from tests.unit.test_px4_commander import ORIGIN
+
+    b = Bench()
+    b.run(0.1)
+    b.origin()
+    b.run(0.05)
+    assert len(b.sent("GPS_GLOBAL_ORIGIN")) == 1
+    new = {**ORIGIN, "latitude": ORIGIN["latitude"] + 1000}
+    b.v.handle(_Msg("SET_GPS_GLOBAL_ORIGIN", **new), b.now)
+    answer = b.sent("GPS_GLOBAL_ORIGIN")[-1]
+    assert answer.latitude == ORIGIN["latitude"]  # the origin before this one
+    assert b.v.ekf_origin is not None and b.v.ekf_origin[0] == pytest.approx(
+        ORIGIN["latitude"] * 1e-7
+    )
+    b.run(0.02)
+    assert b.sent("GPS_GLOBAL_ORIGIN")[-1].latitude == new["latitude"]
+    assert b.v.ekf_origin[0] == pytest.approx(new["latitude"] * 1e-7)
+
+
+def test_companion_px4_apply_says_ekf2_ev_delay_needs_a_reboot() -> None:
+    from companion.io.px4_setup import needs_reboot
+
+    assert needs_reboot("EKF2_EV_DELAY") and needs_reboot("EKF2_HGT_REF")
+    assert not needs_reboot("COM_OF_LOSS_T")
