@@ -164,6 +164,8 @@ def _with_options(
         ap["initial_yaw_enu_rad"] = math.radians(args.yaw_deg)
     if args.no_ev_required:
         ap["ev_required"] = False
+    if args.nonpx4_actuator_offboard:
+        ap["nonpx4_actuator_offboard"] = True
     if args.param:
         ap["params"] = {**ap_cfg.params, **dict(args.param)}
     mocap: dict[str, Any] = {}
@@ -496,6 +498,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="a PX4 parameter (repeatable)",
     )  # fmt: skip
     r.add_argument("--no-ev-required", action="store_true", help="arm before vision arrives")
+    r.add_argument(
+        "--nonpx4-actuator-offboard",
+        action="store_true",
+        help="NOT PX4 (a test mode): with --px4-version 1.13, SET_ACTUATOR_CONTROL_TARGET "
+        "counts as the offboard signal, which no PX4 does",
+    )
     r.add_argument(
         "--px4-version", choices=("1.15", "1.13"), help="the PX4 the autopilot behaves as"
     )

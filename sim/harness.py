@@ -526,6 +526,7 @@ class FlightStack:
         client_session: Any = None,
         natnet_bridge: bool = False,
         companion: Sequence[str] = COMPANION,
+        nonpx4_actuator_offboard: bool | None = None,
     ) -> Flight:
         """A stack: the simulator (``frame``: what its mocap publishes in, ``yaw_deg``: the
         initial heading), the service (``controller``, ``command_path``, the ``control``,
@@ -549,8 +550,19 @@ class FlightStack:
         (``--mocap-format natnet``, in ``frame``) and ``companion mocap --system optitrack``
         (log ``mocap.log``) forwards it onto Zenoh where the simulator's publisher would be.
         ``companion``: how the service is launched (:func:`service_process`), e.g. another
-        install's ``bin/companion``."""
+        install's ``bin/companion``. ``nonpx4_actuator_offboard`` (default: with the
+        actuator path): the simulator's non-PX4 test mode in which PX4 1.13's
+        SET_ACTUATOR_CONTROL_TARGET counts as the offboard signal, and the service's
+        ``debug.nonpx4_actuator_path`` that flies it; no real PX4 engages that path over
+        MAVLink (1.13 sets no offboard_control_mode flag for it, 1.14 removed it)."""
         ports = Ports(zenoh_scheme=zenoh_scheme)
+        nonpx4_act = (
+            command_path == "actuators"
+            if nonpx4_actuator_offboard is None
+            else nonpx4_actuator_offboard
+        )
+        if nonpx4_act:
+            sim_args = [*(sim_args or []), "--nonpx4-actuator-offboard"]
         zen: dict[str, TomlValue] = {"listen": [ports.service_endpoint()]}
         if router is not None:
             zen = {"mode": "client", "listen": [], "connect": [service_connect or router]}
@@ -582,6 +594,7 @@ class FlightStack:
                 "safety": dict(safety or {}),
                 "log": {"dir": str(self.dir / "logs"), **(log or {})},
                 "debug": {
+                    "nonpx4_actuator_path": nonpx4_act,
                     "enable_stall_command": debug,
                     "enable_raise_command": debug,
                     "enable_planner_fault_command": debug,
@@ -596,7 +609,8 @@ class FlightStack:
             sim_process(
                 ports,
                 params={**({} if stock_px4 else TEST_PARAMS), **(sim_params or {})},
-                # the actuator path exists on PX4 1.13 only (the service refuses it on 1.14+)
+                # the actuator path: PX4 1.13's message, in the simulator's non-PX4 test mode
+                # (no real PX4 engages it over MAVLink; the service refuses it there)
                 px4_version=px4_version or ("1.13" if command_path == "actuators" else None),
                 frame=frame,
                 yaw_deg=yaw_deg,

@@ -194,21 +194,38 @@ class Px4Boundary:
         raise TypeError(f"not a control command: {command!r}")
 
 
-def actuator_path_refusal(command_path: str, px4_version: tuple[int, int, int] | None) -> str:
-    """Why the ``actuators`` command path cannot fly this PX4 ("" when it can).
+def actuator_path_refusal(
+    command_path: str, px4_version: tuple[int, int, int] | None, nonpx4_test_mode: bool = False
+) -> str:
+    """Why the ``actuators`` command path cannot fly this PX4 over MAVLink ("" when it can).
 
-    SET_ACTUATOR_CONTROL_TARGET was removed in PX4 v1.14 (PX4-Autopilot #20837); PX4 1.13
-    read it as normalised torque and thrust. Current PX4 takes torque and thrust, or direct
-    actuator outputs, in offboard only through its uORB bridges (uXRCE-DDS;
-    ``offboard_control_mode`` with ``thrust_and_torque`` or ``direct_actuator``), which the
-    service does not speak."""
-    if command_path != "actuators" or px4_version is None or px4_version < (1, 14, 0):
+    No PX4 engages it: PX4 1.14 removed SET_ACTUATOR_CONTROL_TARGET (PX4-Autopilot #20837),
+    and PX4 1.13's receiver (``mavlink_receiver.cpp``
+    ``handle_message_set_actuator_control_target``) publishes an ``offboard_control_mode``
+    with no flag set, which that era's commander (``Commander::offboard_control_update``)
+    never counts as the offboard signal, so Offboard is refused on it. Torque and thrust
+    offboard on current PX4 go through its uORB bridges (``offboard_control_mode`` with
+    ``thrust_and_torque``: uXRCE-DDS, or Zenoh from v1.17). ``nonpx4_test_mode``
+    (``debug.nonpx4_actuator_path``): the simulator's non-PX4 test mode flies it on its
+    1.13 (or when the version is unknown)."""
+    if command_path != "actuators":
         return ""
-    v = ".".join(str(x) for x in px4_version)
+    v = "unknown" if px4_version is None else ".".join(str(x) for x in px4_version)
+    if px4_version is not None and px4_version >= (1, 14, 0):
+        return (
+            f'control.command_path = "actuators" cannot fly this PX4 ({v}) over MAVLink: '
+            'PX4 1.14 removed SET_ACTUATOR_CONTROL_TARGET; use command_path = "rates" '
+            "(torque and thrust offboard on current PX4 goes through its uXRCE-DDS or Zenoh "
+            "bridge)"
+        )
+    if nonpx4_test_mode:
+        return ""
     return (
-        f'control.command_path = "actuators" needs PX4 1.13 or older (this PX4 is {v}): '
-        'PX4 1.14 removed SET_ACTUATOR_CONTROL_TARGET; use command_path = "rates" '
-        "(torque and thrust offboard on current PX4 goes through its uXRCE-DDS bridge)"
+        f'control.command_path = "actuators" cannot fly this PX4 over MAVLink (this PX4 is '
+        f"{v}): no PX4 engages it (PX4 1.13 publishes no offboard_control_mode flag for "
+        "SET_ACTUATOR_CONTROL_TARGET, so its commander never sees an offboard signal; 1.14 "
+        'removed the message); use command_path = "rates" (debug.nonpx4_actuator_path is '
+        "the simulator's non-PX4 test mode only)"
     )
 
 

@@ -317,7 +317,9 @@ class Service:
                 time.monotonic(),
             )
             return EXIT_NO_AUTOPILOT
-        why = actuator_path_refusal(cfg.control.command_path, self.link.autopilot_version)
+        why = actuator_path_refusal(
+            cfg.control.command_path, self.link.autopilot_version, cfg.debug.nonpx4_actuator_path
+        )
         if why:
             log.error("%s", why)
             self.events.add("error", why, time.monotonic())

@@ -87,9 +87,10 @@ class ControlSettings:
     command_path: str = string(
         choices=COMMAND_PATHS,
         file_default="rates",
-        doc="rates: body rates + thrust (SET_ATTITUDE_TARGET, any PX4); actuators: per-motor "
-        "outputs (SET_ACTUATOR_CONTROL_TARGET): PX4 1.13 or older, or the simulator only "
-        "(PX4 1.14 removed it)",
+        doc="rates: body rates + thrust (SET_ATTITUDE_TARGET, any PX4); actuators: torque + "
+        "thrust (SET_ACTUATOR_CONTROL_TARGET): no PX4 engages it over MAVLink (1.13 sets no "
+        "offboard flag for it, 1.14 removed it), only the simulator's test mode "
+        "(debug.nonpx4_actuator_path)",
     )
     control_rate_hz: float = real(
         10.0,
@@ -676,6 +677,11 @@ class DebugSettings:
     )
     enable_planner_fault_command: bool = boolean(
         default=False, doc="`debug-planner fail|nan|infeasible N`: planner failures"
+    )
+    nonpx4_actuator_path: bool = boolean(
+        default=False,
+        doc='fly command_path = "actuators" on the simulator\'s non-PX4 test mode (sim run '
+        "--nonpx4-actuator-offboard); no real PX4 engages that path over MAVLink",
     )
 
 

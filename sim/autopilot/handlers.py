@@ -98,6 +98,7 @@ class HandlerVehicle(Protocol):
     compid: int
     boot_s: float
     armed: bool
+    mode: FlightMode
     home_ned: np.ndarray | None
     sp: OffboardSetpoint | None
     rejected_setpoints: int
@@ -368,12 +369,18 @@ class MessageHandlers:
 
     def _on_actuators(self, msg: Any, now_s: float) -> None:
         """SET_ACTUATOR_CONTROL_TARGET, as PX4 1.13 read it (``mavlink_receiver.cpp``
-        ``handle_message_set_actuator_control_target``): group 0 is ``actuator_controls_0``,
-        ``controls[0..2]`` normalised roll, pitch, yaw torque (-1..1, body FRD) and
-        ``controls[3]`` the collective thrust (0..1), which PX4's mixer turns into motor
-        outputs; it also sets the offboard control mode (no angular rate or attitude
-        control). PX4 >= 1.14 removed the message (PX4-Autopilot #20837): with
-        ``px4_version = "1.15"`` it is ignored, as there (counted, never a setpoint)."""
+        ``handle_message_set_actuator_control_target``, the v1.13-era file: the one with
+        this handler *and* ``offboard_control_mode`` published by the receiver): it
+        publishes an ``offboard_control_mode`` with **no flag set**, and only in Offboard
+        group 0 as ``actuator_controls_0`` (``controls[0..2]`` normalised roll, pitch, yaw
+        torque, -1..1, FRD; ``controls[3]`` the thrust, 0..1) for the mixer. That era's
+        commander (``Commander::offboard_control_update``) counts an offboard_control_mode
+        as the signal only with a flag set: this message alone never gives the offboard
+        signal, so Offboard cannot be entered on it, and in Offboard the signal is lost
+        ``COM_OF_LOSS_T`` after the last flagged setpoint (the failsafe acts); until then
+        the torques fly. (PX4 SITL with lockstep ignores the message altogether.)
+        ``nonpx4_actuator_offboard`` (a test mode, not PX4) counts it as the signal.
+        PX4 >= 1.14 removed the message (PX4-Autopilot #20837): ignored (counted)."""
         v = self.vehicle
         if v.config.px4_version != "1.13":
             v.ignored_messages["SET_ACTUATOR_CONTROL_TARGET"] = (
@@ -388,8 +395,14 @@ class MessageHandlers:
             return
         torque = np.clip(u[:3], -1.0, 1.0)
         thrust = float(np.clip(u[3], 0.0, 1.0))
-        v.sp = OffboardSetpoint("actuators", now_s, thrust_norm=thrust, torque_norm_frd=torque)
-        v.offboard.on_setpoint(now_s)
+        if v.config.nonpx4_actuator_offboard:  # the test mode: not PX4
+            v.sp = OffboardSetpoint("actuators", now_s, thrust_norm=thrust, torque_norm_frd=torque)
+            v.offboard.on_setpoint(now_s)
+            return
+        key = "SET_ACTUATOR_CONTROL_TARGET (PX4 1.13: no offboard_control_mode flag)"
+        v.ignored_messages[key] = v.ignored_messages.get(key, 0) + 1
+        if v.mode is FlightMode.OFFBOARD:  # "Publish actuator controls only once in OFFBOARD"
+            v.sp = OffboardSetpoint("actuators", now_s, thrust_norm=thrust, torque_norm_frd=torque)
 
     def _on_position_target(self, msg: Any, now_s: float) -> None:
         if not self._for_us(msg):

@@ -78,6 +78,7 @@ class AutopilotConfig:
         "yaw torque and thrust into the mixer)",
     )
     vehicle: str = string(default="quadro_xl")
+    nonpx4_actuator_offboard: bool = boolean(default=False, doc="NOT PX4, a test mode: with px4_version 1.13, SET_ACTUATOR_CONTROL_TARGET also counts as the offboard signal (no PX4 does: its flagless offboard_control_mode never engages Offboard)")  # fmt: skip  # noqa: E501
     model: str = string(
         choices=MODELS,
         default="auto",

@@ -55,11 +55,19 @@ def test_actuator_setpoints_are_px4_1_13_normalised_torque_and_thrust() -> None:
     np.testing.assert_allclose(mix.torque_allocated_norm_frd, sp.torque_norm_frd, atol=1e-9)
 
 
-def test_the_actuator_path_is_refused_on_px4_1_14_and_later() -> None:
-    assert px4.actuator_path_refusal("actuators", (1, 13, 3)) == ""
+def test_the_actuator_path_is_refused_on_every_px4_over_mavlink() -> None:
+    """PX4 1.14 removed SET_ACTUATOR_CONTROL_TARGET; PX4 1.13 publishes no
+    offboard_control_mode flag for it, so its commander never engages Offboard on it. Only
+    the simulator's non-PX4 test mode (debug.nonpx4_actuator_path) flies it."""
     assert px4.actuator_path_refusal("rates", (1, 15, 0)) == ""
     why = px4.actuator_path_refusal("actuators", (1, 15, 0))
     assert "control.command_path" in why and "1.15.0" in why and "rates" in why
+    why13 = px4.actuator_path_refusal("actuators", (1, 13, 3))
+    assert "1.13.3" in why13 and "no offboard_control_mode flag" in why13 and "rates" in why13
+    assert px4.actuator_path_refusal("actuators", None) != ""
+    assert px4.actuator_path_refusal("actuators", (1, 13, 3), nonpx4_test_mode=True) == ""
+    assert px4.actuator_path_refusal("actuators", None, nonpx4_test_mode=True) == ""
+    assert "removed" in px4.actuator_path_refusal("actuators", (1, 15, 0), nonpx4_test_mode=True)
 
 
 def test_attitude_setpoint_is_the_ned_frd_attitude() -> None:

@@ -346,3 +346,78 @@ def test_companion_px4_apply_says_ekf2_ev_delay_needs_a_reboot() -> None:
 
     assert needs_reboot("EKF2_EV_DELAY") and needs_reboot("EKF2_HGT_REF")
     assert not needs_reboot("COM_OF_LOSS_T")
+
+
+# --- 6. PX4 1.13's SET_ACTUATOR_CONTROL_TARGET (v1.13-era mavlink_receiver.cpp, Commander) --
+
+
+class _Bench13(Bench):
+    """:class:`Bench` with the shim as PX4 1.13 (``nonpx4``: the non-PX4 test mode)."""
+
+    def __init__(self, *, nonpx4: bool = False) -> None:
+        from sim.autopilot.settings import AutopilotConfig
+        from sim.autopilot.vehicle import PX4Vehicle
+        from sim.harness import px4_as_applied
+        from sim.ideal import IdealModel
+        from sim.vehicle import TrueVehicle
+        from tests.unit.test_px4_commander import _Link
+
+        told = load_vehicle("quadro_xl")
+        self.link = _Link()
+        cfg = AutopilotConfig(
+            local_port=0,
+            px4_version="1.13",
+            nonpx4_actuator_offboard=nonpx4,
+            params={**px4_as_applied(), "COM_OBL_RC_ACT": 4},
+        )
+        physics = IdealModel(TrueVehicle.paper(told), physics_dt_s=0.0025)
+        self.v = PX4Vehicle(cfg, physics, told, self.link.link)
+        self.t = 0.0
+        self.vision = True
+
+    def actuators(self, thrust: float = 0.3) -> None:
+        self.v.handle(
+            _Msg(
+                "SET_ACTUATOR_CONTROL_TARGET",
+                group_mlx=0,
+                controls=[0.0, 0.0, 0.0, thrust] + [0.0] * 4,
+            ),
+            self.now,
+        )
+
+
+def test_px4_1_13_actuator_control_gives_no_offboard_signal_so_offboard_never_engages() -> None:
+    """The v1.13-era receiver publishes offboard_control_mode with no flag for
+    SET_ACTUATOR_CONTROL_TARGET and Commander::offboard_control_update needs one: arming in
+    Offboard on it is refused, and switching to it in Offboard loses the signal after
+    COM_OF_LOSS_T (the failsafe lands)."""
+    from sim.autopilot.mode_requirements import Req
+
+    b = _Bench13()
+    b.run(0.1)
+    for _ in range(5):
+        b.actuators()
+        b.run(0.02)
+    assert b.v.offboard.last_setpoint_s() is None
+    assert Req.OFFBOARD_SIGNAL not in b.v.available(b.now)
+    assert b.command(SET_MODE, 1.0, 6.0, 0.0) == 0  # disarmed: any mode is the intention
+    assert b.command(ARM, 1.0) == 1  # ... and arming in it is refused: no offboard signal
+    # entered on rate setpoints, then actuator controls only: they fly, but the signal goes
+    b2 = _Bench13()
+    _armed_in_offboard(b2)
+    b2.actuators(0.2)
+    assert b2.v.sp is not None and b2.v.sp.kind == "actuators"  # published in Offboard
+    b2.run(0.5, every=lambda bench: bench.actuators(0.2))
+    assert b2.v.mode is F.OFFBOARD
+    b2.run(0.7, every=lambda bench: bench.actuators(0.2))
+    assert b2.v.mode is not F.OFFBOARD  # COM_OF_LOSS_T (1 s) after the last rate setpoint
+
+
+def test_the_nonpx4_test_mode_counts_actuator_control_as_the_offboard_signal() -> None:
+    b = _Bench13(nonpx4=True)
+    b.run(0.1)
+    b.actuators(0.1)
+    assert b.command(SET_MODE, 1.0, 6.0, 0.0) == 0
+    assert b.command(ARM, 1.0) == 0
+    b.run(1.5, every=lambda bench: bench.actuators(0.1))
+    assert b.v.mode is F.OFFBOARD and b.v.armed
