@@ -9,12 +9,15 @@ What it emulates:
   ``MAV_RESULT_UNSUPPORTED`` for commands it does not know; SET_MESSAGE_INTERVAL,
   GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES honoured;
 * PARAM protocol (REQUEST_LIST / REQUEST_READ / SET -> PARAM_VALUE, INT32 bytewise);
-* setpoints: SET_ATTITUDE_TARGET (rates + thrust, or attitude + thrust),
-  SET_ACTUATOR_CONTROL_TARGET (PX4 <= 1.13 only; see :meth:`MessageHandlers._on_actuators`),
+* setpoints: SET_ATTITUDE_TARGET (attitude + thrust when bit 128 is clear, else rates +
+  thrust when roll and pitch rates are given: PX4's type-mask rules,
+  :meth:`MessageHandlers._on_attitude_target`), SET_ACTUATOR_CONTROL_TARGET (PX4 1.13 only,
+  with no offboard signal; see :meth:`MessageHandlers._on_actuators`),
   SET_POSITION_TARGET_LOCAL_NED (frames LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED,
   BODY_OFFSET_NED) into :class:`sim.autopilot.position_control.PositionController`;
-* external vision: VISION_POSITION_ESTIMATE and ODOMETRY (LOCAL_NED / LOCAL_FRD frames,
-  vision estimator types) into :class:`sim.autopilot.ekf.VisionEstimator`, as EKF2 takes
+* external vision: VISION_POSITION_ESTIMATE and ODOMETRY (LOCAL_NED / LOCAL_FRD frames, and
+  from v1.14 LOCAL_ENU / LOCAL_FLU converted; vision estimator types) into
+  :class:`sim.autopilot.ekf.VisionEstimator`, as EKF2 takes
   them (ATT_POS_MOCAP and mocap-typed ODOMETRY are refused as EKF2 ignores them);
 * TIMESYNC answered.
 """

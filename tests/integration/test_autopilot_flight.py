@@ -301,12 +301,15 @@ async def test_position_setpoints_hold_a_hover_within_10_cm() -> None:
 @asyncio_test
 async def test_actuator_setpoints_fly_a_hover() -> None:
     """Torque and thrust into PX4 1.13's mixer (SET_ACTUATOR_CONTROL_TARGET group 0:
-    normalised roll, pitch, yaw torque and thrust; PX4 <= 1.13 only) at 50 Hz.
+    normalised roll, pitch, yaw torque and thrust; PX4 <= 1.13 only) at 50 Hz, on the
+    shim's non-PX4 test mode (``nonpx4_actuator_offboard``): a real 1.13 publishes no
+    offboard_control_mode flag for the message and never engages Offboard on it
+    (``tests/unit/test_px4_shim_fidelity.py``).
 
     Sent through MAVSDK's MavlinkDirect plugin: MAVSDK 4.1's ``offboard.set_actuator_control``
     does not send at once, only on its 20 Hz re-send timer, which every call restarts (see
     the next test), so it cannot carry a 50 Hz actuator loop."""
-    async with rig(px4_version="1.13") as r:
+    async with rig(px4_version="1.13", nonpx4_actuator_offboard=True) as r:
         await wait_until_async(lambda: r.ap.status().position_valid, 3.0)
         md = MavlinkDirectAsync(r.system)
         told = r.ap.told
