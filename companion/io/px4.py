@@ -213,7 +213,8 @@ def actuator_path_refusal(
     v = "unknown" if px4_version is None else ".".join(str(x) for x in px4_version)
     if px4_version is not None and px4_version >= (1, 14, 0):
         return (
-            f'control.command_path = "actuators" cannot fly this PX4 ({v}) over MAVLink: '
+            f'control.command_path = "actuators" cannot fly this PX4 over MAVLink (this PX4 '
+            f"is {v}): "
             'PX4 1.14 removed SET_ACTUATOR_CONTROL_TARGET; use command_path = "rates" '
             "(torque and thrust offboard on current PX4 goes through its uXRCE-DDS or Zenoh "
             "bridge)"

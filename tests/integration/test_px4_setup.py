@@ -71,3 +71,13 @@ def test_the_actuator_path_is_refused_on_px4_1_15_with_exit_78(stack: FlightStac
     log = (f.dir / "service.log").read_text()
     assert 'control.command_path = "actuators" cannot fly this PX4' in log, log[-2000:]
     assert "this PX4 is 1.15.0" in log
+
+
+def test_the_actuator_path_is_refused_on_px4_1_13_too_with_exit_78(stack: FlightStack) -> None:
+    """PX4 1.13 publishes no offboard_control_mode flag for SET_ACTUATOR_CONTROL_TARGET, so
+    its commander never engages Offboard on it: the service says so and exits 78; only the
+    simulator's non-PX4 test mode (``debug.nonpx4_actuator_path``) flies that path."""
+    f = stack.make(command_path="actuators", px4_version="1.13", nonpx4_actuator_offboard=False)
+    assert f.svc.wait(40.0) == 78
+    log = (f.dir / "service.log").read_text()
+    assert "this PX4 is 1.13.3" in log and "no offboard_control_mode flag" in log, log[-2000:]
