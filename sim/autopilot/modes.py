@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
+
+from companion.frames import Mat3, Vec3
 
 # --- PX4 custom mode encoding ---------------------------------------------------------------
 
@@ -511,10 +513,10 @@ def detect_landing(
     *,
     armed: bool,
     thrust_norm: float,
-    v_ned_m_s: Sequence[float],
-    omega_frd_rad_s: Sequence[float],
-    a_ned_m_s2: Sequence[float],
-    R_ned_frd: Sequence[Sequence[float]],
+    v_ned_m_s: Vec3,
+    omega_frd_rad_s: Vec3,
+    a_ned_m_s2: Vec3,
+    R_ned_frd: Mat3,
     height_m: float,
 ) -> bool:
     """One tick of PX4's hover-thrust estimator, then of its land detector (the vehicle's
@@ -530,7 +532,7 @@ def detect_landing(
         landed=ld.landed,
         height_m=height_m,
         a_up_m_s2=-az,
-        thrust_up_norm=thrust * float(R_ned_frd[2][2]),  # body -z thrust along world up
+        thrust_up_norm=thrust * float(R_ned_frd[2, 2]),  # body -z thrust along world up
         v_ned_m_s=vel,
         hover_thrust_param=hover,
     )
