@@ -9,12 +9,15 @@ What it emulates:
   ``MAV_RESULT_UNSUPPORTED`` for commands it does not know; SET_MESSAGE_INTERVAL,
   GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES honoured;
 * PARAM protocol (REQUEST_LIST / REQUEST_READ / SET -> PARAM_VALUE, INT32 bytewise);
-* setpoints: SET_ATTITUDE_TARGET (rates + thrust, or attitude + thrust),
-  SET_ACTUATOR_CONTROL_TARGET (PX4 <= 1.13 only; see :meth:`MessageHandlers._on_actuators`),
+* setpoints: SET_ATTITUDE_TARGET (attitude + thrust when bit 128 is clear, else rates +
+  thrust when roll and pitch rates are given: PX4's type-mask rules,
+  :meth:`MessageHandlers._on_attitude_target`), SET_ACTUATOR_CONTROL_TARGET (PX4 1.13 only,
+  with no offboard signal; see :meth:`MessageHandlers._on_actuators`),
   SET_POSITION_TARGET_LOCAL_NED (frames LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED,
   BODY_OFFSET_NED) into :class:`sim.autopilot.position_control.PositionController`;
-* external vision: VISION_POSITION_ESTIMATE and ODOMETRY (LOCAL_NED / LOCAL_FRD frames,
-  vision estimator types) into :class:`sim.autopilot.ekf.VisionEstimator`, as EKF2 takes
+* external vision: VISION_POSITION_ESTIMATE and ODOMETRY (LOCAL_NED / LOCAL_FRD frames, and
+  from v1.14 LOCAL_ENU / LOCAL_FLU converted; vision estimator types) into
+  :class:`sim.autopilot.ekf.VisionEstimator`, as EKF2 takes
   them (ATT_POS_MOCAP and mocap-typed ODOMETRY are refused as EKF2 ignores them);
 * TIMESYNC answered.
 """
@@ -49,6 +52,13 @@ TEMPORARILY_REJECTED: int = 1
 DENIED: int = 2
 UNSUPPORTED: int = 3
 KILL_MAGIC = 21196
+# ATTITUDE_TARGET_TYPEMASK bits (MAVLink common.xml)
+ATT_IGNORE_ROLL_RATE = 1
+ATT_IGNORE_PITCH_RATE = 2
+ATT_IGNORE_YAW_RATE = 4
+ATT_THRUST_BODY_SET = 32
+ATT_IGNORE_THROTTLE = 64
+ATT_IGNORE_ATTITUDE = 128
 
 #: fields PX4 uses from each message the service sends (MAVLink puts NaN in *unused*
 #: fields, e.g. covariances and ignored attitude quaternions, so only these are checked)
@@ -93,6 +103,7 @@ class HandlerVehicle(Protocol):
     compid: int
     boot_s: float
     armed: bool
+    mode: FlightMode
     home_ned: np.ndarray | None
     sp: OffboardSetpoint | None
     rejected_setpoints: int
@@ -125,7 +136,9 @@ class HandlerVehicle(Protocol):
 
     def on_gcs_heartbeat(self, now_s: float) -> None: ...
 
-    def set_ekf_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None: ...
+    def request_ekf_origin(
+        self, lat_deg: float, lon_deg: float, alt_m: float, now_s: float
+    ) -> None: ...
 
 
 class MessageHandlers:
@@ -310,40 +323,71 @@ class MessageHandlers:
         )
 
     def _on_attitude_target(self, msg: Any, now_s: float) -> None:
+        """SET_ATTITUDE_TARGET as PX4 reads it (``mavlink_receiver.cpp``
+        ``handle_message_set_attitude_target``, the same in the v1.13-era and v1.15 files):
+
+        * attitude not ignored (bit 128 clear): the attitude branch wins. The quaternion and
+          thrust go to ``vehicle_attitude_setpoint``; the roll and pitch rates are dropped and
+          the yaw rate (unless bit 4) becomes ``yaw_sp_move_rate``, a yaw-rate feed-forward
+          about world down in ``mc_att_control`` (``AttitudeControl::update``);
+        * else, roll *and* pitch rates un-ignored (bits 1, 2 clear): ``vehicle_rates_setpoint``
+          with an ignored yaw as NaN (``mc_rate_control`` then holds the current yaw rate);
+        * else PX4 publishes nothing, not even ``offboard_control_mode``: no offboard signal.
+
+        Throttle ignored (bit 64): the setpoint's ``thrust_body`` stays zero (zero thrust);
+        bit 32 (``THRUST_BODY_SET``, attitude branch) takes ``thrust_body`` instead. A
+        non-finite value in a field used is refused (a shim rule: bad input stops here)."""
         v = self.vehicle
         if not self._for_us(msg):
             return
         mask = int(msg.type_mask)
-        rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], float)
-        for bit in range(3):
-            if mask & (1 << bit):
-                rates[bit] = 0.0
-        thrust = float(msg.thrust)
-        if mask & 64:  # throttle ignored: keep the last one
-            thrust = v.sp.thrust_norm if v.sp is not None else 0.0
-        if not (np.all(np.isfinite(rates)) and math.isfinite(thrust)):
+        attitude = not mask & ATT_IGNORE_ATTITUDE
+        body_rates = not mask & (ATT_IGNORE_ROLL_RATE | ATT_IGNORE_PITCH_RATE)
+        yaw_rate = math.nan if mask & ATT_IGNORE_YAW_RATE else float(msg.body_yaw_rate)
+        if not attitude and not body_rates:
+            key = "SET_ATTITUDE_TARGET (no attitude, no roll and pitch rates)"
+            v.ignored_messages[key] = v.ignored_messages.get(key, 0) + 1
+            return
+        if attitude and mask & ATT_THRUST_BODY_SET:
+            thrust_body = getattr(msg, "thrust_body", None) or [0.0, 0.0, 0.0]
+            thrust = -float(thrust_body[2])  # multicopter: the thrust is -z (FRD)
+        else:
+            thrust = 0.0 if mask & ATT_IGNORE_THROTTLE else float(msg.thrust)
+        used = [thrust] if math.isnan(yaw_rate) else [thrust, yaw_rate]
+        if not attitude:
+            used += [float(msg.body_roll_rate), float(msg.body_pitch_rate)]
+        if not all(math.isfinite(x) for x in used):
             v.rejected_setpoints += 1
             return
         thrust = min(1.0, max(0.0, thrust))
-        if mask & 128:  # attitude ignored: body rates + thrust (MAVSDK set_attitude_rate)
-            v.sp = OffboardSetpoint("rates", now_s, rates, None, thrust)
-        else:
+        if attitude:
             q = np.array(msg.q, dtype=float)
             n = float(np.linalg.norm(q))
             if not (math.isfinite(n) and n > 0.5):
                 v.rejected_setpoints += 1
                 return
-            v.sp = OffboardSetpoint("attitude", now_s, rates, q / n, thrust)
+            v.sp = OffboardSetpoint(
+                "attitude", now_s, np.zeros(3), q / n, thrust, yawspeed_ff_rad_s=yaw_rate
+            )
+        else:
+            rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, yaw_rate], float)
+            v.sp = OffboardSetpoint("rates", now_s, rates, None, thrust)
         v.offboard.on_setpoint(now_s)
 
     def _on_actuators(self, msg: Any, now_s: float) -> None:
         """SET_ACTUATOR_CONTROL_TARGET, as PX4 1.13 read it (``mavlink_receiver.cpp``
-        ``handle_message_set_actuator_control_target``): group 0 is ``actuator_controls_0``,
-        ``controls[0..2]`` normalised roll, pitch, yaw torque (-1..1, body FRD) and
-        ``controls[3]`` the collective thrust (0..1), which PX4's mixer turns into motor
-        outputs; it also sets the offboard control mode (no angular rate or attitude
-        control). PX4 >= 1.14 removed the message (PX4-Autopilot #20837): with
-        ``px4_version = "1.15"`` it is ignored, as there (counted, never a setpoint)."""
+        ``handle_message_set_actuator_control_target``, the v1.13-era file: the one with
+        this handler *and* ``offboard_control_mode`` published by the receiver): it
+        publishes an ``offboard_control_mode`` with **no flag set**, and only in Offboard
+        group 0 as ``actuator_controls_0`` (``controls[0..2]`` normalised roll, pitch, yaw
+        torque, -1..1, FRD; ``controls[3]`` the thrust, 0..1) for the mixer. That era's
+        commander (``Commander::offboard_control_update``) counts an offboard_control_mode
+        as the signal only with a flag set: this message alone never gives the offboard
+        signal, so Offboard cannot be entered on it, and in Offboard the signal is lost
+        ``COM_OF_LOSS_T`` after the last flagged setpoint (the failsafe acts); until then
+        the torques fly. (PX4 SITL with lockstep ignores the message altogether.)
+        ``nonpx4_actuator_offboard`` (a test mode, not PX4) counts it as the signal.
+        PX4 >= 1.14 removed the message (PX4-Autopilot #20837): ignored (counted)."""
         v = self.vehicle
         if v.config.px4_version != "1.13":
             v.ignored_messages["SET_ACTUATOR_CONTROL_TARGET"] = (
@@ -358,8 +402,14 @@ class MessageHandlers:
             return
         torque = np.clip(u[:3], -1.0, 1.0)
         thrust = float(np.clip(u[3], 0.0, 1.0))
-        v.sp = OffboardSetpoint("actuators", now_s, thrust_norm=thrust, torque_norm_frd=torque)
-        v.offboard.on_setpoint(now_s)
+        if v.config.nonpx4_actuator_offboard:  # the test mode: not PX4
+            v.sp = OffboardSetpoint("actuators", now_s, thrust_norm=thrust, torque_norm_frd=torque)
+            v.offboard.on_setpoint(now_s)
+            return
+        key = "SET_ACTUATOR_CONTROL_TARGET (PX4 1.13: no offboard_control_mode flag)"
+        v.ignored_messages[key] = v.ignored_messages.get(key, 0) + 1
+        if v.mode is FlightMode.OFFBOARD:  # "Publish actuator controls only once in OFFBOARD"
+            v.sp = OffboardSetpoint("actuators", now_s, thrust_norm=thrust, torque_norm_frd=torque)
 
     def _on_position_target(self, msg: Any, now_s: float) -> None:
         if not self._for_us(msg):
@@ -434,13 +484,12 @@ class MessageHandlers:
         if t == "ATT_POS_MOCAP":
             reason = "ATT_POS_MOCAP is not fused by EKF2 (send VISION_POSITION_ESTIMATE)"
         elif t == "ODOMETRY":
-            if msg.frame_id not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_FRD):
-                reason = f"ODOMETRY frame {msg.frame_id} not supported (LOCAL_NED or LOCAL_FRD)"
-            elif msg.estimator_type not in (
-                M.MAV_ESTIMATOR_TYPE_UNKNOWN,
-                M.MAV_ESTIMATOR_TYPE_VISION,
-                M.MAV_ESTIMATOR_TYPE_VIO,
-            ):
+            v13 = v.config.px4_version == "1.13"
+            frames = _ODOM_FRAMES_1_13 if v13 else _ODOM_FRAMES
+            if msg.frame_id not in frames:
+                names = " or ".join(_ODOM_FRAME_NAMES[f] for f in frames)
+                reason = f"ODOMETRY frame {msg.frame_id} not supported ({names})"
+            elif msg.estimator_type not in (_ODOM_ESTIMATORS_1_13 if v13 else _ODOM_ESTIMATORS):
                 reason = f"ODOMETRY estimator {msg.estimator_type} is not fused by EKF2"
         if reason:
             v.estimator.rejected += 1
@@ -455,9 +504,18 @@ class MessageHandlers:
         sample_s = v.boot_s + v.timesync.sync_stamp(stamp_us, now_us) * 1e-6
         cov = getattr(msg, "pose_covariance" if t == "ODOMETRY" else "covariance", None)
         var = float(cov[0]) if cov is not None and len(cov) > 0 else math.nan
+        p = np.array([msg.x, msg.y, msg.z], dtype=float)
+        if t == "ODOMETRY":
+            # v1.14+ handle_message_odometry: LOCAL_ENU becomes NED (y, x, -z; variance of
+            # y first), LOCAL_FLU becomes FRD (x, -y, -z); the quaternion is copied as it is
+            if msg.frame_id == M.MAV_FRAME_LOCAL_ENU:
+                p = np.array([msg.y, msg.x, -msg.z], dtype=float)
+                var = float(cov[6]) if cov is not None and len(cov) > 6 else math.nan
+            elif msg.frame_id == M.MAV_FRAME_LOCAL_FLU:
+                p = np.array([msg.x, -msg.y, -msg.z], dtype=float)
         v.estimator.on_vision(
             now_s,
-            np.array([msg.x, msg.y, msg.z], dtype=float),
+            p,
             sample_time_s=sample_s,
             reset_counter=int(getattr(msg, "reset_counter", 0)),
             variance_m2=var if math.isfinite(var) else math.nan,
@@ -470,9 +528,11 @@ class MessageHandlers:
             self.vehicle.on_gcs_heartbeat(now_s)
 
     def _on_set_gps_global_origin(self, msg: Any, now_s: float) -> None:
-        """``handle_message_set_gps_global_origin``: for this system only; EKF2 takes the
-        origin (VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN) and the link answers GPS_GLOBAL_ORIGIN.
-        No COMMAND_ACK: it is a message, not a command."""
+        """``handle_message_set_gps_global_origin``: for this system only, it publishes
+        VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN for EKF2 and *then at once* answers with
+        ``handle_request_message_command(GPS_GLOBAL_ORIGIN)``: the origin EKF2 has *now*
+        (the old one, or none), before EKF2 took the new one in its next cycle; the change
+        is streamed when EKF2 applied it. No COMMAND_ACK: it is a message, not a command."""
         v = self.vehicle
         if msg.target_system != v.sysid:
             return
@@ -481,7 +541,8 @@ class MessageHandlers:
             math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90.0 and abs(lon) <= 180.0
         ):
             return
-        v.set_ekf_origin(lat, lon, alt)
+        v.request_ekf_origin(lat, lon, alt, now_s)
+        v.telemetry.origin_changed()  # the stream's answer: the origin before this one
 
     def _on_timesync(self, msg: Any, now_s: float) -> None:
         """``mavlink_timesync.cpp``: a request (``tc1 = 0``) is answered at once with PX4's
@@ -494,6 +555,30 @@ class MessageHandlers:
             v.timesync.update(now_ns // 1000, int(msg.tc1), int(msg.ts1))
 
     _handlers: typing.ClassVar[dict[str, Callable[[MessageHandlers, Any, float], None]]] = {}
+
+
+#: ODOMETRY frames and estimator types EKF2 gets as vision (``handle_message_odometry``):
+#: v1.14+ converts LOCAL_ENU and LOCAL_FLU and takes NAIVE; the v1.13-era file took only
+#: LOCAL_NED and LOCAL_FRD, estimators VISION, VIO and UNKNOWN
+_ODOM_FRAMES = (
+    M.MAV_FRAME_LOCAL_NED,
+    M.MAV_FRAME_LOCAL_ENU,
+    M.MAV_FRAME_LOCAL_FRD,
+    M.MAV_FRAME_LOCAL_FLU,
+)
+_ODOM_FRAMES_1_13 = (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_FRD)
+_ODOM_FRAME_NAMES = {
+    M.MAV_FRAME_LOCAL_NED: "LOCAL_NED",
+    M.MAV_FRAME_LOCAL_ENU: "LOCAL_ENU",
+    M.MAV_FRAME_LOCAL_FRD: "LOCAL_FRD",
+    M.MAV_FRAME_LOCAL_FLU: "LOCAL_FLU",
+}
+_ODOM_ESTIMATORS_1_13 = (
+    M.MAV_ESTIMATOR_TYPE_UNKNOWN,
+    M.MAV_ESTIMATOR_TYPE_VISION,
+    M.MAV_ESTIMATOR_TYPE_VIO,
+)
+_ODOM_ESTIMATORS = (*_ODOM_ESTIMATORS_1_13, M.MAV_ESTIMATOR_TYPE_NAIVE)
 
 
 def _param_name(raw: Any) -> str:

@@ -48,7 +48,7 @@ import numpy as np
 
 os.environ["MAVLINK20"] = "1"
 
-from companion.config import GRAVITY_M_S2, VehicleParams
+from companion.config import VehicleParams
 from companion.frames import (
     R_ned_frd_from_R_enu_flu,
     enu_to_ned,
@@ -143,6 +143,11 @@ class AutopilotStatus:
 # --- the autopilot logic -----------------------------------------------------------------------
 
 
+#: SET_GPS_GLOBAL_ORIGIN -> EKF2: the vehicle_command reaches EKF2's next cycle
+#: (``EKF2_PREDICT_US`` 10 ms), after the receiver answered GPS_GLOBAL_ORIGIN
+EKF2_ORIGIN_LAG_S = 0.01
+
+
 class PX4Vehicle:
     """PX4-like commander, estimator, controllers and MAVLink interface.
 
@@ -170,10 +175,10 @@ class PX4Vehicle:
         self.link = link
         self.sysid = config.system_id
         self.compid = config.component_id
-        inner = inner_loop or make_inner_loop(config.rate_control, told)
+        inner = inner_loop or make_inner_loop(config.rate_control, told, config.px4_version)
         self.rules = rules_for(config.px4_version)  # what differs between PX4 releases
         self.params = ParamStore(specs_for(config.px4_version))
-        register_inner_loop_params(self.params, inner[0])
+        register_inner_loop_params(self.params, inner[0], config.px4_version)
         hover = told.thrust_curve.normalised_from_newtons(told.weight_N)
         self.params.set_default("MPC_THR_HOVER", round(hover, 3))
         for name, value in config.params.items():
@@ -186,9 +191,13 @@ class PX4Vehicle:
             if name.startswith(("MC_", "IMU_")):
                 self.control.set_inner_loop_param(name, self.params.get(name))
         self._new_gyro_filter()
+        #: EKF2_EV_DELAY as EKF2 read it at boot (``reboot_required``: a change waits for one)
+        self._ev_delay_ms_at_boot = self.params.get("EKF2_EV_DELAY")
         self.estimator = ekf.VisionEstimator(
-            ekf.EstimatorParams.from_px4(self.params.get), not config.ev_required
+            ekf.EstimatorParams.from_px4(self._ekf2_param), not config.ev_required
         )
+        #: SET_GPS_GLOBAL_ORIGIN on its way to EKF2 (origin, when EKF2 applies it)
+        self._origin_pending: tuple[tuple[float, float, float], float] | None = None
         #: the flight controller's IMU (noise, bias) and EKF2's attitude from it
         self.imu_errors = ImuErrorModel(config.imu_errors, seed=config.seed + 3)
         self.attitude_estimate = ekf.AttitudeEstimator(seed=config.seed + 4)
@@ -199,6 +208,9 @@ class PX4Vehicle:
             modes.LandDetectorParams(trigger_time_s=self.params.get("LNDMC_TRIG_TIME"))
         )
         self.offboard = modes.OffboardSignal(self.params.get("COM_OF_LOSS_T"))
+        #: PX4's mc_hover_thrust_estimator, which the land detector reads (MPC_USE_HTE = 1)
+        self.hover_thrust = modes.HoverThrustEstimator(self.params.get("MPC_THR_HOVER"))
+        self.ground_z_ned = 0.0  # the estimate's height where it last was landed
         self.statustexts: deque[str] = deque(maxlen=50)
         #: fault hook: refuse this many more requests for a mode (as PX4 refuses one)
         self.refuse_mode_requests: dict[FlightMode, int] = {}
@@ -260,8 +272,12 @@ class PX4Vehicle:
         self.sp: OffboardSetpoint | None = None
         self.offboard.reset()
         self.failsafe.reboot()
+        self._origin_pending = None
+        self._ev_delay_ms_at_boot = self.params.get("EKF2_EV_DELAY")
+        self.estimator.set_params(ekf.EstimatorParams.from_px4(self._ekf2_param))
         self.estimator.reset()
         self.land_detector.reset(True)
+        self.hover_thrust.reset(self.params.get("MPC_THR_HOVER"))
         self.control.reset()
         self.telemetry.reset(now_s)
         self.link.reset_codec()
@@ -309,7 +325,7 @@ class PX4Vehicle:
         if name.startswith("MPC_"):
             self.control.set_mpc_params()
         elif name.startswith("EKF2_"):
-            self.estimator.set_params(ekf.EstimatorParams.from_px4(self.params.get))
+            self.estimator.set_params(ekf.EstimatorParams.from_px4(self._ekf2_param))
         elif name == "COM_OF_LOSS_T":
             self.offboard.loss_timeout_s = value
         elif name == "LNDMC_TRIG_TIME":
@@ -318,6 +334,10 @@ class PX4Vehicle:
             self.control.set_inner_loop_param(name, value)
             if name.startswith("IMU_"):
                 self._new_gyro_filter()
+
+    def _ekf2_param(self, name: str) -> float:
+        """As EKF2 uses it: ``EKF2_EV_DELAY`` (``@reboot_required``) as it was at boot."""
+        return self._ev_delay_ms_at_boot if name == "EKF2_EV_DELAY" else self.params.get(name)
 
     # --- output helpers ---------------------------------------------------------------
 
@@ -558,33 +578,33 @@ class PX4Vehicle:
         # PX4's sensors module filters the gyro whatever flies (vehicle_angular_velocity)
         w_f, _ = self.gyro_filter.update([float(c) for c in gyro], dt_s)
         self._omega_filtered_frd_rad_s = np.array(w_f)
-        self.attitude_estimate.update(now_s, dt_s, matrix_to_quat(R_true), gyro)
+        # EKF2 fuses vision yaw only with EKF2_EV_CTRL bit 3 (ev_yaw_control.cpp)
+        ev_yaw = bool(self.estimator.params.ev_ctrl & ekf.EV_CTRL_YAW)
+        ev_yaw = ev_yaw and self.estimator.fusing(now_s)
+        self.attitude_estimate.update(
+            now_s, dt_s, matrix_to_quat(R_true), gyro, heading_from_vision=ev_yaw
+        )
         self._att_cache = None
         R, q, omega_frd = self.attitude()
         self._att_cache = (R, q, omega_frd)  # this tick's (readers get copies)
         was_landed = self.land_detector.landed
         v_for_ld = self._estimate.v_ned_m_s if self._estimate.valid else v_ned
-        climb_rate, descend = self.climb_rate_control()
-        params = self.params
-        landed = self.land_detector.update(
-            now_s,
-            (float(v_for_ld[0]), float(v_for_ld[1]), float(v_for_ld[2])),
-            (float(omega_frd[0]), float(omega_frd[1]), float(omega_frd[2])),
-            self.control.thrust_cmd if self.armed else 0.0,
-            params.get("MPC_THR_HOVER"),
-            min_thrust_norm=params.get("MPC_THR_MIN"),
-            manual_min_thrust_norm=params.get("MPC_MANTHR_MIN"),
-            climb_rate_control=climb_rate,
-            in_descend=descend,
-            specific_force_m_s2=math.hypot(
-                float(a_ned[0]), float(a_ned[1]), float(a_ned[2]) - GRAVITY_M_S2
-            ),
-            armed=self.armed,
-        )
+        if self.land_detector.landed:
+            self.ground_z_ned = float(self._estimate.p_ned_m[2])
+        landed = modes.detect_landing(
+            self.land_detector, self.hover_thrust, now_s, self.params.get,
+            self.climb_rate_control(), armed=self.armed, thrust_norm=self.control.thrust_cmd,
+            v_ned_m_s=v_for_ld, omega_frd_rad_s=omega_frd, a_ned_m_s2=a_ned, R_ned_frd=R,
+            height_m=self.ground_z_ned - float(self._estimate.p_ned_m[2]),
+        )  # fmt: skip
         if landed != was_landed:
             self._on_landed_change(landed, now_s, float(np.linalg.norm(v_ned)))
         if self.home_ned is None and self._estimate.valid and landed and not self.armed:
             self._set_home()
+        pending = self._origin_pending
+        if pending is not None and now_s >= pending[1]:
+            self._origin_pending = None
+            self.set_ekf_origin(*pending[0])
         self._commander(now_s)
         omega_cmd = self.control.rotor_speeds(now_s, dt_s, R, q, gyro, p_ned, v_ned, a_ned)
         self._step_physics(omega_cmd, dt_s)
@@ -594,21 +614,8 @@ class PX4Vehicle:
             self.gcs_telemetry.send_due(now_s)
 
     def climb_rate_control(self) -> tuple[bool, bool]:
-        """(PX4's ``flag_control_climb_rate_enabled``, a descent commanded): the modes that
-        control the climb rate (Hold, Land, Takeoff, Position, and position setpoints in
-        offboard), and whether their setpoint descends (the land detector's ground-contact
-        condition in those modes)."""
-        mode, sp = self.mode, self.sp
-        if mode is FlightMode.OFFBOARD:
-            if sp is None or sp.kind != "position" or sp.position is None:
-                return False, False
-            vz = sp.position.v_ned_m_s[2]
-        elif mode in _CLIMB_RATE_MODES:
-            hsp = self.hold_sp
-            vz = math.nan if hsp is None else hsp.v_ned_m_s[2]
-        else:
-            return False, False
-        return True, math.isfinite(vz) and vz > modes.IN_DESCEND_VZ_M_S
+        """(PX4's ``flag_control_climb_rate_enabled``, a descent commanded): :func:`climb_rate`."""
+        return climb_rate(self.mode, self.sp, self.hold_sp)
 
     def _step_physics(self, omega_cmd: np.ndarray, dt_s: float) -> None:
         self.environment.apply(self.physics.state.t_s, self.physics)
@@ -728,6 +735,12 @@ class PX4Vehicle:
             self.gcs_lost = True
             self.statustext(M.MAV_SEVERITY_CRITICAL, "Connection to ground station lost")
 
+    def request_ekf_origin(
+        self, lat_deg: float, lon_deg: float, alt_m: float, now_s: float
+    ) -> None:
+        """SET_GPS_GLOBAL_ORIGIN: EKF2 takes it in its next cycle (:data:`EKF2_ORIGIN_LAG_S`)."""
+        self._origin_pending = ((lat_deg, lon_deg, alt_m), now_s + EKF2_ORIGIN_LAG_S)
+
     def set_ekf_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
         """SET_GPS_GLOBAL_ORIGIN reached EKF2 (``EKF2::Run``, VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN)."""
         self.ekf_origin = (lat_deg, lon_deg, alt_m)
@@ -738,3 +751,21 @@ class PX4Vehicle:
     @property
     def estimate(self) -> ekf.PositionEstimate:
         return self._estimate
+
+
+def climb_rate(
+    mode: FlightMode, sp: OffboardSetpoint | None, hold_sp: PositionSetpoint | None
+) -> tuple[bool, bool]:
+    """(PX4's ``flag_control_climb_rate_enabled``, a descent commanded): the modes that
+    control the climb rate (Hold, Land, Takeoff, Position, and position setpoints in
+    offboard), and whether their setpoint descends (the land detector's ground-contact
+    condition in those modes)."""
+    if mode is FlightMode.OFFBOARD:
+        if sp is None or sp.kind != "position" or sp.position is None:
+            return False, False
+        vz = sp.position.v_ned_m_s[2]
+    elif mode in _CLIMB_RATE_MODES:
+        vz = math.nan if hold_sp is None else hold_sp.v_ned_m_s[2]
+    else:
+        return False, False
+    return True, math.isfinite(vz) and vz > modes.IN_DESCEND_VZ_M_S

@@ -46,7 +46,7 @@ class Px4Rules:
     #: commands answered UNSUPPORTED (removed from the MAVLink receiver / commander)
     removed_commands: frozenset[int]
     #: ``MC_YAW_TQ_CUTOFF``: the yaw torque low-pass of ``mc_rate_control`` (v1.16,
-    #: #24173); read by the rate controller's owner, not modelled here
+    #: #24173); ``cascade.make_inner_loop`` leaves the filter out where it is False
     yaw_torque_cutoff: bool
 
 
