@@ -200,6 +200,8 @@ class ControlCascade:
         if v.mode is FlightMode.OFFBOARD and sp is not None:
             if sp.kind == "actuators" and sp.torque_norm_frd is not None:
                 return self._mixed(sp.torque_norm_frd, sp.thrust_norm)
+            if sp.kind == "motors" and sp.motor_norm is not None:
+                return self.direct_motors(sp.motor_norm)
             if sp.kind == "rates":
                 self.att_sp = _AttitudeSetpointOut(None, sp.omega_frd_rad_s, sp.thrust_norm, 128)
                 return self._rates(sp.omega_frd_rad_s, sp.thrust_norm, omega_frd, dt_s, landed)
@@ -326,6 +328,21 @@ class ControlCascade:
         self.thrust_cmd = float(thrust_norm)
         self.att_sp = _AttitudeSetpointOut(None, np.zeros(3), self.thrust_cmd, 0xFF)
         return np.asarray(esc.rotor_speed_rad_s(result.motor_norm), dtype=float)
+
+    def direct_motors(self, motor_norm: np.ndarray) -> np.ndarray:
+        """PX4 ``direct_actuator`` offboard (v1.14+): ``actuator_motors`` straight to the
+        outputs, no rate controller and no allocator (commander ``control_mode.cpp``:
+        ``flag_control_allocation_enabled`` false); the output stage's ``THR_MDL_FAC`` and
+        the ESCs as for any motor command (``FunctionMotors``); a NaN output is the motor's
+        disarmed value (stopped). ``thrust_cmd`` (land detector, battery) is the mean."""
+        esc = self.rate_ctrl.esc
+        raw = np.asarray(motor_norm, dtype=float)
+        off = ~np.isfinite(raw)
+        norm = np.clip(np.where(off, 0.0, raw), 0.0, 1.0)
+        self.thrust_cmd = float(np.mean(norm)) if norm.size else 0.0
+        self.att_sp = _AttitudeSetpointOut(None, np.zeros(3), self.thrust_cmd, 0xFF)
+        speeds = np.asarray(esc.rotor_speed_rad_s(norm), dtype=float)
+        return np.where(off, 0.0, speeds)
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,7 @@ from sim.autopilot.link import MavlinkLink
 from sim.autopilot.modes import FlightMode
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.vehicle import AutopilotStatus, PX4Vehicle
+from sim.autopilot.zenoh_bridge import PX4ZenohConfig, ZenohBridge
 from sim.disturbances import Environment
 from sim.physics import make_physics, physics_name
 from sim.vehicle import PhysicsModel, TrueVehicle
@@ -87,8 +88,18 @@ class Autopilot:
         told: VehicleParams | None = None,
         inner_loop: tuple[Any, Any, Any] | None = None,
         environment: Environment | None = None,
+        px4_zenoh: PX4ZenohConfig | None = None,
     ) -> None:
+        """``px4_zenoh``: run PX4's Zenoh bridge too (:mod:`sim.autopilot.zenoh_bridge`;
+        ``px4_version = "1.18"`` only: the module is PX4 v1.17+)."""
         self.config = config or AutopilotConfig()
+        if px4_zenoh is not None and self.config.px4_version in ("1.13", "1.15"):
+            raise ValueError(
+                f"PX4's Zenoh bridge needs px4_version 1.18 (it is {self.config.px4_version}: "
+                "src/modules/zenoh ships from v1.17)"
+            )
+        self.px4_zenoh = px4_zenoh
+        self._bridge: ZenohBridge | None = None
         self.told = told or load_vehicle(self.config.vehicle)
         self.true_vehicle = true_vehicle or TrueVehicle.paper(self.told)
         self._physics = physics
@@ -145,6 +156,8 @@ class Autopilot:
                 gcs_link=self._gcs_link,
                 environment=self._environment,
             )
+            if self.px4_zenoh is not None:
+                self._bridge = ZenohBridge(self._vehicle, self.px4_zenoh, self.faults).start()
             self._truth = physics.state
             self._stop.clear()
             self._thread = threading.Thread(target=self._run, name="sim.autopilot", daemon=True)
@@ -168,6 +181,9 @@ class Autopilot:
             if link is not None:
                 link.close()
         self._link = self._gcs_link = None
+        if self._bridge is not None:
+            self._bridge.close()
+            self._bridge = None
         self._ready.clear()
 
     def __enter__(self) -> Autopilot:
@@ -185,6 +201,16 @@ class Autopilot:
         if self._link is None:
             raise RuntimeError("autopilot not started")
         return self._link.local_address
+
+    @property
+    def zenoh_bridge(self) -> ZenohBridge | None:
+        """PX4's Zenoh bridge, when it runs (``px4_zenoh``)."""
+        return self._bridge
+
+    def zenoh_counters(self) -> dict[str, Any]:
+        """The Zenoh bridge's counters (empty without one)."""
+        b = self._bridge
+        return {} if b is None else b.snapshot()
 
     @property
     def physics(self) -> PhysicsModel:
@@ -238,6 +264,9 @@ class Autopilot:
                 self._run_commands(now)
                 for msg in link.receive(budget):
                     v.handle(msg, now)
+                bridge = self._bridge
+                if bridge is not None:  # PX4's Zenoh bridge: the samples due by now
+                    bridge.receive(now)
                 gcs = self._gcs_link
                 if gcs is not None:  # the ground station's instance, polled once a tick
                     for msg in gcs.receive(self.config.max_datagrams_per_tick):
@@ -246,6 +275,8 @@ class Autopilot:
                 # at the wake-up time, which is later by the lateness): HIGHRES_IMU and
                 # the truth the mocap reads carry the time the physics state belongs to
                 v.tick(deadline, period)
+                if bridge is not None:
+                    bridge.publish_due(deadline)
                 link.flush()
                 if gcs is not None:
                     gcs.flush()

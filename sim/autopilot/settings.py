@@ -71,9 +71,10 @@ class AutopilotConfig:
         "station learns it from the datagrams)",
     )
     px4_version: str = string(
-        choices=("1.15", "1.13"),
+        choices=("1.18", "1.15", "1.13"),
         default="1.15",
-        doc="the PX4 it behaves as: 1.15 (AUTOPILOT_VERSION 1.15.0, no "
+        doc="the PX4 it behaves as: 1.18 (1.15's rules here, plus PX4's Zenoh bridge: "
+        "sim.autopilot.zenoh_bridge), 1.15 (AUTOPILOT_VERSION 1.15.0, no "
         "SET_ACTUATOR_CONTROL_TARGET) or 1.13 (that message read as normalised roll, pitch, "
         "yaw torque and thrust into the mixer)",
     )

@@ -46,6 +46,7 @@ M = mavlink  # MAVLink constants
 #: AUTOPILOT_VERSION.flight_sw_version: (major << 24) | (minor << 16) | (patch << 8) | type,
 #: type 255 = FIRMWARE_VERSION_TYPE_OFFICIAL (src/lib/version/version.c)
 PX4_VERSIONS = {
+    "1.18": (1 << 24) | (18 << 16) | (0 << 8) | 255,
     "1.15": (1 << 24) | (15 << 16) | (0 << 8) | 255,
     "1.13": (1 << 24) | (13 << 16) | (3 << 8) | 255,
 }
