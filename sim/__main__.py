@@ -29,6 +29,11 @@ simulator on its own ports):
     --no-mocap                        the autopilot alone
     --truth-log FILE                  the true mocap body point as CSV (sim.truth), for
                                       companion report --truth
+    --px4-version 1.18 --px4-link zenoh|both   PX4 v1.18's Zenoh bridge (sim.autopilot.
+                                      zenoh_bridge: /fmu/in, /fmu/out as its zenoh module),
+                                      on the mocap publisher's session unless
+    --px4-zenoh-listen L --px4-zenoh-connect L --px4-zenoh-mode client  give it its own;
+    --px4-zenoh-domain N --px4-zenoh-ns NS   ZENOH_DOMAIN_ID, a topic prefix
     --model M --yaw-deg D --param NAME=VALUE --no-ev-required --fifo-priority N --seed N
     --conditions NAME --without EFFECT,...   the world (default paper: the benchmark's), and
                                       effects switched off by name (sim.scenario.EFFECTS)
@@ -310,6 +315,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         ap_cfg, run = _with_options(*_load_run_config(Path(args.config)), args)
         world = _world(run, ap_cfg, args)
+        _check_px4_link(args, ap_cfg)
     except (ConfigError, ValueError) as exc:
         print(f"python -m sim run: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -327,6 +333,7 @@ def _run(args: argparse.Namespace) -> int:
         environment=Environment(
             Disturbances(world.disturbances, seed=world.seed + 1), world.battery
         ),
+        px4_link=args.px4_link,
     )
     publisher = None
     control = None
@@ -359,6 +366,9 @@ def _run(args: argparse.Namespace) -> int:
                 frame=MocapFrame(run.mocap.frame),
             )
             publisher.start()
+        bridge_where = ""
+        if args.px4_link != "mavlink":
+            bridge_where = _start_px4_zenoh(autopilot, publisher, run, args)
         if run.control_port:
             pub = publisher
             control = ControlServer(
@@ -385,6 +395,7 @@ def _run(args: argparse.Namespace) -> int:
             + " "
             f"(MAVSDK: udpin://127.0.0.1:{ap_cfg.remote_port}); {mocap}; "
             + (f"control on 127.0.0.1:{control.port}; " if control is not None else "")
+            + (f"PX4's Zenoh bridge {bridge_where}; " if bridge_where else "")
             + "Ctrl-C stops",
             flush=True,
         )
@@ -407,6 +418,53 @@ def _run(args: argparse.Namespace) -> int:
             truth_log.stop()
         autopilot.stop()
         print("sim: stopped", flush=True)
+
+
+def _check_px4_link(args: argparse.Namespace, ap_cfg: AutopilotConfig) -> None:
+    """The Zenoh bridge's options make sense together (a configuration error otherwise)."""
+    own = args.px4_zenoh_listen or args.px4_zenoh_connect or args.px4_zenoh_mode
+    if args.px4_link == "mavlink":
+        if own:
+            raise ValueError("--px4-zenoh-* options need --px4-link zenoh or both")
+        return
+    if ap_cfg.px4_version != "1.18":
+        raise ValueError(
+            f"--px4-link {args.px4_link} needs --px4-version 1.18 (PX4's zenoh module ships "
+            f"from v1.17; the autopilot is {ap_cfg.px4_version})"
+        )
+    if args.px4_zenoh_mode == "client" and (args.px4_zenoh_listen or not args.px4_zenoh_connect):
+        raise ValueError("--px4-zenoh-mode client connects to a router: --px4-zenoh-connect "
+                         "tcp/HOST:7447, and listens nowhere")  # fmt: skip
+    if not 0 <= args.px4_zenoh_domain <= 232:
+        raise ValueError(f"--px4-zenoh-domain {args.px4_zenoh_domain} is outside 0..232")
+    from companion.io.px4_zenoh import data_key
+
+    data_key("/fmu/out/vehicle_status", "VehicleStatus", namespace=args.px4_zenoh_ns)
+
+
+def _start_px4_zenoh(autopilot: Any, publisher: Any, run: RunConfig, args: Any) -> str:
+    """Start PX4's Zenoh bridge; where it is, for the start-up line."""
+    from companion.io.zenoh_session import peer_config, session_config
+    from sim.autopilot.zenoh_bridge import PX4ZenohConfig
+
+    common = {"domain_id": args.px4_zenoh_domain, "namespace": args.px4_zenoh_ns}
+    if args.px4_zenoh_mode == "client":
+        conf = session_config("client", connect=args.px4_zenoh_connect)
+        where = f"as a client of {', '.join(args.px4_zenoh_connect)}"
+        cfg = PX4ZenohConfig(zenoh_config=conf, **common)
+    elif args.px4_zenoh_listen or args.px4_zenoh_connect:
+        listen = [args.px4_zenoh_listen] if args.px4_zenoh_listen else []
+        conf = peer_config(listen=listen, connect=args.px4_zenoh_connect)
+        where = f"at {args.px4_zenoh_listen or ', '.join(args.px4_zenoh_connect)}"
+        cfg = PX4ZenohConfig(zenoh_config=conf, **common)
+    elif publisher is not None and publisher.session is not None:
+        cfg = PX4ZenohConfig(session=publisher.session, **common)
+        where = f"on the mocap session {_where(run, args.zenoh_connect)}"
+    else:
+        cfg = PX4ZenohConfig(zenoh_config=_mocap_session(run, args.zenoh_connect), **common)
+        where = _where(run, args.zenoh_connect)
+    autopilot.start_zenoh_bridge(cfg)
+    return where
 
 
 def _parse_value(text: str) -> Any:
@@ -497,7 +555,32 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     r.add_argument("--no-ev-required", action="store_true", help="arm before vision arrives")
     r.add_argument(
-        "--px4-version", choices=("1.15", "1.13"), help="the PX4 the autopilot behaves as"
+        "--px4-version", choices=("1.18", "1.15", "1.13"), help="the PX4 the autopilot behaves as"
+    )
+    r.add_argument(
+        "--px4-link",
+        choices=("mavlink", "zenoh", "both"),
+        default="mavlink",
+        help="mavlink (default); both: PX4 v1.18's Zenoh bridge too (sim.autopilot.zenoh_bridge:"
+        " /fmu/in, /fmu/out); zenoh: the bridge, and MAVLink without offboard setpoints and "
+        "vision (parameters, commands and telemetry stay); needs --px4-version 1.18",
+    )
+    r.add_argument(
+        "--px4-zenoh-listen",
+        help="the bridge's own peer session listens here (default: it shares the mocap "
+        "publisher's session, so it is on the same locator)",
+    )
+    r.add_argument(
+        "--px4-zenoh-connect", action="append", default=[], help="the bridge connects here "
+        "(repeatable; with --px4-zenoh-mode client: the router, as PX4's net.txt)",
+    )  # fmt: skip
+    r.add_argument(
+        "--px4-zenoh-mode", choices=("peer", "client"),
+        help="the bridge's own session: peer, or client of a router (PX4's default mode)",
+    )  # fmt: skip
+    r.add_argument("--px4-zenoh-domain", type=int, default=0, help="ZENOH_DOMAIN_ID (0..232)")
+    r.add_argument(
+        "--px4-zenoh-ns", default="", help="a namespace before /fmu/... (PX4's default: none)"
     )
     r.add_argument("--gcs-port", type=int, help="ground station instance sends here (0: none)")
     r.add_argument("--gcs-local-port", type=int, help="the ground station instance's own port")

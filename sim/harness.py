@@ -251,12 +251,16 @@ def sim_process(
     gcs_port: int = 0,
     router: str | None = None,
     namespace: str | None = None,
+    px4_link: str | None = None,
 ) -> Iterator[SimProcess]:
     """``python -m sim run`` on ``ports`` (all other settings: config/sim/run.toml), ready
     when its control channel answers. With ``zenoh_config`` (a Zenoh JSON5 file, e.g. the
     ``mocap`` user's credentials) its mocap publisher opens that session and connects to
     the service. ``fifo_priority`` overrides run.toml's (the bench keeps its time when the
-    machine is busy)."""
+    machine is busy). ``px4_link`` ``zenoh`` or ``both``: PX4 v1.18's Zenoh bridge on the
+    mocap publisher's session (``px4_version`` 1.18 unless given)."""
+    if px4_link is not None and px4_link != "mavlink" and px4_version is None:
+        px4_version = "1.18"
     cmd = [
         PY, "-m", "sim", "run", "--quiet",
         "--mav-port", str(ports.mav), "--mav-local-port", "0",
@@ -268,6 +272,8 @@ def sim_process(
         cmd += ["--param", f"{k}={v}"]
     if px4_version is not None:
         cmd += ["--px4-version", px4_version]
+    if px4_link is not None:
+        cmd += ["--px4-link", px4_link]
     # the ground station instance only when asked (its fixed port would clash between tests)
     cmd += ["--gcs-port", str(gcs_port), "--gcs-local-port", "0"]
     if mocap_latency_s is not None:

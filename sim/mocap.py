@@ -295,6 +295,12 @@ class MocapPublisher:
             self._release()
             raise
 
+    @property
+    def session(self) -> Any:
+        """The publisher's Zenoh session once started (``None`` for NatNet): PX4's Zenoh
+        bridge of ``sim run`` shares it, so it is on the same locator."""
+        return self._session
+
     def _declare(self) -> None:
         """The Zenoh session and the publisher (plain, or rmw_zenoh's with its node)."""
         assert self._zconf is not None  # start() refuses to start without one or natnet

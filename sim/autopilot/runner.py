@@ -57,6 +57,29 @@ STATUS_EVERY_TICKS = 4
 STATS_EVERY_TICKS = 200
 
 
+#: How the simulated PX4 talks to the companion (``python -m sim run --px4-link``).
+PX4_LINKS = ("mavlink", "zenoh", "both")
+#: What the MAVLink instance ignores with ``px4_link = "zenoh"``: the command paths that
+#: go through PX4's Zenoh bridge (issue 24 item 3)
+ZENOH_ONLY_MAVLINK = frozenset(
+    {
+        "SET_ATTITUDE_TARGET",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "SET_ACTUATOR_CONTROL_TARGET",
+        "VISION_POSITION_ESTIMATE",
+        "ODOMETRY",
+    }
+)
+
+
+def _check_zenoh_version(config: AutopilotConfig) -> None:
+    if config.px4_version in ("1.13", "1.15"):
+        raise ValueError(
+            f"PX4's Zenoh bridge needs px4_version 1.18 (it is {config.px4_version}: "
+            "src/modules/zenoh ships from v1.17)"
+        )
+
+
 def request_realtime(priority: int) -> str:
     """Put the calling thread (and the threads it starts later) on SCHED_FIFO ``priority``:
     the simulated autopilot stands for PX4's own processor, which the companion's load
@@ -89,15 +112,23 @@ class Autopilot:
         inner_loop: tuple[Any, Any, Any] | None = None,
         environment: Environment | None = None,
         px4_zenoh: PX4ZenohConfig | None = None,
+        px4_link: str = "",
     ) -> None:
         """``px4_zenoh``: run PX4's Zenoh bridge too (:mod:`sim.autopilot.zenoh_bridge`;
-        ``px4_version = "1.18"`` only: the module is PX4 v1.17+)."""
+        ``px4_version = "1.18"`` only: the module is PX4 v1.17+), or later with
+        :meth:`start_zenoh_bridge`. ``px4_link`` (:data:`PX4_LINKS`): ``mavlink`` (no
+        bridge), ``both``, or ``zenoh``, where the MAVLink instance keeps its telemetry,
+        parameters and commands but ignores offboard setpoints and vision (counted in
+        ``ignored_messages``): a service that says it flies through Zenoh is seen to
+        (a shim rule; a real PX4 would take both). Default: ``both`` with a bridge, else
+        ``mavlink``."""
         self.config = config or AutopilotConfig()
-        if px4_zenoh is not None and self.config.px4_version in ("1.13", "1.15"):
-            raise ValueError(
-                f"PX4's Zenoh bridge needs px4_version 1.18 (it is {self.config.px4_version}: "
-                "src/modules/zenoh ships from v1.17)"
-            )
+        link = px4_link or ("both" if px4_zenoh is not None else "mavlink")
+        if link not in PX4_LINKS:
+            raise ValueError(f"px4_link {link!r} is not one of {PX4_LINKS}")
+        self.px4_link = link
+        if px4_zenoh is not None:
+            _check_zenoh_version(self.config)
         self.px4_zenoh = px4_zenoh
         self._bridge: ZenohBridge | None = None
         self.told = told or load_vehicle(self.config.vehicle)
@@ -263,14 +294,14 @@ class Autopilot:
                 c0 = time.perf_counter()
                 self._run_commands(now)
                 for msg in link.receive(budget):
-                    v.handle(msg, now)
+                    self._handle(v, msg, now)
                 bridge = self._bridge
                 if bridge is not None:  # PX4's Zenoh bridge: the samples due by now
                     bridge.receive(now)
                 gcs = self._gcs_link
                 if gcs is not None:  # the ground station's instance, polled once a tick
                     for msg in gcs.receive(self.config.max_datagrams_per_tick):
-                        v.handle(msg, now, from_gcs=True)
+                        self._handle(v, msg, now, from_gcs=True)
                 # the tick reads the sensors at the physics time of this deadline (not
                 # at the wake-up time, which is later by the lateness): HIGHRES_IMU and
                 # the truth the mocap reads carry the time the physics state belongs to
@@ -331,9 +362,38 @@ class Autopilot:
                 budget -= link.counters.rx_datagrams - before
                 now = time.monotonic()
                 for msg in msgs:
-                    v.handle(msg, now)
+                    self._handle(v, msg, now)
                 link.flush()
         return max(0, budget)
+
+    def _handle(self, v: PX4Vehicle, msg: Any, now: float, *, from_gcs: bool = False) -> None:
+        """One MAVLink message to the vehicle, unless ``px4_link = "zenoh"`` reserves its
+        kind for the Zenoh bridge (:data:`ZENOH_ONLY_MAVLINK`)."""
+        if self.px4_link == "zenoh":
+            t = msg.get_type()
+            if t in ZENOH_ONLY_MAVLINK:
+                v.ignored_messages[t] = v.ignored_messages.get(t, 0) + 1
+                return
+        v.handle(msg, now, from_gcs=from_gcs)
+
+    def start_zenoh_bridge(self, px4_zenoh: PX4ZenohConfig) -> ZenohBridge:
+        """Start PX4's Zenoh bridge on a running autopilot (``sim run`` shares the mocap
+        publisher's session, which exists only after the autopilot started)."""
+        _check_zenoh_version(self.config)
+        if self._bridge is not None:
+            raise RuntimeError("the Zenoh bridge runs already")
+        bridge = ZenohBridge(self._v(), px4_zenoh, self.faults).start()
+        self.px4_zenoh = px4_zenoh
+
+        def attach() -> None:
+            self._bridge = bridge
+
+        try:
+            self.call(attach)
+        except BaseException:
+            bridge.close()
+            raise
+        return bridge
 
     def _run_commands(self, now: float) -> None:
         due = [t for t in self._timers if t[0] <= now]

@@ -440,3 +440,23 @@ def test_restart_and_link_faults_act_on_the_bridge() -> None:
         time.sleep(0.8)
         assert time.monotonic() - client.latest_t["sensor_combined"] < 0.2
         assert ap.zenoh_counters()["tx_dropped"] > 0
+
+
+def test_sim_run_px4_link_zenoh_on_the_mocap_session() -> None:
+    """``python -m sim run --px4-version 1.18 --px4-link zenoh``: the bridge shares the mocap
+    publisher's session, so a client of the simulator's one locator sees both."""
+    from sim.harness import Ports, sim_process
+
+    ports = Ports()
+    with sim_process(ports, px4_link="zenoh"):
+        session = zenoh.open(peer_config(connect=[tcp_endpoint(ports.zenoh_sim)]))
+        try:
+            client = Client(session).start()
+            wait_for(lambda: client.get("vehicle_status"), 10.0, "vehicle_status from sim run")
+            assert client.get("vehicle_status").arming_state == 1
+            replies = list(session.liveliness().get("@ros2_lv/0/**", timeout=2.0))
+            tokens = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+            assert any("/NN/%/%/px4_" in t for t in tokens)
+            assert any("/MS/%/%/px4_" in t and "%fmu%in%vehicle_command/" in t for t in tokens)
+        finally:
+            session.close()
