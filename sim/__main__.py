@@ -258,7 +258,7 @@ def _where(run: RunConfig, connect: list[str]) -> str:
 
 def _status(autopilot: Any, publisher: Any) -> dict[str, Any]:
     """The control channel's ``status``: the autopilot's status, the true state and the
-    monotonic time it belongs to, the publisher's counters."""
+    monotonic time it belongs to, the publisher's counters (and PX4's Zenoh bridge's)."""
     from sim.autopilot.runner import status_dict
 
     out = status_dict(autopilot.status())
@@ -268,6 +268,8 @@ def _status(autopilot: Any, publisher: Any) -> dict[str, Any]:
     out["v_enu_m_s"] = t.v_enu_m_s.tolist()
     out["R_enu_flu"] = t.R_enu_flu.tolist()
     out["mocap"] = None if publisher is None else dataclasses.asdict(publisher.stats())
+    if autopilot.zenoh_bridge is not None:  # --px4-link zenoh|both: what the bridge moved
+        out["px4_zenoh"] = autopilot.zenoh_counters()
     return out
 
 

@@ -241,7 +241,9 @@ class Autopilot:
     def zenoh_counters(self) -> dict[str, Any]:
         """The Zenoh bridge's counters (empty without one)."""
         b = self._bridge
-        return {} if b is None else b.snapshot()
+        if b is None:
+            return {}
+        return self.call(b.snapshot) if self.running else b.snapshot()
 
     @property
     def physics(self) -> PhysicsModel:

@@ -700,7 +700,8 @@ class ZenohBridge:
         return out
 
     def snapshot(self) -> dict[str, Any]:
-        """The counters (any thread; values copied)."""
+        """The counters, copied (the loop thread, or after it stopped:
+        :meth:`Autopilot.zenoh_counters` asks the loop)."""
         c = self.counters
         with self._lock:
             return {

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import struct
 import threading
 import time
@@ -35,7 +36,8 @@ from sim.harness import TEST_PARAMS, free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
-MODEL = "ideal"
+#: the ideal rigid body (fast); SIM_AUTOPILOT_TEST_MODEL=auto flies JSBSim
+MODEL = os.environ.get("SIM_AUTOPILOT_TEST_MODEL", "ideal")
 TS = get_typestore(Stores.EMPTY)
 for _name, _text in MSG_DEFINITIONS.items():
     TS.register(get_types_from_msg(_text, f"px4_msgs/msg/{_name}"))
@@ -376,7 +378,9 @@ def test_offboard_hover_and_signal_loss(path: str) -> None:
                     continue
                 t_us = client.px4_time_us()
                 if streaming.is_set():
-                    client.send("offboard_control_mode", timestamp=t_us, **flags)
+                    # stamped 1 us after PX4's boot, on purpose: PX4 replaces it with the
+                    # arrival time (uorb_subscriber.hpp fix_timestamp), or this were stale
+                    client.send("offboard_control_mode", timestamp=1, **flags)
                 for topic, values in hover.outputs(odo).items():
                     client.send(topic, timestamp=t_us, timestamp_sample=t_us, **values)
 
@@ -448,7 +452,7 @@ def test_sim_run_px4_link_zenoh_on_the_mocap_session() -> None:
     from sim.harness import Ports, sim_process
 
     ports = Ports()
-    with sim_process(ports, px4_link="zenoh"):
+    with sim_process(ports, px4_link="zenoh") as sim:
         session = zenoh.open(peer_config(connect=[tcp_endpoint(ports.zenoh_sim)]))
         try:
             client = Client(session).start()
@@ -458,5 +462,7 @@ def test_sim_run_px4_link_zenoh_on_the_mocap_session() -> None:
             tokens = [str(r.ok.key_expr) for r in replies if r.ok is not None]
             assert any("/NN/%/%/px4_" in t for t in tokens)
             assert any("/MS/%/%/px4_" in t and "%fmu%in%vehicle_command/" in t for t in tokens)
+            status = sim.status()
+            assert status["px4_zenoh"]["tx"]["vehicle_status"] >= 1, status.get("px4_zenoh")
         finally:
             session.close()
