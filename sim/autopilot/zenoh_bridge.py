@@ -136,8 +136,10 @@ PUBLISH_RATES_HZ: dict[str, float] = {
     "failsafe_flags": 2.0,
     "timesync_status": 1.0,
 }
-#: Published at once when their content changes, too.
+#: Published at once when their content changes, too (looked at every 10 ms: commander's
+#: ``COMMANDER_MONITORING_INTERVAL``, the land detector's 100 Hz).
 ON_CHANGE = ("vehicle_status", "vehicle_land_detected", "failsafe_flags")
+CHANGE_CHECK_PERIOD_S = 0.01
 SUBSCRIBED = (
     "offboard_control_mode", "vehicle_rates_setpoint", "vehicle_torque_setpoint",
     "vehicle_thrust_setpoint", "actuator_motors", "vehicle_visual_odometry",
@@ -225,11 +227,15 @@ class ZenohBridge:
         self._pub_seq: dict[str, int] = {}
         self._next_due: dict[str, float] = {}
         self._last_content: dict[str, tuple[Any, ...]] = {}
+        self._next_change_check_s = -math.inf
         self._boot_count = -1
         self._offboard: dict[str, bool] = {}
         self._last: dict[str, dict[str, object]] = {}
         self.tokens: list[str] = []
         self.zid = ""
+        #: each bridged topic's layout, looked up once (the loop publishes ~600 a second)
+        self._in_layouts = {n: layout(topic(n, Direction.IN).type_name) for n in SUBSCRIBED}
+        self._out_layouts = {n: layout(topic(n, Direction.OUT).type_name) for n in PUBLISHED}
 
     # --- lifecycle -------------------------------------------------------------------------
 
@@ -342,9 +348,8 @@ class ZenohBridge:
 
     def handle(self, name: str, payload: bytes, now_s: float) -> None:
         """One received sample of ``/fmu/in/<name>`` (loop thread)."""
-        t = topic(name, Direction.IN)
         try:
-            values = layout(t.type_name).decode(payload)
+            values = self._in_layouts[name].decode(payload)
         except CdrError as exc:
             _bump(self.counters.rx_rejected, exc.reason)
             return
@@ -509,8 +514,7 @@ class ZenohBridge:
         )
 
     def _put(self, name: str, values: dict[str, object], now_s: float) -> None:
-        t = topic(name, Direction.OUT)
-        payload = layout(t.type_name).encode(values)
+        payload = self._out_layouts[name].encode(values)
         release = self.faults.route(now_s, "tx")
         if release is None:
             self.counters.tx_dropped += 1
@@ -547,8 +551,11 @@ class ZenohBridge:
         while self._tx and self._tx[0][0] <= now_s:
             _, _, name, payload = heapq.heappop(self._tx)
             self._send(name, payload, now_s)
+        check = now_s >= self._next_change_check_s  # commander's 100 Hz loop, not per tick
+        if check:
+            self._next_change_check_s = now_s + CHANGE_CHECK_PERIOD_S
         for name, rate in self.config.rates_hz.items():
-            content = self._content(name, now_s) if name in ON_CHANGE else None
+            content = self._content(name, now_s) if check and name in ON_CHANGE else None
             due = self._next_due.get(name, now_s)
             changed = content is not None and content != self._last_content.get(name)
             if now_s < due and not changed:
