@@ -43,8 +43,9 @@ hand, so where two copies disagree the newer one is followed and the difference 
   ``<zid>`` is the session's 16 id bytes printed ``%02x`` in order (zenoh-pico's
   ``z_id_t``), ``<guid>`` the board's 16-byte ``px4_guid`` (``board_get_px4_guid``), the QoS
   reliable / volatile / keep-last 7 in rmw_zenoh's compact form. Python's ``ZenohId`` prints
-  its bytes reversed with leading zero bytes dropped (uhlc's ``ID`` ``Display``):
-  :func:`zid_hex` turns that into PX4's form.
+  its bytes reversed with leading zero bytes dropped (uhlc's ``ID`` ``Display``: ``{:x}`` of
+  ``u128::from_le_bytes``, ``atolab/uhlc-rs`` ``src/id.rs`` 7a69d2b, whose example prints
+  the bytes ``1a 2b 3c`` as ``3c2b1a``): :func:`zid_hex` turns that into PX4's form.
 * **Attachment** (``rmw_attachment.h`` commit ``ce360f2``; ``publishers/zenoh_publisher.cpp``
   ``publish``): the packed ``RmwAttachment`` of 33 bytes, ``int64 sequence_number`` (pre-
   incremented: 1 for the first sample), ``int64 time`` = ``hrt_absolute_time()`` (PX4's

@@ -6,7 +6,8 @@ file and parameter it follows and the test that proves it, is in the fidelity ta
 PX4's own: :mod:`~sim.autopilot.mode_requirements` (commander ``ModeUtil``),
 :mod:`~sim.autopilot.failsafe` (commander ``failsafe/``), the arming checks and the
 commander state in :mod:`~sim.autopilot.vehicle`, telemetry in
-:mod:`~sim.autopilot.telemetry`, MAVLink input in :mod:`~sim.autopilot.handlers`.
+:mod:`~sim.autopilot.telemetry`, MAVLink input in :mod:`~sim.autopilot.handlers`; with
+``px4_version = "1.18"``, PX4's Zenoh bridge in :mod:`~sim.autopilot.zenoh_bridge`.
 
 ``Autopilot`` (the real-time runner) and ``AutopilotConfig`` are imported lazily, so the
 inner-loop modules of this package (``mixer``, ``rate_control``) load without pymavlink.

@@ -108,6 +108,8 @@ def test_tokens_as_zenoh_cpp_builds_them() -> None:
 
 def test_zid_in_px4_form() -> None:
     # zenoh-pico prints id[0]..id[15]; Python prints the bytes reversed, leading zeros dropped
+    # uhlc-rs src/id.rs (7a69d2b): the id of bytes 1a 2b 3c displays as "3c2b1a"
+    assert zid_hex("3c2b1a") == "1a2b3c" + "00" * 13
     assert zid_hex("f00d") == "0df0" + "00" * 14
     assert zid_hex("1f" + "00" * 15) == "00" * 15 + "1f"
     with pytest.raises(RmwError):
