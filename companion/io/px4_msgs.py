@@ -21,13 +21,17 @@ fixed-size primitives and fixed arrays only, so each layout is one precompiled
 
 PX4's zenoh module deserialises with Cyclone's ``dds_stream_read`` at XCDR1
 (``src/modules/zenoh/subscribers/uorb_subscriber.hpp``, commit ``0148665``), which is this
-layout. Its publisher at the stored commit ``0290a61`` of ``publishers/uorb_publisher.hpp``
-serialises with ``DDSI_RTPS_CDR_ENC_VERSION_2`` under the same XCDR1 header: XCDR2 aligns
-8-byte primitives to 4, which moves the fields after an 8-byte member that XCDR1 would pad
-(of the types here: TimesyncStatus and VehicleStatus; see
-:func:`xcdr2_shifted`). Whether the v1.18 module still does that could not be read (no
-v1.18-tagged copy of that file was at hand): this codec follows XCDR1, what ROS 2 tools and
-the service's decoder expect, and the simulator sends that.
+layout. The only stored copy of ``publishers/uorb_publisher.hpp`` (``0290a61``) is of the
+module's older, pre-attachment era (it constructs ``Zenoh_Publisher(true)``, which the
+attachment-era ``zenoh_publisher.cpp`` no longer has); it serialises with
+``DDSI_RTPS_CDR_ENC_VERSION_2`` under the same XCDR1 header and publishes ``os.m_size``
+bytes, the buffer's capacity. XCDR2 aligns 8-byte primitives to 4, which moves the fields
+after an 8-byte member that XCDR1 would pad (of the types here: TimesyncStatus and
+VehicleStatus; see :func:`xcdr2_shifted`), and the capacity leaves up to
+:data:`PX4_CAPACITY_SLACK` bytes after the message. Whether the v1.18 publisher still does
+either could not be read: this codec follows XCDR1 with at most 3 trailing bytes, what ROS 2
+tools and rosbags read, and the simulator sends that; ``decode(max_trailing_bytes=)`` lets a
+caller accept a capacity-sized payload.
 
 **Codec.** :func:`layout` (cached) gives a :class:`MsgLayout` with ``fields``,
 ``encode(values)`` (missing fields zero, fixed arrays as sequences of exactly their length,
@@ -70,6 +74,11 @@ _HEADER: Final = CDR_LE + b"\x00\x00"
 _HEADER_BYTES: Final = 4
 #: Longest payload :meth:`MsgLayout.decode` looks at beyond the message (padding).
 MAX_TRAILING_BYTES: Final = 3
+#: What an older PX4 publisher sends beyond the message at most (module docstring: its
+#: buffer's capacity, ``4 + sizeof(uORB struct) + CDR_SAFETY_MARGIN 12``; a uORB struct
+#: is at most some 8 bytes of padding larger than its CDR body here), for callers that
+#: choose to accept it.
+PX4_CAPACITY_SLACK: Final = 12 + 16
 
 MSG_DEFINITIONS: Final[dict[str, str]] = {
     "OffboardControlMode": """
@@ -555,9 +564,14 @@ class MsgLayout:
         except struct.error as exc:
             raise CdrError("encode", f"{self.name}: {exc}") from None
 
-    def unpack(self, payload: bytes | bytearray | memoryview) -> tuple[object, ...]:
+    def unpack(
+        self,
+        payload: bytes | bytearray | memoryview,
+        *,
+        max_trailing_bytes: int = MAX_TRAILING_BYTES,
+    ) -> tuple[object, ...]:
         """The flat values of a payload (checked as :meth:`decode` checks it)."""
-        self._check(payload)
+        self._check(payload, max_trailing_bytes)
         return self.struct.unpack_from(payload, _HEADER_BYTES)
 
     def flat(self, values: Mapping[str, object]) -> list[object]:
@@ -586,9 +600,9 @@ class MsgLayout:
         exactly their length, unknown names refused, numbers raw)."""
         return self.pack(*self.flat(values))
 
-    def _check(self, payload: bytes | bytearray | memoryview) -> None:
+    def _check(self, payload: bytes | bytearray | memoryview, max_trailing: int) -> None:
         n = len(payload)
-        if n > self.payload_bytes + MAX_TRAILING_BYTES:
+        if n > self.payload_bytes + max_trailing:
             raise CdrError(
                 "too_large" if n > 4 * self.payload_bytes else "trailing_bytes",
                 f"{n} bytes for a {self.name} of {self.payload_bytes} bytes",
@@ -603,9 +617,17 @@ class MsgLayout:
         if n < self.payload_bytes:
             raise CdrError("truncated", f"{n} bytes, a {self.name} is {self.payload_bytes}")
 
-    def decode(self, payload: bytes | bytearray | memoryview) -> dict[str, object]:
-        """The fields of one payload (strict; module docstring)."""
-        raw = self.unpack(payload)
+    def decode(
+        self,
+        payload: bytes | bytearray | memoryview,
+        *,
+        max_trailing_bytes: int = MAX_TRAILING_BYTES,
+    ) -> dict[str, object]:
+        """The fields of one payload (strict; module docstring). ``max_trailing_bytes``:
+        how many bytes may follow the message (3, XTypes padding, by default; a caller that
+        meets a PX4 sending its buffer's capacity may allow :data:`PX4_CAPACITY_SLACK`
+        more)."""
+        raw = self.unpack(payload, max_trailing_bytes=max_trailing_bytes)
         out: dict[str, object] = {}
         for name, start, count in self._slices:
             out[name] = raw[start] if count is None else tuple(raw[start : start + count])

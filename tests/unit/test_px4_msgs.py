@@ -13,6 +13,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from companion.io.cdr import CdrError
 from companion.io.px4_msgs import (
     MSG_DEFINITIONS,
+    PX4_CAPACITY_SLACK,
     PX4_MSGS_RELEASE,
     layout,
     ros_type,
@@ -155,6 +156,8 @@ def test_decode_is_strict_with_a_reason() -> None:
             lay.decode(bad)
         assert e.value.reason == reason, (len(bad), e.value)
     assert lay.decode(good + bytes(3))["roll"] == 1.0  # XTypes padding, as rosbags accepts
+    # a caller may accept what an older PX4 publisher sends (its buffer's capacity)
+    assert lay.decode(good + bytes(20), max_trailing_bytes=PX4_CAPACITY_SLACK)["roll"] == 1.0
 
 
 def test_fast_path_matches_the_mapping_path() -> None:
