@@ -461,6 +461,12 @@ def test_restart_and_link_faults_act_on_the_bridge() -> None:
         time.sleep(0.8)
         assert time.monotonic() - client.latest_t["sensor_combined"] < 0.2
         assert ap.zenoh_counters()["tx_dropped"] > 0
+        # ... and towards PX4: a command sent in an rx drop is lost (no ack), one after is not
+        ap.drop_link(0.6, "rx")
+        assert client.command(512, 1.0, timeout_s=0.3) is None
+        time.sleep(0.4)
+        assert client.command(512, 1.0).result == 3
+        assert ap.zenoh_counters()["rx_dropped"] >= 1
 
 
 def test_sim_run_px4_link_zenoh_on_the_mocap_session() -> None:
