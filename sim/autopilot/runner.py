@@ -188,7 +188,9 @@ class Autopilot:
                 environment=self._environment,
             )
             if self.px4_zenoh is not None:
-                self._bridge = ZenohBridge(self._vehicle, self.px4_zenoh, self.faults).start()
+                self._bridge = ZenohBridge(self._vehicle, self.px4_zenoh, self.faults)
+                self._bridge.register_params()  # before the loop: nothing else reads them
+                self._bridge.start()
             self._truth = physics.state
             self._stop.clear()
             self._thread = threading.Thread(target=self._run, name="sim.autopilot", daemon=True)
@@ -388,6 +390,7 @@ class Autopilot:
         self.px4_zenoh = px4_zenoh
 
         def attach() -> None:
+            bridge.register_params()  # the loop thread owns the parameters
             self._bridge = bridge
 
         try:

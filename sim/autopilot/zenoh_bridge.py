@@ -73,6 +73,12 @@ vehicle_odometry (local_position) as it changes HIGHRES_IMU, ATTITUDE and LOCAL_
 undeclared, nothing received) and declares everything again at boot. ``stop_heartbeats``
 acts on MAVLink only: PX4's Zenoh bridge sends no heartbeat.
 
+**Parameters** (:data:`ZENOH_PARAMS`): ``ZENOH_ENABLE``, ``ZENOH_DOMAIN_ID`` and the
+``ZENOH_PUB_*`` defaults exist with PX4's defaults and ranges (``companion px4 check`` reads
+them); running the bridge stands for a PX4 with ``ZENOH_ENABLE`` 1 and the configured domain.
+They are ``reboot_required``: after ``restart`` the bridge comes back on the new
+``ZENOH_DOMAIN_ID``, or not at all with ``ZENOH_ENABLE`` 0.
+
 Threading: Zenoh's callbacks only queue ``(release time, topic, payload)``; the autopilot's
 loop thread takes them (:meth:`ZenohBridge.receive`) and publishes (:meth:`publish_due`)
 between ticks, so the vehicle is only touched by its own thread.
@@ -108,9 +114,21 @@ from companion.io.px4_zenoh import (
 from sim.autopilot import mode_requirements as mreq
 from sim.autopilot.faults import LinkFaults
 from sim.autopilot.modes import FlightMode
+from sim.autopilot.params import ParamSpec
 from sim.autopilot.position_control import PositionSetpoint
 from sim.autopilot.setpoints import OffboardSetpoint
 
+#: The zenoh module's parameters (``module.yaml``: ZENOH_ENABLE; ``zenoh_params.yaml``: the
+#: others), PX4's defaults and ranges; all ``reboot_required``. ``ZENOH_PUB_REL`` is kept for
+#: ``companion px4 check`` but not applied (the Python publisher's reliability is Zenoh's).
+ZENOH_PARAMS = (
+    ParamSpec("ZENOH_ENABLE", 0, 0, 1, is_int=True, doc="start the zenoh module (reboot)"),
+    ParamSpec("ZENOH_DOMAIN_ID", 0, 0, 232, is_int=True, doc="rmw_zenoh domain id (reboot)"),
+    ParamSpec("ZENOH_PUB_CC", 0, 0, 1, is_int=True, doc="publisher congestion: 0 drop 1 block"),
+    ParamSpec("ZENOH_PUB_REL", 1, 0, 1, is_int=True, doc="publisher: 0 reliable 1 best effort"),
+    ParamSpec("ZENOH_PUB_EXPR", 0, 0, 1, is_int=True, doc="publisher express mode"),
+    ParamSpec("ZENOH_PUB_PRIO", 5, 1, 7, is_int=True, doc="publisher priority (5: data)"),
+)
 #: The GUID the bridge announces (``board_get_px4_guid``; SITL has a fixed one per instance).
 DEFAULT_GUID = bytes.fromhex("00015349" + "4d00" * 6)
 #: VehicleCommand ids (px4_msgs ``VehicleCommand.msg``)
@@ -233,6 +251,8 @@ class ZenohBridge:
         self._last: dict[str, dict[str, object]] = {}
         self.tokens: list[str] = []
         self.zid = ""
+        #: ``ZENOH_DOMAIN_ID`` as the module read it at its (re)start
+        self.domain_id = config.domain_id
         #: each bridged topic's layout, looked up once (the loop publishes ~600 a second)
         self._in_layouts = {n: layout(topic(n, Direction.IN).type_name) for n in SUBSCRIBED}
         self._out_layouts = {n: layout(topic(n, Direction.OUT).type_name) for n in PUBLISHED}
@@ -246,6 +266,24 @@ class ZenohBridge:
         self._declare()
         return self
 
+    def register_params(self) -> None:
+        """(before the loop, or in it) The module's parameters in the vehicle's store
+        (:data:`ZENOH_PARAMS`, PX4's defaults), set as a user who runs the bridge has them:
+        ``ZENOH_ENABLE`` 1 and ``ZENOH_DOMAIN_ID`` the configured domain. Both are read
+        again at each reboot (``reboot_required``): 0 keeps the bridge off the network."""
+        params = self.vehicle.params
+        for spec in ZENOH_PARAMS:
+            if spec.name not in params:
+                params.register(spec)
+        params.set("ZENOH_ENABLE", 1.0, force=True)
+        params.set("ZENOH_DOMAIN_ID", float(self.config.domain_id), force=True)
+
+    def _param(self, name: str) -> float:
+        params = self.vehicle.params
+        if name in params:
+            return float(params.get(name))
+        return next(s.default for s in ZENOH_PARAMS if s.name == name)
+
     def close(self) -> None:
         self._undeclare()
         if self._own_session and self._session is not None:
@@ -256,7 +294,9 @@ class ZenohBridge:
     def _key(self, name: str, direction: Direction) -> tuple[str, str]:
         t = topic(name, direction)
         c = self.config
-        return t.topic, data_key(t.topic, t.type_name, domain_id=c.domain_id, namespace=c.namespace)
+        return t.topic, data_key(
+            t.topic, t.type_name, domain_id=self.domain_id, namespace=c.namespace
+        )
 
     def _declare(self) -> None:
         """``ZENOH::setupTopics``: the node token, then each subscriber with its ``MS``
@@ -271,28 +311,28 @@ class ZenohBridge:
             self._declared.append(s.declare_subscriber(key, self._callback(name)))
             tok = topic_token(
                 self.zid, c.guid, t.topic, t.type_name, Direction.IN,
-                domain_id=c.domain_id, namespace=c.namespace,
+                domain_id=self.domain_id, namespace=c.namespace,
             )  # fmt: skip
             tokens.append(tok)
             self._declared.append(liveliness.declare_token(tok))
         for name in PUBLISHED:
             t = topic(name, Direction.OUT)
             _, key = self._key(name, Direction.OUT)
-            opts = dict(t.options)
-            cc = (
-                zenoh.CongestionControl.BLOCK
-                if opts.get("cc") == "block"
-                else zenoh.CongestionControl.DROP
+            opts = dict(t.options)  # dds_topics.yaml's, else ZENOH_PUB_CC / ZENOH_PUB_EXPR
+            block = opts["cc"] == "block" if "cc" in opts else self._param("ZENOH_PUB_CC") == 1
+            express = (
+                opts["express"] == "true"
+                if "express" in opts
+                else self._param("ZENOH_PUB_EXPR") == 1
             )
-            pub = s.declare_publisher(
-                key, congestion_control=cc, express=opts.get("express") == "true"
-            )
+            cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+            pub = s.declare_publisher(key, congestion_control=cc, express=express)
             self._declared.append(pub)
             self._publishers[name] = pub
             self._pub_seq[name] = 0  # zenoh_publisher.cpp: pre-incremented, 1 first
             tok = topic_token(
                 self.zid, c.guid, t.topic, t.type_name, Direction.OUT,
-                domain_id=c.domain_id, namespace=c.namespace,
+                domain_id=self.domain_id, namespace=c.namespace,
             )  # fmt: skip
             tokens.append(tok)
             self._declared.append(liveliness.declare_token(tok))
@@ -544,6 +584,9 @@ class ZenohBridge:
                 self._tx.clear()
             return
         if not self._declared:
+            if self._param("ZENOH_ENABLE") < 1:
+                return  # rcS starts the module only with ZENOH_ENABLE
+            self.domain_id = int(self._param("ZENOH_DOMAIN_ID"))
             self._declare()
         if v.boot_count != self._boot_count:
             self._boot_count = v.boot_count

@@ -489,3 +489,33 @@ def test_sim_run_px4_link_zenoh_on_the_mocap_session() -> None:
             assert status["px4_zenoh"]["tx"]["vehicle_status"] >= 1, status.get("px4_zenoh")
         finally:
             session.close()
+
+
+def test_zenoh_parameters_take_effect_at_the_next_boot() -> None:
+    """``ZENOH_DOMAIN_ID`` and ``ZENOH_ENABLE`` are ``reboot_required`` (zenoh_params.yaml,
+    module.yaml): a new domain shows after a restart, ``ZENOH_ENABLE`` 0 keeps PX4 off."""
+    with rig() as (ap, client):
+        assert ap.get_param("ZENOH_ENABLE") == 1 and ap.get_param("ZENOH_DOMAIN_ID") == 0
+
+        def tokens(domain: int) -> list[str]:
+            live = client.session.liveliness().get(f"@ros2_lv/{domain}/**", timeout=1.0)
+            return [str(r.ok.key_expr) for r in live if r.ok is not None]
+
+        ap.set_param("ZENOH_DOMAIN_ID", 5)
+        time.sleep(0.3)
+        assert not tokens(5) and tokens(0)  # not before a reboot
+        ap.restart(downtime_s=0.5)
+        wait_for(lambda: any("/MP/" in t and "%fmu%out%vehicle_status/" in t for t in tokens(5)),
+                 5.0, "PX4's tokens in domain 5 after the reboot")  # fmt: skip
+        got = threading.Event()
+        sub = client.session.declare_subscriber(
+            "5/fmu/out/vehicle_status/px4_msgs::msg::dds_::VehicleStatus_/*", lambda s: got.set()
+        )
+        try:
+            assert got.wait(3.0), "vehicle_status on domain 5's key"
+        finally:
+            sub.undeclare()
+        ap.set_param("ZENOH_ENABLE", 0)
+        ap.restart(downtime_s=0.5)
+        time.sleep(1.5)
+        assert not tokens(5) and not [t for t in tokens(0) if "px4_" in t]
