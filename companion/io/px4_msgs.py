@@ -5,9 +5,9 @@
 below are those files with comments dropped and only the constants the project uses kept;
 every field, its type and array size is as there, in the same order (CDR order is the
 ``.msg`` order, not the uORB struct's). Compared once with the fetched px4_msgs (README,
-"PX4's Zenoh bridge"): field lists identical for all sixteen types. Where ``release/1.15``
-differs (same comparison, fields only) it is noted in :data:`DIFFERS_IN_1_15`; the other
-thirteen types have the same fields in 1.15. Constants do not enter the REP-2016 type
+"PX4's Zenoh bridge"): field lists identical for all seventeen types. Where ``release/1.15``
+differs (same comparison, fields only) it is noted in :data:`DIFFERS_IN_1_15` (four
+types); the other thirteen have the same fields in 1.15. Constants do not enter the REP-2016 type
 hash (rosbags' ``hash_rihs01`` gives the same hash with or without them), so the trimmed
 definitions hash as px4_msgs' own do; ``tests/unit/test_px4_msgs.py`` checks it.
 
@@ -15,7 +15,7 @@ definitions hash as px4_msgs' own do; ``tests/unit/test_px4_msgs.py`` checks it.
 ``00 01 00 00`` (:mod:`companion.io.cdr` explains the header), every primitive aligned to its
 own size relative to the body (byte 4), no padding after the last field (what rosbags and
 Fast-CDR write; up to 3 trailing padding bytes are accepted on decode, as
-:func:`companion.io.cdr.decode_pose_stamped` accepts them). All sixteen messages are flat:
+:func:`companion.io.cdr.decode_pose_stamped` accepts them). All seventeen messages are flat:
 fixed-size primitives and fixed arrays only, so each layout is one precompiled
 ``struct.Struct`` and the payload size is fixed (:attr:`MsgLayout.payload_bytes`).
 
@@ -401,6 +401,13 @@ float32 hagl_min
 float32 hagl_max_z
 float32 hagl_max_xy
 """,
+    "VehicleAttitudeSetpoint": """
+uint32 MESSAGE_VERSION = 1
+uint64 timestamp
+float32 yaw_sp_move_rate
+float32[4] q_d
+float32[3] thrust_body
+""",
     "TrajectorySetpoint": """
 uint32 MESSAGE_VERSION = 0
 uint64 timestamp
@@ -427,6 +434,10 @@ DIFFERS_IN_1_15: Final[dict[str, str]] = {
         "fd_alt_loss, navigator_failure, parachute_unhealthy, remote_id_unhealthy, "
         "gnss_lost; has local_position_accuracy_low (1.18: position_accuracy_low); the fd_* "
         "flags sit after the geofence/mission flags"
+    ),
+    "VehicleAttitudeSetpoint": (
+        "1.15 has float32 roll_body, pitch_body, yaw_body before yaw_sp_move_rate and bool "
+        "reset_integral, fw_control_yaw_wheel after thrust_body (MESSAGE_VERSION 1 in 1.18)"
     ),
     "VehicleLocalPosition": (
         "1.15 has dist_bottom before dist_bottom_valid, no dist_bottom_var, "

@@ -132,6 +132,7 @@ _HASH_HEX: Final[dict[str, str]] = {
     "TimesyncStatus": "e41cb05a033818ad8025bcc7b2a06ab536cb2f93f9d1f31362c2f9bcc641f161",
     "VehicleLocalPosition": "690ad535169297241c696494adbd98bbdc45566645026fe7963513a29a1bf144",
     "TrajectorySetpoint": "9a7deb0cb7db5e52b441169a284b90188c4efdf06b302d55cb1db33ca0358c1a",
+    "VehicleAttitudeSetpoint": "1bf34f1b39335df0e67678885ffd21bfb08bb26f97eaf36a94e8fc5083d5c163",
 }  # fmt: skip
 TYPE_HASHES: Final[dict[str, str]] = {k: f"RIHS01_{v}" for k, v in _HASH_HEX.items()}
 
@@ -253,7 +254,7 @@ USED_OUT: Final = (
 USED_IN: Final = (
     "offboard_control_mode", "vehicle_rates_setpoint", "vehicle_torque_setpoint",
     "vehicle_thrust_setpoint", "actuator_motors", "vehicle_visual_odometry",
-    "vehicle_command", "trajectory_setpoint",
+    "vehicle_command", "trajectory_setpoint", "vehicle_attitude_setpoint",
 )  # fmt: skip
 
 

@@ -23,8 +23,10 @@ EKF2's buffer drops it.
 
 **Offboard** (commander ``ModeUtil/control_mode.cpp`` for ``NAVIGATION_STATE_OFFBOARD``, in
 this priority): ``position``, ``velocity`` or ``acceleration`` -> position control from the
-last ``trajectory_setpoint`` (NaN fields uncontrolled); ``attitude`` -> not emulated (the
-bridge does not subscribe ``vehicle_attitude_setpoint``: counted in ``ignored``);
+last ``trajectory_setpoint`` (NaN fields uncontrolled); ``attitude`` -> the attitude
+controller from the last ``vehicle_attitude_setpoint`` (``q_d``, thrust ``-thrust_body[2]``;
+``yaw_sp_move_rate``, a yaw rate about world down in ``mc_att_control``, is added as a body
+z-rate feed-forward: the same at small tilt);
 ``body_rate`` -> the rate controller from the last ``vehicle_rates_setpoint`` (a NaN axis
 holds the current rate, as ``MulticopterRateControl`` does; thrust ``-thrust_body[2]``);
 ``thrust_and_torque`` -> the rate controller off, the last ``vehicle_torque_setpoint`` and
@@ -161,7 +163,7 @@ CHANGE_CHECK_PERIOD_S = 0.01
 SUBSCRIBED = (
     "offboard_control_mode", "vehicle_rates_setpoint", "vehicle_torque_setpoint",
     "vehicle_thrust_setpoint", "actuator_motors", "vehicle_visual_odometry",
-    "vehicle_command", "trajectory_setpoint",
+    "vehicle_command", "trajectory_setpoint", "vehicle_attitude_setpoint",
 )  # fmt: skip
 PUBLISHED = (*PUBLISH_RATES_HZ, "vehicle_command_ack")
 #: nav states a command cannot ask for (``FlightMode``: no mode number of their own)
@@ -419,6 +421,7 @@ class ZenohBridge:
             "vehicle_thrust_setpoint": ("xyz",),
             "actuator_motors": ("control",),
             "trajectory_setpoint": ("position", "velocity", "yaw"),
+            "vehicle_attitude_setpoint": ("q_d", "thrust_body"),
         }[name]
         flat: list[float] = []
         for f in fields:
@@ -451,7 +454,18 @@ class ZenohBridge:
             )  # fmt: skip
             v.sp = OffboardSetpoint("position", now_s, position=sp)
         elif f["attitude"]:
-            _bump(self.counters.ignored, "attitude flag (vehicle_attitude_setpoint)")
+            att = self._last.get("vehicle_attitude_setpoint")
+            if att is None:
+                return  # nothing to fly yet
+            q = np.array(att["q_d"], dtype=float)
+            n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else math.nan
+            thrust = -_f(att["thrust_body"][2])  # type: ignore[index]
+            if not (math.isfinite(n) and n > 0.5 and math.isfinite(thrust)):
+                v.rejected_setpoints += 1
+                return
+            yaw_ff = _f(att["yaw_sp_move_rate"])
+            ff = np.array([0.0, 0.0, yaw_ff if math.isfinite(yaw_ff) else 0.0])
+            v.sp = OffboardSetpoint("attitude", now_s, ff, q / n, min(1.0, max(0.0, thrust)))
         elif f["body_rate"]:
             rs = self._last.get("vehicle_rates_setpoint", {})
             _, _, omega = v.attitude()

@@ -51,6 +51,7 @@ IN_TYPES = {
     "vehicle_visual_odometry": "VehicleOdometry",
     "vehicle_command": "VehicleCommand",
     "trajectory_setpoint": "TrajectorySetpoint",
+    "vehicle_attitude_setpoint": "VehicleAttitudeSetpoint",
 }
 OUT_TYPES = {
     "vehicle_odometry": "VehicleOdometry",
@@ -349,16 +350,25 @@ class Hover:
     def __init__(self, path: str, hover_thrust: float, z_ref: float) -> None:
         self.path, self.hover, self.z_ref = path, hover_thrust, z_ref
         self.mix = px4_allocation(load_vehicle(AutopilotConfig().vehicle)).mix_norm
+        self.iz = 0.0  # altitude integral: what a slow test loop loses in thrust
 
     def outputs(self, odo: Any) -> dict[str, dict[str, Any]]:
         x, y, z = (float(c) for c in odo.position)
         vx, vy, vz = (float(c) for c in odo.velocity)
         roll, pitch, yaw = _attitude(odo.q)
-        thrust = self.hover + 0.25 * (z - self.z_ref) + 0.15 * vz
+        if z < -0.3:  # airborne
+            self.iz = max(-0.2, min(0.2, self.iz + 0.01 * 0.3 * (z - self.z_ref)))
+        thrust = self.hover + 0.25 * (z - self.z_ref) + 0.15 * vz + self.iz
         thrust = min(0.9, max(0.05, thrust))
         pitch_sp = max(-0.3, min(0.3, 0.25 * x + 0.35 * vx))
         roll_sp = max(-0.3, min(0.3, -0.25 * y - 0.35 * vy))
         rates = (6.0 * (roll_sp - roll), 6.0 * (pitch_sp - pitch), -2.0 * yaw)
+        if self.path == "attitude":  # q_d of (roll_sp, pitch_sp, yaw 0), ZYX
+            cr, sr = math.cos(roll_sp / 2), math.sin(roll_sp / 2)
+            cp, sp = math.cos(pitch_sp / 2), math.sin(pitch_sp / 2)
+            q_d = [cr * cp, sr * cp, cr * sp, -sr * sp]
+            att = {"q_d": q_d, "yaw_sp_move_rate": 0.0, "thrust_body": [0.0, 0.0, -thrust]}
+            return {"vehicle_attitude_setpoint": att}
         if self.path == "body_rate":
             return {"vehicle_rates_setpoint": {
                 "roll": rates[0], "pitch": rates[1], "yaw": rates[2],
@@ -375,7 +385,7 @@ class Hover:
         return {"actuator_motors": {"control": control + [math.nan] * (12 - len(control))}}
 
 
-@pytest.mark.parametrize("path", ["body_rate", "thrust_and_torque", "direct_actuator"])
+@pytest.mark.parametrize("path", ["attitude", "body_rate", "thrust_and_torque", "direct_actuator"])
 def test_offboard_hover_and_signal_loss(path: str) -> None:
     with rig() as (ap, client), Vision(ap, client):
         wait_for(lambda: client.get("vehicle_local_position").xy_valid, 5.0, "vision fused")
@@ -410,18 +420,24 @@ def test_offboard_hover_and_signal_loss(path: str) -> None:
                      "in Offboard")  # fmt: skip
             wait_for(lambda: float(client.get("vehicle_odometry").position[2]) < -0.8, 10.0,
                      "climbed to 1 m")  # fmt: skip
-            time.sleep(3.0)  # hover
-            odo = client.get("vehicle_odometry")
+            time.sleep(2.0)  # hover, then look at the last second's mean
+            zs, xys = [], []
+            for _ in range(20):
+                p = [float(c) for c in client.get("vehicle_odometry").position]
+                zs.append(p[2])
+                xys.append(math.hypot(p[0], p[1]))
+                time.sleep(0.05)
             # a test-side controller at 100 Hz over Zenoh on a shared VM: loose bounds
-            assert abs(float(odo.position[2]) + 1.0) < 0.4, odo.position
-            assert math.hypot(float(odo.position[0]), float(odo.position[1])) < 0.8, odo.position
+            assert abs(sum(zs) / len(zs) + 1.0) < 0.35, zs
+            assert max(xys) < 0.8, xys
             st = client.get("vehicle_status")
             assert st.nav_state == NAV_OFFBOARD and st.arming_state == 2
             kinds = {k for _, k, _ in ap.setpoint_log(time.monotonic() - 1.0)}
             assert kinds <= {"vehicle_rates_setpoint", "vehicle_torque_setpoint",
-                             "vehicle_thrust_setpoint", "actuator_motors"} and kinds  # fmt: skip
+                             "vehicle_thrust_setpoint", "actuator_motors",
+                             "vehicle_attitude_setpoint"} and kinds  # fmt: skip
             assert ap.status().offboard_setpoint == {
-                "body_rate": "rates", "thrust_and_torque": "actuators",
+                "attitude": "attitude", "body_rate": "rates", "thrust_and_torque": "actuators",
                 "direct_actuator": "motors"}[path]  # fmt: skip
             # the signal: offboard_control_mode stops (the setpoints keep coming)
             t_lost = time.monotonic()
@@ -430,7 +446,8 @@ def test_offboard_hover_and_signal_loss(path: str) -> None:
                      "COM_OBL_RC_ACT 4: Land")  # fmt: skip
             dt = time.monotonic() - t_lost
             assert 0.5 - 0.05 <= dt <= 0.5 + 1.0, dt  # COM_OF_LOSS_T 0.5 s, from arrival
-            assert client.get("failsafe_flags").offboard_control_signal_lost is True
+            wait_for(lambda: client.get("failsafe_flags").offboard_control_signal_lost, 1.0,
+                     "failsafe_flags: offboard signal lost")  # fmt: skip
             assert client.get("vehicle_status").failsafe is True
         finally:
             stop.set()
