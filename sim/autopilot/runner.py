@@ -35,6 +35,7 @@ from sim.autopilot.link import MavlinkLink
 from sim.autopilot.modes import FlightMode
 from sim.autopilot.settings import AutopilotConfig
 from sim.autopilot.vehicle import AutopilotStatus, PX4Vehicle
+from sim.autopilot.zenoh_bridge import PX4ZenohConfig, ZenohBridge
 from sim.disturbances import Environment
 from sim.physics import make_physics, physics_name
 from sim.vehicle import PhysicsModel, TrueVehicle
@@ -54,6 +55,29 @@ STATUS_EVERY_TICKS = 4
 #: ... and its timing percentiles (over the last 4000 ticks) recomputed this rarely (they
 #: cost 17 % of a core at 100 Hz, measured with py-spy)
 STATS_EVERY_TICKS = 200
+
+
+#: How the simulated PX4 talks to the companion (``python -m sim run --px4-link``).
+PX4_LINKS = ("mavlink", "zenoh", "both")
+#: What the MAVLink instance ignores with ``px4_link = "zenoh"``: the command paths that
+#: go through PX4's Zenoh bridge (issue 24 item 3)
+ZENOH_ONLY_MAVLINK = frozenset(
+    {
+        "SET_ATTITUDE_TARGET",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "SET_ACTUATOR_CONTROL_TARGET",
+        "VISION_POSITION_ESTIMATE",
+        "ODOMETRY",
+    }
+)
+
+
+def _check_zenoh_version(config: AutopilotConfig) -> None:
+    if config.px4_version in ("1.13", "1.15"):
+        raise ValueError(
+            f"PX4's Zenoh bridge needs px4_version 1.18 (it is {config.px4_version}: "
+            "src/modules/zenoh ships from v1.17)"
+        )
 
 
 def request_realtime(priority: int) -> str:
@@ -87,8 +111,26 @@ class Autopilot:
         told: VehicleParams | None = None,
         inner_loop: tuple[Any, Any, Any] | None = None,
         environment: Environment | None = None,
+        px4_zenoh: PX4ZenohConfig | None = None,
+        px4_link: str = "",
     ) -> None:
+        """``px4_zenoh``: run PX4's Zenoh bridge too (:mod:`sim.autopilot.zenoh_bridge`;
+        ``px4_version = "1.18"`` only: the module is PX4 v1.17+), or later with
+        :meth:`start_zenoh_bridge`. ``px4_link`` (:data:`PX4_LINKS`): ``mavlink`` (no
+        bridge), ``both``, or ``zenoh``, where the MAVLink instance keeps its telemetry,
+        parameters and commands but ignores offboard setpoints and vision (counted in
+        ``ignored_messages``): a service that says it flies through Zenoh is seen to
+        (a shim rule; a real PX4 would take both). Default: ``both`` with a bridge, else
+        ``mavlink``."""
         self.config = config or AutopilotConfig()
+        link = px4_link or ("both" if px4_zenoh is not None else "mavlink")
+        if link not in PX4_LINKS:
+            raise ValueError(f"px4_link {link!r} is not one of {PX4_LINKS}")
+        self.px4_link = link
+        if px4_zenoh is not None:
+            _check_zenoh_version(self.config)
+        self.px4_zenoh = px4_zenoh
+        self._bridge: ZenohBridge | None = None
         self.told = told or load_vehicle(self.config.vehicle)
         self.true_vehicle = true_vehicle or TrueVehicle.paper(self.told)
         self._physics = physics
@@ -145,6 +187,10 @@ class Autopilot:
                 gcs_link=self._gcs_link,
                 environment=self._environment,
             )
+            if self.px4_zenoh is not None:
+                self._bridge = ZenohBridge(self._vehicle, self.px4_zenoh, self.faults)
+                self._bridge.register_params()  # before the loop: nothing else reads them
+                self._bridge.start()
             self._truth = physics.state
             self._stop.clear()
             self._thread = threading.Thread(target=self._run, name="sim.autopilot", daemon=True)
@@ -168,6 +214,9 @@ class Autopilot:
             if link is not None:
                 link.close()
         self._link = self._gcs_link = None
+        if self._bridge is not None:
+            self._bridge.close()
+            self._bridge = None
         self._ready.clear()
 
     def __enter__(self) -> Autopilot:
@@ -185,6 +234,18 @@ class Autopilot:
         if self._link is None:
             raise RuntimeError("autopilot not started")
         return self._link.local_address
+
+    @property
+    def zenoh_bridge(self) -> ZenohBridge | None:
+        """PX4's Zenoh bridge, when it runs (``px4_zenoh``)."""
+        return self._bridge
+
+    def zenoh_counters(self) -> dict[str, Any]:
+        """The Zenoh bridge's counters (empty without one)."""
+        b = self._bridge
+        if b is None:
+            return {}
+        return self.call(b.snapshot) if self.running else b.snapshot()
 
     @property
     def physics(self) -> PhysicsModel:
@@ -237,15 +298,20 @@ class Autopilot:
                 c0 = time.perf_counter()
                 self._run_commands(now)
                 for msg in link.receive(budget):
-                    v.handle(msg, now)
+                    self._handle(v, msg, now)
+                bridge = self._bridge
+                if bridge is not None:  # PX4's Zenoh bridge: the samples due by now
+                    bridge.receive(now)
                 gcs = self._gcs_link
                 if gcs is not None:  # the ground station's instance, polled once a tick
                     for msg in gcs.receive(self.config.max_datagrams_per_tick):
-                        v.handle(msg, now, from_gcs=True)
+                        self._handle(v, msg, now, from_gcs=True)
                 # the tick reads the sensors at the physics time of this deadline (not
                 # at the wake-up time, which is later by the lateness): HIGHRES_IMU and
                 # the truth the mocap reads carry the time the physics state belongs to
                 v.tick(deadline, period)
+                if bridge is not None:
+                    bridge.publish_due(deadline)
                 link.flush()
                 if gcs is not None:
                     gcs.flush()
@@ -300,9 +366,39 @@ class Autopilot:
                 budget -= link.counters.rx_datagrams - before
                 now = time.monotonic()
                 for msg in msgs:
-                    v.handle(msg, now)
+                    self._handle(v, msg, now)
                 link.flush()
         return max(0, budget)
+
+    def _handle(self, v: PX4Vehicle, msg: Any, now: float, *, from_gcs: bool = False) -> None:
+        """One MAVLink message to the vehicle, unless ``px4_link = "zenoh"`` reserves its
+        kind for the Zenoh bridge (:data:`ZENOH_ONLY_MAVLINK`)."""
+        if self.px4_link == "zenoh":
+            t = msg.get_type()
+            if t in ZENOH_ONLY_MAVLINK:
+                v.ignored_messages[t] = v.ignored_messages.get(t, 0) + 1
+                return
+        v.handle(msg, now, from_gcs=from_gcs)
+
+    def start_zenoh_bridge(self, px4_zenoh: PX4ZenohConfig) -> ZenohBridge:
+        """Start PX4's Zenoh bridge on a running autopilot (``sim run`` shares the mocap
+        publisher's session, which exists only after the autopilot started)."""
+        _check_zenoh_version(self.config)
+        if self._bridge is not None:
+            raise RuntimeError("the Zenoh bridge runs already")
+        bridge = ZenohBridge(self._v(), px4_zenoh, self.faults).start()
+        self.px4_zenoh = px4_zenoh
+
+        def attach() -> None:
+            bridge.register_params()  # the loop thread owns the parameters
+            self._bridge = bridge
+
+        try:
+            self.call(attach)
+        except BaseException:
+            bridge.close()
+            raise
+        return bridge
 
     def _run_commands(self, now: float) -> None:
         due = [t for t in self._timers if t[0] <= now]
