@@ -155,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     changes: dict[str, Any] = {}
     if (args.controller, args.path) != ("paper", "rates"):
         changes["control"] = {"controller": args.controller, "command_path": args.path}
+    if args.path == "actuators":  # no PX4 flies it over MAVLink: the simulator's test mode
+        changes["debug"] = {"nonpx4_actuator_path": True}
     vehicle: dict[str, Any] = {}
     if args.vehicle != "quadro_xl":
         own_gains = (ROOT / "config" / "gains" / f"{args.vehicle}.toml").exists()
@@ -175,8 +177,11 @@ def main(argv: list[str] | None = None) -> int:
     if changes:
         cfg = write_service_config(work / "companion.toml", changes)
     ok = False
-    # the actuator path exists on PX4 1.13 only: the simulator is that PX4 for it
-    sim_args = ["--px4-version", "1.13"] if args.path == "actuators" else []
+    # the actuator path: PX4 1.13's message, in the simulator's non-PX4 test mode (a real 1.13
+    # sets no offboard flag for it; on current PX4 it is PX4's Zenoh bridge's)
+    sim_args = (
+        ["--px4-version", "1.13", "--nonpx4-actuator-offboard"] if args.path == "actuators" else []
+    )
     if args.vehicle != "quadro_xl":
         sim_args += ["--vehicle", args.vehicle]
     truth = work / "truth.csv"  # the simulator's truth, to score the flight against it too

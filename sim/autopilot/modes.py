@@ -22,7 +22,10 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+
+from companion.frames import Mat3, Vec3
 
 # --- PX4 custom mode encoding ---------------------------------------------------------------
 
@@ -227,6 +230,7 @@ class LandDetectorParams:
 #: ground contact needs one in the climb-rate-controlled modes; the shim's threshold)
 IN_DESCEND_VZ_M_S = 0.3
 FREEFALL_SPECIFIC_FORCE_M_S2 = 2.0  # MulticopterLandDetector::_get_freefall_state
+FREEFALL_G_M_S2 = 9.80665  # standard gravity (companion.config.GRAVITY_M_S2)
 FREEFALL_TRIGGER_S = 0.3  # FREEFALL_TRIGGER_TIME_US
 LOW_THRUST_OF_RANGE = 0.3  # ground contact: thrust within 30 % of [MPC_THR_MIN, hover]
 #: ... relaxed to 60 % while the hover-thrust estimate is valid (_get_ground_contact_state)
@@ -498,3 +502,51 @@ class HoverThrustEstimator:
         if not self.valid:
             ok = ok and ratio < 1.0
         self._valid_hyst.update(ok, t_s)
+
+
+def detect_landing(
+    ld: LandDetector,
+    hte: HoverThrustEstimator,
+    now_s: float,
+    param: Callable[[str], float],
+    climb_rate_descend: tuple[bool, bool],
+    *,
+    armed: bool,
+    thrust_norm: float,
+    v_ned_m_s: Vec3,
+    omega_frd_rad_s: Vec3,
+    a_ned_m_s2: Vec3,
+    R_ned_frd: Mat3,
+    height_m: float,
+) -> bool:
+    """One tick of PX4's hover-thrust estimator, then of its land detector (the vehicle's
+    estimate, ``param``: PX4 parameter values, ``climb_rate_descend``: the mode's climb-rate
+    control and commanded descent); returns whether the vehicle is landed."""
+    thrust = thrust_norm if armed else 0.0
+    vel = (float(v_ned_m_s[0]), float(v_ned_m_s[1]), float(v_ned_m_s[2]))
+    ax, ay, az = (float(c) for c in a_ned_m_s2)
+    hover = param("MPC_THR_HOVER")
+    hte.update(
+        now_s,
+        armed=armed,
+        landed=ld.landed,
+        height_m=height_m,
+        a_up_m_s2=-az,
+        thrust_up_norm=thrust * float(R_ned_frd[2, 2]),  # body -z thrust along world up
+        v_ned_m_s=vel,
+        hover_thrust_param=hover,
+    )
+    return ld.update(
+        now_s,
+        vel,
+        (float(omega_frd_rad_s[0]), float(omega_frd_rad_s[1]), float(omega_frd_rad_s[2])),
+        thrust,
+        hover,
+        min_thrust_norm=param("MPC_THR_MIN"),
+        manual_min_thrust_norm=param("MPC_MANTHR_MIN"),
+        climb_rate_control=climb_rate_descend[0],
+        in_descend=climb_rate_descend[1],
+        specific_force_m_s2=math.hypot(ax, ay, az - FREEFALL_G_M_S2),
+        armed=armed,
+        hover_estimate=hte,
+    )

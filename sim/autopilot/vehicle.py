@@ -48,7 +48,7 @@ import numpy as np
 
 os.environ["MAVLINK20"] = "1"
 
-from companion.config import GRAVITY_M_S2, VehicleParams
+from companion.config import VehicleParams
 from companion.frames import (
     R_ned_frd_from_R_enu_flu,
     enu_to_ned,
@@ -208,7 +208,7 @@ class PX4Vehicle:
         self.offboard = modes.OffboardSignal(self.params.get("COM_OF_LOSS_T"))
         #: PX4's mc_hover_thrust_estimator, which the land detector reads (MPC_USE_HTE = 1)
         self.hover_thrust = modes.HoverThrustEstimator(self.params.get("MPC_THR_HOVER"))
-        self._ground_z_ned = 0.0  # the estimate's height where it last was landed
+        self.ground_z_ned = 0.0  # the estimate's height where it last was landed
         self.statustexts: deque[str] = deque(maxlen=50)
         #: fault hook: refuse this many more requests for a mode (as PX4 refuses one)
         self.refuse_mode_requests: dict[FlightMode, int] = {}
@@ -334,11 +334,8 @@ class PX4Vehicle:
                 self._new_gyro_filter()
 
     def _ekf2_param(self, name: str) -> float:
-        """An EKF2_* parameter as EKF2 uses it: ``EKF2_EV_DELAY`` is ``@reboot_required``
-        (``ekf2_params.c`` / ``module.yaml``), so EKF2 keeps the value it booted with."""
-        if name == "EKF2_EV_DELAY":
-            return self._ev_delay_ms_at_boot
-        return self.params.get(name)
+        """As EKF2 uses it: ``EKF2_EV_DELAY`` (``@reboot_required``) as it was at boot."""
+        return self._ev_delay_ms_at_boot if name == "EKF2_EV_DELAY" else self.params.get(name)
 
     # --- output helpers ---------------------------------------------------------------
 
@@ -579,52 +576,25 @@ class PX4Vehicle:
         # PX4's sensors module filters the gyro whatever flies (vehicle_angular_velocity)
         w_f, _ = self.gyro_filter.update([float(c) for c in gyro], dt_s)
         self._omega_filtered_frd_rad_s = np.array(w_f)
-        # EKF2 fuses vision yaw only with EKF2_EV_CTRL bit 3 (ev_yaw_control.cpp), else the
-        # heading is the magnetometer's
+        # EKF2 fuses vision yaw only with EKF2_EV_CTRL bit 3 (ev_yaw_control.cpp)
         ev_yaw = bool(self.estimator.params.ev_ctrl & ekf.EV_CTRL_YAW)
+        ev_yaw = ev_yaw and self.estimator.fusing(now_s)
         self.attitude_estimate.update(
-            now_s,
-            dt_s,
-            matrix_to_quat(R_true),
-            gyro,
-            heading_from_vision=ev_yaw and self.estimator.fusing(now_s),
+            now_s, dt_s, matrix_to_quat(R_true), gyro, heading_from_vision=ev_yaw
         )
         self._att_cache = None
         R, q, omega_frd = self.attitude()
         self._att_cache = (R, q, omega_frd)  # this tick's (readers get copies)
         was_landed = self.land_detector.landed
         v_for_ld = self._estimate.v_ned_m_s if self._estimate.valid else v_ned
-        climb_rate, descend = self.climb_rate_control()
-        params = self.params
         if self.land_detector.landed:
-            self._ground_z_ned = float(self._estimate.p_ned_m[2])
-        thrust = self.control.thrust_cmd if self.armed else 0.0
-        self.hover_thrust.update(
-            now_s,
-            armed=self.armed,
-            landed=self.land_detector.landed,
-            height_m=self._ground_z_ned - float(self._estimate.p_ned_m[2]),
-            a_up_m_s2=-float(a_ned[2]),
-            thrust_up_norm=thrust * float(R[2, 2]),  # body -z thrust along world up
-            v_ned_m_s=(float(v_for_ld[0]), float(v_for_ld[1]), float(v_for_ld[2])),
-            hover_thrust_param=params.get("MPC_THR_HOVER"),
-        )
-        landed = self.land_detector.update(
-            now_s,
-            (float(v_for_ld[0]), float(v_for_ld[1]), float(v_for_ld[2])),
-            (float(omega_frd[0]), float(omega_frd[1]), float(omega_frd[2])),
-            thrust,
-            params.get("MPC_THR_HOVER"),
-            min_thrust_norm=params.get("MPC_THR_MIN"),
-            manual_min_thrust_norm=params.get("MPC_MANTHR_MIN"),
-            climb_rate_control=climb_rate,
-            in_descend=descend,
-            specific_force_m_s2=math.hypot(
-                float(a_ned[0]), float(a_ned[1]), float(a_ned[2]) - GRAVITY_M_S2
-            ),
-            armed=self.armed,
-            hover_estimate=self.hover_thrust,
-        )
+            self.ground_z_ned = float(self._estimate.p_ned_m[2])
+        landed = modes.detect_landing(
+            self.land_detector, self.hover_thrust, now_s, self.params.get,
+            self.climb_rate_control(), armed=self.armed, thrust_norm=self.control.thrust_cmd,
+            v_ned_m_s=v_for_ld, omega_frd_rad_s=omega_frd, a_ned_m_s2=a_ned, R_ned_frd=R,
+            height_m=self.ground_z_ned - float(self._estimate.p_ned_m[2]),
+        )  # fmt: skip
         if landed != was_landed:
             self._on_landed_change(landed, now_s, float(np.linalg.norm(v_ned)))
         if self.home_ned is None and self._estimate.valid and landed and not self.armed:
@@ -642,21 +612,8 @@ class PX4Vehicle:
             self.gcs_telemetry.send_due(now_s)
 
     def climb_rate_control(self) -> tuple[bool, bool]:
-        """(PX4's ``flag_control_climb_rate_enabled``, a descent commanded): the modes that
-        control the climb rate (Hold, Land, Takeoff, Position, and position setpoints in
-        offboard), and whether their setpoint descends (the land detector's ground-contact
-        condition in those modes)."""
-        mode, sp = self.mode, self.sp
-        if mode is FlightMode.OFFBOARD:
-            if sp is None or sp.kind != "position" or sp.position is None:
-                return False, False
-            vz = sp.position.v_ned_m_s[2]
-        elif mode in _CLIMB_RATE_MODES:
-            hsp = self.hold_sp
-            vz = math.nan if hsp is None else hsp.v_ned_m_s[2]
-        else:
-            return False, False
-        return True, math.isfinite(vz) and vz > modes.IN_DESCEND_VZ_M_S
+        """(PX4's ``flag_control_climb_rate_enabled``, a descent commanded): :func:`climb_rate`."""
+        return climb_rate(self.mode, self.sp, self.hold_sp)
 
     def _step_physics(self, omega_cmd: np.ndarray, dt_s: float) -> None:
         self.environment.apply(self.physics.state.t_s, self.physics)
@@ -776,8 +733,7 @@ class PX4Vehicle:
     def request_ekf_origin(
         self, lat_deg: float, lon_deg: float, alt_m: float, now_s: float
     ) -> None:
-        """SET_GPS_GLOBAL_ORIGIN: the receiver publishes VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN,
-        which EKF2 takes in its next cycle (:data:`EKF2_ORIGIN_LAG_S`)."""
+        """SET_GPS_GLOBAL_ORIGIN: EKF2 takes it in its next cycle (:data:`EKF2_ORIGIN_LAG_S`)."""
         self._origin_pending = ((lat_deg, lon_deg, alt_m), now_s + EKF2_ORIGIN_LAG_S)
 
     def set_ekf_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
@@ -790,3 +746,21 @@ class PX4Vehicle:
     @property
     def estimate(self) -> ekf.PositionEstimate:
         return self._estimate
+
+
+def climb_rate(
+    mode: FlightMode, sp: OffboardSetpoint | None, hold_sp: PositionSetpoint | None
+) -> tuple[bool, bool]:
+    """(PX4's ``flag_control_climb_rate_enabled``, a descent commanded): the modes that
+    control the climb rate (Hold, Land, Takeoff, Position, and position setpoints in
+    offboard), and whether their setpoint descends (the land detector's ground-contact
+    condition in those modes)."""
+    if mode is FlightMode.OFFBOARD:
+        if sp is None or sp.kind != "position" or sp.position is None:
+            return False, False
+        vz = sp.position.v_ned_m_s[2]
+    elif mode in _CLIMB_RATE_MODES:
+        vz = math.nan if hold_sp is None else hold_sp.v_ned_m_s[2]
+    else:
+        return False, False
+    return True, math.isfinite(vz) and vz > modes.IN_DESCEND_VZ_M_S
