@@ -269,6 +269,10 @@ class VisionEstimator:
     def fusing(self, t_s: float) -> bool:
         return self._last is not None and t_s - self._last.t_s <= self.params.fusion_timeout_s
 
+    def fusing_yaw(self, t_s: float) -> bool:
+        """Vision yaw is fused: only with ``EKF2_EV_CTRL`` bit 3 (``ev_yaw_control.cpp``)."""
+        return bool(self.params.ev_ctrl & EV_CTRL_YAW) and self.fusing(t_s)
+
     def update(
         self, t_s: float, dt_s: float, p_true_ned_m: Vec3, v_true_ned_m_s: Vec3, a_true_ned: Vec3
     ) -> PositionEstimate:

@@ -215,7 +215,10 @@ class ParamStore:
         names = self.names()
         return names[i] if 0 <= i < len(names) else None
 
-    def get(self, name: str) -> float:
+    def get(self, name: str, absent: float | None = None) -> float:
+        """The value; ``absent`` for a parameter this PX4 release lacks (KeyError without)."""
+        if absent is not None and name not in self._values:
+            return absent
         return self._values[name]
 
     def items(self) -> Iterator[tuple[str, float]]:

@@ -191,10 +191,8 @@ class PX4Vehicle:
             if name.startswith(("MC_", "IMU_")):
                 self.control.set_inner_loop_param(name, self.params.get(name))
         self._new_gyro_filter()
-        #: EKF2_EV_DELAY as EKF2 read it at boot (``reboot_required``: a change waits for one)
-        self._ev_delay_ms_at_boot = self.params.get("EKF2_EV_DELAY")
         self.estimator = ekf.VisionEstimator(
-            ekf.EstimatorParams.from_px4(self._ekf2_param), not config.ev_required
+            ekf.EstimatorParams.from_px4(self.params.get), not config.ev_required
         )
         #: SET_GPS_GLOBAL_ORIGIN on its way to EKF2 (origin, when EKF2 applies it)
         self._origin_pending: tuple[tuple[float, float, float], float] | None = None
@@ -273,6 +271,7 @@ class PX4Vehicle:
         self.offboard.reset()
         self.failsafe.reboot()
         self._origin_pending = None
+        #: EKF2_EV_DELAY as EKF2 read it at boot (``reboot_required``: a change waits for one)
         self._ev_delay_ms_at_boot = self.params.get("EKF2_EV_DELAY")
         self.estimator.set_params(ekf.EstimatorParams.from_px4(self._ekf2_param))
         self.estimator.reset()
@@ -578,9 +577,7 @@ class PX4Vehicle:
         # PX4's sensors module filters the gyro whatever flies (vehicle_angular_velocity)
         w_f, _ = self.gyro_filter.update([float(c) for c in gyro], dt_s)
         self._omega_filtered_frd_rad_s = np.array(w_f)
-        # EKF2 fuses vision yaw only with EKF2_EV_CTRL bit 3 (ev_yaw_control.cpp)
-        ev_yaw = bool(self.estimator.params.ev_ctrl & ekf.EV_CTRL_YAW)
-        ev_yaw = ev_yaw and self.estimator.fusing(now_s)
+        ev_yaw = self.estimator.fusing_yaw(now_s)  # EKF2_EV_CTRL bit 3
         self.attitude_estimate.update(
             now_s, dt_s, matrix_to_quat(R_true), gyro, heading_from_vision=ev_yaw
         )
@@ -679,10 +676,10 @@ class PX4Vehicle:
             "available": self.available(now_s),
             "com_obl_rc_act": int(p("COM_OBL_RC_ACT")),
             # v1.18 has no COM_POSCTL_NAVL, v1.15 no COM_DLL_EXCEPT (sim.autopilot.versions)
-            "com_posctl_navl": int(p("COM_POSCTL_NAVL")) if "COM_POSCTL_NAVL" in self.params else 0,
+            "com_posctl_navl": int(self.params.get("COM_POSCTL_NAVL", absent=0.0)),
             "nav_dll_act": int(p("NAV_DLL_ACT")),
             "nav_rcl_act": int(p("NAV_RCL_ACT")),
-            "com_dll_except": int(p("COM_DLL_EXCEPT")) if "COM_DLL_EXCEPT" in self.params else 0,
+            "com_dll_except": int(self.params.get("COM_DLL_EXCEPT", absent=0.0)),
             "gcs_lost": self.gcs_lost,
             "com_fail_act_t_s": p("COM_FAIL_ACT_T"),
         }

@@ -139,7 +139,8 @@ def test_yaw_torque_is_low_passed_at_mc_yaw_tq_cutoff_from_px4_1_16() -> None:
     assert float(rc15.status.torque_sp_norm_frd[2]) == pytest.approx(p15_yaw, rel=0.01)
     p18, _, _ = make_inner_loop("rate_control", told, "1.18")
     assert p18.rate.yaw_torque_cutoff_hz == 2.0
-    assert "MC_YAW_TQ_CUTOFF" not in Bench().v.params  # the shim's default PX4 is 1.15
+    assert "MC_YAW_TQ_CUTOFF" not in Bench("1.15").v.params
+    assert Bench().v.params.get("MC_YAW_TQ_CUTOFF") == 2.0  # the shim's default PX4 is 1.18
 
 
 # --- 3. the rate integrator at maybe landed (MulticopterRateControl::Run) ----------------
