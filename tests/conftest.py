@@ -62,11 +62,17 @@ def _shares_the_flight(item: pytest.Item) -> bool:
     return SHARED_FLIGHT_FIXTURE in getattr(item, "fixturenames", ())
 
 
+def _link_of(item: pytest.Item) -> str:
+    params = getattr(getattr(item, "callspec", None), "params", {})
+    return str(params.get(SHARED_FLIGHT_FIXTURE, "mavlink"))
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     # the fly-through rows first (in their order), on one shared flight, stopped before the
     # first test with a stack of its own: built once, not once per module, and never
     # flying beside another stack
-    items.sort(key=lambda it: not _shares_the_flight(it))  # stable
+    # (the rows of one PX4 link together: the shared flight of each link is built once)
+    items.sort(key=lambda it: (not _shares_the_flight(it), _link_of(it)))  # stable
     for item in items:
         group = _group(item)
         if group is not None:

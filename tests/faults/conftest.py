@@ -10,6 +10,12 @@ figures are printed as a table.
 Rows that fly through their fault (the vehicle stays in the air) share one flight for the
 session (``airborne``; they run first, see tests/conftest.py); rows that end the flight
 (land, kill, failsafe) build their own stack, after the shared one is stopped.
+
+Rows that involve the PX4 link run on both links (issue 24, :data:`fault_tools.LINKS`):
+a shared-flight row with ``@pytest.mark.parametrize("airborne", LINKS, indirect=True)``
+(one shared flight per link, never two at once), a row with its own stack with
+``@pytest.mark.parametrize("px4_link", LINKS)`` passed to ``FlightStack.make``. The
+results name the link of each row (``"link"``).
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ from typing import Any
 import pytest
 
 from sim.harness import Flight
-from tests.faults.fault_tools import SharedFlight
+from tests.faults.fault_tools import LINKS, SharedFlight
 
 RESULTS_ENV = "FAULTS_RESULTS"
 
@@ -92,6 +98,7 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) ->
     rec = {
         "id": int(m.args[0]),
         "fault": str(m.args[1]),
+        "link": item_link(item),
         "test": item.nodeid,
         "passed": bool(report.passed),
         "figure": None if r is None else r.figure_value,
@@ -108,6 +115,13 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) ->
     return report
 
 
+def item_link(item: pytest.Item) -> str:
+    """The PX4 link a test flies: its ``airborne`` or ``px4_link`` parameter, else MAVLink."""
+    params = getattr(getattr(item, "callspec", None), "params", {})
+    link = params.get("airborne", params.get("px4_link", "mavlink"))
+    return str(link) if link in LINKS else "mavlink"
+
+
 def pytest_terminal_summary(terminalreporter: Any) -> None:
     if not _REPORTED:
         return
@@ -116,29 +130,37 @@ def pytest_terminal_summary(terminalreporter: Any) -> None:
     for rec in sorted(_REPORTED, key=lambda r: (r["id"], r["test"])):
         name = rec["test"].rsplit("::", 1)[-1]
         ok = "pass" if rec["passed"] else "FAIL"
-        tr.write_line(f"{rec['id']:>3} {ok}  {json.dumps(rec['figure'])} {rec['unit']}  ({name})")
+        fig = json.dumps(rec["figure"])
+        tr.write_line(f"{rec['id']:>3} {ok}  {fig} {rec['unit']}  ({name}, {rec['link']})")
 
 
 # --- stacks ------------------------------------------------------------------------------
 
 
 @pytest.fixture(scope="session")
-def shared_flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SharedFlight]:
-    """One flight for every fly-through row of the session: tests/conftest.py runs the
-    tests that use ``airborne`` first, and closes this flight before any other real-time
-    test, so that it never hovers beside another stack (two stacks on two cores measure
-    each other: row 19's CPU stress once flew with a shared flight hovering beside it)."""
-    sf = SharedFlight(tmp_path_factory.mktemp("shared"))
+def shared_flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, SharedFlight]]:
+    """One flight per PX4 link for every fly-through row of the session: tests/conftest.py
+    runs the tests that use ``airborne`` first (those of one link together), and closes
+    these flights before any other real-time test, so that one never hovers beside another
+    stack (two stacks on two cores measure each other: row 19's CPU stress once flew with a
+    shared flight hovering beside it)."""
+    base = tmp_path_factory.mktemp("shared")
+    flights = {link: SharedFlight(base, link) for link in LINKS}
     try:
-        yield sf
+        yield flights
     finally:
-        sf.close()
+        for sf in flights.values():
+            sf.close()
 
 
 @pytest.fixture
-def airborne(shared_flight: SharedFlight) -> Iterator[Flight]:
-    """The session's shared flight, hovering 1 m up in offboard (paper controller, rates);
-    faults are cleared and the vehicle re-centred after the test."""
+def airborne(
+    request: pytest.FixtureRequest, shared_flights: dict[str, SharedFlight]
+) -> Iterator[Flight]:
+    """The session's shared flight of the PX4 link the test asks for (``indirect``
+    parameter; MAVLink when it does not), hovering 1 m up in offboard (paper controller,
+    rates); faults are cleared and the vehicle re-centred after the test."""
+    shared_flight = shared_flights[getattr(request, "param", "mavlink")]
     f = shared_flight.get()
     try:
         yield f

@@ -19,6 +19,9 @@ from sim.harness import Flight, FlightStack, fly_up
 STREAMING_STATES = frozenset(s.value for s in STREAMING)
 #: PX4's offboard-loss timeout (the shim's default, as PX4's)
 COM_OF_LOSS_T_S = 1.0
+#: the PX4 links a row that involves the link runs on (issue 24): MAVLink through MAVSDK,
+#: and PX4 v1.18's own Zenoh bridge (``[px4] link = "zenoh"``, ``sim run --px4-link zenoh``)
+LINKS = ("mavlink", "zenoh")
 
 
 # --- the shared flight ---------------------------------------------------------------------
@@ -30,9 +33,10 @@ class SharedFlight:
     :data:`SHARED_FLIGHTS`, so that :func:`close_shared_flights` can stop them all before a
     test that flies a stack of its own."""
 
-    def __init__(self, base: Path) -> None:
+    def __init__(self, base: Path, px4_link: str = "mavlink") -> None:
         SHARED_FLIGHTS.append(self)
         self.base = base
+        self.px4_link = px4_link
         self.n = 0
         self.stack: FlightStack | None = None
         self.flight: Flight | None = None
@@ -54,12 +58,12 @@ class SharedFlight:
 
     def get(self) -> Flight:
         if not self.healthy():
-            self.close()
+            close_shared_flights()  # one stack at a time: the other link's flight too
             self.n += 1
-            d = self.base / f"flight{self.n}"
+            d = self.base / f"{self.px4_link}-flight{self.n}"
             d.mkdir(parents=True)
             self.stack = FlightStack(d)
-            self.flight = self.stack.make()
+            self.flight = self.stack.make(px4_link=self.px4_link)
             fly_up(self.flight)
             time.sleep(2.0)  # the take-off transient settles (else it shows in row figures)
         assert self.flight is not None
