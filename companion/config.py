@@ -321,7 +321,7 @@ class GainSet:
     def for_path(self, path: str) -> GainSet:
         """The gains a command path flies: the base tables, or on the actuator path its own
         tables where the file has them."""
-        if path != "actuators":
+        if path not in ("actuators", "motors"):  # motors: the same torque command
             return self
         return replace(
             self,

@@ -6,7 +6,9 @@ in the paper's frames and SI units (:data:`companion.types.ControlCommand`):
 * ``rates``: :class:`~companion.types.RatesThrustCommand`, the body-rate setpoint (FLU)
   and the collective thrust (N);
 * ``actuators``: :class:`~companion.types.TorqueThrustCommand`, ``tau_d`` + thrust and the
-  rotor speeds the allocation (docs/paper.md eqs. (3)-(4)) gives for them.
+  rotor speeds the allocation (docs/paper.md eqs. (3)-(4)) gives for them;
+* ``motors``: the same command; the PX4 boundary sends the rotor speeds as per-motor
+  outputs (PX4's ``actuator_motors``, through its Zenoh bridge).
 
 Everything PX4-side (FRD, normalised thrust, motor outputs) is done by the PX4 boundary,
 :mod:`companion.io.px4`. The service (``companion.service``) and the lockstep simulator
@@ -42,7 +44,10 @@ from companion.types import (
 )
 
 CONTROLLER_NAMES = ("paper", "geometric")
-COMMAND_PATHS = ("rates", "actuators")
+COMMAND_PATHS = ("rates", "actuators", "motors")
+#: the paths that fly the torque + thrust command (``motors``: the same command, sent as
+#: per-motor outputs by the PX4 boundary)
+TORQUE_PATHS = ("actuators", "motors")
 
 
 def make_controller(name: str, vehicle: VehicleParams, gains: GainSet) -> Controller:

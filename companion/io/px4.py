@@ -52,6 +52,7 @@ from companion.types import (
 )
 
 _ZERO3 = np.zeros(3)
+_NO_MOTORS = np.zeros(0)
 _isfinite = math.isfinite
 _Q_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -62,8 +63,13 @@ class SetpointKind(enum.StrEnum):
     RATES = "rates"  # SET_ATTITUDE_TARGET: body rates + thrust (type_mask 128)
     ATTITUDE = "attitude"  # SET_ATTITUDE_TARGET: attitude + thrust, rates ignored
     #: SET_ACTUATOR_CONTROL_TARGET group 0 as PX4 1.13 reads it (actuator_controls_0):
-    #: normalised roll, pitch, yaw torque (FRD, -1..1) and thrust (0..1) into its mixer
+    #: normalised roll, pitch, yaw torque (FRD, -1..1) and thrust (0..1) into its mixer;
+    #: on PX4's Zenoh bridge (1.17+) the same values as vehicle_torque_setpoint +
+    #: vehicle_thrust_setpoint (offboard ``thrust_and_torque``)
     ACTUATORS = "actuators"
+    #: per-motor outputs, PX4's ``actuator_motors`` (offboard ``direct_actuator``, Zenoh
+    #: bridge only): each motor's thrust as a fraction of its maximum, 0..1
+    MOTORS = "motors"
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,7 +81,11 @@ class Setpoint:
     thrust_norm: float  # PX4 normalised collective thrust, 0..1 (RATES, ATTITUDE)
     omega_frd_rad_s: Vec3  # body-rate setpoint, FRD (RATES)
     q_ned_frd: Quat  # attitude setpoint (ATTITUDE), (w, x, y, z)
-    torque_norm_frd: Vec3  # PX4's normalised torque, FRD, -1..1 (ACTUATORS)
+    torque_norm_frd: Vec3  # PX4's normalised torque, FRD, -1..1 (ACTUATORS, MOTORS)
+    #: each motor's thrust / its maximum, 0..1, in the vehicle's motor order (MOTORS;
+    #: empty for the other kinds): PX4's ``actuator_motors.control``, thrust-linear (PX4's
+    #: output module applies ``THR_MDL_FAC``: ``mixer_module/functions/FunctionMotors.hpp``)
+    motors_norm: np.ndarray = _NO_MOTORS
 
     def is_finite(self) -> bool:
         # a NaN or an infinity anywhere makes the sum non-finite (cheaper than np.isfinite
@@ -85,14 +95,26 @@ class Setpoint:
             + float(self.omega_frd_rad_s.sum())
             + float(self.q_ned_frd.sum())
             + float(self.torque_norm_frd.sum())
+            + float(self.motors_norm.sum())
         )
         return math.isfinite(total)
 
     def replace_values(
-        self, omega_frd_rad_s: Vec3, thrust_norm: float, torque_norm_frd: Vec3
+        self,
+        omega_frd_rad_s: Vec3,
+        thrust_norm: float,
+        torque_norm_frd: Vec3,
+        motors_norm: np.ndarray | None = None,
     ) -> Setpoint:
         """The same setpoint with clamped values (:class:`companion.service.safety.OutputGuard`)."""
-        return Setpoint(self.kind, thrust_norm, omega_frd_rad_s, self.q_ned_frd, torque_norm_frd)
+        return Setpoint(
+            self.kind,
+            thrust_norm,
+            omega_frd_rad_s,
+            self.q_ned_frd,
+            torque_norm_frd,
+            self.motors_norm if motors_norm is None else motors_norm,
+        )
 
 
 def effectiveness_matrix(vehicle: VehicleParams) -> np.ndarray:
@@ -146,11 +168,29 @@ def px4_allocation(vehicle: VehicleParams) -> Px4Allocation:
     return Px4Allocation(B, scale, mix_n, per_unit)
 
 
-class Px4Boundary:
-    """Outgoing conversions for one vehicle (its thrust curve and rotor limits)."""
+def motor_outputs(vehicle: VehicleParams, omega_rad_s: np.ndarray) -> np.ndarray:
+    """PX4's ``actuator_motors.control`` for rotor speeds (rad/s, the vehicle's motor
+    order): each motor's thrust over its maximum, ``c_T w^2 / (c_T w_max^2)``, clipped to
+    0..1. PX4's ``control_allocator`` publishes thrust-linear values there too; its output
+    module maps them through ``THR_MDL_FAC`` to the ESC command
+    (``src/lib/mixer_module/functions/FunctionMotors.hpp`` ``updateValues``, main and
+    release/1.18), so the thrust model is PX4's to apply, not ours. The rotor speeds are
+    the allocation of the paper's eq. (4) (:class:`companion.control.allocation.Allocator`,
+    the inverse of :func:`effectiveness_matrix`, with its saturation priorities)."""
+    w_max = vehicle.rotor_speed_max_rad_s
+    u = (np.asarray(omega_rad_s, dtype=float) / w_max) ** 2
+    return np.clip(u, 0.0, 1.0)
 
-    def __init__(self, vehicle: VehicleParams) -> None:
+
+class Px4Boundary:
+    """Outgoing conversions for one vehicle (its thrust curve and rotor limits).
+
+    ``motors``: torque + thrust commands become per-motor :data:`SetpointKind.MOTORS`
+    setpoints (``[control] command_path = "motors"``), else :data:`SetpointKind.ACTUATORS`."""
+
+    def __init__(self, vehicle: VehicleParams, *, motors: bool = False) -> None:
         self.vehicle = vehicle
+        self.motors = motors
         self._curve = vehicle.thrust_curve
         self._w_max = vehicle.rotor_speed_max_rad_s
         self._torque_per_unit_frd: Vec3 = px4_allocation(vehicle).torque_per_unit_frd_N_m
@@ -175,6 +215,15 @@ class Px4Boundary:
                 _ZERO3,
             )
         if isinstance(command, TorqueThrustCommand):
+            if self.motors:
+                return Setpoint(
+                    SetpointKind.MOTORS,
+                    self.thrust_norm(command.thrust_N),
+                    _ZERO3,
+                    _Q_IDENTITY,
+                    self.torque_norm_frd(command.tau_flu_N_m),
+                    motor_outputs(self.vehicle, command.omega_rad_s),
+                )
             return Setpoint(
                 SetpointKind.ACTUATORS,
                 self.thrust_norm(command.thrust_N),
@@ -194,21 +243,43 @@ class Px4Boundary:
         raise TypeError(f"not a control command: {command!r}")
 
 
-def actuator_path_refusal(command_path: str, px4_version: tuple[int, int, int] | None) -> str:
-    """Why the ``actuators`` command path cannot fly this PX4 ("" when it can).
+#: the first PX4 release with the Zenoh module (``src/modules/zenoh``) in its default builds
+ZENOH_MIN_PX4 = (1, 17, 0)
 
-    SET_ACTUATOR_CONTROL_TARGET was removed in PX4 v1.14 (PX4-Autopilot #20837); PX4 1.13
-    read it as normalised torque and thrust. Current PX4 takes torque and thrust, or direct
-    actuator outputs, in offboard only through its uORB bridges (uXRCE-DDS;
-    ``offboard_control_mode`` with ``thrust_and_torque`` or ``direct_actuator``), which the
-    service does not speak."""
+
+def actuator_path_refusal(
+    command_path: str, px4_version: tuple[int, int, int] | None, link: str = "mavlink"
+) -> str:
+    """Why ``command_path`` cannot fly this PX4 over ``link`` ("" when it can).
+
+    MAVLink: ``actuators`` is SET_ACTUATOR_CONTROL_TARGET, removed in PX4 v1.14
+    (PX4-Autopilot #20837; PX4 1.13 read it as normalised torque and thrust); ``motors``
+    has no MAVLink message at all. Current PX4 takes torque and thrust, or direct
+    actuator outputs, in offboard only through its uORB bridges (``offboard_control_mode``
+    with ``thrust_and_torque`` or ``direct_actuator``): uXRCE-DDS, or the Zenoh module from
+    v1.17, which ``[px4] link = "zenoh"`` speaks. Zenoh: every path needs PX4 1.17 or
+    newer (:data:`ZENOH_MIN_PX4`); an unknown version is not refused here."""
+    v = "" if px4_version is None else ".".join(str(x) for x in px4_version)
+    if link == "zenoh":
+        if px4_version is not None and px4_version < ZENOH_MIN_PX4:
+            return (
+                f'px4.link = "zenoh" needs PX4 1.17 or newer (this PX4 is {v}): older '
+                'releases ship no Zenoh module (src/modules/zenoh); use px4.link = "mavlink"'
+            )
+        return ""
+    if command_path == "motors":
+        return (
+            'control.command_path = "motors" (per-motor outputs, PX4\'s actuator_motors) '
+            "has no MAVLink message: it needs PX4's Zenoh bridge, "
+            'px4.link = "zenoh" (PX4 1.17 or newer)'
+        )
     if command_path != "actuators" or px4_version is None or px4_version < (1, 14, 0):
         return ""
-    v = ".".join(str(x) for x in px4_version)
     return (
-        f'control.command_path = "actuators" needs PX4 1.13 or older (this PX4 is {v}): '
-        'PX4 1.14 removed SET_ACTUATOR_CONTROL_TARGET; use command_path = "rates" '
-        "(torque and thrust offboard on current PX4 goes through its uXRCE-DDS bridge)"
+        f'control.command_path = "actuators" over MAVLink needs PX4 1.13 or older (this PX4 '
+        f'is {v}): PX4 1.14 removed SET_ACTUATOR_CONTROL_TARGET; use px4.link = "zenoh" '
+        "(torque and thrust through PX4's Zenoh bridge, PX4 1.17 or newer) or "
+        'command_path = "rates"'
     )
 
 

@@ -19,7 +19,7 @@ relies on it).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TypeVar
 
@@ -47,6 +47,7 @@ from companion.service.settings import (
     MavlinkSettings,
     MissionSettings,
     OverloadSettings,
+    Px4Settings,
     SystemdSettings,
     TelemetrySettings,
     VehicleFiles,
@@ -81,6 +82,8 @@ class ServiceConfig:
     commands: CommandSettings
     #: [overload] (optional): the control loop's overload detector (shed, then hand over)
     overload: OverloadSettings
+    #: [px4] (optional): which link carries the setpoints (MAVLink, or PX4's Zenoh bridge)
+    px4: Px4Settings = field(default_factory=Px4Settings)
 
     def __post_init__(self) -> None:
         check_namespace(self, self.namespace)
@@ -92,6 +95,7 @@ TABLES: dict[str, type] = {
     "vehicle": VehicleFiles,
     "control": ControlSettings,
     "mavlink": MavlinkSettings,
+    "px4": Px4Settings,
     "mocap": MocapIngestConfig,
     "zenoh": ZenohSettings,
     "mission": MissionSettings,
@@ -179,6 +183,7 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
     commands = load(CommandSettings, _optional_table(s, "commands"))
     overload = load(OverloadSettings, _optional_table(s, "overload"))
     systemd = load(SystemdSettings, _optional_table(s, "systemd"))
+    px4 = load(Px4Settings, _optional_table(s, "px4"))
     s.done()
     return ServiceConfig(
         source=str(path),
@@ -200,4 +205,5 @@ def load_service_config(path: str | Path = DEFAULT_CONFIG) -> ServiceConfig:
         ros2=ros2,
         commands=commands,
         overload=overload,
+        px4=px4,
     )

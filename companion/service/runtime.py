@@ -119,6 +119,65 @@ def zenoh_config(cfg: ServiceConfig) -> zenoh.Config:
     )
 
 
+def ingest_limits(cfg: ServiceConfig) -> IngestLimits:
+    """What PX4's samples must be to pass (``[mavlink] imu_*``, ``px4_*``), on either link."""
+    m = cfg.mavlink
+    return IngestLimits(
+        imu_gyro_max_rad_s=m.imu_gyro_max_rad_s,
+        imu_accel_max_m_s2=m.imu_accel_max_m_s2,
+        stamps=StampLimits(m.px4_stamp_max_jump_s, m.px4_stamp_confirm_samples),
+        quat_norm_tolerance=m.px4_quat_norm_tolerance,
+        position_max_m=m.px4_position_max_m,
+        velocity_max_m_s=m.px4_velocity_max_m_s,
+        frozen_check=m.px4_frozen_check,
+    )
+
+
+def make_link(cfg: ServiceConfig) -> Px4Link:
+    """The PX4 link ``[px4] link`` names: MAVSDK on ``[mavlink] url``, or PX4's Zenoh bridge
+    (:class:`companion.io.px4link.zenoh_link.ZenohLink`; its session is the service's
+    unless ``[px4] zenoh_listen`` / ``zenoh_connect`` give it one of its own, and PX4's
+    version and parameters are read over ``[mavlink] url`` unless
+    ``[px4] params_over_mavlink`` is false)."""
+    m, path = cfg.mavlink, cfg.control.command_path
+    if cfg.px4.link == "zenoh":
+        from companion.io.px4link.mavsdk_params import MavlinkParams
+        from companion.io.px4link.zenoh_link import ZenohLink
+        from companion.io.zenoh_session import peer_config
+
+        p = cfg.px4
+        return ZenohLink(
+            domain_id=p.zenoh_domain_id,
+            namespace=p.zenoh_namespace,
+            own_session=(
+                peer_config(listen=p.zenoh_listen, connect=p.zenoh_connect)
+                if p.own_session
+                else None
+            ),
+            imu_rate_hz=m.imu_rate_for(path),
+            command_timeout_s=m.command_timeout_s,
+            mocap_forward=m.mocap_forward != "off",
+            limits=ingest_limits(cfg),
+            params=MavlinkParams(m.url) if p.params_over_mavlink else None,
+        )
+    return MavsdkLink(
+        m.url,
+        imu_rate_hz=m.imu_rate_for(path),
+        attitude_rate_hz=m.attitude_rate_hz,
+        command_timeout_s=m.command_timeout_s,
+        mocap_forward=m.mocap_forward,
+        limits=ingest_limits(cfg),
+    )
+
+
+def autopilot_name(cfg: ServiceConfig) -> str:
+    """Where the service looks for PX4 (for messages)."""
+    if cfg.px4.link == "zenoh":
+        ns = f", namespace {cfg.px4.zenoh_namespace}" if cfg.px4.zenoh_namespace else ""
+        return f"PX4's Zenoh bridge (domain {cfg.px4.zenoh_domain_id}{ns}: no vehicle_status)"
+    return cfg.mavlink.url
+
+
 class Service:
     """The companion service (see the module docstring). ``await Service(cfg).run()``."""
 
@@ -133,24 +192,7 @@ class Service:
             controller=c.controller,
             path=c.command_path,
         )
-        self.link: Px4Link = MavsdkLink(
-            cfg.mavlink.url,
-            imu_rate_hz=cfg.mavlink.imu_rate_for(c.command_path),
-            attitude_rate_hz=cfg.mavlink.attitude_rate_hz,
-            command_timeout_s=cfg.mavlink.command_timeout_s,
-            mocap_forward=cfg.mavlink.mocap_forward,
-            limits=IngestLimits(
-                imu_gyro_max_rad_s=cfg.mavlink.imu_gyro_max_rad_s,
-                imu_accel_max_m_s2=cfg.mavlink.imu_accel_max_m_s2,
-                stamps=StampLimits(
-                    cfg.mavlink.px4_stamp_max_jump_s, cfg.mavlink.px4_stamp_confirm_samples
-                ),
-                quat_norm_tolerance=cfg.mavlink.px4_quat_norm_tolerance,
-                position_max_m=cfg.mavlink.px4_position_max_m,
-                velocity_max_m_s=cfg.mavlink.px4_velocity_max_m_s,
-                frozen_check=cfg.mavlink.px4_frozen_check,
-            ),
-        )
+        self.link: Px4Link = make_link(cfg)
         self.inputs = Inputs(pipeline.estimator, s, self.link)
         self.watchdog = SetpointWatchdog(
             s.setpoint_watchdog_s,
@@ -292,6 +334,11 @@ class Service:
         self.watchdog.start()
         self.link.on_imu = self._on_imu
         self.link.on_change = self._on_vehicle_change
+        if cfg.px4.link == "zenoh" and not cfg.px4.own_session:
+            from companion.io.px4link.zenoh_link import ZenohLink
+
+            assert isinstance(self.link, ZenohLink)
+            self.link.session = self.session  # PX4's bridge on the service's own session
         self.events.add(
             "start",
             f"namespace {ns}, {cfg.control.controller}/{cfg.control.command_path}",
@@ -313,11 +360,13 @@ class Service:
         if not connect.result():
             self.events.add(
                 "error",
-                f"no autopilot on {cfg.mavlink.url} within {cfg.mavlink.connect_timeout_s} s",
+                f"no autopilot on {autopilot_name(cfg)} within {cfg.mavlink.connect_timeout_s} s",
                 time.monotonic(),
             )
             return EXIT_NO_AUTOPILOT
-        why = actuator_path_refusal(cfg.control.command_path, self.link.autopilot_version)
+        why = actuator_path_refusal(
+            cfg.control.command_path, self.link.autopilot_version, cfg.px4.link
+        )
         if why:
             log.error("%s", why)
             self.events.add("error", why, time.monotonic())

@@ -262,10 +262,21 @@ class OutputGuard:
         lo = s.thrust_min if in_flight else 0.0
         t_c = min(s.thrust_max, max(lo, float(thrust)))
         w_inside = max(wl) <= lim and min(wl) >= -lim
-        if t_c == thrust and w_inside and t_abs <= 1.0:
+        motors = sp.motors_norm
+        m_inside = True
+        if motors.size:  # per-motor outputs (the motors path): each 0..1
+            ml = motors.tolist()
+            m_inside = min(ml) >= 0.0 and max(ml) <= 1.0
+            self.saturated = self.saturated or (in_flight and max(ml) >= 1.0)
+        if t_c == thrust and w_inside and t_abs <= 1.0 and m_inside:
             return sp
         self.clamped_total += 1
-        return sp.replace_values(np.clip(w, -lim, lim), t_c, np.clip(tq, -1.0, 1.0))
+        return sp.replace_values(
+            np.clip(w, -lim, lim),
+            t_c,
+            np.clip(tq, -1.0, 1.0),
+            motors if m_inside else np.clip(motors, 0.0, 1.0),
+        )
 
 
 # --- the in-flight supervisor ----------------------------------------------------------------

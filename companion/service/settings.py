@@ -34,6 +34,8 @@ from companion.pipeline import COMMAND_PATHS, CONTROLLER_NAMES
 from companion.section import RuleError
 
 MOCAP_FORWARD_MODES = ("vision_position_estimate", "odometry", "off")
+#: ``[px4] link``: how the service talks to PX4 (companion.io.px4link)
+PX4_LINKS = ("mavlink", "zenoh")
 #: ``[zenoh] mode`` (companion.io.zenoh_session.SESSION_MODES, which this module does not import)
 ZENOH_MODES = ("peer", "client")
 CONTROL_TRIGGERS = ("clock", "mocap")
@@ -87,9 +89,11 @@ class ControlSettings:
     command_path: str = string(
         choices=COMMAND_PATHS,
         file_default="rates",
-        doc="rates: body rates + thrust (SET_ATTITUDE_TARGET, any PX4); actuators: per-motor "
-        "outputs (SET_ACTUATOR_CONTROL_TARGET): PX4 1.13 or older, or the simulator only "
-        "(PX4 1.14 removed it)",
+        doc="rates: body rates + thrust (SET_ATTITUDE_TARGET, or vehicle_rates_setpoint on "
+        "px4.link = zenoh; any PX4); actuators: torque + thrust (SET_ACTUATOR_CONTROL_TARGET "
+        "on PX4 1.13 or older, PX4 1.14 removed it; vehicle_torque_setpoint + "
+        "vehicle_thrust_setpoint on px4.link = zenoh, PX4 1.17+); motors: per-motor outputs "
+        "(actuator_motors, px4.link = zenoh only)",
     )
     control_rate_hz: float = real(
         10.0,
@@ -296,7 +300,89 @@ class MavlinkSettings:
 
     def imu_rate_for(self, command_path: str) -> float:
         """The HIGHRES_IMU rate the service requests for ``command_path``."""
-        return self.imu_rate_actuators_hz if command_path == "actuators" else self.imu_rate_hz
+        if command_path in ("actuators", "motors"):
+            return self.imu_rate_actuators_hz
+        return self.imu_rate_hz
+
+
+def _ros_namespace_error(ns: str) -> str | None:
+    """Why ``ns`` cannot prefix PX4's bridged topics ("" = none, PX4's default)."""
+    if ns == "":
+        return None
+    tokens = ns.split("/")
+    for tok in tokens:
+        if (
+            not tok
+            or not (tok[0].isalpha() or tok[0] == "_")
+            or not all(c.isalnum() or c == "_" for c in tok)
+        ):
+            return (
+                f"{ns!r}: ROS name tokens of letters, digits and '_', not starting with a "
+                "digit, separated by '/', without a leading or trailing '/'"
+            )
+    return None
+
+
+@settings
+class Px4Settings:
+    """``[px4]`` (optional): which link carries setpoints, state and commands to PX4."""
+
+    link: str = string(
+        choices=PX4_LINKS,
+        default="mavlink",
+        doc="mavlink: MAVSDK over [mavlink] url (any PX4); zenoh: PX4's own Zenoh bridge "
+        "(src/modules/zenoh, PX4 1.17 or newer: uORB topics in rmw_zenoh form; command_path "
+        "actuators = torque + thrust, motors = per-motor outputs); parameters stay on "
+        "[mavlink] url either way",
+    )
+    zenoh_domain_id: int = integer(
+        0,
+        232,
+        "id",
+        default=0,
+        doc="PX4's ZENOH_DOMAIN_ID (its default 0): the first chunk of every bridged key",
+    )
+    zenoh_namespace: str = string(
+        default="",
+        doc='prefix of the bridged topics: "" = PX4\'s /fmu/in/..., /fmu/out/... (its '
+        'dds_topics.yaml); "uav1" = /uav1/fmu/... (a mapping PX4\'s `zenoh config` wrote)',
+    )
+    zenoh_listen: tuple[str, ...] = strings(
+        default=[],
+        doc="Zenoh locators for a session of the link's own (peer mode); both lists empty: "
+        "the service's [zenoh] session. PX4's module connects as a client to "
+        "tcp/127.0.0.1:7447 by default (CONFIG_ZENOH_DEFAULT_LOCATOR on POSIX)",
+    )
+    zenoh_connect: tuple[str, ...] = strings(
+        default=[], doc="... locators that session connects to"
+    )
+    params_over_mavlink: bool = boolean(
+        default=True,
+        doc="link = zenoh: read PX4's version and parameters over [mavlink] url (PX4's "
+        "Zenoh bridge carries no parameters); false: none are read (with "
+        'mavlink.px4_param_check = "refuse", no takeoff)',
+    )
+
+    def __post_init__(self) -> None:
+        why = _ros_namespace_error(self.zenoh_namespace)
+        if why is not None:
+            raise RuleError(self, "zenoh_namespace", lambda k: f"{k('zenoh_namespace')}: {why}")
+        for name in ("zenoh_listen", "zenoh_connect"):
+            endpoints = list(getattr(self, name))
+            if not all("/" in e for e in endpoints):
+                raise RuleError(
+                    self,
+                    name,
+                    lambda k, name=name, endpoints=endpoints: (
+                        f"{k(name)}: {endpoints!r} must be a list of Zenoh locators "
+                        "such as 'tcp/127.0.0.1:7447'"
+                    ),
+                )
+
+    @property
+    def own_session(self) -> bool:
+        """The link opens a Zenoh session of its own (else it uses the service's)."""
+        return bool(self.zenoh_listen or self.zenoh_connect)
 
 
 @settings

@@ -40,7 +40,7 @@ class SetpointStream:
         self.cfg = cfg
         self.pipeline = pipeline
         self.guard = OutputGuard(cfg.safety)
-        self.boundary = Px4Boundary(cfg.vehicle)
+        self.boundary = Px4Boundary(cfg.vehicle, motors=cfg.control.command_path == "motors")
         self._send = send
         self._record = record  # into the flight log
         self._counters = counters

@@ -235,49 +235,66 @@ class TelemetryIngest:
             a, w = imu.acceleration_frd, imu.angular_velocity_frd
             gyro = (float(w.forward_rad_s), float(w.right_rad_s), float(w.down_rad_s))
             accel = (float(a.forward_m_s2), float(a.right_m_s2), float(a.down_m_s2))
-            lim = self.limits
-            with self._imu_lock:
-                self.imu_arrived += 1
-                verdict = self._verdict(
-                    self._imu_check,
-                    lambda: px4.check_imu(
-                        gyro, accel, lim.imu_gyro_max_rad_s, lim.imu_accel_max_m_s2
-                    ),
-                    gyro + accel,
-                    _stamp_s(stamp_us),
-                    t_arrival,
-                )
-            if verdict not in _ACCEPTED:
-                return
-            restarted = verdict == STAMP_RESTART
-            if restarted:  # boot time went back to near zero: the autopilot restarted
-                self._imu_mapper.reset()
-                self._imu_last_t = -math.inf
-            elif verdict == STAMP_REANCHOR:  # PX4's clock stepped for good: map it anew
-                self._imu_mapper.reset()
-            t = self._imu_mapper.map(stamp_us * 1e-6, t_arrival)
-            t = min(max(t, self._imu_last_t + 1e-6), t_arrival)  # monotonic, never future
-            self._imu_last_t = t
-            sample = px4.imu_from_px4(t, gyro, accel)
-            self.last_imu = sample
-            with self._imu_lock:
-                self._imu_delays.append(t_arrival - t)
-                self.imu_received += 1
-                if len(self._imu_pending) == self._imu_pending.maxlen:
-                    self.imu_dropped += 1
-                self._imu_pending.append(sample)
-                wake = not self._imu_wake
-                self._imu_wake = True
-            loop = self._loop
-            if loop is not None:
-                if restarted and self._restarted is not None:
-                    with contextlib.suppress(RuntimeError):
-                        loop.call_soon_threadsafe(self._restarted, stamp_us)
-                if wake:
-                    with contextlib.suppress(RuntimeError):
-                        loop.call_soon_threadsafe(self._drain_imu)
+            self.imu_values(t_arrival, stamp_us, gyro, accel)
         except Exception:
             log.exception("imu callback")
+
+    @property
+    def boot_offset_s(self) -> float:
+        """The IMU clock mapping's offset (receiver monotonic - PX4 boot time, s; ``inf``
+        before the first sample): ``t_px4 = t_monotonic - boot_offset_s``, the receiver's
+        time on PX4's boot clock, one minimum latency early (:class:`BootClockMapper`)."""
+        return self._imu_mapper.offset_s
+
+    def imu_values(
+        self,
+        t_arrival: float,
+        stamp_us: int,
+        gyro: tuple[float, float, float],
+        accel: tuple[float, float, float],
+    ) -> None:
+        """One IMU sample (PX4 boot stamp, us; FRD gyro rad/s and specific force m/s^2)
+        through the checks and to the loop, whichever link carried it (the caller's thread,
+        one at a time)."""
+        lim = self.limits
+        with self._imu_lock:
+            self.imu_arrived += 1
+            verdict = self._verdict(
+                self._imu_check,
+                lambda: px4.check_imu(gyro, accel, lim.imu_gyro_max_rad_s, lim.imu_accel_max_m_s2),
+                gyro + accel,
+                _stamp_s(stamp_us),
+                t_arrival,
+            )
+        if verdict not in _ACCEPTED:
+            return
+        restarted = verdict == STAMP_RESTART
+        if restarted:  # boot time went back to near zero: the autopilot restarted
+            self._imu_mapper.reset()
+            self._imu_last_t = -math.inf
+        elif verdict == STAMP_REANCHOR:  # PX4's clock stepped for good: map it anew
+            self._imu_mapper.reset()
+        t = self._imu_mapper.map(stamp_us * 1e-6, t_arrival)
+        t = min(max(t, self._imu_last_t + 1e-6), t_arrival)  # monotonic, never future
+        self._imu_last_t = t
+        sample = px4.imu_from_px4(t, gyro, accel)
+        self.last_imu = sample
+        with self._imu_lock:
+            self._imu_delays.append(t_arrival - t)
+            self.imu_received += 1
+            if len(self._imu_pending) == self._imu_pending.maxlen:
+                self.imu_dropped += 1
+            self._imu_pending.append(sample)
+            wake = not self._imu_wake
+            self._imu_wake = True
+        loop = self._loop
+        if loop is not None:
+            if restarted and self._restarted is not None:
+                with contextlib.suppress(RuntimeError):
+                    loop.call_soon_threadsafe(self._restarted, stamp_us)
+            if wake:
+                with contextlib.suppress(RuntimeError):
+                    loop.call_soon_threadsafe(self._drain_imu)
 
     def on_timesync(self, msg: MavlinkMessage, _ud: object) -> None:  # MAVSDK thread
         try:
@@ -304,21 +321,26 @@ class TelemetryIngest:
         try:
             t = time.monotonic()
             qv = (float(q.w), float(q.x), float(q.y), float(q.z))
-            stamp_us = int(q.timestamp_us)
-            tol = self.limits.quat_norm_tolerance
-            with self._data_lock:  # checked here, where it enters
-                verdict = self._verdict(
-                    self._att_check,
-                    lambda: px4.check_attitude(qv, tol),
-                    qv,
-                    _stamp_s(stamp_us),
-                    t,
-                )
-            if verdict not in _ACCEPTED:
-                return
-            self.attitude = Px4Attitude(t, px4.q_enu_flu_from_px4(np.array(qv)))
+            self.attitude_values(t, qv, int(q.timestamp_us))
         except Exception:  # never raise into MAVSDK
             log.exception("attitude callback")
+
+    def attitude_values(
+        self, t: float, qv: tuple[float, float, float, float], stamp_us: int
+    ) -> None:
+        """PX4's attitude (``q_ned_frd`` w, x, y, z; boot stamp, us) through the checks."""
+        tol = self.limits.quat_norm_tolerance
+        with self._data_lock:  # checked here, where it enters
+            verdict = self._verdict(
+                self._att_check,
+                lambda: px4.check_attitude(qv, tol),
+                qv,
+                _stamp_s(stamp_us),
+                t,
+            )
+        if verdict not in _ACCEPTED:
+            return
+        self.attitude = Px4Attitude(t, px4.q_enu_flu_from_px4(np.array(qv)))
 
     def on_position(self, pv: PositionVelocityNed, _ud: object) -> None:  # MAVSDK thread
         try:
@@ -326,18 +348,24 @@ class TelemetryIngest:
             p, v = pv.position, pv.velocity
             p_ned = (float(p.north_m), float(p.east_m), float(p.down_m))
             v_ned = (float(v.north_m_s), float(v.east_m_s), float(v.down_m_s))
-            lim = self.limits
-            with self._data_lock:
-                verdict = self._verdict(
-                    self._pos_check,
-                    lambda: px4.check_local_position(
-                        p_ned, v_ned, lim.position_max_m, lim.velocity_max_m_s
-                    ),
-                    p_ned + v_ned,
-                    None,  # MAVSDK drops LOCAL_POSITION_NED's stamp
-                    t,
-                )
-            if verdict in _ACCEPTED:
-                self.local_position = Px4LocalPosition(t, np.array(p_ned), np.array(v_ned))
+            self.position_values(t, p_ned, v_ned)
         except Exception:
             log.exception("local position callback")
+
+    def position_values(
+        self, t: float, p_ned: tuple[float, float, float], v_ned: tuple[float, float, float]
+    ) -> None:
+        """PX4's local position and velocity (world NED) through the checks."""
+        lim = self.limits
+        with self._data_lock:
+            verdict = self._verdict(
+                self._pos_check,
+                lambda: px4.check_local_position(
+                    p_ned, v_ned, lim.position_max_m, lim.velocity_max_m_s
+                ),
+                p_ned + v_ned,
+                None,  # MAVSDK drops LOCAL_POSITION_NED's stamp
+                t,
+            )
+        if verdict in _ACCEPTED:
+            self.local_position = Px4LocalPosition(t, np.array(p_ned), np.array(v_ned))
