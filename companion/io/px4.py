@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -85,7 +85,7 @@ class Setpoint:
     #: each motor's thrust / its maximum, 0..1, in the vehicle's motor order (MOTORS;
     #: empty for the other kinds): PX4's ``actuator_motors.control``, thrust-linear (PX4's
     #: output module applies ``THR_MDL_FAC``: ``mixer_module/functions/FunctionMotors.hpp``)
-    motors_norm: np.ndarray = _NO_MOTORS
+    motors_norm: np.ndarray = field(default_factory=lambda: _NO_MOTORS)  # shared, never written
 
     def is_finite(self) -> bool:
         # a NaN or an infinity anywhere makes the sum non-finite (cheaper than np.isfinite
@@ -178,8 +178,8 @@ def motor_outputs(vehicle: VehicleParams, omega_rad_s: np.ndarray) -> np.ndarray
     the allocation of the paper's eq. (4) (:class:`companion.control.allocation.Allocator`,
     the inverse of :func:`effectiveness_matrix`, with its saturation priorities)."""
     w_max = vehicle.rotor_speed_max_rad_s
-    u = (np.asarray(omega_rad_s, dtype=float) / w_max) ** 2
-    return np.clip(u, 0.0, 1.0)
+    u: np.ndarray = np.clip((np.asarray(omega_rad_s, dtype=float) / w_max) ** 2, 0.0, 1.0)
+    return u
 
 
 class Px4Boundary:
@@ -222,7 +222,7 @@ class Px4Boundary:
                     _ZERO3,
                     _Q_IDENTITY,
                     self.torque_norm_frd(command.tau_flu_N_m),
-                    motor_outputs(self.vehicle, command.omega_rad_s),
+                    motor_outputs(self.vehicle, command.rotor_speeds_rad_s),
                 )
             return Setpoint(
                 SetpointKind.ACTUATORS,

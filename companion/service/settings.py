@@ -367,17 +367,22 @@ class Px4Settings:
         why = _ros_namespace_error(self.zenoh_namespace)
         if why is not None:
             raise RuleError(self, "zenoh_namespace", lambda k: f"{k('zenoh_namespace')}: {why}")
-        for name in ("zenoh_listen", "zenoh_connect"):
+        bad = [
+            n
+            for n in ("zenoh_listen", "zenoh_connect")
+            if not all("/" in e for e in getattr(self, n))
+        ]
+        if bad:
+            name = bad[0]
             endpoints = list(getattr(self, name))
-            if not all("/" in e for e in endpoints):
-                raise RuleError(
-                    self,
-                    name,
-                    lambda k, name=name, endpoints=endpoints: (
-                        f"{k(name)}: {endpoints!r} must be a list of Zenoh locators "
-                        "such as 'tcp/127.0.0.1:7447'"
-                    ),
-                )
+            raise RuleError(
+                self,
+                name,
+                lambda k: (
+                    f"{k(name)}: {endpoints!r} must be a list of Zenoh locators "
+                    "such as 'tcp/127.0.0.1:7447'"
+                ),
+            )
 
     @property
     def own_session(self) -> bool:
