@@ -39,8 +39,10 @@ bench: setup
 # the service's odometry out the same way; report in reports/demo-rmw_zenoh
 # make demo MOCAP_FORMAT=natnet: the simulator streams as OptiTrack Motive, companion mocap
 # forwards it onto Zenoh; report in reports/demo-natnet
+# make demo PX4_LINK=zenoh COMMAND_PATH=actuators (or rates, motors): through the simulated PX4
+# 1.18's own Zenoh bridge ([px4] link = "zenoh"); report in reports/demo-zenoh-actuators
 demo: setup
-	$(PY) -m sim.demo --out reports/demo$(if $(MOCAP_FORMAT),-$(MOCAP_FORMAT) --mocap-format $(MOCAP_FORMAT))
+	$(PY) -m sim.demo --out reports/demo$(if $(MOCAP_FORMAT),-$(MOCAP_FORMAT))$(if $(PX4_LINK),-$(PX4_LINK))$(if $(COMMAND_PATH),-$(COMMAND_PATH))$(if $(MOCAP_FORMAT), --mocap-format $(MOCAP_FORMAT))$(if $(PX4_LINK), --px4-link $(PX4_LINK))$(if $(COMMAND_PATH), --path $(COMMAND_PATH))
 
 paper: setup
 	$(PY) -m benchmarks.paper --out reports/paper

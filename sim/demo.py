@@ -2,6 +2,7 @@
 
     .venv/bin/python -m sim.demo [--out reports/demo] [--controller paper] [--path rates]
         [--vehicle quadro_xl] [--gains NAME] [--mocap-format bridge|rmw_zenoh|natnet]
+        [--px4-link mavlink|zenoh]
 
 Starts ``python -m sim run`` (JSBSim + PX4-like autopilot + Zenoh mocap) and
 ``companion run --config config/companion-sim.toml`` (the service, over MAVSDK and Zenoh,
@@ -17,6 +18,13 @@ as OptiTrack Motive does (``python -m sim run --mocap-format natnet``: NatNet 4.
 127.0.0.1:1510) and ``companion mocap --system optitrack`` reads it with the ``motioncapture``
 package's client and puts it on Zenoh for the service: simulator -> NatNet -> bridge ->
 Zenoh -> service.
+
+``--px4-link zenoh`` (``make demo PX4_LINK=zenoh COMMAND_PATH=actuators|rates|motors``, issue
+24): the service flies through the simulated PX4 1.18's Zenoh bridge (``[px4] link =
+"zenoh"``: setpoints as ``vehicle_rates_setpoint``, ``vehicle_torque_setpoint`` +
+``vehicle_thrust_setpoint`` or ``actuator_motors``, mocap as ``vehicle_visual_odometry``,
+state from ``/fmu/out/*``, commands as ``vehicle_command``); the simulator runs its Zenoh bridge
+beside MAVLink (``--px4-link both``), which keeps PX4's parameters (``companion px4 apply``).
 
 ``--mocap-format rmw_zenoh`` (``make demo MOCAP_FORMAT=rmw_zenoh``): the simulator publishes
 its mocap as a ROS 2 driver on rmw_zenoh does (``python -m sim run --mocap-format
@@ -127,7 +135,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--out", default="reports/demo", help="report folder")
     ap.add_argument("--controller", default="paper", choices=("paper", "geometric"))
-    ap.add_argument("--path", default="rates", choices=("rates", "actuators"))
+    ap.add_argument("--path", default="rates", choices=("rates", "actuators", "motors"))
+    ap.add_argument(
+        "--px4-link",
+        default="mavlink",
+        choices=("mavlink", "zenoh"),
+        help="mavlink: MAVSDK (the simulator is PX4 1.15, 1.13 for --path actuators); zenoh: "
+        'PX4\'s own Zenoh bridge ([px4] link = "zenoh"; the simulator is PX4 1.18 with its '
+        "bridge beside MAVLink, which keeps the parameters)",
+    )
     ap.add_argument("--speed", type=float, default=1.2, help="figure-eight speed, m/s")
     ap.add_argument("--duration", type=float, default=24.0, help="figure-eight duration, s")
     ap.add_argument(
@@ -172,11 +188,18 @@ def main(argv: list[str] | None = None) -> int:
             "domain_id": run_mocap["domain_id"],
         }
         changes["ros2"] = {"publish_odometry": True}
+    zenoh_link = args.px4_link == "zenoh"
+    if zenoh_link:
+        changes["px4"] = {"link": "zenoh"}
+    elif args.path == "motors":
+        ap.error("--path motors needs --px4-link zenoh (PX4 has no MAVLink message for it)")
     if changes:
         cfg = write_service_config(work / "companion.toml", changes)
     ok = False
-    # the actuator path exists on PX4 1.13 only: the simulator is that PX4 for it
-    sim_args = ["--px4-version", "1.13"] if args.path == "actuators" else []
+    if zenoh_link:  # PX4 1.17+ ships the Zenoh module: the simulator is 1.18, both links
+        sim_args = ["--px4-version", "1.18", "--px4-link", "both"]
+    else:  # the actuator path exists on PX4 1.13 only: the simulator is that PX4 for it
+        sim_args = ["--px4-version", "1.13"] if args.path == "actuators" else []
     if args.vehicle != "quadro_xl":
         sim_args += ["--vehicle", args.vehicle]
     truth = work / "truth.csv"  # the simulator's truth, to score the flight against it too

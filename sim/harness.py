@@ -487,6 +487,15 @@ def px4_as_applied(ctx: Px4Context | None = None) -> dict[str, float]:
 TEST_PARAMS = {**px4_as_applied(), "COM_FAIL_ACT_T": 1.0}
 
 
+def _sim_px4_version(command_path: str, px4_link: str) -> str | None:
+    """The PX4 the simulator is for a path and link: 1.18 behind the Zenoh bridge (PX4 1.17+
+    ships it), 1.13 for the MAVLink actuator path (the one PX4 it exists on), else the
+    simulator's default."""
+    if px4_link == "zenoh":
+        return "1.18"
+    return "1.13" if command_path == "actuators" else None
+
+
 class FlightStack:
     """Builds :class:`Flight` stacks for a test and closes everything they opened."""
 
@@ -526,6 +535,7 @@ class FlightStack:
         client_session: Any = None,
         natnet_bridge: bool = False,
         companion: Sequence[str] = COMPANION,
+        px4_link: str = "mavlink",
     ) -> Flight:
         """A stack: the simulator (``frame``: what its mocap publishes in, ``yaw_deg``: the
         initial heading), the service (``controller``, ``command_path``, the ``control``,
@@ -549,7 +559,10 @@ class FlightStack:
         (``--mocap-format natnet``, in ``frame``) and ``companion mocap --system optitrack``
         (log ``mocap.log``) forwards it onto Zenoh where the simulator's publisher would be.
         ``companion``: how the service is launched (:func:`service_process`), e.g. another
-        install's ``bin/companion``."""
+        install's ``bin/companion``. ``px4_link = "zenoh"`` (issue 24): the service flies
+        through the simulated PX4's Zenoh bridge (``[px4] link = "zenoh"``, on its own
+        session to the simulator), the simulator is PX4 1.18 with its bridge beside MAVLink
+        (``--px4-link both``: parameters stay on MAVLink)."""
         ports = Ports(zenoh_scheme=zenoh_scheme)
         zen: dict[str, TomlValue] = {"listen": [ports.service_endpoint()]}
         if router is not None:
@@ -586,8 +599,11 @@ class FlightStack:
                     "enable_raise_command": debug,
                     "enable_planner_fault_command": debug,
                 },
+                "px4": {"link": px4_link} if px4_link != "mavlink" else {},
             },
         )  # fmt: skip
+        if px4_link == "zenoh":
+            sim_args = [*(sim_args or []), "--px4-link", "both"]
         natnet_port = free_udp_port() if natnet_bridge else 0
         if natnet_bridge:
             sim_args = [*(sim_args or []), "--mocap-format", "natnet"]
@@ -597,7 +613,7 @@ class FlightStack:
                 ports,
                 params={**({} if stock_px4 else TEST_PARAMS), **(sim_params or {})},
                 # the actuator path exists on PX4 1.13 only (the service refuses it on 1.14+)
-                px4_version=px4_version or ("1.13" if command_path == "actuators" else None),
+                px4_version=px4_version or _sim_px4_version(command_path, px4_link),
                 frame=frame,
                 yaw_deg=yaw_deg,
                 mocap_latency_s=TEST_MOCAP_LATENCY_S,

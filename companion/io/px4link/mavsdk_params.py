@@ -23,6 +23,7 @@ from companion.px4_params import Finding, Px4Context
 
 if TYPE_CHECKING:
     from mavsdk import Mavsdk, System
+    from mavsdk.plugins.mavlink_direct import MavlinkDirect
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +35,7 @@ class MavlinkParams:
         self.url = url
         self._sdk: Mavsdk | None = None
         self._system: System | None = None
+        self._direct: MavlinkDirect | None = None
         self.version: tuple[int, int, int] | None = None
 
     @property
@@ -95,8 +97,40 @@ class MavlinkParams:
             raise CommandFailed(f"PX4 parameters: no autopilot answered on {self.url}")
         return check_px4(Param(self._system), ctx)
 
+    def send_ekf_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> bool:
+        """SET_GPS_GLOBAL_ORIGIN over MAVLink too (PX4's receiver turns it into the same
+        ``vehicle_command`` EKF2 reads); ``False`` without a MAVLink autopilot."""
+        system = self._system
+        if system is None:
+            return False
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect
+
+        from companion.io.px4link.mavsdk_send import mavlink_message
+
+        if self._direct is None:
+            self._direct = MavlinkDirect(system)
+        target = int(system.get_system_id())
+        msg = mavlink_message(
+            "SET_GPS_GLOBAL_ORIGIN",
+            target,
+            0,
+            {
+                "target_system": target,
+                "latitude": round(lat_deg * 1e7),
+                "longitude": round(lon_deg * 1e7),
+                "altitude": round(alt_m * 1e3),
+                "time_usec": 0,
+            },
+        )
+        try:
+            self._direct.send_message(msg)
+        except Exception as exc:
+            log.warning("SET_GPS_GLOBAL_ORIGIN not sent over MAVLink: %s", exc)
+            return False
+        return True
+
     def close(self) -> None:
-        sdk, self._sdk, self._system = self._sdk, None, None
+        sdk, self._sdk, self._system, self._direct = self._sdk, None, None, None
         if sdk is not None:
             with contextlib.suppress(Exception):
                 sdk.destroy()

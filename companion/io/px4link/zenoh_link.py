@@ -345,10 +345,15 @@ class ZenohLink:
     # --- PX4 set-up ----------------------------------------------------------------------------
 
     def send_ekf_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> bool:
-        """``VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN`` to EKF2 (``vehicle_local_position`` shows
-        it taken: :attr:`ekf_origin`)."""
+        """``VEHICLE_CMD_SET_GPS_GLOBAL_ORIGIN`` to EKF2 (``EKF2.cpp`` reads it from
+        ``vehicle_command``; ``vehicle_local_position`` shows it taken: :attr:`ekf_origin`),
+        and SET_GPS_GLOBAL_ORIGIN over MAVLink when the parameter side is connected (the
+        same command to EKF2 through PX4's MAVLink receiver)."""
         c = self._commands
-        return c is not None and c.send_only(zm.ekf_origin_command(lat_deg, lon_deg, alt_m))
+        sent = c is not None and c.send_only(zm.ekf_origin_command(lat_deg, lon_deg, alt_m))
+        if self.params is not None and self.params.send_ekf_origin(lat_deg, lon_deg, alt_m):
+            sent = True
+        return sent
 
     def read_px4_params(self, ctx: Px4Context) -> list[Finding]:
         """The parameter check over MAVLink (:mod:`.mavsdk_params`; blocks: an executor).
