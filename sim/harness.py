@@ -581,6 +581,7 @@ class FlightStack:
             vehicle_table["gains"] = str(gains)
         if vehicle is not None:
             vehicle_table["model"] = vehicle
+        px4_table: dict[str, TomlValue] = {"link": px4_link} if px4_link != "mavlink" else {}
         config = write_service_config(
             self.dir / "companion.toml",
             {
@@ -599,7 +600,7 @@ class FlightStack:
                     "enable_raise_command": debug,
                     "enable_planner_fault_command": debug,
                 },
-                "px4": {"link": px4_link} if px4_link != "mavlink" else {},
+                "px4": px4_table,
             },
         )  # fmt: skip
         if px4_link == "zenoh":
