@@ -65,9 +65,13 @@ def test_px4_check_without_an_autopilot_exits_3() -> None:
 
 def test_the_actuator_path_is_refused_on_px4_1_15_with_exit_78(stack: FlightStack) -> None:
     """PX4 1.14 removed SET_ACTUATOR_CONTROL_TARGET: the service reads AUTOPILOT_VERSION
-    and refuses ``command_path = "actuators"`` at start, naming the key (exit 78)."""
+    and refuses ``command_path = "actuators"`` at start, naming the key (exit 78), and says
+    where the path is on current PX4: its Zenoh bridge (``[px4] link = "zenoh"``)."""
     f = stack.make(command_path="actuators", px4_version="1.15")
     assert f.svc.wait(40.0) == 78
     log = (f.dir / "service.log").read_text()
-    assert 'control.command_path = "actuators" needs PX4 1.13 or older' in log, log[-2000:]
+    assert 'control.command_path = "actuators" over MAVLink needs PX4 1.13 or older' in log, (
+        log[-2000:]
+    )
     assert "this PX4 is 1.15.0" in log
+    assert 'use px4.link = "zenoh"' in log
