@@ -70,8 +70,8 @@ def test_the_actuator_path_is_refused_on_px4_1_15_with_exit_78(stack: FlightStac
     f = stack.make(command_path="actuators", px4_version="1.15")
     assert f.svc.wait(40.0) == 78
     log = (f.dir / "service.log").read_text()
-    assert 'control.command_path = "actuators" over MAVLink needs PX4 1.13 or older' in log, (
-        log[-2000:]
-    )
+    assert 'control.command_path = "actuators" over MAVLink needs PX4 1.13 or older' in log, log[
+        -2000:
+    ]
     assert "this PX4 is 1.15.0" in log
     assert 'use px4.link = "zenoh"' in log

@@ -217,3 +217,18 @@ def test_px4_check_covers_the_zenoh_modules_parameters_on_the_zenoh_link() -> No
     assert check({}, ctx)[-1].value is None  # a PX4 without the module: "missing"
     applied = values_to_apply(ctx)
     assert applied["ZENOH_ENABLE"] == 1.0 and applied["ZENOH_DOMAIN_ID"] == 7.0
+
+
+def test_no_attitude_setpoint_fallbacks_on_the_zenoh_link() -> None:
+    """The bridge carries no attitude setpoint: the slow-link switch and the bad-IMU
+    attitude mode stay off on the Zenoh link, and work as before on MAVLink."""
+    import dataclasses
+
+    from companion.service.config import DEFAULT_CONFIG, load_service_config
+    from companion.service.director.context import ImuSwitch
+
+    cfg = load_service_config(DEFAULT_CONFIG)
+    zen = dataclasses.replace(cfg, px4=Px4Settings(link="zenoh"))
+    assert ImuSwitch(cfg).update(10.0, 1.0) != ""  # MAVLink: attitude setpoints
+    sw = ImuSwitch(zen)
+    assert sw.update(10.0, 1.0) == "" and not sw.degraded
