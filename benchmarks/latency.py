@@ -2,6 +2,7 @@
 
     .venv/bin/python -m benchmarks.latency [--seconds 20] [--trigger mocap|clock]
                                           [--service-fifo 40] [--json-out FILE]
+                                          [--px4-link mavlink|zenoh|both]
 
 Starts ``python -m sim run`` and ``companion run --config config/companion-sim.toml`` (the
 README's manual path) with the service on SCHED_FIFO 40 as the shipped systemd unit runs
@@ -25,6 +26,12 @@ it (``--service-fifo 0``: normal scheduling), takes off, hovers, and measures fo
   ``main`` is the asyncio loop, ``mavsdk-N`` MAVSDK's core, ``zenoh-callback`` and
   ``rx-N``/``net-N`` Zenoh's; ``process:...`` a child process);
 * the control loop's lateness against its trigger or deadline.
+
+``--px4-link zenoh``: the same through the simulated PX4 1.18's Zenoh bridge (``[px4] link =
+"zenoh"``; the simulator's bridge logs each ``vehicle_rates_setpoint`` it received, matched
+as SET_ATTITUDE_TARGET is); ``both``: one run per link, one after the other on the same
+machine, both summaries printed and, last, ``{"benchmark": "latency_links", "mavlink": ...,
+"zenoh": ...}``.
 
 Prints as its last line ``{"benchmark": "latency", "p50_ms", "p99_ms", "samples", "lost",
 "cpu_percent", "cpu_percent_all_processes", "cpu_percent_per_thread", ...}``. Goals:
@@ -139,9 +146,9 @@ def chain(
     used_arrival = [u[0] for u in used]
     rates = sorted(  # by arrival alone: two setpoints may arrive in one clock reading
         (
-            (float(t), np.array(v[:4], dtype=float))
+            (float(t), values)
             for t, kind, v in setpoints
-            if kind == "SET_ATTITUDE_TARGET" and len(v) >= 4
+            if (values := _rates_thrust(kind, v)) is not None
         ),
         key=lambda r: r[0],
     )
@@ -182,6 +189,17 @@ def chain(
     return {k: np.array(v) for k, v in out.items()}, lost
 
 
+def _rates_thrust(kind: str, v: list[float]) -> np.ndarray | None:
+    """Body rates (FRD) and normalised thrust of a setpoint the simulator logged: MAVLink's
+    SET_ATTITUDE_TARGET (rates, thrust), or the Zenoh bridge's ``vehicle_rates_setpoint``
+    (roll, pitch, yaw, ``thrust_body`` x y z: thrust is ``-z``); ``None`` for the others."""
+    if kind == "SET_ATTITUDE_TARGET" and len(v) >= 4:
+        return np.array(v[:4], dtype=float)
+    if kind == "vehicle_rates_setpoint" and len(v) >= 6:
+        return np.array([v[0], v[1], v[2], -v[5]], dtype=float)
+    return None
+
+
 def _pct(x: np.ndarray, q: float) -> float:
     return round(float(np.percentile(x, q)) * 1e3, 3) if x.size else float("nan")
 
@@ -210,12 +228,49 @@ def main(argv: list[str] | None = None) -> int:
         help="a service-config key for this run (repeatable; a TOML value, e.g. "
         "--set mavlink.mocap_forward_max_hz=0 or --set telemetry.rate_hz=5): what a setting costs",
     )
+    ap.add_argument(
+        "--px4-link",
+        choices=("mavlink", "zenoh", "both"),
+        default="mavlink",
+        help="the service's PX4 link: MAVSDK, PX4's Zenoh bridge (the simulator as PX4 1.18 "
+        "with its bridge beside MAVLink), or both, one run each",
+    )
     ap.add_argument("--json-out", type=Path)
     args = ap.parse_args(argv)
+    if args.px4_link != "both":
+        return _run(args, args.px4_link)
+    runs: dict[str, Any] = {}
+    for link in ("mavlink", "zenoh"):
+        code, summary = _measure(args, link)
+        if code != 0:
+            return code
+        runs[link] = summary
+    text = json.dumps({"benchmark": "latency_links", **runs})
+    if args.json_out:
+        args.json_out.write_text(text + "\n")
+    print(text)
+    return 0
 
+
+def _run(args: argparse.Namespace, link: str) -> int:
+    code, summary = _measure(args, link)
+    if summary:
+        text = json.dumps(summary)
+        if args.json_out:
+            args.json_out.write_text(text + "\n")
+        print(text)
+    return code
+
+
+def _measure(args: argparse.Namespace, link: str) -> tuple[int, dict[str, Any]]:
+    """One flight on ``link``: (exit code, the summary)."""
     work = Path(tempfile.mkdtemp(prefix="companion-latency-"))
     # the shipped simulator config, with the trigger asked for
     tables: dict[str, dict[str, Any]] = {"control": {"trigger": args.trigger}}
+    sim_args: list[str] = []
+    if link == "zenoh":
+        tables["px4"] = {"link": "zenoh"}
+        sim_args = ["--px4-version", "1.18", "--px4-link", "both"]
     for item in args.set:
         table, key, value = parse_setting(item)
         tables.setdefault(table, {})[key] = value
@@ -226,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"latency: {msg}", file=sys.stderr)
 
     fifo = args.service_fifo or None
-    with shipped_stack(work, cfg, say, service_fifo_priority=fifo) as stack:
+    with shipped_stack(work, cfg, say, service_fifo_priority=fifo, sim_args=sim_args) as stack:
         session, state, svc, ns = stack.session, stack.state, stack.service, stack.namespace
 
         wait_until(lambda: state() == "ready", 90.0, "the service to be ready")
@@ -263,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     logs = sorted((work / "logs").glob("*.mcap"))
     if not logs:
         print("latency: no flight log", file=sys.stderr)
-        return 1
+        return 1, {}
     data = read_flight_log(logs[-1])
     commands = [m for m in data.topic("/command") if t0 <= m["t_s"] <= t1 - LOST_AFTER_S]
     mocap = [m for m in data.topic("/mocap") if t0 - 0.1 <= m["t_arrival_s"] <= t1]
@@ -288,13 +343,10 @@ def main(argv: list[str] | None = None) -> int:
         "trigger": args.trigger,
         "service_fifo_priority": args.service_fifo,
         "settings": args.set,
+        "px4_link": link,
     }
-    text = json.dumps(summary)
-    if args.json_out:
-        args.json_out.write_text(text + "\n")
-    print(text)
     shutil.rmtree(work, ignore_errors=True)
-    return 0 if total.size else 1
+    return (0 if total.size else 1), summary
 
 
 if __name__ == "__main__":

@@ -36,3 +36,14 @@ def test_each_tick_finds_its_setpoint_by_value_late_ones_count_and_missing_ones_
     assert parts["zenoh"].tolist() == pytest.approx([0.001, 0.001])
     assert parts["wait"].tolist() == pytest.approx([0.001, 0.001])
     assert parts["tick_to_shim"].tolist() == pytest.approx([0.001, 1.030 - 1.013])
+
+
+def test_the_zenoh_bridges_rate_setpoints_match_as_set_attitude_target_does() -> None:
+    """``--px4-link zenoh``: the simulator logs vehicle_rates_setpoint as (roll, pitch, yaw,
+    thrust_body x y z); thrust is -z."""
+    publish = [[1.000, 1.001]]
+    mocap = [{"t_s": 1.000, "t_arrival_s": 1.002, "used": True}]
+    setpoints = [[1.004, "vehicle_rates_setpoint", [0.1, 0.0, 0.0, 0.0, 0.0, -0.5]]]
+    parts, lost = chain(publish, mocap, [_tick(1.003, 0.1)], setpoints)
+    assert lost == 0 and parts["total"].size == 1
+    assert parts["total"][0] == pytest.approx(0.003)
