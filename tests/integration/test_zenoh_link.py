@@ -11,6 +11,7 @@ field against what was sent.
 from __future__ import annotations
 
 import asyncio
+import importlib.util
 import math
 import threading
 import time
@@ -30,9 +31,15 @@ from companion.io.px4link.mavsdk_ingest import IngestLimits
 from companion.io.px4link.protocol import CommandFailed, FlightMode, LandedState
 from companion.io.px4link.zenoh_link import ZenohLink
 from companion.io.zenoh_session import free_tcp_port, open_session, peer_config, tcp_endpoint
+from companion.records import Telemetry
+from companion.service.config import load_service_config
 from companion.types import MocapSample
+from sim.harness import ROOT, Flight, FlightStack, fly_up, wait_for
+from tests.faults.fault_tools import COM_OF_LOSS_T_S, first, modes_since, timeline
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+SAFETY = load_service_config().safety
 
 
 def _typestore() -> Any:
@@ -397,3 +404,129 @@ def test_silent_px4_is_disconnected_and_a_bad_payload_is_counted(
             link.close()
 
     asyncio.run(run())
+
+
+# --- the real service through the simulated PX4 1.18's Zenoh bridge ------------------------------
+
+#: the simulator's Zenoh bridge (sim.autopilot.zenoh_bridge, `sim run --px4-link`)
+HAS_BRIDGE = importlib.util.find_spec("sim.autopilot.zenoh_bridge") is not None
+needs_bridge = pytest.mark.skipif(not HAS_BRIDGE, reason="no simulated PX4 Zenoh bridge here")
+
+#: what the simulated PX4 receives on each path (its setpoint log), and nothing else
+PATH_TOPICS = {
+    "rates": {"vehicle_rates_setpoint"},
+    "actuators": {"vehicle_torque_setpoint", "vehicle_thrust_setpoint"},
+    "motors": {"actuator_motors"},
+}
+#: the torque paths as tests/integration/test_service_mission.py flies the actuator path:
+#: the controller at 200 Hz with the gains `companion tune` found for it
+CONTROL = {
+    "rates": {},
+    "actuators": {"control_rate_hz": 200.0},
+    "motors": {"control_rate_hz": 200.0},
+}
+GAINS = {
+    "rates": None,
+    "actuators": ROOT / "config/gains/quadro_xl.toml",
+    "motors": ROOT / "config/gains/quadro_xl.toml",
+}
+
+
+def _zenoh_flight(stack: FlightStack, path: str = "rates", **kw: Any) -> Flight:
+    return stack.make(
+        command_path=path, control=CONTROL[path], gains=GAINS[path], px4_link="zenoh", **kw
+    )
+
+
+@needs_bridge
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("path", ["rates", "actuators", "motors"])
+def test_service_flies_each_path_through_px4s_zenoh_bridge(stack: FlightStack, path: str) -> None:
+    """Take-off, hover, a short eight at 1.2 m/s, land: PX4 is flown by the path's own
+    topics only, in Offboard, with no failsafe and no failed send."""
+    f = _zenoh_flight(stack, path)
+    c = f.client
+    t0 = time.monotonic()
+    fly_up(f)
+    assert f.sim.status()["mode"] == "Offboard"
+    time.sleep(2.0)
+    tm = c.last()
+    assert tm is not None and tm["task"]["kind"] == "hover"
+    truth = np.array(f.sim.status()["p_enu_m"])
+    est = np.array(tm["pose"]["p_enu_m"])
+    assert np.linalg.norm(truth - est) < 0.08, (truth, est)
+    assert np.linalg.norm(truth[:2] - np.array(tm["task"]["p_enu_m"][:2])) < 0.1, (truth, tm)
+    r = c.cmd("path name=figure8 speed=1.2 duration=4")
+    assert r["accepted"], r
+    assert wait_for(lambda: (c.last() or {}).get("task", {}).get("kind") == "path", 15.0)
+    errors = []
+    t_end = time.monotonic() + 6.0
+    while time.monotonic() < t_end:
+        last = c.last()
+        tm_p = None if last is None else Telemetry.parse(last)
+        if tm_p is not None and tm_p.error is not None and tm_p.task["kind"] == "path":
+            errors.append(tm_p.error.norm_m)
+        time.sleep(0.05)
+    assert errors and float(np.sqrt(np.mean(np.square(errors)))) < 0.2, errors
+    kinds = {k for _, k, _ in f.sim.call("setpoint_log", since_s=t0)}
+    assert kinds == PATH_TOPICS[path], kinds
+    assert c.cmd("land")["accepted"]
+    assert c.wait_state(("waiting", "ready"), 30.0) in ("waiting", "ready"), f.log_tail()
+    st = wait_for(lambda: (x := f.sim.status())["landed"] and x, 2.0) or f.sim.status()
+    assert not st["armed"], st
+    status = c.status()
+    assert status is not None
+    counters = status["counters"]
+    assert counters["vehicle_failsafes"] == 0 and counters["setpoint_errors"] == 0, counters
+    assert counters["setpoints_sent"] > 500 and counters["mocap_sent"] > 200, counters
+    assert all(not v for v in counters["px4_rejected"].values()), counters
+    texts = [e["text"] for e in status["events"]]
+    assert "landing -> touchdown: touchdown" in " | ".join(texts), texts
+
+
+@needs_bridge
+@pytest.mark.timeout(150)
+def test_setpoint_watchdog_holds_on_the_zenoh_link(stack: FlightStack) -> None:
+    """The loop stalls 2 s: the watchdog's thread commands Hold through vehicle_command
+    within its bound (nothing re-sends setpoints on this link, and PX4's own offboard loss
+    would come only after COM_OF_LOSS_T), then the service lands."""
+    f = _zenoh_flight(stack)
+    fly_up(f)
+    time.sleep(1.0)
+    assert f.client.cmd("debug-stall 2.0")["accepted"]
+    t0 = time.monotonic()
+    rows = timeline(f, t0, 4.0)
+    st = f.client.status()
+    assert st is not None
+    wd = st["watchdog"]
+    assert first(rows, mode="Hold") < SAFETY.setpoint_watchdog_s + 0.35, rows
+    assert wd["trips"] == 1 and wd["last_trip_result"] == "hold", wd
+    assert f.sim.status()["failsafe"] == ""  # Hold commanded by the service, not PX4
+    assert wait_for(lambda: f.sim.status()["mode"] == "Land", 6.0)
+    assert f.client.wait_state(("waiting", "ready"), 25.0), f.log_tail()
+
+
+@needs_bridge
+@pytest.mark.timeout(150)
+def test_px4_failsafe_is_seen_on_the_zenoh_link(stack: FlightStack) -> None:
+    """The bridge goes silent both ways for 3 s: PX4's offboard loss (COM_OF_LOSS_T) lands
+    it, the service sees PX4 leave Offboard, stands back and never takes Offboard again."""
+    f = _zenoh_flight(stack)
+    fly_up(f)
+    time.sleep(0.5)
+    st0 = f.client.status()
+    assert st0 is not None
+    starts0 = st0["counters"]["offboard_starts"]
+    t0 = time.monotonic()
+    f.sim.call("drop_link", duration_s=3.0)
+    rows = timeline(f, t0, 15.0)
+    modes = modes_since(f, t0)
+    t_fail = next((t - t0 for t, m, _ in modes if m != "Offboard"), None)
+    assert t_fail is not None and COM_OF_LOSS_T_S - 0.05 <= t_fail <= COM_OF_LOSS_T_S + 0.5
+    i_fail = next(i for i, (_, m, _) in enumerate(modes) if m != "Offboard")
+    assert not any(m == "Offboard" and a for _, m, a in modes[i_fail:]), modes
+    st = f.client.status()
+    assert st is not None
+    assert st["counters"]["vehicle_failsafes"] == 1, st["counters"]
+    assert st["counters"]["offboard_starts"] == starts0
+    assert any("vehicle_failsafe" in e["text"] for e in st["events"]), rows
