@@ -609,8 +609,6 @@ class FlightStack:
                 "px4": px4_table,
             },
         )  # fmt: skip
-        if px4_link == "zenoh":
-            sim_args = [*(sim_args or []), "--px4-link", "both"]
         natnet_port = free_udp_port() if natnet_bridge else 0
         if natnet_bridge:
             sim_args = [*(sim_args or []), "--mocap-format", "natnet"]
@@ -621,6 +619,7 @@ class FlightStack:
                 params={**({} if stock_px4 else TEST_PARAMS), **(sim_params or {})},
                 # the actuator path exists on PX4 1.13 only (the service refuses it on 1.14+)
                 px4_version=px4_version or _sim_px4_version(command_path, px4_link),
+                px4_link="both" if px4_link == "zenoh" else None,
                 frame=frame,
                 yaw_deg=yaw_deg,
                 mocap_latency_s=TEST_MOCAP_LATENCY_S,
