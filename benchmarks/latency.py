@@ -233,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         choices=("mavlink", "zenoh", "both"),
         default="mavlink",
         help="the service's PX4 link: MAVSDK, PX4's Zenoh bridge (the simulator as PX4 1.18 "
-        "with its bridge beside MAVLink), or both, one run each",
+        "with its bridge; MAVLink only for parameters), or both, one run each",
     )
     ap.add_argument("--json-out", type=Path)
     args = ap.parse_args(argv)
@@ -270,7 +270,7 @@ def _measure(args: argparse.Namespace, link: str) -> tuple[int, dict[str, Any]]:
     sim_args: list[str] = []
     if link == "zenoh":
         tables["px4"] = {"link": "zenoh"}
-        sim_args = ["--px4-version", "1.18", "--px4-link", "both"]
+        sim_args = ["--px4-version", "1.18", "--px4-link", "zenoh"]
     for item in args.set:
         table, key, value = parse_setting(item)
         tables.setdefault(table, {})[key] = value

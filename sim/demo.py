@@ -24,7 +24,8 @@ Zenoh -> service.
 "zenoh"``: setpoints as ``vehicle_rates_setpoint``, ``vehicle_torque_setpoint`` +
 ``vehicle_thrust_setpoint`` or ``actuator_motors``, mocap as ``vehicle_visual_odometry``,
 state from ``/fmu/out/*``, commands as ``vehicle_command``); the simulator runs its Zenoh bridge
-beside MAVLink (``--px4-link both``), which keeps PX4's parameters (``companion px4 apply``).
+with MAVLink kept for parameters (``--px4-link zenoh``: ``companion px4 apply`` works, MAVLink
+setpoints and vision are ignored, so the flight is the Zenoh link's).
 
 ``--mocap-format rmw_zenoh`` (``make demo MOCAP_FORMAT=rmw_zenoh``): the simulator publishes
 its mocap as a ROS 2 driver on rmw_zenoh does (``python -m sim run --mocap-format
@@ -142,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         choices=("mavlink", "zenoh"),
         help="mavlink: MAVSDK (the simulator is PX4 1.15, 1.13 for --path actuators); zenoh: "
         'PX4\'s own Zenoh bridge ([px4] link = "zenoh"; the simulator is PX4 1.18 with its '
-        "bridge beside MAVLink, which keeps the parameters)",
+        "bridge, MAVLink only for the parameters)",
     )
     ap.add_argument("--speed", type=float, default=1.2, help="figure-eight speed, m/s")
     ap.add_argument("--duration", type=float, default=24.0, help="figure-eight duration, s")
@@ -172,9 +173,16 @@ def main(argv: list[str] | None = None) -> int:
     if (args.controller, args.path) != ("paper", "rates"):
         changes["control"] = {"controller": args.controller, "command_path": args.path}
     vehicle: dict[str, Any] = {}
+    own_gains = (ROOT / "config" / "gains" / f"{args.vehicle}.toml").exists()
     if args.vehicle != "quadro_xl":
-        own_gains = (ROOT / "config" / "gains" / f"{args.vehicle}.toml").exists()
         vehicle = {"model": args.vehicle, "gains": args.vehicle if own_gains else "default"}
+    if args.path in ("actuators", "motors"):
+        # the torque paths as tests/integration/test_service_mission.py flies them: the
+        # controller at 200 Hz (half the zero-order hold's delay) with the gains `companion
+        # tune` found for the vehicle's torque path (config/gains/<vehicle>.toml)
+        changes["control"]["control_rate_hz"] = 200.0
+        if own_gains:
+            vehicle["gains"] = args.vehicle
     if args.gains:
         vehicle["gains"] = args.gains
     if vehicle:
@@ -196,8 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     if changes:
         cfg = write_service_config(work / "companion.toml", changes)
     ok = False
-    if zenoh_link:  # PX4 1.17+ ships the Zenoh module: the simulator is 1.18, both links
-        sim_args = ["--px4-version", "1.18", "--px4-link", "both"]
+    if zenoh_link:  # PX4 1.17+ ships the Zenoh module: the simulator is 1.18
+        sim_args = ["--px4-version", "1.18", "--px4-link", "zenoh"]
     else:  # the actuator path exists on PX4 1.13 only: the simulator is that PX4 for it
         sim_args = ["--px4-version", "1.13"] if args.path == "actuators" else []
     if args.vehicle != "quadro_xl":

@@ -566,9 +566,9 @@ class FlightStack:
         (log ``mocap.log``) forwards it onto Zenoh where the simulator's publisher would be.
         ``companion``: how the service is launched (:func:`service_process`), e.g. another
         install's ``bin/companion``. ``px4_link = "zenoh"`` (issue 24): the service flies
-        through the simulated PX4's Zenoh bridge (``[px4] link = "zenoh"``, on its own
-        session to the simulator), the simulator is PX4 1.18 with its bridge beside MAVLink
-        (``--px4-link both``: parameters stay on MAVLink)."""
+        through the simulated PX4's Zenoh bridge (``[px4] link = "zenoh"``, on the service's
+        session to the simulator), the simulator is PX4 1.18 with its bridge
+        (``--px4-link zenoh``: parameters stay on MAVLink, which ignores setpoints)."""
         ports = Ports(zenoh_scheme=zenoh_scheme)
         zen: dict[str, TomlValue] = {"listen": [ports.service_endpoint()]}
         if router is not None:
@@ -619,7 +619,7 @@ class FlightStack:
                 params={**({} if stock_px4 else TEST_PARAMS), **(sim_params or {})},
                 # the actuator path exists on PX4 1.13 only (the service refuses it on 1.14+)
                 px4_version=px4_version or _sim_px4_version(command_path, px4_link),
-                px4_link="both" if px4_link == "zenoh" else None,
+                px4_link="zenoh" if px4_link == "zenoh" else None,
                 frame=frame,
                 yaw_deg=yaw_deg,
                 mocap_latency_s=TEST_MOCAP_LATENCY_S,
