@@ -45,6 +45,11 @@ log = logging.getLogger(__name__)
 
 Post = Callable[[str, ChangeValue], None]
 
+#: PX4 publishes these at EKF2's 100 Hz; the service needs less (each decoded sample holds
+#: the GIL on Zenoh's thread while the control loop waits): at most this often (s), the
+#: rest dropped before decoding. ``vehicle_local_position`` only gives EKF2's origin here.
+MIN_INTERVAL_S = {"VehicleLocalPosition": 0.5, "VehicleOdometry": 0.02}
+
 
 def _floats(v: object, n: int) -> tuple[float, ...]:
     seq = tuple(float(x) for x in v)  # type: ignore[attr-defined]
@@ -123,6 +128,9 @@ class ZenohIngest(TelemetryIngest):
     def receive(self, type_name: str, payload: bytes) -> None:
         """One payload of PX4's topic carrying ``type_name`` (a Zenoh thread)."""
         t = time.monotonic()
+        gap = MIN_INTERVAL_S.get(type_name)
+        if gap is not None and t - self.last_arrival.get(type_name, -math.inf) < gap:
+            return
         try:
             fields = self._layouts[type_name].decode(payload)
         except CdrError as exc:
