@@ -542,6 +542,8 @@ class ConfigStatus(Record):
     fence_min_enu_m: Vector
     fence_max_enu_m: Vector
     arm_length_m: float
+    #: ``[px4] link``: how setpoints reach PX4 (``mavlink`` | ``zenoh``: its Zenoh bridge)
+    px4_link: str = "mavlink"
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -311,6 +311,7 @@ class StatusBuilder:
                 fence_min_enu_m=d.cfg.safety.fence_min_enu_m,
                 fence_max_enu_m=d.cfg.safety.fence_max_enu_m,
                 arm_length_m=d.cfg.vehicle.arm_length_m,
+                px4_link=d.cfg.px4.link,
             ),
         )
 

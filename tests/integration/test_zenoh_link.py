@@ -476,6 +476,8 @@ def test_service_flies_each_path_through_px4s_zenoh_bridge(stack: FlightStack, p
     assert not st["armed"], st
     status = c.status()
     assert status is not None
+    assert status["config"]["px4_link"] == "zenoh"
+    assert status["config"]["command_path"] == path
     counters = status["counters"]
     assert counters["vehicle_failsafes"] == 0 and counters["setpoint_errors"] == 0, counters
     assert counters["setpoints_sent"] > 500 and counters["mocap_sent"] > 200, counters
