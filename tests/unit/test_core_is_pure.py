@@ -34,6 +34,7 @@ SETTINGS = [
     ROOT / "mocap_config.py",
     ROOT / "io" / "px4.py",
     ROOT / "io" / "px4link" / "protocol.py",
+    ROOT / "io" / "px4link" / "zenoh_map.py",
     ROOT / "io" / "grammar.py",
     ROOT / "records.py",
     *sorted((ROOT / "service" / "director").glob("*.py")),
