@@ -133,7 +133,13 @@ class Px4Actions:
             has_rc=m.px4_has_rc,
         )
         loop = asyncio.get_running_loop()
-        findings = await loop.run_in_executor(None, link.read_px4_params, ctx)
+        try:
+            findings = await loop.run_in_executor(None, link.read_px4_params, ctx)
+        except CommandFailed as exc:  # no parameter link (PX4's Zenoh bridge without MAVLink)
+            self.events.add("px4", str(exc), time.monotonic())
+            why = str(exc) if m.px4_param_check == "refuse" else ""
+            link.px4_refusal = "; ".join(x for x in (origin_problem, why) if x)
+            return
         link.px4_findings = findings
         for f in findings:
             if f.name == "COM_OF_LOSS_T" and f.value is not None and f.value > 0:

@@ -406,6 +406,36 @@ def test_silent_px4_is_disconnected_and_a_bad_payload_is_counted(
     asyncio.run(run())
 
 
+def test_px4_setup_without_mavlink_says_why_and_refuses_takeoff(px4: tuple[FakePx4, str]) -> None:
+    """No MAVLink for PX4's parameters (``[px4] params_over_mavlink = false``): the set-up
+    still sets EKF2's origin through the bridge, then names why no parameter was read and
+    refuses takeoff (``px4_param_check = "refuse"``), without its task dying."""
+    import dataclasses
+
+    from companion.service.events import EventLog
+    from companion.service.px4_actions import Px4Actions
+    from companion.service.settings import Px4Settings
+
+    _fake, endpoint = px4
+    base = load_service_config()
+    cfg = dataclasses.replace(base, px4=Px4Settings(link="zenoh", params_over_mavlink=False))
+
+    async def run() -> None:
+        link = _link(endpoint)
+        try:
+            assert await link.connect(5.0)
+            events = EventLog()
+            actions = Px4Actions(cfg, link, events, lambda name, fn: None)
+            await actions.px4_setup()
+            assert link.ekf_origin is not None  # the fake PX4 reports its origin
+            assert "no parameters" in link.px4_refusal or "none were read" in link.px4_refusal
+            assert any("params_over_mavlink = false" in e["text"] for e in events.last(20))
+        finally:
+            link.close()
+
+    asyncio.run(run())
+
+
 # --- the real service through the simulated PX4 1.18's Zenoh bridge ------------------------------
 
 #: the simulator's Zenoh bridge (sim.autopilot.zenoh_bridge, `sim run --px4-link`)
