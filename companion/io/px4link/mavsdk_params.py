@@ -93,6 +93,9 @@ class MavlinkParams:
 
         from companion.io.px4_setup import check_px4
 
+        if self._system is None and self._sdk is not None:  # late: look once more
+            with contextlib.suppress(Exception):
+                self._system = self._sdk.first_autopilot(3.0)
         if self._system is None:
             raise CommandFailed(f"PX4 parameters: no autopilot answered on {self.url}")
         return check_px4(Param(self._system), ctx)

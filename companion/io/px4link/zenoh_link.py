@@ -81,6 +81,9 @@ STATUS_TIMEOUT_S = 3.0
 WATCH_PERIOD_S = 0.2
 #: the ROS 2 node the link's publishers belong to
 NODE_NAME = "companion_px4"
+#: how long connect waits for the MAVLink autopilot (PX4's version) after the bridge
+#: answered; the parameter check looks for it again later (:meth:`MavlinkParams.read`)
+PARAMS_CONNECT_S = 5.0
 
 
 class ZenohLink:
@@ -257,7 +260,7 @@ class ZenohLink:
                 return False
             await asyncio.sleep(0.02)
         if self.params is not None:
-            left = max(1.0, end - time.monotonic())
+            left = min(PARAMS_CONNECT_S, max(1.0, end - time.monotonic()))
             if await self.params.connect(left):
                 self.autopilot_version = self.params.version
             else:
@@ -364,12 +367,13 @@ class ZenohLink:
                 "PX4 parameters: px4.params_over_mavlink = false and PX4's Zenoh bridge "
                 "carries no parameters: none were read"
             )
-        if not self.params.connected:
+        try:
+            return self.params.read(ctx)
+        except CommandFailed:
             raise CommandFailed(
                 f"PX4 parameters: no MAVLink connection on {self.params.url} answered "
                 "(PX4's Zenoh bridge carries no parameters: they are read over MAVLink)"
-            )
-        return self.params.read(ctx)
+            ) from None
 
     # --- mode and arming commands --------------------------------------------------------------
 
