@@ -3,6 +3,11 @@
 PX4's state, link delay, set-up), :mod:`.mavsdk_commands` (mode and arming commands),
 :mod:`.mavsdk_ingest` (PX4's streams, checked where they enter), :mod:`.mavsdk_send`
 (setpoints of each command path, mocap forwarding), :mod:`.clock` (PX4's boot clock).
+Its second implementation goes through PX4's own Zenoh bridge (``[px4] link = "zenoh"``,
+PX4 1.17+): :mod:`.zenoh_link`, :mod:`.zenoh_map` (pure), :mod:`.zenoh_ingest`,
+:mod:`.zenoh_send`, :mod:`.zenoh_commands`, and :mod:`.mavsdk_params` for PX4's parameters
+over MAVLink (its threading: Zenoh's callbacks only decode, check and hand over, as
+MAVSDK's do; the watchdog's blocking Hold waits on a :class:`threading.Event`).
 
 Which MAVSDK API, by measurement (``.venv/bin/python -m benchmarks.mavsdk_api``, 100 Hz
 rate setpoints for 10 s to a pymavlink vehicle in another process, 2-core VM):
