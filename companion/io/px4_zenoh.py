@@ -43,8 +43,9 @@ hand, so where two copies disagree the newer one is followed and the difference 
   ``<zid>`` is the session's 16 id bytes printed ``%02x`` in order (zenoh-pico's
   ``z_id_t``), ``<guid>`` the board's 16-byte ``px4_guid`` (``board_get_px4_guid``), the QoS
   reliable / volatile / keep-last 7 in rmw_zenoh's compact form. Python's ``ZenohId`` prints
-  its bytes reversed with leading zero bytes dropped (uhlc's ``ID`` ``Display``):
-  :func:`zid_hex` turns that into PX4's form.
+  its bytes reversed with leading zero bytes dropped (uhlc's ``ID`` ``Display``: ``{:x}`` of
+  ``u128::from_le_bytes``, ``atolab/uhlc-rs`` ``src/id.rs`` 7a69d2b, whose example prints
+  the bytes ``1a 2b 3c`` as ``3c2b1a``): :func:`zid_hex` turns that into PX4's form.
 * **Attachment** (``rmw_attachment.h`` commit ``ce360f2``; ``publishers/zenoh_publisher.cpp``
   ``publish``): the packed ``RmwAttachment`` of 33 bytes, ``int64 sequence_number`` (pre-
   incremented: 1 for the first sample), ``int64 time`` = ``hrt_absolute_time()`` (PX4's
@@ -131,6 +132,7 @@ _HASH_HEX: Final[dict[str, str]] = {
     "TimesyncStatus": "e41cb05a033818ad8025bcc7b2a06ab536cb2f93f9d1f31362c2f9bcc641f161",
     "VehicleLocalPosition": "690ad535169297241c696494adbd98bbdc45566645026fe7963513a29a1bf144",
     "TrajectorySetpoint": "9a7deb0cb7db5e52b441169a284b90188c4efdf06b302d55cb1db33ca0358c1a",
+    "VehicleAttitudeSetpoint": "1bf34f1b39335df0e67678885ffd21bfb08bb26f97eaf36a94e8fc5083d5c163",
 }  # fmt: skip
 TYPE_HASHES: Final[dict[str, str]] = {k: f"RIHS01_{v}" for k, v in _HASH_HEX.items()}
 
@@ -252,7 +254,7 @@ USED_OUT: Final = (
 USED_IN: Final = (
     "offboard_control_mode", "vehicle_rates_setpoint", "vehicle_torque_setpoint",
     "vehicle_thrust_setpoint", "actuator_motors", "vehicle_visual_odometry",
-    "vehicle_command", "trajectory_setpoint",
+    "vehicle_command", "trajectory_setpoint", "vehicle_attitude_setpoint",
 )  # fmt: skip
 
 

@@ -23,8 +23,10 @@ EKF2's buffer drops it.
 
 **Offboard** (commander ``ModeUtil/control_mode.cpp`` for ``NAVIGATION_STATE_OFFBOARD``, in
 this priority): ``position``, ``velocity`` or ``acceleration`` -> position control from the
-last ``trajectory_setpoint`` (NaN fields uncontrolled); ``attitude`` -> not emulated (the
-bridge does not subscribe ``vehicle_attitude_setpoint``: counted in ``ignored``);
+last ``trajectory_setpoint`` (NaN fields uncontrolled); ``attitude`` -> the attitude
+controller from the last ``vehicle_attitude_setpoint`` (``q_d``, thrust ``-thrust_body[2]``;
+``yaw_sp_move_rate``, a yaw rate about world down in ``mc_att_control``, is added as a body
+z-rate feed-forward: the same at small tilt);
 ``body_rate`` -> the rate controller from the last ``vehicle_rates_setpoint`` (a NaN axis
 holds the current rate, as ``MulticopterRateControl`` does; thrust ``-thrust_body[2]``);
 ``thrust_and_torque`` -> the rate controller off, the last ``vehicle_torque_setpoint`` and
@@ -73,6 +75,12 @@ vehicle_odometry (local_position) as it changes HIGHRES_IMU, ATTITUDE and LOCAL_
 undeclared, nothing received) and declares everything again at boot. ``stop_heartbeats``
 acts on MAVLink only: PX4's Zenoh bridge sends no heartbeat.
 
+**Parameters** (:data:`ZENOH_PARAMS`): ``ZENOH_ENABLE``, ``ZENOH_DOMAIN_ID`` and the
+``ZENOH_PUB_*`` defaults exist with PX4's defaults and ranges (``companion px4 check`` reads
+them); running the bridge stands for a PX4 with ``ZENOH_ENABLE`` 1 and the configured domain.
+They are ``reboot_required``: after ``restart`` the bridge comes back on the new
+``ZENOH_DOMAIN_ID``, or not at all with ``ZENOH_ENABLE`` 0.
+
 Threading: Zenoh's callbacks only queue ``(release time, topic, payload)``; the autopilot's
 loop thread takes them (:meth:`ZenohBridge.receive`) and publishes (:meth:`publish_due`)
 between ticks, so the vehicle is only touched by its own thread.
@@ -108,9 +116,21 @@ from companion.io.px4_zenoh import (
 from sim.autopilot import mode_requirements as mreq
 from sim.autopilot.faults import LinkFaults
 from sim.autopilot.modes import FlightMode
+from sim.autopilot.params import ParamSpec
 from sim.autopilot.position_control import PositionSetpoint
 from sim.autopilot.setpoints import OffboardSetpoint
 
+#: The zenoh module's parameters (``module.yaml``: ZENOH_ENABLE; ``zenoh_params.yaml``: the
+#: others), PX4's defaults and ranges; all ``reboot_required``. ``ZENOH_PUB_REL`` is kept for
+#: ``companion px4 check`` but not applied (the Python publisher's reliability is Zenoh's).
+ZENOH_PARAMS = (
+    ParamSpec("ZENOH_ENABLE", 0, 0, 1, is_int=True, doc="start the zenoh module (reboot)"),
+    ParamSpec("ZENOH_DOMAIN_ID", 0, 0, 232, is_int=True, doc="rmw_zenoh domain id (reboot)"),
+    ParamSpec("ZENOH_PUB_CC", 0, 0, 1, is_int=True, doc="publisher congestion: 0 drop 1 block"),
+    ParamSpec("ZENOH_PUB_REL", 1, 0, 1, is_int=True, doc="publisher: 0 reliable 1 best effort"),
+    ParamSpec("ZENOH_PUB_EXPR", 0, 0, 1, is_int=True, doc="publisher express mode"),
+    ParamSpec("ZENOH_PUB_PRIO", 5, 1, 7, is_int=True, doc="publisher priority (5: data)"),
+)
 #: The GUID the bridge announces (``board_get_px4_guid``; SITL has a fixed one per instance).
 DEFAULT_GUID = bytes.fromhex("00015349" + "4d00" * 6)
 #: VehicleCommand ids (px4_msgs ``VehicleCommand.msg``)
@@ -136,12 +156,14 @@ PUBLISH_RATES_HZ: dict[str, float] = {
     "failsafe_flags": 2.0,
     "timesync_status": 1.0,
 }
-#: Published at once when their content changes, too.
+#: Published at once when their content changes, too (looked at every 10 ms: commander's
+#: ``COMMANDER_MONITORING_INTERVAL``, the land detector's 100 Hz).
 ON_CHANGE = ("vehicle_status", "vehicle_land_detected", "failsafe_flags")
+CHANGE_CHECK_PERIOD_S = 0.01
 SUBSCRIBED = (
     "offboard_control_mode", "vehicle_rates_setpoint", "vehicle_torque_setpoint",
     "vehicle_thrust_setpoint", "actuator_motors", "vehicle_visual_odometry",
-    "vehicle_command", "trajectory_setpoint",
+    "vehicle_command", "trajectory_setpoint", "vehicle_attitude_setpoint",
 )  # fmt: skip
 PUBLISHED = (*PUBLISH_RATES_HZ, "vehicle_command_ack")
 #: nav states a command cannot ask for (``FlightMode``: no mode number of their own)
@@ -225,11 +247,17 @@ class ZenohBridge:
         self._pub_seq: dict[str, int] = {}
         self._next_due: dict[str, float] = {}
         self._last_content: dict[str, tuple[Any, ...]] = {}
+        self._next_change_check_s = -math.inf
         self._boot_count = -1
         self._offboard: dict[str, bool] = {}
         self._last: dict[str, dict[str, object]] = {}
         self.tokens: list[str] = []
         self.zid = ""
+        #: ``ZENOH_DOMAIN_ID`` as the module read it at its (re)start
+        self.domain_id = config.domain_id
+        #: each bridged topic's layout, looked up once (the loop publishes ~600 a second)
+        self._in_layouts = {n: layout(topic(n, Direction.IN).type_name) for n in SUBSCRIBED}
+        self._out_layouts = {n: layout(topic(n, Direction.OUT).type_name) for n in PUBLISHED}
 
     # --- lifecycle -------------------------------------------------------------------------
 
@@ -239,6 +267,24 @@ class ZenohBridge:
         self.zid = zid_hex(str(self._session.info.zid()))
         self._declare()
         return self
+
+    def register_params(self) -> None:
+        """(before the loop, or in it) The module's parameters in the vehicle's store
+        (:data:`ZENOH_PARAMS`, PX4's defaults), set as a user who runs the bridge has them:
+        ``ZENOH_ENABLE`` 1 and ``ZENOH_DOMAIN_ID`` the configured domain. Both are read
+        again at each reboot (``reboot_required``): 0 keeps the bridge off the network."""
+        params = self.vehicle.params
+        for spec in ZENOH_PARAMS:
+            if spec.name not in params:
+                params.register(spec)
+        params.set("ZENOH_ENABLE", 1.0, force=True)
+        params.set("ZENOH_DOMAIN_ID", float(self.config.domain_id), force=True)
+
+    def _param(self, name: str) -> float:
+        params = self.vehicle.params
+        if name in params:
+            return float(params.get(name))
+        return next(s.default for s in ZENOH_PARAMS if s.name == name)
 
     def close(self) -> None:
         self._undeclare()
@@ -250,7 +296,9 @@ class ZenohBridge:
     def _key(self, name: str, direction: Direction) -> tuple[str, str]:
         t = topic(name, direction)
         c = self.config
-        return t.topic, data_key(t.topic, t.type_name, domain_id=c.domain_id, namespace=c.namespace)
+        return t.topic, data_key(
+            t.topic, t.type_name, domain_id=self.domain_id, namespace=c.namespace
+        )
 
     def _declare(self) -> None:
         """``ZENOH::setupTopics``: the node token, then each subscriber with its ``MS``
@@ -265,28 +313,28 @@ class ZenohBridge:
             self._declared.append(s.declare_subscriber(key, self._callback(name)))
             tok = topic_token(
                 self.zid, c.guid, t.topic, t.type_name, Direction.IN,
-                domain_id=c.domain_id, namespace=c.namespace,
+                domain_id=self.domain_id, namespace=c.namespace,
             )  # fmt: skip
             tokens.append(tok)
             self._declared.append(liveliness.declare_token(tok))
         for name in PUBLISHED:
             t = topic(name, Direction.OUT)
             _, key = self._key(name, Direction.OUT)
-            opts = dict(t.options)
-            cc = (
-                zenoh.CongestionControl.BLOCK
-                if opts.get("cc") == "block"
-                else zenoh.CongestionControl.DROP
+            opts = dict(t.options)  # dds_topics.yaml's, else ZENOH_PUB_CC / ZENOH_PUB_EXPR
+            block = opts["cc"] == "block" if "cc" in opts else self._param("ZENOH_PUB_CC") == 1
+            express = (
+                opts["express"] == "true"
+                if "express" in opts
+                else self._param("ZENOH_PUB_EXPR") == 1
             )
-            pub = s.declare_publisher(
-                key, congestion_control=cc, express=opts.get("express") == "true"
-            )
+            cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+            pub = s.declare_publisher(key, congestion_control=cc, express=express)
             self._declared.append(pub)
             self._publishers[name] = pub
             self._pub_seq[name] = 0  # zenoh_publisher.cpp: pre-incremented, 1 first
             tok = topic_token(
                 self.zid, c.guid, t.topic, t.type_name, Direction.OUT,
-                domain_id=c.domain_id, namespace=c.namespace,
+                domain_id=self.domain_id, namespace=c.namespace,
             )  # fmt: skip
             tokens.append(tok)
             self._declared.append(liveliness.declare_token(tok))
@@ -342,9 +390,8 @@ class ZenohBridge:
 
     def handle(self, name: str, payload: bytes, now_s: float) -> None:
         """One received sample of ``/fmu/in/<name>`` (loop thread)."""
-        t = topic(name, Direction.IN)
         try:
-            values = layout(t.type_name).decode(payload)
+            values = self._in_layouts[name].decode(payload)
         except CdrError as exc:
             _bump(self.counters.rx_rejected, exc.reason)
             return
@@ -374,6 +421,7 @@ class ZenohBridge:
             "vehicle_thrust_setpoint": ("xyz",),
             "actuator_motors": ("control",),
             "trajectory_setpoint": ("position", "velocity", "yaw"),
+            "vehicle_attitude_setpoint": ("q_d", "thrust_body"),
         }[name]
         flat: list[float] = []
         for f in fields:
@@ -406,7 +454,18 @@ class ZenohBridge:
             )  # fmt: skip
             v.sp = OffboardSetpoint("position", now_s, position=sp)
         elif f["attitude"]:
-            _bump(self.counters.ignored, "attitude flag (vehicle_attitude_setpoint)")
+            att = self._last.get("vehicle_attitude_setpoint")
+            if att is None:
+                return  # nothing to fly yet
+            q = np.array(att["q_d"], dtype=float)
+            n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else math.nan
+            thrust = -_f(att["thrust_body"][2])  # type: ignore[index]
+            if not (math.isfinite(n) and n > 0.5 and math.isfinite(thrust)):
+                v.rejected_setpoints += 1
+                return
+            yaw_ff = _f(att["yaw_sp_move_rate"])
+            ff = np.array([0.0, 0.0, yaw_ff if math.isfinite(yaw_ff) else 0.0])
+            v.sp = OffboardSetpoint("attitude", now_s, ff, q / n, min(1.0, max(0.0, thrust)))
         elif f["body_rate"]:
             rs = self._last.get("vehicle_rates_setpoint", {})
             _, _, omega = v.attitude()
@@ -509,8 +568,7 @@ class ZenohBridge:
         )
 
     def _put(self, name: str, values: dict[str, object], now_s: float) -> None:
-        t = topic(name, Direction.OUT)
-        payload = layout(t.type_name).encode(values)
+        payload = self._out_layouts[name].encode(values)
         release = self.faults.route(now_s, "tx")
         if release is None:
             self.counters.tx_dropped += 1
@@ -540,6 +598,9 @@ class ZenohBridge:
                 self._tx.clear()
             return
         if not self._declared:
+            if self._param("ZENOH_ENABLE") < 1:
+                return  # rcS starts the module only with ZENOH_ENABLE
+            self.domain_id = int(self._param("ZENOH_DOMAIN_ID"))
             self._declare()
         if v.boot_count != self._boot_count:
             self._boot_count = v.boot_count
@@ -547,8 +608,11 @@ class ZenohBridge:
         while self._tx and self._tx[0][0] <= now_s:
             _, _, name, payload = heapq.heappop(self._tx)
             self._send(name, payload, now_s)
+        check = now_s >= self._next_change_check_s  # commander's 100 Hz loop, not per tick
+        if check:
+            self._next_change_check_s = now_s + CHANGE_CHECK_PERIOD_S
         for name, rate in self.config.rates_hz.items():
-            content = self._content(name, now_s) if name in ON_CHANGE else None
+            content = self._content(name, now_s) if check and name in ON_CHANGE else None
             due = self._next_due.get(name, now_s)
             changed = content is not None and content != self._last_content.get(name)
             if now_s < due and not changed:
@@ -700,7 +764,8 @@ class ZenohBridge:
         return out
 
     def snapshot(self) -> dict[str, Any]:
-        """The counters (any thread; values copied)."""
+        """The counters, copied (the loop thread, or after it stopped:
+        :meth:`Autopilot.zenoh_counters` asks the loop)."""
         c = self.counters
         with self._lock:
             return {

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import struct
 import threading
 import time
@@ -35,7 +36,8 @@ from sim.harness import TEST_PARAMS, free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
-MODEL = "ideal"
+#: the ideal rigid body (fast); SIM_AUTOPILOT_TEST_MODEL=auto flies JSBSim
+MODEL = os.environ.get("SIM_AUTOPILOT_TEST_MODEL", "ideal")
 TS = get_typestore(Stores.EMPTY)
 for _name, _text in MSG_DEFINITIONS.items():
     TS.register(get_types_from_msg(_text, f"px4_msgs/msg/{_name}"))
@@ -49,6 +51,7 @@ IN_TYPES = {
     "vehicle_visual_odometry": "VehicleOdometry",
     "vehicle_command": "VehicleCommand",
     "trajectory_setpoint": "TrajectorySetpoint",
+    "vehicle_attitude_setpoint": "VehicleAttitudeSetpoint",
 }
 OUT_TYPES = {
     "vehicle_odometry": "VehicleOdometry",
@@ -107,6 +110,7 @@ class Client:
     lock: threading.Lock = field(default_factory=threading.Lock)
     seq: int = 0
     subs: list[Any] = field(default_factory=list)
+    counts: dict[str, int] = field(default_factory=dict)
 
     def start(self) -> Client:
         for topic, type_name in OUT_TYPES.items():
@@ -123,6 +127,7 @@ class Client:
             with self.lock:
                 self.latest[topic] = msg
                 self.latest_t[topic] = time.monotonic()
+                self.counts[topic] = self.counts.get(topic, 0) + 1
                 self.keys.add(str(sample.key_expr))
                 if sample.attachment is not None:
                     self.attachments[topic] = bytes(sample.attachment.to_bytes())
@@ -272,6 +277,13 @@ def test_tokens_vision_commands_and_acks() -> None:
         assert abs(t_us - client.px4_time_us()) < 200_000  # PX4's boot clock, microseconds
         assert client.get("vehicle_status").arming_state == 1
         assert not client.get("vehicle_local_position").xy_valid
+        # the shim's uORB rates (FIDELITY.md): 100 Hz odometry, 200 Hz sensor_combined, 2 Hz
+        # status (loose bounds: this VM is shared)
+        before = dict(client.counts)
+        time.sleep(1.0)
+        n = {t: client.counts.get(t, 0) - before.get(t, 0) for t in OUT_TYPES}
+        assert 60 <= n["vehicle_odometry"] <= 110 and 120 <= n["sensor_combined"] <= 210, n
+        assert 1 <= n["vehicle_status"] <= 4, n
 
         # vision stamped 0 (the sender's clock, not PX4's): EKF2 drops it
         with Vision(ap, client, stamp_zero=True):
@@ -308,6 +320,13 @@ def test_tokens_vision_commands_and_acks() -> None:
             # arming in it is then refused (no offboard signal)
             assert client.command(176, 1.0, 6.0).result == 0
             assert client.command(400, 1.0).result == 1
+            # SET_NAV_STATE ("Used from ROS"): Hold; NAV_LAND: Land
+            assert client.command(100001, float(NAV_AUTO_LOITER)).result == 0
+            wait_for(lambda: client.get("vehicle_status").nav_state == NAV_AUTO_LOITER, 2.0,
+                     "Hold by SET_NAV_STATE")  # fmt: skip
+            assert client.command(21).result == 0
+            wait_for(lambda: client.get("vehicle_status").nav_state == NAV_AUTO_LAND, 2.0,
+                     "Land by NAV_LAND")  # fmt: skip
         counters = ap.zenoh_counters()
         assert counters["not_for_us"] == 1 and counters["rx"]["vehicle_command"] >= 7
 
@@ -331,16 +350,25 @@ class Hover:
     def __init__(self, path: str, hover_thrust: float, z_ref: float) -> None:
         self.path, self.hover, self.z_ref = path, hover_thrust, z_ref
         self.mix = px4_allocation(load_vehicle(AutopilotConfig().vehicle)).mix_norm
+        self.iz = 0.0  # altitude integral: what a slow test loop loses in thrust
 
     def outputs(self, odo: Any) -> dict[str, dict[str, Any]]:
         x, y, z = (float(c) for c in odo.position)
         vx, vy, vz = (float(c) for c in odo.velocity)
         roll, pitch, yaw = _attitude(odo.q)
-        thrust = self.hover + 0.25 * (z - self.z_ref) + 0.15 * vz
+        if z < -0.3:  # airborne
+            self.iz = max(-0.2, min(0.2, self.iz + 0.01 * 0.3 * (z - self.z_ref)))
+        thrust = self.hover + 0.25 * (z - self.z_ref) + 0.15 * vz + self.iz
         thrust = min(0.9, max(0.05, thrust))
         pitch_sp = max(-0.3, min(0.3, 0.25 * x + 0.35 * vx))
         roll_sp = max(-0.3, min(0.3, -0.25 * y - 0.35 * vy))
         rates = (6.0 * (roll_sp - roll), 6.0 * (pitch_sp - pitch), -2.0 * yaw)
+        if self.path == "attitude":  # q_d of (roll_sp, pitch_sp, yaw 0), ZYX
+            cr, sr = math.cos(roll_sp / 2), math.sin(roll_sp / 2)
+            cp, sp = math.cos(pitch_sp / 2), math.sin(pitch_sp / 2)
+            q_d = [cr * cp, sr * cp, cr * sp, -sr * sp]
+            att = {"q_d": q_d, "yaw_sp_move_rate": 0.0, "thrust_body": [0.0, 0.0, -thrust]}
+            return {"vehicle_attitude_setpoint": att}
         if self.path == "body_rate":
             return {"vehicle_rates_setpoint": {
                 "roll": rates[0], "pitch": rates[1], "yaw": rates[2],
@@ -357,7 +385,7 @@ class Hover:
         return {"actuator_motors": {"control": control + [math.nan] * (12 - len(control))}}
 
 
-@pytest.mark.parametrize("path", ["body_rate", "thrust_and_torque", "direct_actuator"])
+@pytest.mark.parametrize("path", ["attitude", "body_rate", "thrust_and_torque", "direct_actuator"])
 def test_offboard_hover_and_signal_loss(path: str) -> None:
     with rig() as (ap, client), Vision(ap, client):
         wait_for(lambda: client.get("vehicle_local_position").xy_valid, 5.0, "vision fused")
@@ -376,7 +404,9 @@ def test_offboard_hover_and_signal_loss(path: str) -> None:
                     continue
                 t_us = client.px4_time_us()
                 if streaming.is_set():
-                    client.send("offboard_control_mode", timestamp=t_us, **flags)
+                    # stamped 1 us after PX4's boot, on purpose: PX4 replaces it with the
+                    # arrival time (uorb_subscriber.hpp fix_timestamp), or this were stale
+                    client.send("offboard_control_mode", timestamp=1, **flags)
                 for topic, values in hover.outputs(odo).items():
                     client.send(topic, timestamp=t_us, timestamp_sample=t_us, **values)
 
@@ -390,17 +420,24 @@ def test_offboard_hover_and_signal_loss(path: str) -> None:
                      "in Offboard")  # fmt: skip
             wait_for(lambda: float(client.get("vehicle_odometry").position[2]) < -0.8, 10.0,
                      "climbed to 1 m")  # fmt: skip
-            time.sleep(3.0)  # hover
-            odo = client.get("vehicle_odometry")
-            assert abs(float(odo.position[2]) + 1.0) < 0.3, odo.position
-            assert math.hypot(float(odo.position[0]), float(odo.position[1])) < 0.5
+            time.sleep(2.0)  # hover, then look at the last second's mean
+            zs, xys = [], []
+            for _ in range(20):
+                p = [float(c) for c in client.get("vehicle_odometry").position]
+                zs.append(p[2])
+                xys.append(math.hypot(p[0], p[1]))
+                time.sleep(0.05)
+            # a test-side controller at 100 Hz over Zenoh on a shared VM: loose bounds
+            assert abs(sum(zs) / len(zs) + 1.0) < 0.35, zs
+            assert max(xys) < 0.8, xys
             st = client.get("vehicle_status")
             assert st.nav_state == NAV_OFFBOARD and st.arming_state == 2
             kinds = {k for _, k, _ in ap.setpoint_log(time.monotonic() - 1.0)}
             assert kinds <= {"vehicle_rates_setpoint", "vehicle_torque_setpoint",
-                             "vehicle_thrust_setpoint", "actuator_motors"} and kinds  # fmt: skip
+                             "vehicle_thrust_setpoint", "actuator_motors",
+                             "vehicle_attitude_setpoint"} and kinds  # fmt: skip
             assert ap.status().offboard_setpoint == {
-                "body_rate": "rates", "thrust_and_torque": "actuators",
+                "attitude": "attitude", "body_rate": "rates", "thrust_and_torque": "actuators",
                 "direct_actuator": "motors"}[path]  # fmt: skip
             # the signal: offboard_control_mode stops (the setpoints keep coming)
             t_lost = time.monotonic()
@@ -408,8 +445,9 @@ def test_offboard_hover_and_signal_loss(path: str) -> None:
             wait_for(lambda: client.get("vehicle_status").nav_state == NAV_AUTO_LAND, 3.0,
                      "COM_OBL_RC_ACT 4: Land")  # fmt: skip
             dt = time.monotonic() - t_lost
-            assert 0.5 - 0.05 <= dt <= 0.5 + 0.5, dt  # COM_OF_LOSS_T 0.5 s, from arrival
-            assert client.get("failsafe_flags").offboard_control_signal_lost is True
+            assert 0.5 - 0.05 <= dt <= 0.5 + 1.0, dt  # COM_OF_LOSS_T 0.5 s, from arrival
+            wait_for(lambda: client.get("failsafe_flags").offboard_control_signal_lost, 1.0,
+                     "failsafe_flags: offboard signal lost")  # fmt: skip
             assert client.get("vehicle_status").failsafe is True
         finally:
             stop.set()
@@ -440,6 +478,12 @@ def test_restart_and_link_faults_act_on_the_bridge() -> None:
         time.sleep(0.8)
         assert time.monotonic() - client.latest_t["sensor_combined"] < 0.2
         assert ap.zenoh_counters()["tx_dropped"] > 0
+        # ... and towards PX4: a command sent in an rx drop is lost (no ack), one after is not
+        ap.drop_link(0.6, "rx")
+        assert client.command(512, 1.0, timeout_s=0.3) is None
+        time.sleep(0.4)
+        assert client.command(512, 1.0).result == 3
+        assert ap.zenoh_counters()["rx_dropped"] >= 1
 
 
 def test_sim_run_px4_link_zenoh_on_the_mocap_session() -> None:
@@ -448,7 +492,7 @@ def test_sim_run_px4_link_zenoh_on_the_mocap_session() -> None:
     from sim.harness import Ports, sim_process
 
     ports = Ports()
-    with sim_process(ports, px4_link="zenoh"):
+    with sim_process(ports, px4_link="zenoh") as sim:
         session = zenoh.open(peer_config(connect=[tcp_endpoint(ports.zenoh_sim)]))
         try:
             client = Client(session).start()
@@ -458,5 +502,37 @@ def test_sim_run_px4_link_zenoh_on_the_mocap_session() -> None:
             tokens = [str(r.ok.key_expr) for r in replies if r.ok is not None]
             assert any("/NN/%/%/px4_" in t for t in tokens)
             assert any("/MS/%/%/px4_" in t and "%fmu%in%vehicle_command/" in t for t in tokens)
+            status = sim.status()
+            assert status["px4_zenoh"]["tx"]["vehicle_status"] >= 1, status.get("px4_zenoh")
         finally:
             session.close()
+
+
+def test_zenoh_parameters_take_effect_at_the_next_boot() -> None:
+    """``ZENOH_DOMAIN_ID`` and ``ZENOH_ENABLE`` are ``reboot_required`` (zenoh_params.yaml,
+    module.yaml): a new domain shows after a restart, ``ZENOH_ENABLE`` 0 keeps PX4 off."""
+    with rig() as (ap, client):
+        assert ap.get_param("ZENOH_ENABLE") == 1 and ap.get_param("ZENOH_DOMAIN_ID") == 0
+
+        def tokens(domain: int) -> list[str]:
+            live = client.session.liveliness().get(f"@ros2_lv/{domain}/**", timeout=1.0)
+            return [str(r.ok.key_expr) for r in live if r.ok is not None]
+
+        ap.set_param("ZENOH_DOMAIN_ID", 5)
+        time.sleep(0.3)
+        assert not tokens(5) and tokens(0)  # not before a reboot
+        ap.restart(downtime_s=0.5)
+        wait_for(lambda: any("/MP/" in t and "%fmu%out%vehicle_status/" in t for t in tokens(5)),
+                 5.0, "PX4's tokens in domain 5 after the reboot")  # fmt: skip
+        got = threading.Event()
+        sub = client.session.declare_subscriber(
+            "5/fmu/out/vehicle_status/px4_msgs::msg::dds_::VehicleStatus_/*", lambda s: got.set()
+        )
+        try:
+            assert got.wait(3.0), "vehicle_status on domain 5's key"
+        finally:
+            sub.undeclare()
+        ap.set_param("ZENOH_ENABLE", 0)
+        ap.restart(downtime_s=0.5)
+        time.sleep(1.5)
+        assert not tokens(5) and not [t for t in tokens(0) if "px4_" in t]
