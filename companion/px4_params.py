@@ -27,6 +27,9 @@ class Px4Context:
     ev_delay_ms: float = 10.0
     #: the vehicle has an RC transmitter (else stick input is disabled)
     has_rc: bool = False
+    #: ``[px4] link = "zenoh"``: the ``ZENOH_DOMAIN_ID`` the service looks in (None: the
+    #: MAVLink link, the Zenoh module's parameters are not checked)
+    zenoh_domain_id: int | None = None
 
 
 @dataclass(frozen=True)
@@ -160,7 +163,27 @@ def rules(ctx: Px4Context) -> list[ParamRule]:
                 lambda v: abs(v - h) <= 0.05, round(h, 3), dangerous=False,
             )
         )  # fmt: skip
+    if ctx.zenoh_domain_id is not None:
+        out += _zenoh_rules(ctx.zenoh_domain_id)
     return out
+
+
+def _zenoh_rules(domain_id: int) -> list[ParamRule]:
+    """PX4's Zenoh module (``src/modules/zenoh``: ``module.yaml``, ``zenoh_params.yaml``;
+    PX4 1.17+, in builds with ``CONFIG_MODULES_ZENOH``, e.g. ``px4_sitl_zenoh``): a PX4
+    without it has neither parameter ("missing"). Not dangerous: without them the service
+    finds no PX4 on the bridge and never gets this far."""
+    return [
+        ParamRule(
+            "ZENOH_ENABLE", "1", "the Zenoh bridge runs only when enabled (default 0; "
+            "takes effect after a reboot)", lambda v: int(v) == 1, 1.0, dangerous=False,
+        ),
+        ParamRule(
+            "ZENOH_DOMAIN_ID", f"{domain_id} (px4.zenoh_domain_id)",
+            "the first chunk of every key the bridge uses (default 0)",
+            lambda v: int(v) == domain_id, float(domain_id), dangerous=False,
+        ),
+    ]  # fmt: skip
 
 
 def check(values: Mapping[str, float | None], ctx: Px4Context) -> list[Finding]:

@@ -31,6 +31,7 @@ def cmd_px4(args: argparse.Namespace) -> int:
         hover_thrust_norm=hover,
         ev_delay_ms=m.px4_ev_delay_ms,
         has_rc=m.px4_has_rc,
+        zenoh_domain_id=cfg.px4.zenoh_domain_id if cfg.px4.link == "zenoh" else None,
     )
     return run_cli(args.op, args.url or m.url, ctx, yes=args.yes, timeout_s=args.timeout)
 

@@ -131,6 +131,7 @@ class Px4Actions:
             hover_thrust_norm=told.thrust_curve.normalised_from_newtons(told.weight_N),
             ev_delay_ms=m.px4_ev_delay_ms,
             has_rc=m.px4_has_rc,
+            zenoh_domain_id=self.cfg.px4.zenoh_domain_id if self.cfg.px4.link == "zenoh" else None,
         )
         loop = asyncio.get_running_loop()
         try:

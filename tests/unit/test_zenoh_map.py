@@ -205,6 +205,20 @@ def test_px4_settings_defaults_and_checks() -> None:
     assert _load_px4({"zenoh_namespace": "uav1/px4"}).zenoh_namespace == "uav1/px4"
 
 
+def test_px4_check_covers_the_zenoh_modules_parameters_on_the_zenoh_link() -> None:
+    from companion.px4_params import Px4Context, check, values_to_apply
+
+    names = {f.name for f in check({}, Px4Context())}
+    assert "ZENOH_ENABLE" not in names and "ZENOH_DOMAIN_ID" not in names  # MAVLink link
+    ctx = Px4Context(zenoh_domain_id=7)
+    found = {f.name: f for f in check({"ZENOH_ENABLE": 0.0, "ZENOH_DOMAIN_ID": 7.0}, ctx)}
+    assert not found["ZENOH_ENABLE"].ok and found["ZENOH_DOMAIN_ID"].ok
+    assert not found["ZENOH_ENABLE"].dangerous
+    assert check({}, ctx)[-1].value is None  # a PX4 without the module: "missing"
+    applied = values_to_apply(ctx)
+    assert applied["ZENOH_ENABLE"] == 1.0 and applied["ZENOH_DOMAIN_ID"] == 7.0
+
+
 def test_no_attitude_setpoint_fallbacks_on_the_zenoh_link() -> None:
     """The bridge carries no attitude setpoint: the slow-link switch and the bad-IMU
     attitude mode stay off on the Zenoh link, and work as before on MAVLink."""
