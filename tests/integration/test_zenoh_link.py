@@ -261,7 +261,8 @@ def test_link_state_commands_and_each_paths_payloads(px4: tuple[FakePx4, str]) -
             motors = np.array([0.4, 0.5, 0.6, 0.7])
             sp_mot = Setpoint(SetpointKind.MOTORS, 0.55, Z3, Q_ID, Z3, motors)
             assert link.send(sp_mot)
-            assert not link.send(Setpoint(SetpointKind.ATTITUDE, 0.5, Z3, Q_ID, Z3))
+            q_att = np.array([math.cos(0.1), math.sin(0.1), 0.0, 0.0])
+            assert link.send(Setpoint(SetpointKind.ATTITUDE, 0.5, Z3, q_att, Z3))
             q = np.array([math.cos(0.3), 0.0, 0.0, math.sin(0.3)])
             t_pose = marks["t_pose"] = time.monotonic() - 0.01
             assert link.send_mocap(MocapSample(t_pose, np.array([1.0, 2.0, 3.0]), q))
@@ -271,7 +272,7 @@ def test_link_state_commands_and_each_paths_payloads(px4: tuple[FakePx4, str]) -
             await link.land()
             await _until(lambda: link.flight_mode is FlightMode.LAND)
             await asyncio.sleep(0.2)
-            assert link.counts.setpoints_sent == 7 and link.counts.setpoint_errors == 1
+            assert link.counts.setpoints_sent == 8 and link.counts.setpoint_errors == 0
             assert link.counts.mocap_sent == 1
         finally:
             link.close()
@@ -283,10 +284,20 @@ def test_link_state_commands_and_each_paths_payloads(px4: tuple[FakePx4, str]) -
     ocm = [
         rosbags_decode("OffboardControlMode", p) for p in fake.payloads(zm.OFFBOARD_CONTROL_MODE)
     ]
-    flags = [(m.body_rate, m.thrust_and_torque, m.direct_actuator) for m in ocm]
-    assert flags[:5] == [(True, False, False)] * 5
-    assert flags[5:] == [(False, True, False), (False, False, True)]
-    assert not any(m.position or m.velocity or m.acceleration or m.attitude for m in ocm)
+    flags = [(m.body_rate, m.thrust_and_torque, m.direct_actuator, m.attitude) for m in ocm]
+    assert flags[:5] == [(True, False, False, False)] * 5
+    assert flags[5:] == [
+        (False, True, False, False),
+        (False, False, True, False),
+        (False, False, False, True),
+    ]
+    assert not any(m.position or m.velocity or m.acceleration for m in ocm)
+    [att] = [
+        rosbags_decode("VehicleAttitudeSetpoint", p)
+        for p in fake.payloads(zm.VEHICLE_ATTITUDE_SETPOINT)
+    ]
+    np.testing.assert_allclose(att.q_d, (math.cos(0.1), math.sin(0.1), 0.0, 0.0), rtol=1e-6)
+    np.testing.assert_allclose(att.thrust_body, (0.0, 0.0, -0.5), rtol=1e-6)
     rates = [
         rosbags_decode("VehicleRatesSetpoint", p) for p in fake.payloads(zm.VEHICLE_RATES_SETPOINT)
     ]

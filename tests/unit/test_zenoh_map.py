@@ -45,6 +45,7 @@ def test_each_path_sets_exactly_its_offboard_flag() -> None:
     assert _flags(SetpointKind.RATES) == {"body_rate"}
     assert _flags(SetpointKind.ACTUATORS) == {"thrust_and_torque"}
     assert _flags(SetpointKind.MOTORS) == {"direct_actuator"}
+    assert _flags(SetpointKind.ATTITUDE) == {"attitude"}
     layout("OffboardControlMode").encode(zm.offboard_control_mode(SetpointKind.MOTORS, 5))
 
 
@@ -77,10 +78,14 @@ def test_motors_path_pads_unused_channels_with_nan() -> None:
     assert f["reversible_flags"] == 0
 
 
-def test_attitude_setpoints_are_refused_with_a_reason() -> None:
-    sp = Setpoint(SetpointKind.ATTITUDE, 0.5, Z3, Q_ID, Z3)
-    with pytest.raises(zm.UnsupportedSetpoint, match="vehicle_attitude_setpoint"):
-        zm.setpoint_messages(sp, 0)
+def test_attitude_setpoints_are_vehicle_attitude_setpoint() -> None:
+    q = np.array([math.cos(0.2), 0.0, math.sin(0.2), 0.0])
+    sp = Setpoint(SetpointKind.ATTITUDE, 0.5, Z3, q, Z3)
+    [(topic, f)] = zm.setpoint_messages(sp, 0)
+    assert topic == zm.VEHICLE_ATTITUDE_SETPOINT
+    assert f["q_d"] == tuple(q) and f["thrust_body"] == (0.0, 0.0, -0.5)
+    assert f["yaw_sp_move_rate"] == 0.0
+    layout("VehicleAttitudeSetpoint").encode(f)
 
 
 def test_motor_outputs_are_the_effectiveness_inverse_of_torque_and_thrust(
@@ -219,9 +224,9 @@ def test_px4_check_covers_the_zenoh_modules_parameters_on_the_zenoh_link() -> No
     assert applied["ZENOH_ENABLE"] == 1.0 and applied["ZENOH_DOMAIN_ID"] == 7.0
 
 
-def test_no_attitude_setpoint_fallbacks_on_the_zenoh_link() -> None:
-    """The bridge carries no attitude setpoint: the slow-link switch and the bad-IMU
-    attitude mode stay off on the Zenoh link, and work as before on MAVLink."""
+def test_the_attitude_fallbacks_work_on_both_links() -> None:
+    """The bad-IMU attitude mode (and the slow-link switch) on the Zenoh link as on MAVLink:
+    its attitude setpoints are vehicle_attitude_setpoint."""
     import dataclasses
 
     from companion.service.config import DEFAULT_CONFIG, load_service_config
@@ -231,4 +236,4 @@ def test_no_attitude_setpoint_fallbacks_on_the_zenoh_link() -> None:
     zen = dataclasses.replace(cfg, px4=Px4Settings(link="zenoh"))
     assert ImuSwitch(cfg).update(10.0, 1.0) != ""  # MAVLink: attitude setpoints
     sw = ImuSwitch(zen)
-    assert sw.update(10.0, 1.0) == "" and not sw.degraded
+    assert sw.update(10.0, 1.0) != "" and sw.degraded

@@ -66,6 +66,7 @@ VEHICLE_RATES_SETPOINT = ("/fmu/in/vehicle_rates_setpoint", "VehicleRatesSetpoin
 VEHICLE_TORQUE_SETPOINT = ("/fmu/in/vehicle_torque_setpoint", "VehicleTorqueSetpoint")
 VEHICLE_THRUST_SETPOINT = ("/fmu/in/vehicle_thrust_setpoint", "VehicleThrustSetpoint")
 ACTUATOR_MOTORS = ("/fmu/in/actuator_motors", "ActuatorMotors")
+VEHICLE_ATTITUDE_SETPOINT = ("/fmu/in/vehicle_attitude_setpoint", "VehicleAttitudeSetpoint")
 VEHICLE_VISUAL_ODOMETRY = ("/fmu/in/vehicle_visual_odometry", "VehicleOdometry")
 VEHICLE_COMMAND = ("/fmu/in/vehicle_command", "VehicleCommand")
 
@@ -86,6 +87,7 @@ PUBLISHED = (
     VEHICLE_TORQUE_SETPOINT,
     VEHICLE_THRUST_SETPOINT,
     ACTUATOR_MOTORS,
+    VEHICLE_ATTITUDE_SETPOINT,
     VEHICLE_VISUAL_ODOMETRY,
     VEHICLE_COMMAND,
 )
@@ -145,8 +147,9 @@ def setpoint_messages(sp: Setpoint, t_us: int) -> list[tuple[tuple[str, str], di
     """The messages that carry ``sp`` after its ``offboard_control_mode``: (topic, fields)
     pairs, in PX4's frames and units already (:class:`Setpoint`). ``t_us``: PX4 boot time
     for the ``timestamp_sample`` fields (their ``timestamp`` PX4 overwrites on arrival).
-    :class:`UnsupportedSetpoint` for an attitude setpoint (``vehicle_attitude_setpoint``
-    is not among the layouts the project carries)."""
+    An attitude setpoint (the slow-link and bad-IMU fallbacks) is ``vehicle_attitude_setpoint``
+    (``q_d`` = ``q_ned_frd``, ``thrust_body`` as the rates', no yaw-rate feed-forward),
+    flown by PX4's attitude and rate loops (offboard ``attitude``)."""
     kind = sp.kind
     thrust = float(sp.thrust_norm)
     if kind is SetpointKind.RATES:
@@ -182,10 +185,20 @@ def setpoint_messages(sp: Setpoint, t_us: int) -> list[tuple[tuple[str, str], di
         ]
     if kind is SetpointKind.MOTORS:
         return [(ACTUATOR_MOTORS, actuator_motors(sp.motors_norm.tolist(), t_us))]
-    raise UnsupportedSetpoint(
-        f"{kind.value} setpoints have no message on this link (vehicle_attitude_setpoint is "
-        "not among the px4_msgs layouts carried)"
-    )
+    if kind is SetpointKind.ATTITUDE:
+        q = sp.q_ned_frd
+        return [
+            (
+                VEHICLE_ATTITUDE_SETPOINT,
+                {
+                    "timestamp": t_us,
+                    "yaw_sp_move_rate": 0.0,
+                    "q_d": (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                    "thrust_body": (0.0, 0.0, -thrust),
+                },
+            )
+        ]
+    raise UnsupportedSetpoint(f"{kind.value} setpoints have no message on this link")
 
 
 def actuator_motors(outputs: list[float], t_us: int) -> dict[str, object]:

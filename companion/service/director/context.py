@@ -94,22 +94,15 @@ class ImuSwitch:
     on the IMU's rates and is blind without them, so PX4, which closes attitude on its own
     sensors, takes the attitude loop over. (The service's attitude from mocap alone lags too
     much to close it through the link: a hover on it oscillated to 18 deg within 2 s.)
-
-    Not on PX4's Zenoh bridge (``[px4] link = "zenoh"``): it carries no attitude setpoint
-    (``vehicle_attitude_setpoint`` is not among the layouts the project carries), so the
-    switch stays off there and the safety supervisor's hold-then-land on PX4's bad data
-    (``px4_data_bad``) is what acts."""
+    On PX4's Zenoh bridge the attitude setpoints are ``vehicle_attitude_setpoint``."""
 
     def __init__(self, cfg: ServiceConfig) -> None:
         self.cfg = cfg
         self.degraded = False
         self._good_since: float | None = None
-        self.available = cfg.px4.link == "mavlink"
 
     def update(self, imu_bad_s: float, now: float) -> str:
         """One supervisor tick; returns the event text when the switch flips ("" else)."""
-        if not self.available:
-            return ""
         if imu_bad_s > 0.0:
             self._good_since = None
             if not self.degraded and imu_bad_s >= self.cfg.estimator.imu_timeout_s:
@@ -165,12 +158,9 @@ class Flight:
             "slow_link_switches": 0,
         }
         self.stream = SetpointStream(cfg, pipeline, send, self.record, self.counters)
-        #: rates path degraded to attitude setpoints (a slow MAVLink link, fault row 12;
-        #: not on PX4's Zenoh bridge, which carries no attitude setpoint: ImuSwitch)
+        #: rates path degraded to attitude setpoints (a slow link, fault row 12)
         self.slow_link = SlowLinkSwitch(
-            cfg.control.slow_link_rtt_s
-            if cfg.control.command_path == "rates" and cfg.px4.link == "mavlink"
-            else 0.0
+            cfg.control.slow_link_rtt_s if cfg.control.command_path == "rates" else 0.0
         )
         self.imu = ImuSwitch(cfg)
         #: the control loop's timing -> shed load, then hand over (companion.service.overload)
