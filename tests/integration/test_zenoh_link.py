@@ -35,7 +35,13 @@ from companion.records import Telemetry
 from companion.service.config import load_service_config
 from companion.types import MocapSample
 from sim.harness import ROOT, Flight, FlightStack, fly_up, wait_for
-from tests.faults.fault_tools import COM_OF_LOSS_T_S, first, modes_since, timeline
+from tests.faults.fault_tools import (
+    COM_OF_LOSS_T_S,
+    event_after,
+    first,
+    modes_since,
+    timeline,
+)
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
@@ -573,3 +579,33 @@ def test_px4_failsafe_is_seen_on_the_zenoh_link(stack: FlightStack) -> None:
     assert st["counters"]["vehicle_failsafes"] == 1, st["counters"]
     assert st["counters"]["offboard_starts"] == starts0
     assert any("vehicle_failsafe" in e["text"] for e in st["events"]), rows
+
+
+@needs_bridge
+@pytest.mark.timeout(150)
+def test_frozen_px4_imu_flies_attitude_setpoints_on_the_zenoh_link(stack: FlightStack) -> None:
+    """Fault row 26 on this link: PX4's sensor_combined frozen for 2 s. The samples are
+    dropped where they enter, the service holds on mocap with PX4 closing attitude on its
+    own sensors (vehicle_attitude_setpoint through the bridge), then resumes."""
+    f = _zenoh_flight(stack)
+    fly_up(f)
+    time.sleep(1.0)
+    p0 = np.array(f.sim.status()["p_enu_m"])
+    t0 = time.monotonic()
+    f.sim.call("bad_telemetry", stream="imu", kind="frozen", duration_s=2.0)
+    dev = 0.0
+    end = t0 + 2.0 + SAFETY.px4_data_resume_after_s + 3.0
+    while time.monotonic() < end and event_after(f, t0, "resume:") is None:
+        dev = max(dev, float(np.linalg.norm(np.array(f.sim.status()["p_enu_m"]) - p0)))
+        time.sleep(0.05)
+    time.sleep(0.5)
+    assert event_after(f, t0, "attitude setpoints (PX4 closes attitude)") is not None, f.events()
+    assert event_after(f, t0, "resume:") is not None, f.events()
+    kinds = {k for _, k, _ in f.sim.call("setpoint_log", since_s=t0)}
+    assert "vehicle_attitude_setpoint" in kinds and "vehicle_rates_setpoint" in kinds, kinds
+    st = f.client.status()
+    assert st is not None
+    assert st["counters"]["px4_rejected"]["imu"].get("frozen", 0) > 100, st["counters"]
+    assert st["counters"]["vehicle_failsafes"] == 0
+    assert f.sim.status()["mode"] == "Offboard"
+    assert dev < 0.1, dev
