@@ -237,3 +237,18 @@ def test_the_attitude_fallbacks_work_on_both_links() -> None:
     assert ImuSwitch(cfg).update(10.0, 1.0) != ""  # MAVLink: attitude setpoints
     sw = ImuSwitch(zen)
     assert sw.update(10.0, 1.0) != "" and sw.degraded
+
+
+def test_output_guard_clamps_each_motor_and_drops_non_finite_ones() -> None:
+    from companion.service.config import DEFAULT_CONFIG, load_service_config
+    from companion.service.safety import OutputGuard
+
+    guard = OutputGuard(load_service_config(DEFAULT_CONFIG).safety)
+    sp = Setpoint(SetpointKind.MOTORS, 0.5, Z3, Q_ID, Z3, np.array([0.2, 1.3, -0.1, 0.5]))
+    out = guard.guard(sp, in_flight=True)
+    assert out is not None and list(out.motors_norm) == [0.2, 1.0, 0.0, 0.5]
+    assert guard.saturated and guard.clamped_total == 1
+    ok = Setpoint(SetpointKind.MOTORS, 0.5, Z3, Q_ID, Z3, np.array([0.2, 0.3, 0.4, 0.5]))
+    assert guard.guard(ok, in_flight=True) is ok
+    bad = Setpoint(SetpointKind.MOTORS, 0.5, Z3, Q_ID, Z3, np.array([0.2, math.nan, 0.4, 0.5]))
+    assert guard.guard(bad, in_flight=True) is None
