@@ -2,6 +2,7 @@
 
     .venv/bin/python -m sim.demo [--out reports/demo] [--controller paper] [--path rates]
         [--vehicle quadro_xl] [--gains NAME] [--mocap-format bridge|rmw_zenoh|natnet]
+        [--px4-link mavlink|zenoh]
 
 Starts ``python -m sim run`` (JSBSim + PX4-like autopilot + Zenoh mocap) and
 ``companion run --config config/companion-sim.toml`` (the service, over MAVSDK and Zenoh,
@@ -17,6 +18,14 @@ as OptiTrack Motive does (``python -m sim run --mocap-format natnet``: NatNet 4.
 127.0.0.1:1510) and ``companion mocap --system optitrack`` reads it with the ``motioncapture``
 package's client and puts it on Zenoh for the service: simulator -> NatNet -> bridge ->
 Zenoh -> service.
+
+``--px4-link zenoh`` (``make demo PX4_LINK=zenoh COMMAND_PATH=actuators|rates|motors``, issue
+24): the service flies through the simulated PX4 1.18's Zenoh bridge (``[px4] link =
+"zenoh"``: setpoints as ``vehicle_rates_setpoint``, ``vehicle_torque_setpoint`` +
+``vehicle_thrust_setpoint`` or ``actuator_motors``, mocap as ``vehicle_visual_odometry``,
+state from ``/fmu/out/*``, commands as ``vehicle_command``); the simulator runs its Zenoh bridge
+with MAVLink kept for parameters (``--px4-link zenoh``: ``companion px4 apply`` works, MAVLink
+setpoints and vision are ignored, so the flight is the Zenoh link's).
 
 ``--mocap-format rmw_zenoh`` (``make demo MOCAP_FORMAT=rmw_zenoh``): the simulator publishes
 its mocap as a ROS 2 driver on rmw_zenoh does (``python -m sim run --mocap-format
@@ -127,7 +136,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--out", default="reports/demo", help="report folder")
     ap.add_argument("--controller", default="paper", choices=("paper", "geometric"))
-    ap.add_argument("--path", default="rates", choices=("rates", "actuators"))
+    ap.add_argument("--path", default="rates", choices=("rates", "actuators", "motors"))
+    ap.add_argument(
+        "--px4-link",
+        default="mavlink",
+        choices=("mavlink", "zenoh"),
+        help="mavlink: MAVSDK (the simulator is PX4 1.15, 1.13 for --path actuators); zenoh: "
+        'PX4\'s own Zenoh bridge ([px4] link = "zenoh"; the simulator is PX4 1.18 with its '
+        "bridge, MAVLink only for the parameters)",
+    )
     ap.add_argument("--speed", type=float, default=1.2, help="figure-eight speed, m/s")
     ap.add_argument("--duration", type=float, default=24.0, help="figure-eight duration, s")
     ap.add_argument(
@@ -158,9 +175,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.path == "actuators":  # no PX4 flies it over MAVLink: the simulator's test mode
         changes["debug"] = {"nonpx4_actuator_path": True}
     vehicle: dict[str, Any] = {}
+    own_gains = (ROOT / "config" / "gains" / f"{args.vehicle}.toml").exists()
     if args.vehicle != "quadro_xl":
-        own_gains = (ROOT / "config" / "gains" / f"{args.vehicle}.toml").exists()
         vehicle = {"model": args.vehicle, "gains": args.vehicle if own_gains else "default"}
+    if args.path in ("actuators", "motors"):
+        # the torque paths as tests/integration/test_service_mission.py flies them: the
+        # controller at 200 Hz (half the zero-order hold's delay) with the gains `companion
+        # tune` found for the vehicle's torque path (config/gains/<vehicle>.toml)
+        changes["control"]["control_rate_hz"] = 200.0
+        if own_gains:
+            vehicle["gains"] = args.vehicle
     if args.gains:
         vehicle["gains"] = args.gains
     if vehicle:
@@ -174,14 +198,22 @@ def main(argv: list[str] | None = None) -> int:
             "domain_id": run_mocap["domain_id"],
         }
         changes["ros2"] = {"publish_odometry": True}
+    zenoh_link = args.px4_link == "zenoh"
+    if zenoh_link:
+        changes["px4"] = {"link": "zenoh"}
+    elif args.path == "motors":
+        ap.error("--path motors needs --px4-link zenoh (PX4 has no MAVLink message for it)")
     if changes:
         cfg = write_service_config(work / "companion.toml", changes)
     ok = False
-    # the actuator path: PX4 1.13's message, in the simulator's non-PX4 test mode (a real 1.13
-    # sets no offboard flag for it; on current PX4 it is PX4's Zenoh bridge's)
-    sim_args = (
-        ["--px4-version", "1.13", "--nonpx4-actuator-offboard"] if args.path == "actuators" else []
-    )
+    if zenoh_link:  # PX4 1.17+ ships the Zenoh module: the simulator is 1.18
+        sim_args = ["--px4-version", "1.18", "--px4-link", "zenoh"]
+    elif args.path == "actuators":
+        # over MAVLink: PX4 1.13's message, in the simulator's non-PX4 test mode (a real 1.13
+        # sets no offboard flag for it; on current PX4 the path is PX4's Zenoh bridge's)
+        sim_args = ["--px4-version", "1.13", "--nonpx4-actuator-offboard"]
+    else:
+        sim_args = []
     if args.vehicle != "quadro_xl":
         sim_args += ["--vehicle", args.vehicle]
     truth = work / "truth.csv"  # the simulator's truth, to score the flight against it too

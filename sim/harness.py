@@ -494,6 +494,15 @@ def px4_as_applied(ctx: Px4Context | None = None) -> dict[str, float]:
 TEST_PARAMS = {**px4_as_applied(), "COM_FAIL_ACT_T": 1.0}
 
 
+def _sim_px4_version(command_path: str, px4_link: str) -> str | None:
+    """The PX4 the simulator is for a path and link: 1.18 behind the Zenoh bridge (PX4 1.17+
+    ships it), 1.13 for the MAVLink actuator path (the one PX4 it exists on), else the
+    simulator's default."""
+    if px4_link == "zenoh":
+        return "1.18"
+    return "1.13" if command_path == "actuators" else None
+
+
 class FlightStack:
     """Builds :class:`Flight` stacks for a test and closes everything they opened."""
 
@@ -534,6 +543,7 @@ class FlightStack:
         natnet_bridge: bool = False,
         companion: Sequence[str] = COMPANION,
         nonpx4_actuator_offboard: bool | None = None,
+        px4_link: str = "mavlink",
     ) -> Flight:
         """A stack: the simulator (``frame``: what its mocap publishes in, ``yaw_deg``: the
         initial heading), the service (``controller``, ``command_path``, the ``control``,
@@ -561,10 +571,14 @@ class FlightStack:
         actuator path): the simulator's non-PX4 test mode in which PX4 1.13's
         SET_ACTUATOR_CONTROL_TARGET counts as the offboard signal, and the service's
         ``debug.nonpx4_actuator_path`` that flies it; no real PX4 engages that path over
-        MAVLink (1.13 sets no offboard_control_mode flag for it, 1.14 removed it)."""
+        MAVLink (1.13 sets no offboard_control_mode flag for it, 1.14 removed it).
+        ``px4_link = "zenoh"`` (issue 24): the service flies
+        through the simulated PX4's Zenoh bridge (``[px4] link = "zenoh"``, on the service's
+        session to the simulator), the simulator is PX4 1.18 with its bridge
+        (``--px4-link zenoh``: parameters stay on MAVLink, which ignores setpoints)."""
         ports = Ports(zenoh_scheme=zenoh_scheme)
         nonpx4_act = (
-            command_path == "actuators"
+            command_path == "actuators" and px4_link != "zenoh"
             if nonpx4_actuator_offboard is None
             else nonpx4_actuator_offboard
         )
@@ -587,6 +601,7 @@ class FlightStack:
             vehicle_table["gains"] = str(gains)
         if vehicle is not None:
             vehicle_table["model"] = vehicle
+        px4_table: dict[str, TomlValue] = {"link": px4_link} if px4_link != "mavlink" else {}
         config = write_service_config(
             self.dir / "companion.toml",
             {
@@ -606,6 +621,7 @@ class FlightStack:
                     "enable_raise_command": debug,
                     "enable_planner_fault_command": debug,
                 },
+                "px4": px4_table,
             },
         )  # fmt: skip
         natnet_port = free_udp_port() if natnet_bridge else 0
@@ -616,9 +632,10 @@ class FlightStack:
             sim_process(
                 ports,
                 params={**({} if stock_px4 else TEST_PARAMS), **(sim_params or {})},
-                # the actuator path: PX4 1.13's message, in the simulator's non-PX4 test mode
-                # (no real PX4 engages it over MAVLink; the service refuses it there)
-                px4_version=px4_version or ("1.13" if command_path == "actuators" else None),
+                # the actuator path over MAVLink: PX4 1.13's message, in the simulator's
+                # non-PX4 test mode (no real PX4 engages it there; the service refuses it)
+                px4_version=px4_version or _sim_px4_version(command_path, px4_link),
+                px4_link="zenoh" if px4_link == "zenoh" else None,
                 frame=frame,
                 yaw_deg=yaw_deg,
                 mocap_latency_s=TEST_MOCAP_LATENCY_S,

@@ -33,7 +33,8 @@ def cmd_px4(args: argparse.Namespace) -> int:
         hover_thrust_norm=hover,
         ev_delay_ms=m.px4_ev_delay_ms,
         has_rc=m.px4_has_rc,
-        link=args.link,
+        link=args.link or cfg.px4.link,
+        zenoh_domain_id=cfg.px4.zenoh_domain_id,
     )
     return run_cli(args.op, args.url or m.url, ctx, yes=args.yes, timeout_s=args.timeout)
 
@@ -57,8 +58,9 @@ def register(sub: Subcommands) -> None:
     p.add_argument("--url", help="MAVSDK connection URL (default: the config's mavlink.url)")
     p.add_argument("--vehicle", help="config/vehicles/<name>.toml: check MPC_THR_HOVER too")
     p.add_argument(
-        "--link", choices=LINKS, default="mavlink",
-        help="the service's PX4 link: zenoh checks PX4's Zenoh bridge parameters too",
+        "--link", choices=LINKS,
+        help="the service's PX4 link (default: the config's px4.link): zenoh checks PX4's "
+        "Zenoh bridge parameters too",
     )  # fmt: skip
     p.add_argument("--yes", action="store_true", help="apply without asking")
     p.add_argument("--timeout", type=float, default=10.0, help="wait this long for PX4 (s)")

@@ -93,7 +93,8 @@ class ImuSwitch:
     attitude the estimator no longer propagates; the actuator path's own attitude loop runs
     on the IMU's rates and is blind without them, so PX4, which closes attitude on its own
     sensors, takes the attitude loop over. (The service's attitude from mocap alone lags too
-    much to close it through the link: a hover on it oscillated to 18 deg within 2 s.)"""
+    much to close it through the link: a hover on it oscillated to 18 deg within 2 s.)
+    On PX4's Zenoh bridge the attitude setpoints are ``vehicle_attitude_setpoint``."""
 
     def __init__(self, cfg: ServiceConfig) -> None:
         self.cfg = cfg
@@ -157,7 +158,7 @@ class Flight:
             "slow_link_switches": 0,
         }
         self.stream = SetpointStream(cfg, pipeline, send, self.record, self.counters)
-        #: rates path degraded to attitude setpoints (a slow MAVLink link, fault row 12)
+        #: rates path degraded to attitude setpoints (a slow link, fault row 12)
         self.slow_link = SlowLinkSwitch(
             cfg.control.slow_link_rtt_s if cfg.control.command_path == "rates" else 0.0
         )
