@@ -178,7 +178,9 @@ def test_which_link_refuses_which_path() -> None:
     why = actuator_path_refusal("actuators", (1, 15, 0), "mavlink")
     assert 'px4.link = "zenoh"' in why
     assert "motors" in actuator_path_refusal("motors", None, "mavlink")
-    assert actuator_path_refusal("actuators", (1, 13, 3), "mavlink") == ""
+    # PX4 1.13 never engaged it (no offboard flag): only the simulator's non-PX4 test mode
+    assert "no offboard_control_mode flag" in actuator_path_refusal("actuators", (1, 13, 3))
+    assert actuator_path_refusal("actuators", (1, 13, 3), nonpx4_test_mode=True) == ""
     # Zenoh: every path from 1.17 on; older PX4 has no Zenoh module
     for path in ("rates", "actuators", "motors"):
         assert actuator_path_refusal(path, (1, 18, 0), "zenoh") == ""
@@ -215,11 +217,12 @@ def test_px4_check_covers_the_zenoh_modules_parameters_on_the_zenoh_link() -> No
 
     names = {f.name for f in check({}, Px4Context())}
     assert "ZENOH_ENABLE" not in names and "ZENOH_DOMAIN_ID" not in names  # MAVLink link
-    ctx = Px4Context(zenoh_domain_id=7)
+    ctx = Px4Context(link="zenoh", zenoh_domain_id=7)
     found = {f.name: f for f in check({"ZENOH_ENABLE": 0.0, "ZENOH_DOMAIN_ID": 7.0}, ctx)}
     assert not found["ZENOH_ENABLE"].ok and found["ZENOH_DOMAIN_ID"].ok
-    assert not found["ZENOH_ENABLE"].dangerous
-    assert check({}, ctx)[-1].value is None  # a PX4 without the module: "missing"
+    assert found["ZENOH_ENABLE"].dangerous  # a bridge that is off refuses take-off, saying why
+    missing = {f.name: f for f in check({}, ctx)}  # a PX4 without the module: "missing"
+    assert missing["ZENOH_ENABLE"].value is None and not missing["ZENOH_ENABLE"].ok
     applied = values_to_apply(ctx)
     assert applied["ZENOH_ENABLE"] == 1.0 and applied["ZENOH_DOMAIN_ID"] == 7.0
 
