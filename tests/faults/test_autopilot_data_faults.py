@@ -21,7 +21,7 @@ import pytest
 
 from companion.service.config import load_service_config
 from sim.harness import Flight, wait_for
-from tests.faults.fault_tools import Recorder, event_after, first, modes_since, timeline
+from tests.faults.fault_tools import LINKS, Recorder, event_after, first, modes_since, timeline
 
 pytestmark = [pytest.mark.timeout(150)]
 
@@ -41,6 +41,15 @@ BURSTS = [
     ("local_position", "non_finite", "non_finite", "LOCAL_POSITION_NED"),
     ("local_position", "implausible", "out_of_range", "LOCAL_POSITION_NED"),
 ]
+#: the topic PX4's Zenoh bridge carries each of those in (the simulator counts it so); the
+#: Zenoh link reads the local position from vehicle_odometry at most every 20 ms
+#: (``zenoh_ingest.MIN_INTERVAL_S``: half of PX4's 100 Hz), so only those samples can be
+#: dropped for their content
+ZENOH_TOPIC = {
+    "HIGHRES_IMU": "sensor_combined",
+    "ATTITUDE_QUATERNION": "vehicle_attitude",
+    "LOCAL_POSITION_NED": "vehicle_odometry",
+}
 
 
 def _status(f: Flight) -> dict[str, Any]:
@@ -62,8 +71,12 @@ def _delta(a: dict[Any, int], b: dict[Any, int]) -> dict[Any, int]:
 
 
 @pytest.mark.fault_row(26, "bad data from the autopilot (NaN, implausible, stamps)", unit="m")
-def test_row26_bad_samples_are_dropped_counted_and_flown_through(airborne: Flight, row) -> None:
+@pytest.mark.parametrize("airborne", LINKS, indirect=True)
+def test_row26_bad_samples_are_dropped_counted_and_flown_through(
+    airborne: Flight, row, request: pytest.FixtureRequest
+) -> None:
     f = airborne
+    zenoh = request.node.callspec.params["airborne"] == "zenoh"
     confirm = CFG.mavlink.px4_stamp_confirm_samples
     s_first = s_prev = _status(f)
     sent_prev = f.sim.call("telemetry_corrupted")
@@ -71,7 +84,8 @@ def test_row26_bad_samples_are_dropped_counted_and_flown_through(airborne: Fligh
     with Recorder(f) as rec:
         time.sleep(0.3)
         t0 = time.monotonic()
-        for stream, kind, reason, msg in BURSTS:
+        for stream, kind, reason, mav_msg in BURSTS:
+            msg = ZENOH_TOPIC[mav_msg] if zenoh else mav_msg
             f.sim.call("bad_telemetry", stream=stream, kind=kind, duration_s=BURST_S)
             time.sleep(BURST_S + 0.3)
             st, sent = _status(f), f.sim.call("telemetry_corrupted")
@@ -104,7 +118,10 @@ def test_row26_bad_samples_are_dropped_counted_and_flown_through(airborne: Fligh
         if b["kind"] in ("non_finite", "implausible"):
             # every corrupted sample of the stream the service reads was dropped, for its
             # reason, and nothing else was
-            assert b["n"] == b["sent"], b
+            if zenoh and b["stream"] == "local_position":  # decimated before decoding
+                assert b["sent"] * 0.3 <= b["n"] <= b["sent"] * 0.6 + 1, b
+            else:
+                assert b["n"] == b["sent"], b
             assert sum(b["rejected"].values()) == b["n"], b
         else:
             # a stamp step: dropped until confirm_samples agree (the last of them is taken
@@ -124,7 +141,10 @@ def test_row26_bad_samples_are_dropped_counted_and_flown_through(airborne: Fligh
 
 
 @pytest.mark.fault_row(26, "bad data from the autopilot (IMU frozen 2 s)", unit="s")
-def test_row26_frozen_imu_holds_on_mocap_then_resumes(airborne: Flight, row) -> None:
+@pytest.mark.parametrize("airborne", LINKS, indirect=True)
+def test_row26_frozen_imu_holds_on_mocap_then_resumes(
+    airborne: Flight, row, request: pytest.FixtureRequest
+) -> None:
     f = airborne
     frozen_s = 2.0
     s0 = _status(f)
@@ -180,9 +200,13 @@ def test_row26_frozen_imu_holds_on_mocap_then_resumes(airborne: Flight, row) -> 
     assert f.client.wait_state("flying", 2.0) == "flying"
     # the stream kept its rate: the service did not take the drops for lost message rates
     assert event_after(f, t0, "requesting message rates") is None, f.events()
+    if request.node.callspec.params["airborne"] == "zenoh":  # PX4's uORB topics, both kinds
+        kinds = {k for _, k, _ in f.sim.call("setpoint_log", since_s=t0)}
+        assert {"vehicle_attitude_setpoint", "vehicle_rates_setpoint"} <= kinds, kinds
 
 
 @pytest.mark.fault_row(26, "bad data from the autopilot (IMU frozen, then mocap lost)", unit="s")
+@pytest.mark.parametrize("airborne", LINKS, indirect=True)
 def test_row26_imu_bad_and_mocap_lost_lands_at_once(airborne: Flight, row) -> None:
     """Nothing left to hold on: PX4 Land as soon as mocap is stale too (the mocap rules
     alone would hold, then land after safety.mocap_land_after_s). Runs last of the module:

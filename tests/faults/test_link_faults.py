@@ -18,6 +18,7 @@ from companion.service.config import load_service_config
 from sim.harness import Flight, FlightStack, fly_up, wait_for
 from tests.faults.fault_tools import (
     COM_OF_LOSS_T_S,
+    LINKS,
     STREAMING_STATES,
     Recorder,
     event_after,
@@ -41,7 +42,8 @@ def _setpoint_rates_hz(f: Flight, t0: float, t1: float, window_s: float = 0.5) -
 # --- row 10 ------------------------------------------------------------------------------------
 
 
-@pytest.mark.fault_row(10, "MAVLink link loss 0.5 s", unit="m")
+@pytest.mark.fault_row(10, "PX4 link loss 0.5 s", unit="m")
+@pytest.mark.parametrize("airborne", LINKS, indirect=True)
 def test_link_loss_half_a_second_flies_through(airborne: Flight, row: Any) -> None:
     f = airborne
     with Recorder(f) as rec:
@@ -75,7 +77,8 @@ def test_link_loss_half_a_second_flies_through(airborne: Flight, row: Any) -> No
 # --- row 12 ------------------------------------------------------------------------------------
 
 
-@pytest.mark.fault_row(12, "20 % packet loss and 50 ms jitter on MAVLink", unit="Hz; m")
+@pytest.mark.fault_row(12, "20 % packet loss and 50 ms jitter on the PX4 link", unit="Hz; m")
+@pytest.mark.parametrize("airborne", LINKS, indirect=True)
 def test_packet_loss_and_jitter_keep_flying(airborne: Flight, row: Any) -> None:
     f = airborne
     fault_s = 6.0
@@ -122,11 +125,12 @@ def test_packet_loss_and_jitter_keep_flying(airborne: Flight, row: Any) -> None:
 # --- row 11 ------------------------------------------------------------------------------------
 
 
-@pytest.mark.fault_row(11, "MAVLink link loss 3 s, then back", unit="re-engagements")
+@pytest.mark.fault_row(11, "PX4 link loss 3 s, then back", unit="re-engagements")
+@pytest.mark.parametrize("px4_link", LINKS)
 def test_link_loss_three_seconds_failsafe_lands_no_reengagement(
-    stack: FlightStack, row: Any
+    stack: FlightStack, row: Any, px4_link: str
 ) -> None:
-    f = stack.make()
+    f = stack.make(px4_link=px4_link)
     fly_up(f)
     time.sleep(0.5)
     st0 = f.client.status()
@@ -188,8 +192,11 @@ def test_link_loss_three_seconds_failsafe_lands_no_reengagement(
 
 
 @pytest.mark.fault_row(13, "autopilot restart", unit="s")
-def test_autopilot_restart_detected_and_resynced(stack: FlightStack, row: Any) -> None:
-    f = stack.make()
+@pytest.mark.parametrize("px4_link", LINKS)
+def test_autopilot_restart_detected_and_resynced(
+    stack: FlightStack, row: Any, px4_link: str
+) -> None:
+    f = stack.make(px4_link=px4_link)
     c = f.client
     assert c.wait_state("ready", 30.0) == "ready", f.log_tail()
     time.sleep(0.5)

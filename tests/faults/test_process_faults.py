@@ -17,7 +17,7 @@ import psutil
 import pytest
 
 from sim.harness import Client, FlightStack, fly_up, wait_for
-from tests.faults.fault_tools import COM_OF_LOSS_T_S, STREAMING_STATES, modes_since
+from tests.faults.fault_tools import COM_OF_LOSS_T_S, LINKS, STREAMING_STATES, modes_since
 
 pytestmark = [pytest.mark.timeout(150)]
 
@@ -54,8 +54,11 @@ def _related(pid: int, config: str) -> list[psutil.Process]:
 
 
 @pytest.mark.fault_row(14, "service killed (SIGKILL) in flight", unit="s")
-def test_sigkill_in_flight_lands_restart_does_not_take_over(stack: FlightStack, row: Any) -> None:
-    f = stack.make()
+@pytest.mark.parametrize("px4_link", LINKS)
+def test_sigkill_in_flight_lands_restart_does_not_take_over(
+    stack: FlightStack, row: Any, px4_link: str
+) -> None:
+    f = stack.make(px4_link=px4_link)
     fly_up(f)
     time.sleep(1.0)
     pid = f.svc.pid
@@ -129,8 +132,9 @@ def test_sigkill_in_flight_lands_restart_does_not_take_over(stack: FlightStack, 
 
 
 @pytest.mark.fault_row(22, "kill command", unit="ms")
-def test_kill_command_stops_the_motors_at_once(stack: FlightStack, row: Any) -> None:
-    f = stack.make()
+@pytest.mark.parametrize("px4_link", LINKS)
+def test_kill_command_stops_the_motors_at_once(stack: FlightStack, row: Any, px4_link: str) -> None:
+    f = stack.make(px4_link=px4_link)
     fly_up(f, 0.5)
     assert wait_for(lambda: f.sim.status()["p_enu_m"][2] > 0.35, 5.0), f.sim.status()
     time.sleep(0.5)

@@ -17,7 +17,7 @@ import pytest
 
 from companion.service.config import load_service_config
 from sim.harness import FlightStack, fly_up, wait_for
-from tests.faults.fault_tools import Recorder, first, modes_since, timeline
+from tests.faults.fault_tools import LINKS, Recorder, first, modes_since, timeline
 
 pytestmark = [pytest.mark.timeout(150)]
 
@@ -83,8 +83,9 @@ def test_row07_mocap_in_the_wrong_frame_refuses_to_arm(
 
 
 @pytest.mark.fault_row(15, "event loop blocked 2 s", unit="s")
+@pytest.mark.parametrize("px4_link", LINKS)
 def test_row15_blocked_loop_watchdog_commands_hold_while_mavsdk_resends(
-    stack: FlightStack, tmp_path: Path, row
+    stack: FlightStack, tmp_path: Path, row, px4_link: str
 ) -> None:
     # a fake systemd: the service pings WATCHDOG=1 from its control loop every 0.1 s
     addr = str(tmp_path / "notify.sock")
@@ -105,7 +106,7 @@ def test_row15_blocked_loop_watchdog_commands_hold_while_mavsdk_resends(
     th = threading.Thread(target=listen, daemon=True)
     th.start()
     try:
-        f = stack.make(env={"NOTIFY_SOCKET": addr, "WATCHDOG_USEC": "200000"})
+        f = stack.make(env={"NOTIFY_SOCKET": addr, "WATCHDOG_USEC": "200000"}, px4_link=px4_link)
         fly_up(f)
         time.sleep(1.0)
         assert len(pings) > 5
@@ -128,13 +129,16 @@ def test_row15_blocked_loop_watchdog_commands_hold_while_mavsdk_resends(
         # stall ends: MAVSDK's re-sending alone would have kept PX4 in Offboard
         assert first(rows, mode="Hold") < SAFETY.setpoint_watchdog_s + 0.35, rows
         assert f.sim.status()["failsafe"] == ""  # Hold commanded by the service, not PX4
-        assert wd["trips"] == 1 and wd["last_trip_result"] == "offboard_stop", wd
+        # MAVLink: MAVSDK's offboard stop (PX4 Hold); Zenoh: PX4's Hold through vehicle_command
+        held = "offboard_stop" if px4_link == "mavlink" else "hold"
+        assert wd["trips"] == 1 and wd["last_trip_result"] == held, wd
         assert (
             SAFETY.setpoint_watchdog_s
             <= wd["last_trip_silence_s"]
             < SAFETY.setpoint_watchdog_s + 0.1
         )
-        assert f.sim.status()["rx_messages"] > rx0  # MAVSDK kept re-sending meanwhile
+        if px4_link == "mavlink":  # MAVSDK kept re-sending meanwhile (Zenoh: no re-sender)
+            assert f.sim.status()["rx_messages"] > rx0
         # the systemd watchdog would fire: no WATCHDOG=1 during the stall
         assert max(gaps) >= 1.8, gaps
         # then PX4 Land after hold_before_land_s, and disarmed

@@ -5,7 +5,10 @@ from PX4's source (keys with the release/1.18 type hashes, ``vehicle_command`` a
 
 Every payload the link publishes is decoded here by rosbags' CDR deserializer from
 ``companion.io.px4_msgs.MSG_DEFINITIONS`` (not by the project's codec), and checked field by
-field against what was sent.
+field against what was sent. Then the real service flies each command path through the
+simulated PX4's bridge. The safety behaviours on this link (the setpoint watchdog, PX4's
+failsafe after a link loss, a frozen PX4 IMU, a restart, SIGKILL, kill) are the fault rows
+that involve the link, run on both links (``tests/faults``, ``fault_tools.LINKS``).
 """
 
 from __future__ import annotations
@@ -35,13 +38,6 @@ from companion.records import Telemetry
 from companion.service.config import load_service_config
 from companion.types import MocapSample
 from sim.harness import ROOT, Flight, FlightStack, fly_up, wait_for
-from tests.faults.fault_tools import (
-    COM_OF_LOSS_T_S,
-    event_after,
-    first,
-    modes_since,
-    timeline,
-)
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
@@ -531,81 +527,3 @@ def test_service_flies_each_path_through_px4s_zenoh_bridge(stack: FlightStack, p
     assert all(not v for v in counters["px4_rejected"].values()), counters
     texts = [e["text"] for e in status["events"]]
     assert "landing -> touchdown: touchdown" in " | ".join(texts), texts
-
-
-@needs_bridge
-@pytest.mark.timeout(150)
-def test_setpoint_watchdog_holds_on_the_zenoh_link(stack: FlightStack) -> None:
-    """The loop stalls 2 s: the watchdog's thread commands Hold through vehicle_command
-    within its bound (nothing re-sends setpoints on this link, and PX4's own offboard loss
-    would come only after COM_OF_LOSS_T), then the service lands."""
-    f = _zenoh_flight(stack)
-    fly_up(f)
-    time.sleep(1.0)
-    assert f.client.cmd("debug-stall 2.0")["accepted"]
-    t0 = time.monotonic()
-    rows = timeline(f, t0, 4.0)
-    st = f.client.status()
-    assert st is not None
-    wd = st["watchdog"]
-    assert first(rows, mode="Hold") < SAFETY.setpoint_watchdog_s + 0.35, rows
-    assert wd["trips"] == 1 and wd["last_trip_result"] == "hold", wd
-    assert f.sim.status()["failsafe"] == ""  # Hold commanded by the service, not PX4
-    assert wait_for(lambda: f.sim.status()["mode"] == "Land", 6.0)
-    assert f.client.wait_state(("waiting", "ready"), 25.0), f.log_tail()
-
-
-@needs_bridge
-@pytest.mark.timeout(150)
-def test_px4_failsafe_is_seen_on_the_zenoh_link(stack: FlightStack) -> None:
-    """The bridge goes silent both ways for 3 s: PX4's offboard loss (COM_OF_LOSS_T) lands
-    it, the service sees PX4 leave Offboard, stands back and never takes Offboard again."""
-    f = _zenoh_flight(stack)
-    fly_up(f)
-    time.sleep(0.5)
-    st0 = f.client.status()
-    assert st0 is not None
-    starts0 = st0["counters"]["offboard_starts"]
-    t0 = time.monotonic()
-    f.sim.call("drop_link", duration_s=3.0)
-    rows = timeline(f, t0, 15.0)
-    modes = modes_since(f, t0)
-    t_fail = next((t - t0 for t, m, _ in modes if m != "Offboard"), None)
-    assert t_fail is not None and COM_OF_LOSS_T_S - 0.05 <= t_fail <= COM_OF_LOSS_T_S + 0.5
-    i_fail = next(i for i, (_, m, _) in enumerate(modes) if m != "Offboard")
-    assert not any(m == "Offboard" and a for _, m, a in modes[i_fail:]), modes
-    st = f.client.status()
-    assert st is not None
-    assert st["counters"]["vehicle_failsafes"] == 1, st["counters"]
-    assert st["counters"]["offboard_starts"] == starts0
-    assert any("vehicle_failsafe" in e["text"] for e in st["events"]), rows
-
-
-@needs_bridge
-@pytest.mark.timeout(150)
-def test_frozen_px4_imu_flies_attitude_setpoints_on_the_zenoh_link(stack: FlightStack) -> None:
-    """Fault row 26 on this link: PX4's sensor_combined frozen for 2 s. The samples are
-    dropped where they enter, the service holds on mocap with PX4 closing attitude on its
-    own sensors (vehicle_attitude_setpoint through the bridge), then resumes."""
-    f = _zenoh_flight(stack)
-    fly_up(f)
-    time.sleep(1.0)
-    p0 = np.array(f.sim.status()["p_enu_m"])
-    t0 = time.monotonic()
-    f.sim.call("bad_telemetry", stream="imu", kind="frozen", duration_s=2.0)
-    dev = 0.0
-    end = t0 + 2.0 + SAFETY.px4_data_resume_after_s + 3.0
-    while time.monotonic() < end and event_after(f, t0, "resume:") is None:
-        dev = max(dev, float(np.linalg.norm(np.array(f.sim.status()["p_enu_m"]) - p0)))
-        time.sleep(0.05)
-    time.sleep(0.5)
-    assert event_after(f, t0, "attitude setpoints (PX4 closes attitude)") is not None, f.events()
-    assert event_after(f, t0, "resume:") is not None, f.events()
-    kinds = {k for _, k, _ in f.sim.call("setpoint_log", since_s=t0)}
-    assert "vehicle_attitude_setpoint" in kinds and "vehicle_rates_setpoint" in kinds, kinds
-    st = f.client.status()
-    assert st is not None
-    assert st["counters"]["px4_rejected"]["imu"].get("frozen", 0) > 100, st["counters"]
-    assert st["counters"]["vehicle_failsafes"] == 0
-    assert f.sim.status()["mode"] == "Offboard"
-    assert dev < 0.1, dev
