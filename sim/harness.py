@@ -723,7 +723,12 @@ def shipped_stack(
     and the bridge puts it on Zenoh."""
     ports = Ports.shipped()
     with contextlib.ExitStack() as stack:
-        say("starting the simulator (python -m sim run: PX4 v1.15's default parameters) ...")
+        px4 = "PX4 v1.18"
+        if "--px4-version" in (sim_args or []):
+            px4 = "PX4 v" + (sim_args or [])[(sim_args or []).index("--px4-version") + 1]
+        if "--px4-link" in (sim_args or []):
+            px4 += " with its Zenoh bridge"
+        say(f"starting the simulator (python -m sim run: {px4}, PX4's default parameters) ...")
         sim = stack.enter_context(
             managed_process(
                 [PY, "-m", "sim", "run", "--quiet", *(sim_args or [])], work / "sim.log"
