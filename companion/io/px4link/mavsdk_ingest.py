@@ -369,3 +369,53 @@ class TelemetryIngest:
             )
         if verdict in _ACCEPTED:
             self.local_position = Px4LocalPosition(t, np.array(p_ned), np.array(v_ned))
+
+
+class IngestView:
+    """PX4's state as a link's ingest holds it (the read side of
+    :class:`~companion.io.px4link.protocol.Px4State` both links share): each link keeps its
+    :class:`TelemetryIngest` (or subclass) in ``_ingest`` and inherits these."""
+
+    _ingest: TelemetryIngest
+
+    @property
+    def motion_expected(self) -> bool:
+        return self._ingest.motion_expected
+
+    @motion_expected.setter
+    def motion_expected(self, flying: bool) -> None:
+        self._ingest.motion_expected = flying
+
+    @property
+    def attitude(self) -> Px4Attitude | None:
+        return self._ingest.attitude
+
+    @property
+    def last_imu(self) -> ImuSample | None:
+        return self._ingest.last_imu
+
+    @property
+    def local_position(self) -> Px4LocalPosition | None:
+        return self._ingest.local_position
+
+    @property
+    def imu_rejected(self) -> dict[str, int]:
+        return self._ingest.imu_rejected
+
+    @property
+    def px4_rejected(self) -> dict[str, dict[str, int]]:
+        return self._ingest.px4_rejected
+
+    @property
+    def stamp_events(self) -> dict[str, int]:
+        return self._ingest.stamp_events
+
+    def px4_data_bad(self, now_s: float) -> tuple[float, str]:
+        return self._ingest.px4_data_bad(now_s)
+
+    def imu_bad_s(self, now_s: float) -> float:
+        return self._ingest.imu_bad_s(now_s)
+
+    @property
+    def imu_delay_s(self) -> float:
+        return self._ingest.imu_delay_s

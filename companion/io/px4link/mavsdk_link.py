@@ -30,9 +30,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from companion.io.px4 import Px4Attitude, Px4LocalPosition, Setpoint
+from companion.io.px4 import Setpoint
 from companion.io.px4link.mavsdk_commands import MavsdkCommands, enum_name, set_if_pending
-from companion.io.px4link.mavsdk_ingest import IngestLimits, TelemetryIngest
+from companion.io.px4link.mavsdk_ingest import IngestLimits, IngestView, TelemetryIngest
 from companion.io.px4link.protocol import (
     ChangeValue,
     CommandFailed,
@@ -92,7 +92,7 @@ class _Plugins:
     target_system: int
 
 
-class MavsdkLink:
+class MavsdkLink(IngestView):
     """MAVSDK link to one autopilot (its threading rules: :mod:`companion.io.px4link`).
 
     PX4's state (:class:`~companion.io.px4link.protocol.Px4State`) is updated on the loop
@@ -147,48 +147,6 @@ class MavsdkLink:
         self._reset_counter = 0  # the vision frame's (mocap forwarding)
 
     # --- PX4's telemetry (the ingest's slots and checks) -----------------------------------
-
-    @property
-    def motion_expected(self) -> bool:
-        return self._ingest.motion_expected
-
-    @motion_expected.setter
-    def motion_expected(self, flying: bool) -> None:
-        self._ingest.motion_expected = flying
-
-    @property
-    def attitude(self) -> Px4Attitude | None:
-        return self._ingest.attitude
-
-    @property
-    def last_imu(self) -> ImuSample | None:
-        return self._ingest.last_imu
-
-    @property
-    def local_position(self) -> Px4LocalPosition | None:
-        return self._ingest.local_position
-
-    @property
-    def imu_rejected(self) -> dict[str, int]:
-        return self._ingest.imu_rejected
-
-    @property
-    def px4_rejected(self) -> dict[str, dict[str, int]]:
-        return self._ingest.px4_rejected
-
-    @property
-    def stamp_events(self) -> dict[str, int]:
-        return self._ingest.stamp_events
-
-    def px4_data_bad(self, now_s: float) -> tuple[float, str]:
-        return self._ingest.px4_data_bad(now_s)
-
-    def imu_bad_s(self, now_s: float) -> float:
-        return self._ingest.imu_bad_s(now_s)
-
-    @property
-    def imu_delay_s(self) -> float:
-        return self._ingest.imu_delay_s
 
     @property
     def counts(self) -> LinkCounts:

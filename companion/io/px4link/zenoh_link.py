@@ -52,10 +52,10 @@ from typing import Any
 
 import zenoh
 
-from companion.io.px4 import Px4Attitude, Px4LocalPosition, Setpoint
+from companion.io.px4 import Setpoint
 from companion.io.px4_zenoh import subscriber_key
 from companion.io.px4link import zenoh_map as zm
-from companion.io.px4link.mavsdk_ingest import IngestLimits
+from companion.io.px4link.mavsdk_ingest import IngestLimits, IngestView
 from companion.io.px4link.mavsdk_params import MavlinkParams
 from companion.io.px4link.protocol import (
     ChangeValue,
@@ -86,7 +86,7 @@ NODE_NAME = "companion_px4"
 PARAMS_CONNECT_S = 5.0
 
 
-class ZenohLink:
+class ZenohLink(IngestView):
     """PX4 through its Zenoh bridge (module docstring). State as :class:`MavsdkLink`'s:
     updated on the loop (``connected``, ``armed``, ``flight_mode``, ``landed_state``,
     ``local_position_ok``) or atomically by Zenoh's threads (the telemetry slots)."""
@@ -115,7 +115,7 @@ class ZenohLink:
         self.params = params
         self.on_imu: Callable[[ImuSample], None] | None = None
         self.on_change: Callable[[str, ChangeValue], None] | None = None
-        self._ingest = ZenohIngest(limits or IngestLimits())
+        self._ingest: ZenohIngest = ZenohIngest(limits or IngestLimits())
         self._node: RmwNode | None = None
         self._sender: ZenohSender | None = None
         self._commands: ZenohCommands | None = None
@@ -148,48 +148,6 @@ class ZenohLink:
     @ekf_origin.setter
     def ekf_origin(self, value: tuple[float, float, float] | None) -> None:
         self._ingest.ekf_origin = value
-
-    @property
-    def motion_expected(self) -> bool:
-        return self._ingest.motion_expected
-
-    @motion_expected.setter
-    def motion_expected(self, flying: bool) -> None:
-        self._ingest.motion_expected = flying
-
-    @property
-    def attitude(self) -> Px4Attitude | None:
-        return self._ingest.attitude
-
-    @property
-    def last_imu(self) -> ImuSample | None:
-        return self._ingest.last_imu
-
-    @property
-    def local_position(self) -> Px4LocalPosition | None:
-        return self._ingest.local_position
-
-    @property
-    def imu_rejected(self) -> dict[str, int]:
-        return self._ingest.imu_rejected
-
-    @property
-    def px4_rejected(self) -> dict[str, dict[str, int]]:
-        return self._ingest.px4_rejected
-
-    @property
-    def stamp_events(self) -> dict[str, int]:
-        return self._ingest.stamp_events
-
-    def px4_data_bad(self, now_s: float) -> tuple[float, str]:
-        return self._ingest.px4_data_bad(now_s)
-
-    def imu_bad_s(self, now_s: float) -> float:
-        return self._ingest.imu_bad_s(now_s)
-
-    @property
-    def imu_delay_s(self) -> float:
-        return self._ingest.imu_delay_s
 
     @property
     def rtt_s(self) -> float:
