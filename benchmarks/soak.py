@@ -649,7 +649,7 @@ def analyse(
             "max_file_mb": max_file_mb,
             "max_total_mb": max_total_mb,
             **files,
-            "stops": [e for e in run.log_events if e[1] != "writing"],
+            "stops": _log_stops(run.log_events),
         },
         "estimator_err_rms_cm": {
             **drift,
@@ -767,3 +767,14 @@ def _clean(obj: Any) -> Any:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def _log_stops(events: list[tuple[float, str, str]]) -> list[tuple[float, str, str]]:
+    """The log's states other than writing, but for the ``starting`` it shows before its
+    writer process's first report (telemetry queued at start-up can carry it): a log that
+    has not begun is not a log that stopped."""
+    first_writing = next((i for i, e in enumerate(events) if e[1] == "writing"), len(events))
+    return [
+        e for i, e in enumerate(events)
+        if e[1] != "writing" and not (e[1] == "starting" and i < first_writing)
+    ]  # fmt: skip

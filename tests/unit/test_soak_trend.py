@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from benchmarks.soak import LATENESS_RISE_FLOOR_MS, trend
+from benchmarks.soak import LATENESS_RISE_FLOOR_MS, _log_stops, trend
 
 pytestmark = pytest.mark.unit
 
@@ -59,3 +59,13 @@ def test_a_rise_below_the_floor_is_not_upward() -> None:
 def test_too_few_points() -> None:
     r = trend([0.0, 1.0], [1.0, 2.0], 1.0, 1.0)
     assert not r["upward"] and r["points"] == 2
+
+
+def test_a_log_that_has_not_begun_is_not_a_stop() -> None:
+    """The flight log's writer process says ``starting`` until its first report (issue 23):
+    telemetry queued at start-up can carry it, and it is not a stop; every later state
+    other than writing is."""
+    events = [(1.0, "starting", ""), (2.0, "writing", ""), (3.0, "stopped", "no room")]
+    assert _log_stops(events) == [(3.0, "stopped", "no room")]
+    assert _log_stops([(1.0, "writing", ""), (2.0, "starting", "")]) == [(2.0, "starting", "")]
+    assert _log_stops([(1.0, "starting", "")]) == []  # never wrote: the size checks catch it
