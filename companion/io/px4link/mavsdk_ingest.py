@@ -49,6 +49,7 @@ from companion.io.px4 import (
     StreamCheck,
 )
 from companion.io.px4link.clock import BootClockMapper, median
+from companion.io.px4link.protocol import ChangeValue
 from companion.types import ImuSample
 
 if TYPE_CHECKING:
@@ -371,12 +372,43 @@ class TelemetryIngest:
             self.local_position = Px4LocalPosition(t, np.array(p_ned), np.array(v_ned))
 
 
+#: PX4 state a link keeps as attributes, changed on the loop (``IngestView._changed``)
+LINK_STATE = frozenset({"connected", "armed", "flight_mode", "landed_state", "local_position_ok"})
+
+
 class IngestView:
     """PX4's state as a link's ingest holds it (the read side of
     :class:`~companion.io.px4link.protocol.Px4State` both links share): each link keeps its
-    :class:`TelemetryIngest` (or subclass) in ``_ingest`` and inherits these."""
+    :class:`TelemetryIngest` (or subclass) in ``_ingest`` and inherits these, and the
+    hand-over of IMU batches and state changes to the service on the loop."""
 
     _ingest: TelemetryIngest
+    on_imu: Callable[[ImuSample], None] | None
+    on_change: Callable[[str, ChangeValue], None] | None
+    armed_known: asyncio.Event
+    statustexts: deque[str]
+    ekf_origin: tuple[float, float, float] | None
+    px4_refusal: str
+
+    def _deliver_imu(self, batch: list[ImuSample]) -> None:  # the loop
+        if self.on_imu is not None:
+            for s in batch:
+                self.on_imu(s)
+
+    def _changed(self, name: str, value: ChangeValue) -> None:  # the loop
+        if name == "armed":
+            self.armed_known.set()
+        if name == "statustext":
+            self.statustexts.append(str(value))
+        elif name == "restart":  # a rebooted PX4 lost its EKF origin: no takeoff until reset
+            self.ekf_origin = None
+            self.px4_refusal = "PX4 rebooted: its EKF origin and parameters are set up again"
+        elif name not in LINK_STATE or getattr(self, name) == value:
+            return
+        else:
+            setattr(self, name, value)
+        if self.on_change is not None:
+            self.on_change(name, value)
 
     @property
     def motion_expected(self) -> bool:

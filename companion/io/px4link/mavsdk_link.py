@@ -56,7 +56,6 @@ log = logging.getLogger(__name__)
 _mavsdk_log = logging.getLogger("mavsdk")
 
 #: the state PX4 reports through :meth:`MavsdkLink._changed` (attribute names)
-_STATE = frozenset({"connected", "armed", "flight_mode", "landed_state", "local_position_ok"})
 
 
 def route_mavsdk_logs() -> None:
@@ -269,26 +268,6 @@ class MavsdkLink(IngestView):
         tel.subscribe_position_velocity_ned(ingest.on_position)
         p.direct.subscribe_message("TIMESYNC", ingest.on_timesync)
         p.direct.subscribe_message("GPS_GLOBAL_ORIGIN", self._on_origin)
-
-    def _deliver_imu(self, batch: list[ImuSample]) -> None:  # the loop
-        if self.on_imu is not None:
-            for s in batch:
-                self.on_imu(s)
-
-    def _changed(self, name: str, value: ChangeValue) -> None:  # the loop
-        if name == "armed":
-            self.armed_known.set()
-        if name == "statustext":
-            self.statustexts.append(str(value))
-        elif name == "restart":  # a rebooted PX4 lost its EKF origin: no takeoff until reset
-            self.ekf_origin = None
-            self.px4_refusal = "PX4 rebooted: its EKF origin and parameters are set up again"
-        elif name not in _STATE or getattr(self, name) == value:
-            return
-        else:
-            setattr(self, name, value)
-        if self.on_change is not None:
-            self.on_change(name, value)
 
     def close(self) -> None:
         """Release MAVSDK (stops its threads and the setpoint re-sending)."""

@@ -74,7 +74,6 @@ from companion.types import ImuSample, MocapSample
 log = logging.getLogger(__name__)
 
 #: the state PX4 reports through :meth:`ZenohLink._changed` (attribute names)
-_STATE = frozenset({"connected", "armed", "flight_mode", "landed_state", "local_position_ok"})
 #: no vehicle_status for this long: PX4 is gone (MAVSDK: 3 s without HEARTBEAT)
 STATUS_TIMEOUT_S = 3.0
 #: how often the link looks at the silence (s)
@@ -258,26 +257,6 @@ class ZenohLink(IngestView):
     async def request_rates(self) -> None:
         """Nothing to ask: PX4's bridge publishes every uORB update of its topics (the
         rates are PX4's own, ``zenoh.cpp`` ``run``)."""
-
-    def _deliver_imu(self, batch: list[ImuSample]) -> None:  # the loop
-        if self.on_imu is not None:
-            for s in batch:
-                self.on_imu(s)
-
-    def _changed(self, name: str, value: ChangeValue) -> None:  # the loop
-        if name == "armed":
-            self.armed_known.set()
-        if name == "statustext":
-            self.statustexts.append(str(value))
-        elif name == "restart":  # a rebooted PX4 lost its EKF origin: no takeoff until reset
-            self.ekf_origin = None
-            self.px4_refusal = "PX4 rebooted: its EKF origin and parameters are set up again"
-        elif name not in _STATE or getattr(self, name) == value:
-            return
-        else:
-            setattr(self, name, value)
-        if self.on_change is not None:
-            self.on_change(name, value)
 
     def close(self) -> None:
         """Undeclare everything (idempotent); close the link's own session."""
