@@ -368,27 +368,29 @@ class Px4Settings:
         why = _ros_namespace_error(self.zenoh_namespace)
         if why is not None:
             raise RuleError(self, "zenoh_namespace", lambda k: f"{k('zenoh_namespace')}: {why}")
-        bad = [
-            n
-            for n in ("zenoh_listen", "zenoh_connect")
-            if not all("/" in e for e in getattr(self, n))
-        ]
-        if bad:
-            name = bad[0]
-            endpoints = list(getattr(self, name))
-            raise RuleError(
-                self,
-                name,
-                lambda k: (
-                    f"{k(name)}: {endpoints!r} must be a list of Zenoh locators "
-                    "such as 'tcp/127.0.0.1:7447'"
-                ),
-            )
+        _check_locators(self, ("zenoh_listen", "zenoh_connect"))
 
     @property
     def own_session(self) -> bool:
         """The link opens a Zenoh session of its own (else it uses the service's)."""
         return bool(self.zenoh_listen or self.zenoh_connect)
+
+
+def _check_locators(obj: object, names: tuple[str, ...]) -> None:
+    """Each of ``names`` is a list of Zenoh locators (``tcp/HOST:PORT``), else a RuleError
+    naming the first that is not."""
+    bad = [n for n in names if not all("/" in e for e in getattr(obj, n))]
+    if bad:
+        name = bad[0]
+        endpoints = list(getattr(obj, name))
+        raise RuleError(
+            obj,
+            name,
+            lambda k: (
+                f"{k(name)}: {endpoints!r} must be a list of Zenoh locators "
+                "such as 'tcp/127.0.0.1:7447'"
+            ),
+        )
 
 
 @settings
@@ -425,20 +427,7 @@ class ZenohSettings:
     )
 
     def __post_init__(self) -> None:
-        not_locators = [
-            n for n in ("listen", "connect") if not all("/" in e for e in getattr(self, n))
-        ]
-        if not_locators:
-            name = not_locators[0]
-            endpoints = list(getattr(self, name))
-            raise RuleError(
-                self,
-                name,
-                lambda k: (
-                    f"{k(name)}: {endpoints!r} must be a list of Zenoh locators "
-                    "such as 'tcp/127.0.0.1:7447'"
-                ),
-            )
+        _check_locators(self, ("listen", "connect"))
         if self.mode == "client":
             listen = list(self.listen)
             if listen:
